@@ -20,8 +20,10 @@ import numpy as np
 
 from formation.airframe import Airframe
 from formation.errors import AirframeError, PropertyBindingError, TrimError
-from formation.frames import FT_PER_M, M_PER_FT, geodetic_to_ned, ned_to_geodetic, wrap_pi
+from formation.frames import FT_PER_M, M_PER_FT, LocalFrame, ned_to_geodetic, wrap_pi
 from formation.interfaces import AgentState, Commands, GeodeticOrigin, InitialState
+
+_radians = math.radians
 
 G_MPS2 = 9.80665
 KT_TO_FPS = 1.68781
@@ -140,6 +142,7 @@ class Aircraft:
         self.agent_id = agent_id
         self.airframe = airframe
         self._origin = origin
+        self._frame = LocalFrame(origin)
         self._dt_s = 1.0 / integration_rate_hz
         _quiet_jsbsim()
         fdm = jsbsim.FGFDMExec(None)
@@ -343,24 +346,25 @@ class Aircraft:
         lat = self._lat.get_double_value()
         lon = self._lon.get_double_value()
         h_m = self._h_agl_ft.get_double_value() * M_PER_FT
-        north, east, _ = geodetic_to_ned(self._origin, lat, lon, self._origin.altitude_msl_m)
-        vt = self._vt.get_double_value() * M_PER_FT
+        fr = self._frame
+        # positional, in field order: this runs every tick for every aircraft
         return AgentState(
-            time_s=self._t.get_double_value() - self._t0_s,
-            position_ned_m=(north, east, -h_m),
-            velocity_ned_mps=(self._vn.get_double_value() * M_PER_FT,
-                              self._ve.get_double_value() * M_PER_FT,
-                              self._vd.get_double_value() * M_PER_FT),
-            roll_rad=self._phi.get_double_value(),
-            pitch_rad=self._theta.get_double_value(),
-            heading_rad=wrap_pi(self._psi.get_double_value()),
-            airspeed_mps=vt,
-            turn_rate_rps=self._psidot.get_double_value(),
-            sideslip_rad=self._beta.get_double_value(),
-            altitude_m=h_m,
-            latitude_deg=lat,
-            longitude_deg=lon,
-            throttle=self._throttle.get_double_value(),
+            self._t.get_double_value() - self._t0_s,
+            (_radians(lat - fr.lat0_deg) * fr.rm,  # = fr.to_ned(...)[:2], inlined
+             _radians(lon - fr.lon0_deg) * fr.rn * fr.cos_lat0, -h_m),
+            (self._vn.get_double_value() * M_PER_FT,
+             self._ve.get_double_value() * M_PER_FT,
+             self._vd.get_double_value() * M_PER_FT),
+            self._phi.get_double_value(),
+            self._theta.get_double_value(),
+            wrap_pi(self._psi.get_double_value()),
+            self._vt.get_double_value() * M_PER_FT,
+            self._psidot.get_double_value(),
+            self._beta.get_double_value(),
+            h_m,
+            lat,
+            lon,
+            self._throttle.get_double_value(),
         )
 
     def health(self) -> str | None:

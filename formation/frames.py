@@ -42,23 +42,50 @@ def _radii_m(latitude_rad: float) -> tuple[float, float]:
     return meridian, normal
 
 
+class LocalFrame:
+    """The NED frame about one origin, with its radii of curvature computed once.
+
+    The conversions run several times per tick per aircraft (state read, radio encode and
+    decode); each performs exactly the floating-point operations of the functions below, in
+    the same order, so both give the same bits."""
+
+    __slots__ = ("origin", "lat0_deg", "lon0_deg", "alt0_m", "rm", "rn", "cos_lat0")
+
+    def __init__(self, origin: GeodeticOrigin) -> None:
+        self.origin = origin
+        self.lat0_deg = origin.latitude_deg
+        self.lon0_deg = origin.longitude_deg
+        self.alt0_m = origin.altitude_msl_m
+        lat0 = math.radians(origin.latitude_deg)
+        self.rm, self.rn = _radii_m(lat0)
+        self.cos_lat0 = math.cos(lat0)
+
+    def to_geodetic(self, ned_m: Vec3) -> tuple[float, float, float]:
+        """NED metres -> (latitude_deg, longitude_deg, altitude_msl_m)."""
+        return (self.lat0_deg + _degrees(ned_m[0] / self.rm),
+                self.lon0_deg + _degrees(ned_m[1] / (self.rn * self.cos_lat0)),
+                self.alt0_m - ned_m[2])
+
+    def to_ned(self, latitude_deg: float, longitude_deg: float, altitude_msl_m: float) -> Vec3:
+        """Inverse of :meth:`to_geodetic`."""
+        return (_radians(latitude_deg - self.lat0_deg) * self.rm,
+                _radians(longitude_deg - self.lon0_deg) * self.rn * self.cos_lat0,
+                self.alt0_m - altitude_msl_m)
+
+
+_degrees = math.degrees
+_radians = math.radians
+
+
 def ned_to_geodetic(origin: GeodeticOrigin, ned_m: Vec3) -> tuple[float, float, float]:
     """NED metres about ``origin`` -> (latitude_deg, longitude_deg, altitude_msl_m)."""
-    lat0 = math.radians(origin.latitude_deg)
-    rm, rn = _radii_m(lat0)
-    lat = origin.latitude_deg + math.degrees(ned_m[0] / rm)
-    lon = origin.longitude_deg + math.degrees(ned_m[1] / (rn * math.cos(lat0)))
-    return lat, lon, origin.altitude_msl_m - ned_m[2]
+    return LocalFrame(origin).to_geodetic(ned_m)
 
 
 def geodetic_to_ned(origin: GeodeticOrigin, latitude_deg: float, longitude_deg: float,
                     altitude_msl_m: float) -> Vec3:
     """Inverse of :func:`ned_to_geodetic`."""
-    lat0 = math.radians(origin.latitude_deg)
-    rm, rn = _radii_m(lat0)
-    north = math.radians(latitude_deg - origin.latitude_deg) * rm
-    east = math.radians(longitude_deg - origin.longitude_deg) * rn * math.cos(lat0)
-    return north, east, origin.altitude_msl_m - altitude_msl_m
+    return LocalFrame(origin).to_ned(latitude_deg, longitude_deg, altitude_msl_m)
 
 
 def ned_to_enu(v: Vec3) -> Vec3:

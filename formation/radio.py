@@ -15,12 +15,15 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from formation.frames import geodetic_to_ned, ned_to_geodetic, wrap_2pi, wrap_pi
+from formation.frames import LocalFrame, wrap_2pi, wrap_pi
 from formation.interfaces import Estimate, GeodeticOrigin, RadioMessage, Vec3
 from formation.sensors import agent_rng
 
 NOISE_STREAM_RADIO = 2
 COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the outer loop runs on the companion
+_V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
+_V2_OVERHEAD = 12  # header 10 + checksum 2
+_SIGNED_EXTRA = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 class _Sink:
@@ -36,31 +39,56 @@ class AgentRadio:
     def __init__(self, agent_id: int, origin: GeodeticOrigin) -> None:
         self.agent_id = agent_id
         self.origin = origin
+        self._frame = LocalFrame(origin)
         self._tx = mavlink.MAVLink(_Sink(), srcSystem=agent_id, srcComponent=COMPONENT_ID)
+        # One message object, refilled per broadcast: pack() reads its fields, and building a
+        # pymavlink message costs as much as packing it.
+        self._tx_msg = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self._rx = mavlink.MAVLink(_Sink(), srcSystem=agent_id, srcComponent=COMPONENT_ID)
         self.heard: dict[int, tuple[float, RadioMessage]] = {}  # sender -> (rx time, msg)
         self.decode_errors = 0
         self.packets_received = 0
+        # neighbours() is asked every tick, the answer changes on a packet or a staleness
+        self._nb_cache: list[RadioMessage] = []
+        self._nb_valid_until_s = -math.inf  # earliest time an entry of the cache goes stale
+        self._nb_horizon_s = math.inf       # the cache holds entries heard at or after this
 
     def encode(self, time_s: float, est: Estimate, velocity_ned_mps: Vec3) -> bytes:
-        lat, lon, alt_msl = ned_to_geodetic(self.origin, est.position_ned_m)
-        msg = mavlink.MAVLink_global_position_int_message(
-            time_boot_ms=int(round(time_s * 1000.0)) & 0xFFFFFFFF,
-            lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)),
-            alt=int(round(alt_msl * 1000.0)), relative_alt=int(round(est.altitude_m * 1000.0)),
-            vx=_cm(velocity_ned_mps[0]), vy=_cm(velocity_ned_mps[1]), vz=_cm(velocity_ned_mps[2]),
-            hdg=int(round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0)) % 36000)
+        lat, lon, alt_msl = self._frame.to_geodetic(est.position_ned_m)
+        msg = self._tx_msg
+        msg.time_boot_ms = int(round(time_s * 1000.0)) & 0xFFFFFFFF
+        msg.lat = int(round(lat * 1e7))
+        msg.lon = int(round(lon * 1e7))
+        msg.alt = int(round(alt_msl * 1000.0))
+        msg.relative_alt = int(round(est.altitude_m * 1000.0))
+        msg.vx = _cm(velocity_ned_mps[0])
+        msg.vy = _cm(velocity_ned_mps[1])
+        msg.vz = _cm(velocity_ned_mps[2])
+        msg.hdg = int(round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0)) % 36000
         return msg.pack(self._tx)
 
     def receive(self, time_s: float, data: bytes) -> None:
-        # The link delivers whole datagrams (a packet radio), so each gets a fresh parser:
-        # a corrupted packet must not swallow the start of the next good one.
-        rx = mavlink.MAVLink(_Sink(), srcSystem=self.agent_id, srcComponent=COMPONENT_ID)
-        rx.robust_parsing = True  # garbage must not raise out of the parser
-        try:
-            messages = rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises bare MAVError/struct errors on hostile bytes
-            self.decode_errors += 1
-            return
+        n = len(data)
+        if (n >= _V2_OVERHEAD and data[0] == _V2_MAGIC
+                and n == data[1] + _V2_OVERHEAD + (_SIGNED_EXTRA if data[2] & 1 else 0)):
+            # Exactly one MAVLink 2 frame, as the link delivers: decode() checks its CRC and
+            # unpacks it without the byte-by-byte framing parser (a third of the cost).
+            try:
+                messages = [self._rx.decode(bytearray(data))]
+            except Exception:  # bad CRC, truncated payload, ...
+                self.decode_errors += 1
+                return
+        else:
+            # Anything else is framed by the parser. The link delivers whole datagrams (a
+            # packet radio), so each gets a fresh parser: a corrupted packet must not swallow
+            # the start of the next good one.
+            rx = mavlink.MAVLink(_Sink(), srcSystem=self.agent_id, srcComponent=COMPONENT_ID)
+            rx.robust_parsing = True  # garbage must not raise out of the parser
+            try:
+                messages = rx.parse_buffer(data) or []
+            except Exception:  # pymavlink raises bare MAVError/struct errors on hostile bytes
+                self.decode_errors += 1
+                return
         for m in messages:
             if m.get_type() != "GLOBAL_POSITION_INT":
                 continue
@@ -68,15 +96,28 @@ class AgentRadio:
             if sender == self.agent_id:
                 continue
             self.packets_received += 1
-            ned = geodetic_to_ned(self.origin, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+            ned = self._frame.to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
             self.heard[sender] = (time_s, RadioMessage(
                 sender_id=sender, sent_time_s=m.time_boot_ms / 1000.0, position_ned_m=ned,
                 heading_rad=wrap_pi(math.radians(m.hdg / 100.0)),
                 velocity_ned_mps=(m.vx * 0.01, m.vy * 0.01, m.vz * 0.01)))
+            self._nb_valid_until_s = -math.inf
 
     def neighbours(self, time_s: float, stale_after_s: float) -> list[RadioMessage]:
+        """The latest message of every sender heard within ``stale_after_s``, by sender id.
+        The list is shared between calls until it changes: do not modify it."""
         horizon = time_s - stale_after_s
-        return [msg for sender, (rx, msg) in sorted(self.heard.items()) if rx >= horizon]
+        if horizon <= self._nb_valid_until_s and horizon >= self._nb_horizon_s:
+            return self._nb_cache
+        fresh = [(sender, rx, msg) for sender, (rx, msg) in sorted(self.heard.items())
+                 if rx >= horizon]
+        self._nb_cache = [msg for _, _, msg in fresh]
+        # Valid while no kept entry goes stale (oldest rx) and no dropped one would come back
+        # (time never runs backwards in a run; the horizon check covers callers that ask
+        # for another staleness).
+        self._nb_valid_until_s = min((rx for _, rx, _ in fresh), default=math.inf)
+        self._nb_horizon_s = horizon
+        return self._nb_cache
 
 
 def _cm(v_mps: float) -> int:

@@ -84,7 +84,7 @@ class DetachedController:
         elif v > lim.airspeed_max_mps:
             v = lim.airspeed_max_mps
         # Algorithm 2's errors against the own point, for logs comparable with the hybrid runs.
-        nav = navigate(inp.own, inp.reference, inp.targets, inp.neighbours)
+        nav = navigate(inp.own, inp.reference, inp.targets, inp.neighbours, assess=False)
         if self.smooth:
             w = self._smooth_turn(inp, dnav)
         else:

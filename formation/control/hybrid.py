@@ -164,6 +164,8 @@ class HybridController:
         self.orbit_k_conv = orbit.convergence_gain
         self.orbit_k_heading = orbit.heading_gain_per_s
         self.orbit_direction = 1 if orbit.direction == "clockwise" else -1
+        # The threat assessment feeds only the Dec-POMDP branch (its selector and actions).
+        self._needs_threat = policy is not None or self.hold_until_clear or self.threat_frame
         self._state_defaults()
 
     def _state_defaults(self) -> None:
@@ -220,7 +222,7 @@ class HybridController:
                        abeam_lookahead_m=self.abeam_lookahead_m,
                        reference_is_obstacle=self.reference_is_obstacle,
                        collision_lookahead_s=self.collision_lookahead_s, time_s=t,
-                       feed_forward=self.feed_forward)
+                       feed_forward=self.feed_forward, assess=self._needs_threat)
         self._update_point_velocity(inp)
         if self.wind_tau_s > 0.0:
             self._update_wind(inp.own, dt)

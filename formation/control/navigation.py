@@ -73,7 +73,9 @@ _sin = math.sin
 _inf = math.inf
 
 
-@dataclass(frozen=True, slots=True)
+# Built once per agent per tick: slotted but not frozen (a frozen dataclass costs ~3x to
+# construct, see formation.interfaces). Treat as immutable.
+@dataclass(slots=True)
 class Navigation:
     """Output of Algorithm 2 for one agent at one instant."""
 
@@ -93,7 +95,7 @@ class Navigation:
     threat: "Threat | None" = None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Threat:
     """One neighbour's predicted closest approach, own position and velocity as the origin.
 
@@ -112,7 +114,7 @@ class Threat:
     heading_rad: float = 0.0     # the neighbour's heading, as sent
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DetachedNavigation:
     """Output of Algorithm 1 for one agent, with the signs of eqs 3.2-3.3 for both actions.
 
@@ -197,7 +199,7 @@ def navigate(own: Estimate, reference: ReferenceState, targets: FormationTargets
              neighbours: Sequence[RadioMessage], *, heading_blend_m: float = 0.0,
              abeam_lookahead_m: float = 0.0, reference_is_obstacle: bool = True,
              collision_lookahead_s: float = 0.0, time_s: float = 0.0,
-             feed_forward: bool = False) -> Navigation:
+             feed_forward: bool = False, assess: bool = True) -> Navigation:
     """Algorithm 2 (seed §3.4.3) for N agents.
 
     Observation priority, as in the seed: 7 no data -> 0 nearest agent <= eps_p -> 3 within
@@ -232,7 +234,10 @@ def navigate(own: Estimate, reference: ReferenceState, targets: FormationTargets
         d = _dist(x, msg.position_ned_m)
         if d < nearest_m:
             nearest_m = d
-    threat = assess_threats(own, neighbours, time_s, collision_lookahead_s) if neighbours else None
+    # ``assess`` False: the caller never looks at the threat (a PID-only controller without
+    # the predictive collision test); it is left None, which saves a third of the call.
+    threat = (assess_threats(own, neighbours, time_s, collision_lookahead_s)
+              if neighbours and (assess or collision_lookahead_s > 0.0) else None)
 
     if not neighbours:
         z = OBS_NO_DATA
