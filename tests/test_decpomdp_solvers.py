@@ -320,11 +320,23 @@ def test_detached_h3_exact_agrees_across_heuristics(seed_models):
     assert dp_jesp(m, 3, 0.9, restarts=3).value <= vals["qbg"] + 1e-9
 
 
-def test_hybrid_h3_exact_is_out_of_reach_and_says_what_it_knows(seed_models):
+def test_hybrid_h3_exact_is_proven_optimal(seed_models):
+    # ~20 s: the 48 promising a_0 are 3 distinct stage-1 games (duplicates skipped), each closed
+    # by the type-group branch and bound. From a single DP-JESP restart (62.4671, a worse
+    # incumbent than the 10-restart 64.9134) the search itself finds and proves the optimum.
+    m = seed_models["hybrid"]
+    r = exact(m, 3, 0.9, restarts=1, seed=0)
+    assert r.extras["optimal"] and r.extras["duplicate_children"] > 0
+    assert r.value == pytest.approx(64.913364, abs=1e-5)
+    assert r.value_undiscounted == pytest.approx(74.260344, abs=1e-5)
+    assert r.extras["jesp_lower_bound"] < r.value - 1.0
+
+
+def test_hybrid_h3_exact_says_what_it_knows_when_stopped(seed_models):
     m = seed_models["hybrid"]
     dj = dp_jesp(m, 3, 0.9, restarts=1, seed=0)
     with pytest.raises(SolverLimitError, match="upper bound") as err:
-        exact(m, 3, 0.9, restarts=1, seed=0, bnb_nodes=2_000)
+        exact(m, 3, 0.9, restarts=1, seed=0, bnb_nodes=5)
     bound = float(str(err.value).split("upper bound ")[1].split()[0])
     assert dj.value <= bound + 1e-9
 

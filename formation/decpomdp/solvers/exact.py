@@ -19,12 +19,18 @@ CBGs are solved by enumerating the decision rules of agents 0..n-2 over their (c
 types in numpy batches and best-responding the last agent type by type, which is exact. A
 CBG whose payoff does not depend on the action (state-only rewards at the last stage: the
 last action cannot change the value) is solved by any decision rule -- detected numerically
-from the payoff table, not assumed. Where the enumeration would exceed ``max_combos`` the
-solver raises SolverLimitError rather than guessing.
+from the payoff table, not assumed. Where the enumeration would exceed ``max_combos``, a
+last-stage game goes to the type-group branch and bound of :mod:`.group_bnb` (exact; capped at
+``bnb_nodes``), and expanding a node whose children all had to be listed raises
+SolverLimitError rather than guessing.
+
+Siblings whose decision rules lead to a bit-identical next stage (same joint-type
+distribution, same stage reward) have the same subtree optimum; only the first is searched.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -35,6 +41,7 @@ from formation.decpomdp.evaluate import (TreePolicy, history_offset, joint_compo
                                          joint_strides, n_histories)
 from formation.decpomdp.model import DecPOMDP
 from formation.decpomdp.solvers.base import SolverLimitError, SolverResult, finish, resolve_discount
+from formation.decpomdp.solvers.group_bnb import GroupTableTooLarge, group_bnb_best
 from formation.decpomdp.solvers.jesp import dp_jesp
 
 MAX_COMBOS = 2_000_000       # decision rules of agents 0..n-2 enumerated per CBG
@@ -120,11 +127,25 @@ class _CBG:
 
     def best_above(self, threshold: float, node_limit: int):
         """The best decision rule if it is worth more than ``threshold``, else None.
-        Enumeration when small enough, else branch and bound (:func:`_bnb_best`)."""
+
+        Enumeration when small enough; else the type-group branch and bound
+        (:mod:`.group_bnb`: duplicate actions merged, columns shared by the rows they decide,
+        candidate propagation), seeded with alternating best responses; the per-entry branch and
+        bound (:func:`_bnb_best`) only where the group search's work table would be too big."""
+        self.bnb_nodes = 0
         if self.n_combos <= self.max_combos or self.trivial():
             v, rules = self.best()
             return (v, rules) if v > threshold else None
-        return _bnb_best(self.U, self.types, self.n_types, self.asz, threshold, node_limit)
+        K = len(self.U)
+        U4 = self.U.reshape((K,) + tuple(self.asz))
+        start = max((_alternate(U4, self.types, self.n_types, self.asz, st)
+                     for st in _starts(self.n_types, self.asz)), key=lambda vr: vr[0])
+        try:
+            v, rules, self.bnb_nodes = group_bnb_best(self.U, self.types, self.n_types, self.asz,
+                                                      threshold, node_limit, start_rules=start)
+        except GroupTableTooLarge:
+            return _bnb_best(self.U, self.types, self.n_types, self.asz, threshold, node_limit)
+        return None if v is None else (v, rules)
 
     def best(self) -> tuple[float, list[np.ndarray]]:
         if self.trivial():   # payoff independent of the action: every decision rule is optimal
@@ -178,6 +199,14 @@ def _alternate(U4, types, n_types, asz, rules):
             return float(U4[(rows,) + acts].sum()), rules
 
 
+def _starts(n_types, asz, n_random=4):
+    """Starting rules for alternating best responses: all-zero and a few seeded random ones."""
+    rng = np.random.default_rng(0)
+    starts = [[np.zeros(k, dtype=np.int64) for k in n_types]]
+    starts += [[rng.integers(0, asz[j], n_types[j]) for j in range(len(asz))] for _ in range(n_random)]
+    return starts
+
+
 def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
     """Exact CBG solution by depth-first branch and bound over (agent, type) -> action.
 
@@ -205,10 +234,7 @@ def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
         tables[mask] = (tab.reshape(K, -1), fstr)
     # incumbent
     best_v, best_rules = threshold, None
-    rng = np.random.default_rng(0)
-    starts = [[np.zeros(k, dtype=np.int64) for k in n_types]]
-    starts += [[rng.integers(0, asz[j], n_types[j]) for j in range(n)] for _ in range(4)]
-    for st in starts:
+    for st in _starts(n_types, asz):
         v, rules = _alternate(U4, types, n_types, asz, st)
         if v > best_v:
             best_v, best_rules = v, [r.copy() for r in rules]
@@ -430,6 +456,8 @@ class _Search:
         self.best_policy: TreePolicy | None = None
         self.root_bound = math.inf
         self.bnb_nodes = BNB_NODE_LIMIT
+        self.game_nodes = 0      # branch-and-bound nodes spent inside Bayesian games
+        self.duplicates = 0      # children skipped as bit-identical to a searched sibling
 
     def root(self) -> _Stage:
         n = self.m.n_agents
@@ -517,6 +545,7 @@ class _Search:
             # and every heuristic here includes exactly that), so the best CBG solution is the
             # node's exact value and no other child needs expanding.
             res = cbg.best_above(self.best_v + self.tol() - v_sofar, self.bnb_nodes)
+            self.game_nodes += cbg.bnb_nodes
             if res is not None:
                 val, rules = res
                 self.best_v = v_sofar + val
@@ -529,6 +558,7 @@ class _Search:
         children = cbg.above(self.best_v + self.tol() - v_sofar)
         if t == 0:
             self.root_bound = max(v_sofar + children[0][0] if children else -math.inf, self.best_v)
+        searched = set()
         for F, rules in children:
             if v_sofar + F <= self.best_v + self.tol():
                 break   # sorted: nothing further can beat the incumbent
@@ -536,7 +566,18 @@ class _Search:
                 self.timed_out = True
                 return
             r = self.stage_reward(st, rules, t)
-            self.dfs(self.advance(st, rules), t + 1, v_sofar + r, path + [(st, rules)])
+            nxt = self.advance(st, rules)
+            # Siblings that reach a bit-identical stage with the same reward have the same
+            # subtree optimum, which the incumbent already covers once one of them is searched
+            # (the hybrid's 48 promising a_0 at h = 3 reach 3 distinct stage-1 games: alpha_d = -1
+            # and +1 share T_d, so do agent 2's alpha_w = -1 and +1).
+            key = hashlib.blake2b(np.float64(r).tobytes() + repr(nxt.alpha.shape).encode() +
+                                  nxt.alpha.tobytes() + nxt.types.tobytes(), digest_size=32).digest()
+            if key in searched:
+                self.duplicates += 1
+                continue
+            searched.add(key)
+            self.dfs(nxt, t + 1, v_sofar + r, path + [(st, rules)])
 
 
 def cluster(alpha: np.ndarray, keys: np.ndarray, n_keys: list[int]):
@@ -610,6 +651,7 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
                                field=exc.field) from None
     return finish(model, search.best_policy, "exact", started, g, settle=True,
                   heuristic=search.heur.kind,
-                  nodes=search.nodes, optimal=not search.timed_out,
+                  nodes=search.nodes, game_nodes=search.game_nodes,
+                  duplicate_children=search.duplicates, optimal=not search.timed_out,
                   upper_bound=search.root_bound if search.timed_out else None,
                   jesp_lower_bound=lb)
