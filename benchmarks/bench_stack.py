@@ -9,12 +9,17 @@ and the real-time factor. Runs alternate (bare, full, bare, full, ...) so machin
 both alike. Usage:
 
     python benchmarks/bench_stack.py [SCENARIO] [--repeats 5] [--duration 60] [--integration-hz N]
+
+The full stack writes its log from a child process (the default, ``formation.logproc``); the
+same run with the inline writer, with logging off, and the CPU time of both processes are
+printed beside it, so what the second process buys is visible and not hidden.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import resource
 import statistics
 import sys
 import tempfile
@@ -62,13 +67,23 @@ def bare(loaded, n_steps: int, lockstep: bool = True) -> float:
     return time.perf_counter() - t0
 
 
-def full(loaded, out: Path | None) -> tuple[float, float]:
-    sim = Simulation(loaded, log_path=out)  # out None: logging off
+def full(loaded, out: Path | None, writer: str = "process") -> tuple[float, float, float]:
+    """(wall s, simulated s, CPU s of this process and its log writer) of one whole run."""
+    sim = Simulation(loaded, log_path=out, log_writer=writer)  # out None: logging off
+    cpu0 = _cpu_s()
     t0 = time.perf_counter()
     result = sim.run()
     wall = time.perf_counter() - t0
+    cpu = _cpu_s() - cpu0
     assert result.status.value == "completed", result.status
-    return wall, result.summary["sim_time_s"]
+    return wall, result.summary["sim_time_s"], cpu
+
+
+def _cpu_s() -> float:
+    """User + system CPU of this process and of its finished children (the log writer)."""
+    s = resource.getrusage(resource.RUSAGE_SELF)
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
 
 def main() -> int:
@@ -88,18 +103,24 @@ def main() -> int:
     sc = loaded.scenario
     n_ticks = int(round(sc.duration_s * sc.rates.outer_loop_hz))
     n_steps = n_ticks * (sc.rates.integration_hz // sc.rates.outer_loop_hz)
-    bare_s, solo_s, full_s, nolog_s, rtf = [], [], [], [], []
+    bare_s, solo_s, full_s, inline_s, nolog_s, rtf, cpu_s, bare_cpu_s = ([] for _ in range(8))
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
+            c0 = _cpu_s()
             bare_s.append(bare(loaded, n_steps, lockstep=True))
+            bare_cpu_s.append(_cpu_s() - c0)
             solo_s.append(bare(loaded, n_steps, lockstep=False))
-            wall, sim = full(loaded, Path(tmp) / f"run{r}.mcap")
+            wall, sim, cpu = full(loaded, Path(tmp) / f"run{r}.mcap")
             full_s.append(wall)
+            cpu_s.append(cpu)
             rtf.append(sim / wall)
+            inline_s.append(full(loaded, Path(tmp) / f"inline{r}.mcap", "inline")[0])
             nolog_s.append(full(loaded, None)[0])
     ratios = [f / b for f, b in zip(full_s, bare_s)]
     ratios_solo = [f / b for f, b in zip(full_s, solo_s)]
+    ratios_inline = [f / b for f, b in zip(inline_s, bare_s)]
     ratios_nolog = [f / b for f, b in zip(nolog_s, bare_s)]
+    ratios_cpu = [c / b for c, b in zip(cpu_s, bare_cpu_s)]
     print(f"scenario {sc.name}: {len(sc.agents)} aircraft, {sc.duration_s:g} s, "
           f"integration {sc.rates.integration_hz} Hz, outer loop {sc.rates.outer_loop_hz} Hz, "
           f"radio {sc.rates.radio_hz} Hz, log {sc.rates.log_hz} Hz; {n_steps} JSBSim steps "
@@ -108,11 +129,15 @@ def main() -> int:
     print(f"bare JSBSim, lockstep         median {med(bare_s):.3f} s")
     print(f"bare JSBSim, one at a time    median {med(solo_s):.3f} s")
     print(f"full stack, logging off       median {med(nolog_s):.3f} s")
-    print(f"full stack, logging on        median {med(full_s):.3f} s")
+    print(f"full stack, log writer inline median {med(inline_s):.3f} s")
+    print(f"full stack, logging on        median {med(full_s):.3f} s  (log writer process)")
     print(f"ratio full/bare (lockstep)    median {med(ratios):.3f} "
           f"(min {min(ratios):.3f}, max {max(ratios):.3f})")
     print(f"ratio full/bare (one at a time) median {med(ratios_solo):.3f}")
+    print(f"ratio inline-log/bare         median {med(ratios_inline):.3f}")
     print(f"ratio no-log/bare (lockstep)  median {med(ratios_nolog):.3f}")
+    print(f"ratio CPU full/bare           median {med(ratios_cpu):.3f}  (both processes' "
+          f"CPU time against bare stepping's)")
     print(f"real-time factor       median {statistics.median(rtf):.1f}x")
     return 0
 

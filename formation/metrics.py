@@ -39,24 +39,25 @@ class RunMetrics:
                decpomdp_active: dict[int, bool], reference_ned_m: Vec3) -> float:
         """Record one tick; return this tick's minimum pairwise separation (inf if < 2)."""
         self.last_time_s = time_s
-        ids = list(true_pos)
         dist = math.dist
         tick_min = math.inf
-        for i, a in enumerate(ids):
-            pa = true_pos[a]
-            for b in ids[i + 1:]:
-                d = dist(pa, true_pos[b])
+        items = list(true_pos.items())
+        for i, (a, pa) in enumerate(items):
+            for j in range(i + 1, len(items)):
+                b, pb = items[j]
+                d = dist(pa, pb)
                 if d < tick_min:
                     tick_min = d
                     if d < self.min_separation_m:
                         self.min_separation_m = d
                         self.min_separation_time_s = time_s
                         self.min_separation_pair = (a, b)
-        joined = bool(ids)
+        joined = bool(items)
         eps_d = self.eps_d_m
-        for a in ids:
-            err = dist(true_pos[a], main_points[a])
-            s = self.agents[a]
+        agents = self.agents
+        for a, pa in items:
+            err = dist(pa, main_points[a])
+            s = agents[a]
             s.times_s.append(time_s)
             s.error_m.append(err)
             s.ticks += 1

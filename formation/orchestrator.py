@@ -40,6 +40,7 @@ from formation.sensors import GpsSensor
 
 ENGINE_OUT_DESCENT_M = 30.0
 LOG_FLUSH_SIM_S = 1.0
+LOG_WRITERS = ("process", "inline")
 
 
 class RunStatus(str, enum.Enum):
@@ -122,10 +123,16 @@ class Simulation:
     def __init__(self, loaded: LoadedScenario, *, log_path: Path | None,
                  progress: Callable[[float, float], None] | None = None,
                  observers: Sequence["TickObserver"] = (),
-                 controller_factory: Callable[[int, object], object] | None = None) -> None:
+                 controller_factory: Callable[[int, object], object] | None = None,
+                 log_writer: str = "process") -> None:
         """``observers`` see every tick after logging (live telemetry, pacing); each may
         also receive events. ``controller_factory(agent_id, scenario_controller)`` replaces
-        an agent's controller (split mode: the outer loop runs in another process)."""
+        an agent's controller (split mode: the outer loop runs in another process).
+        ``log_writer`` "process" encodes the MCAP in a child process (``formation.logproc``:
+        the same bytes, off the tick loop's path), "inline" in this one."""
+        if log_writer not in LOG_WRITERS:
+            raise ValueError(f"log_writer must be one of {LOG_WRITERS}, got {log_writer!r}")
+        self.log_writer = log_writer
         from formation.fdm import Aircraft
 
         sc: Scenario = loaded.scenario
@@ -146,6 +153,7 @@ class Simulation:
         self.geometry = FormationGeometry(sc.formation)
         m = sc.formation.margins
         self.margins = m
+        self._eps = (m.eps_d_m, m.eps_p_m, m.eps_r_m, m.eps_c_m)
         agent_ids = [a.id for a in sc.agents]
         self.agents: dict[int, _Agent] = {}
         radios = {}
@@ -196,15 +204,20 @@ class Simulation:
         status = RunStatus.COMPLETED
         sc = self.scenario
         if self.log_path is not None:
-            from formation.log import FlightLog
+            # Chunks end on simulated time, not wall time, so the same scenario and seed
+            # give the same bytes; at real-time factors above 1 a kill still loses under a
+            # wall second.
+            common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
+                          origin=self.origin, metadata=self._log_metadata(), overwrite=True,
+                          flush_interval_sim_s=LOG_FLUSH_SIM_S)
+            if self.log_writer == "process":
+                from formation.logproc import ProcessFlightLog
 
-            self.log = FlightLog(self.log_path, start_time_ns=sc.start_time_ns,
-                                 agent_ids=list(self.agents), origin=self.origin,
-                                 metadata=self._log_metadata(), overwrite=True,
-                                 # Chunks end on simulated time, not wall time, so the same
-                                 # scenario and seed give the same bytes; at real-time
-                                 # factors above 1 a kill still loses under a wall second.
-                                 flush_interval_s=None, flush_interval_sim_s=LOG_FLUSH_SIM_S)
+                self.log = ProcessFlightLog(self.log_path, **common)
+            else:
+                from formation.log import FlightLog
+
+                self.log = FlightLog(self.log_path, flush_interval_s=None, **common)
         tick = 0
         try:
             with _signals_to_flag(flag):
@@ -256,21 +269,23 @@ class Simulation:
         # 0. events
         if self._next_fault < len(self._faults):
             self._apply_faults(t)
-        for text in self.geometry.apply_changes(t):
-            self._event(t, "info", "formation_change", text)
+        geometry = self.geometry
+        if geometry.has_changes_due(t):
+            for text in geometry.apply_changes(t):
+                self._event(t, "info", "formation_change", text)
         alive = self._alive
         # 1. sensors
         states = {}
         estimates = {}
         true_pos = {}
         for a in alive:
+            aid = a.agent_id
             st = a.aircraft.state()
-            states[a.agent_id] = st
-            true_pos[a.agent_id] = st.position_ned_m
-            estimates[a.agent_id] = a.sensor.estimate(st)
+            states[aid] = st
+            true_pos[aid] = st.position_ned_m
+            estimates[aid] = a.sensor.estimate(st)
         ref = self.leader.state()
-        main_pts, alt_pts = self.geometry.points(ref)
-        main_vel, alt_vel = self.geometry.point_velocities(ref)
+        main_pts, alt_pts, main_vel, alt_vel = geometry.resolve(ref)
         # 2. radio
         link = self.link
         if k % self.radio_div == 0:
@@ -280,9 +295,10 @@ class Simulation:
                                                       states[aid].velocity_ned_mps), true_pos)
         link.deliver(t)
         # 3. controllers, 4. commands
-        m = self.margins
-        all_main = tuple(main_pts[aid] for aid in self._ids)
-        all_alt = tuple(alt_pts[aid] for aid in self._ids)
+        eps_d, eps_p, eps_r, eps_c = self._eps
+        ids = self._ids
+        all_main = tuple([main_pts[aid] for aid in ids])
+        all_alt = tuple([alt_pts[aid] for aid in ids])
         stale_s = self._stale_after_s
         dt = self.outer_dt_s
         targets = {}
@@ -292,8 +308,7 @@ class Simulation:
         for a in alive:
             aid = a.agent_id
             tg = FormationTargets(main_pts[aid], alt_pts[aid], all_main, all_alt,
-                                  m.eps_d_m, m.eps_p_m, m.eps_r_m, m.eps_c_m,
-                                  main_vel[aid], alt_vel[aid])
+                                  eps_d, eps_p, eps_r, eps_c, main_vel[aid], alt_vel[aid])
             targets[aid] = tg
             inp = ControllerInput(t, dt, aid, estimates[aid], ref, tg,
                                   a.radio.neighbours(t, stale_s))

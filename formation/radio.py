@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -24,6 +23,13 @@ COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the outer loop runs on the c
 _V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
 _V2_OVERHEAD = 12  # header 10 + checksum 2
 _SIGNED_EXTRA = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+# The one message the link carries, from pymavlink's own definition of it.
+_GPI = mavlink.MAVLink_global_position_int_message
+_GPI_ID = _GPI.id
+_GPI_CRC_EXTRA = bytes([_GPI.crc_extra])
+_GPI_UNPACK = _GPI.unpacker.unpack
+_GPI_SIZE = _GPI.unpacker.size
+_x25crc = mavlink.x25crc
 
 
 class _Sink:
@@ -69,10 +75,27 @@ class AgentRadio:
 
     def receive(self, time_s: float, data: bytes) -> None:
         n = len(data)
+        if (n >= _V2_OVERHEAD and data[0] == _V2_MAGIC and data[2] == 0
+                and n == data[1] + _V2_OVERHEAD and data[7] == _GPI_ID
+                and data[8] == 0 and data[9] == 0):
+            # One unsigned MAVLink 2 GLOBAL_POSITION_INT, the datagram the link carries. Decoded
+            # here with pymavlink's own CRC, CRC_EXTRA and payload layout, exactly as its
+            # decode() does (zero-padding the truncated payload of MAVLink 2), but without the
+            # generic machinery: in the tick loop, between JSBSim bursts that evict the caches,
+            # pymavlink's decode of one message cost ~15 us. Agreement is tested.
+            if (data[n - 2] | data[n - 1] << 8) != _x25crc(data[1:n - 2] + _GPI_CRC_EXTRA).crc:
+                self.decode_errors += 1
+                return
+            payload = data[10:n - 2]
+            if len(payload) < _GPI_SIZE:
+                payload += bytes(_GPI_SIZE - len(payload))
+            (time_boot_ms, lat, lon, alt, _rel, vx, vy, vz,
+             hdg) = _GPI_UNPACK(payload[:_GPI_SIZE])
+            self._heard(time_s, data[5], time_boot_ms, lat, lon, alt, vx, vy, vz, hdg)
+            return
         if (n >= _V2_OVERHEAD and data[0] == _V2_MAGIC
                 and n == data[1] + _V2_OVERHEAD + (_SIGNED_EXTRA if data[2] & 1 else 0)):
-            # Exactly one MAVLink 2 frame, as the link delivers: decode() checks its CRC and
-            # unpacks it without the byte-by-byte framing parser (a third of the cost).
+            # Any other single MAVLink 2 frame: pymavlink's decode() (checks the CRC).
             try:
                 messages = [self._rx.decode(bytearray(data))]
             except Exception:  # bad CRC, truncated payload, ...
@@ -90,18 +113,22 @@ class AgentRadio:
                 self.decode_errors += 1
                 return
         for m in messages:
-            if m.get_type() != "GLOBAL_POSITION_INT":
-                continue
-            sender = m.get_srcSystem()
-            if sender == self.agent_id:
-                continue
-            self.packets_received += 1
-            ned = self._frame.to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
-            self.heard[sender] = (time_s, RadioMessage(
-                sender_id=sender, sent_time_s=m.time_boot_ms / 1000.0, position_ned_m=ned,
-                heading_rad=wrap_pi(math.radians(m.hdg / 100.0)),
-                velocity_ned_mps=(m.vx * 0.01, m.vy * 0.01, m.vz * 0.01)))
-            self._nb_valid_until_s = -math.inf
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                self._heard(time_s, m.get_srcSystem(), m.time_boot_ms, m.lat, m.lon, m.alt,
+                            m.vx, m.vy, m.vz, m.hdg)
+
+    def _heard(self, time_s: float, sender: int, time_boot_ms: int, lat: int, lon: int,
+               alt: int, vx: int, vy: int, vz: int, hdg: int) -> None:
+        """Keep a decoded GLOBAL_POSITION_INT (raw MAVLink units) as the sender's latest."""
+        if sender == self.agent_id:
+            return
+        self.packets_received += 1
+        ned = self._frame.to_ned(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+        self.heard[sender] = (time_s, RadioMessage(
+            sender_id=sender, sent_time_s=time_boot_ms / 1000.0, position_ned_m=ned,
+            heading_rad=wrap_pi(math.radians(hdg / 100.0)),
+            velocity_ned_mps=(vx * 0.01, vy * 0.01, vz * 0.01)))
+        self._nb_valid_until_s = -math.inf
 
     def neighbours(self, time_s: float, stale_after_s: float) -> list[RadioMessage]:
         """The latest message of every sender heard within ``stale_after_s``, by sender id.
@@ -124,14 +151,6 @@ def _cm(v_mps: float) -> int:
     return max(-32768, min(32767, int(round(v_mps * 100.0))))
 
 
-@dataclass(order=True)
-class _InFlight:
-    deliver_s: float
-    seq: int
-    receiver: int = field(compare=False)
-    data: bytes = field(compare=False)
-
-
 class RadioLink:
     """The shared medium: decides who hears what, and when."""
 
@@ -142,7 +161,9 @@ class RadioLink:
         self.loss_probability = loss_probability
         self.latency_s = latency_s
         self._rng = {aid: agent_rng(seed, aid, NOISE_STREAM_RADIO) for aid in radios}
-        self._queue: list[_InFlight] = []
+        # (deliver_s, seq, receiver, data): plain tuples compare in C; seq is unique, so the
+        # order is by delivery time, then by sending order
+        self._queue: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
         self.silent: set[int] = set()
         self.extra_loss: dict[int, float] = {}
@@ -169,12 +190,13 @@ class RadioLink:
                 self.dropped += 1
                 continue
             self._seq += 1
-            heapq.heappush(self._queue, _InFlight(time_s + self.latency_s, self._seq, receiver, data))
+            heapq.heappush(self._queue, (time_s + self.latency_s, self._seq, receiver, data))
 
     def deliver(self, time_s: float) -> None:
         """Hand every packet due by ``time_s`` to its receiver's decoder."""
         q = self._queue
-        while q and q[0].deliver_s <= time_s + 1e-9:
-            item = heapq.heappop(q)
-            if item.receiver not in self.silent:
-                self.radios[item.receiver].receive(time_s, item.data)
+        due = time_s + 1e-9
+        while q and q[0][0] <= due:
+            _, _, receiver, data = heapq.heappop(q)
+            if receiver not in self.silent:
+                self.radios[receiver].receive(time_s, data)

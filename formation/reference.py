@@ -11,7 +11,7 @@ import bisect
 import math
 from typing import Callable
 
-from formation.frames import rotate_ned_by_heading, wrap_pi
+from formation.frames import wrap_pi
 from formation.interfaces import ReferenceState, Vec3
 from formation.scenario import (ConstantProfile, Formation, PiecewiseLinearProfile, Profile,
                                 Reference, SineProfile, StepsProfile)
@@ -118,27 +118,42 @@ class FormationGeometry:
 
     def points(self, ref: ReferenceState) -> tuple[dict[int, Vec3], dict[int, Vec3]]:
         """x_r + f_i and x_r + f'_i for every agent, NED metres."""
-        return self._resolve(self._main, ref), self._resolve(self._alt, ref)
+        main, alt, _, _ = self.resolve(ref)
+        return main, alt
 
     def point_velocities(self, ref: ReferenceState) -> tuple[dict[int, Vec3], dict[int, Vec3]]:
         """d/dt of :meth:`points`: the leader's velocity plus omega x offset when the offsets
         turn with it (altitude profiles are taken as piecewise constant here)."""
-        return self._velocity(self._main, ref), self._velocity(self._alt, ref)
+        _, _, main_v, alt_v = self.resolve(ref)
+        return main_v, alt_v
 
-    def _velocity(self, offsets: dict[int, Vec3], ref: ReferenceState) -> dict[int, Vec3]:
+    def has_changes_due(self, time_s: float) -> bool:
+        """Whether :meth:`apply_changes` has anything to do at ``time_s`` (cheap, per tick)."""
+        return (self._next_change < len(self._changes)
+                and self._changes[self._next_change].at_s <= time_s + 1e-9)
+
+    def resolve(self, ref: ReferenceState) -> tuple[dict[int, Vec3], dict[int, Vec3],
+                                                     dict[int, Vec3], dict[int, Vec3]]:
+        """:meth:`points` and :meth:`point_velocities` in one pass (the orchestrator needs
+        both every tick, and they share the heading's cosine and sine)."""
+        rn, re, rd = ref.position_ned_m
         c, s = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
         vn, ve = ref.speed_mps * c, ref.speed_mps * s
         w = ref.turn_rate_rps
-        if self.frame != "reference" or w == 0.0:
-            return {agent: (vn, ve, 0.0) for agent in offsets}
-        return {agent: (vn + w * (-f * s - r * c), ve + w * (f * c - r * s), 0.0)
-                for agent, (f, r, _) in offsets.items()}
-
-    def _resolve(self, offsets: dict[int, Vec3], ref: ReferenceState) -> dict[int, Vec3]:
-        rn, re, rd = ref.position_ned_m
-        out = {}
-        for agent, off in offsets.items():
-            dn, de, dd = rotate_ned_by_heading(off, ref.heading_rad) if self.frame == "reference" \
-                else off
-            out[agent] = (rn + dn, re + de, rd + dd)
-        return out
+        rotating = self.frame == "reference"
+        still = not rotating or w == 0.0
+        out = []
+        for offsets in (self._main, self._alt):
+            pts = {}
+            vel = {}
+            for agent, off in offsets.items():
+                f, r, d = off
+                if rotating:  # rotate_ned_by_heading(off, heading), with c, s computed once
+                    pts[agent] = (rn + (f * c - r * s), re + (f * s + r * c), rd + d)
+                else:
+                    pts[agent] = (rn + f, re + r, rd + d)
+                vel[agent] = (vn, ve, 0.0) if still else \
+                    (vn + w * (-f * s - r * c), ve + w * (f * c - r * s), 0.0)
+            out.append(pts)
+            out.append(vel)
+        return out[0], out[2], out[1], out[3]

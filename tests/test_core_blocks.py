@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from formation.interfaces import AgentState, Estimate, GeodeticOrigin, ReferenceState
+from formation.frames import wrap_pi
+from formation.interfaces import (AgentState, Estimate, GeodeticOrigin, RadioMessage,
+                                  ReferenceState)
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader, make_profile
 from formation.scenario import Formation, Gps, Reference
@@ -175,6 +177,51 @@ def test_radio_decoder_survives_garbage() -> None:
     assert rx.packets_received <= 300  # corrupted frames fail their CRC
     rx.receive(0.0, good)
     assert 1 in rx.heard
+
+
+def test_radio_fast_decoder_agrees_with_pymavlink() -> None:
+    """The receiver's own GLOBAL_POSITION_INT decoder gives what pymavlink's parser gives,
+    for random field values (zeros included: MAVLink 2 truncates trailing zero bytes of the
+    payload) and every sender, and rejects every single-byte corruption the parser rejects."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    rng = np.random.default_rng(3)
+    checked = truncated = 0
+    for k in range(400):
+        sender = int(rng.integers(1, 255))
+        tx = mavlink.MAVLink(None, srcSystem=sender, srcComponent=191)
+        tx.seq = int(rng.integers(0, 256))
+        fields = [int(rng.integers(0, 2**32)), int(rng.integers(-2**31, 2**31)),
+                  int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)),
+                  int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**15, 2**15)),
+                  int(rng.integers(-2**15, 2**15)), int(rng.integers(-2**15, 2**15)),
+                  int(rng.integers(0, 2**16))]
+        for i in range(9):
+            if rng.random() < 0.25:
+                fields[i] = 0
+        data = mavlink.MAVLink_global_position_int_message(*fields).pack(tx)
+        truncated += len(data) < 12 + 28
+        ref = mavlink.MAVLink(None, srcSystem=250, srcComponent=1).parse_buffer(data)[0]
+        rx = AgentRadio(0 if sender != 0 else 1, ORIGIN)
+        rx.receive(1.0, data)
+        got = rx.heard[sender][1]
+        want = RadioMessage(sender, ref.time_boot_ms / 1000.0,
+                            rx._frame.to_ned(ref.lat * 1e-7, ref.lon * 1e-7, ref.alt * 1e-3),
+                            wrap_pi(math.radians(ref.hdg / 100.0)),
+                            (ref.vx * 0.01, ref.vy * 0.01, ref.vz * 0.01))
+        assert got == want
+        bad = bytearray(data)
+        i = int(rng.integers(0, len(bad)))
+        bad[i] ^= 1 << int(rng.integers(0, 8))
+        parser = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
+        parser.robust_parsing = True
+        parsed = [m for m in (parser.parse_buffer(bytes(bad)) or [])
+                  if m.get_type() == "GLOBAL_POSITION_INT"]
+        rx2 = AgentRadio(0, ORIGIN)
+        rx2.receive(1.0, bytes(bad))
+        assert rx2.packets_received == len(parsed)
+        checked += 1
+    assert checked == 400 and truncated > 50
 
 
 def test_point_velocity_is_the_derivative_of_the_point() -> None:

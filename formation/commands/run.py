@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="override the scenario's duration [s]")
     parser.add_argument("--no-log", action="store_true", help="fly without writing an MCAP log")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--log-writer", choices=("process", "inline"), default="process",
+                        help="encode the MCAP in a child process (default: off the tick "
+                             "loop's path, same bytes) or inline in the simulation process")
     parser.add_argument("--mavlink", action="append", metavar="ENDPOINT",
                         help="live MAVLink telemetry to a ground station, e.g. "
                              "udpout:127.0.0.1:14550 (repeatable; see docs/mavlink.md)")
@@ -96,7 +99,7 @@ def execute(args: argparse.Namespace) -> int:
                                         realtime_factor=args.realtime,
                                         vehicles_wait_s=args.vehicles_wait)
     sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
-                     controller_factory=factory)  # bad input raises here
+                     controller_factory=factory, log_writer=args.log_writer)  # bad input raises here
     if partial is not None:
         partial.parent.mkdir(parents=True, exist_ok=True)
     result = sim.run()

@@ -1,0 +1,105 @@
+"""The log written by a child process: the same bytes as in-process, failures reported,
+and a simulation killed outright still leaves a complete, readable log."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from conftest import REPO, SCENARIOS
+from mcap_check import check_with_node, check_with_python_reader
+from formation.commands.run import apply_overrides
+from formation.interfaces import GeodeticOrigin
+from formation.logproc import LogWriterError, ProcessFlightLog
+from formation.orchestrator import Simulation
+from formation.scenario import load_scenario
+
+
+@pytest.mark.parametrize("name", ["sine_hybrid.yaml", "fault_radio_loss.yaml"])
+def test_process_writer_gives_the_inline_bytes(name, tmp_path: Path) -> None:
+    loaded = apply_overrides(load_scenario(SCENARIOS / name), seed=None, duration_s=12.0)
+    paths = {}
+    for writer in ("process", "inline"):
+        paths[writer] = tmp_path / f"{writer}.mcap"
+        result = Simulation(loaded, log_path=paths[writer], log_writer=writer).run()
+        assert result.status.value == "completed"
+    a, b = paths["process"].read_bytes(), paths["inline"].read_bytes()
+    assert len(a) > 50_000
+    assert a == b
+    check_with_python_reader(paths["process"])
+
+
+def test_unknown_writer_is_refused() -> None:
+    loaded = load_scenario(SCENARIOS / "sine_pid.yaml")
+    with pytest.raises(ValueError, match="log_writer"):
+        Simulation(loaded, log_path=None, log_writer="thread")
+
+
+def test_child_failure_is_reported_at_close(tmp_path: Path) -> None:
+    # An option FlightLog does not take makes the child fail as it opens the file.
+    log = ProcessFlightLog(tmp_path / "x.mcap", start_time_ns=0, agent_ids=[1],
+                           origin=GeodeticOrigin(0.0, 0.0, 0.0), metadata={},
+                           no_such_option=1)
+    log.log_event(0.0, "info", "start", "hello")
+    with pytest.raises(LogWriterError) as info:
+        log.close(status="completed", summary={})
+    text = str(info.value)
+    assert "log writer failed" in text and "no_such_option" in text
+    assert "\n" not in text
+    assert isinstance(info.value, OSError)
+
+
+def test_existing_file_is_not_overwritten(tmp_path: Path) -> None:
+    path = tmp_path / "keep.mcap"
+    path.write_bytes(b"precious")
+    from formation.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="exists"):
+        ProcessFlightLog(path, start_time_ns=0, agent_ids=[1],
+                         origin=GeodeticOrigin(0.0, 0.0, 0.0), metadata={})
+    assert path.read_bytes() == b"precious"
+
+
+def test_simulation_killed_leaves_a_complete_log(tmp_path: Path) -> None:
+    """SIGKILL of the simulation: its writer finishes the file from what it was sent, with
+    the summary status "incomplete" (no repair needed)."""
+    out = tmp_path / "kill.mcap"
+    partial = out.with_name(out.name + ".partial")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen([sys.executable, "-m", "formation", "run",
+                             str(SCENARIOS / "sine_pid.yaml"), "--out", str(out),
+                             "--no-progress", "--duration", "600"], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while not (partial.exists() and partial.stat().st_size > 200_000):
+        assert time.monotonic() - t0 < 120, "the run never wrote its log"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    summary = None
+    t0 = time.monotonic()
+    while summary is None and time.monotonic() - t0 < 60:
+        try:
+            with open(partial, "rb") as f:
+                s = make_reader(f).get_summary()
+            if s is not None:
+                summary = s
+        except Exception:  # still being finished by the writer
+            pass
+        time.sleep(0.2)
+    assert summary is not None, "the writer did not finish the file"
+    assert summary.statistics.message_count > 1000
+    with open(partial, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["summary"]["status"] == "incomplete"
+    assert "without closing" in meta["summary"]["reason"]
+    check_with_python_reader(partial)
+    check_with_node(partial)
