@@ -321,7 +321,7 @@ def test_detached_h3_exact_agrees_across_heuristics(seed_models):
 
 
 def test_hybrid_h3_exact_is_proven_optimal(seed_models):
-    # ~20 s: the 48 promising a_0 are 3 distinct stage-1 games (duplicates skipped), each closed
+    # ~10 s: the 48 promising a_0 reach one stage-1 game (equal siblings skipped), closed
     # by the type-group branch and bound. From a single DP-JESP restart (62.4671, a worse
     # incumbent than the 10-restart 64.9134) the search itself finds and proves the optimum.
     m = seed_models["hybrid"]

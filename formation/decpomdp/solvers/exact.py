@@ -24,13 +24,13 @@ last-stage game goes to the type-group branch and bound of :mod:`.group_bnb` (ex
 ``bnb_nodes``), and expanding a node whose children all had to be listed raises
 SolverLimitError rather than guessing.
 
-Siblings whose decision rules lead to a bit-identical next stage (same joint-type
-distribution, same stage reward) have the same subtree optimum; only the first is searched.
+Siblings whose decision rules lead to the same next stage (same joint types, joint-type
+distributions equal within a bound on the value they can change, same stage reward) have the
+same subtree optimum; only the first is searched.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -457,7 +457,7 @@ class _Search:
         self.root_bound = math.inf
         self.bnb_nodes = BNB_NODE_LIMIT
         self.game_nodes = 0      # branch-and-bound nodes spent inside Bayesian games
-        self.duplicates = 0      # children skipped as bit-identical to a searched sibling
+        self.duplicates = 0      # children skipped as equal to a searched sibling (_same_as_searched)
 
     def root(self) -> _Stage:
         n = self.m.n_agents
@@ -520,6 +520,26 @@ class _Search:
     def tol(self) -> float:
         return 1e-9 * max(1.0, abs(self.best_v)) if math.isfinite(self.best_v) else 0.0
 
+    def _same_as_searched(self, searched: dict, nxt: _Stage, r: float, t: int) -> bool:
+        """Has a sibling already searched reached (nearly) the same stage with the same reward?
+
+        Then its subtree optimum is this one's, and the incumbent already covers it. The hybrid's
+        48 promising a_0 at h = 3 reach 3 such stage-1 games (alpha_d = -1 and +1 share T_d, so
+        do agent 2's alpha_w = -1 and +1), equal up to the round-off of the Hadamard products'
+        order. "Nearly" is made rigorous: the stages' values differ by at most
+        sum |d alpha| x (stages left) x max |R| + |d r|, and a sibling is skipped only when that is
+        below a thousandth of the search's tolerance. Otherwise it is recorded (bucketed by its
+        joint types) for the siblings after it."""
+        key = nxt.types.tobytes() + repr(nxt.alpha.shape).encode()
+        rmax = float(np.abs(self.m.reward).max(initial=0.0))
+        stages_left = self.h - t - 1
+        for alpha, r0 in searched.get(key, []):
+            gap = float(np.abs(alpha - nxt.alpha).sum()) * stages_left * rmax + abs(r - r0)
+            if gap <= 1e-3 * self.tol():
+                return True
+        searched.setdefault(key, []).append((nxt.alpha, r))
+        return False
+
     def dfs(self, st: _Stage, t: int, v_sofar: float, path) -> None:
         self.nodes += 1
         if t == self.h - 1 and self.m.reward.shape[1] == 1:
@@ -558,7 +578,7 @@ class _Search:
         children = cbg.above(self.best_v + self.tol() - v_sofar)
         if t == 0:
             self.root_bound = max(v_sofar + children[0][0] if children else -math.inf, self.best_v)
-        searched = set()
+        searched: dict[bytes, list] = {}
         for F, rules in children:
             if v_sofar + F <= self.best_v + self.tol():
                 break   # sorted: nothing further can beat the incumbent
@@ -567,16 +587,9 @@ class _Search:
                 return
             r = self.stage_reward(st, rules, t)
             nxt = self.advance(st, rules)
-            # Siblings that reach a bit-identical stage with the same reward have the same
-            # subtree optimum, which the incumbent already covers once one of them is searched
-            # (the hybrid's 48 promising a_0 at h = 3 reach 3 distinct stage-1 games: alpha_d = -1
-            # and +1 share T_d, so do agent 2's alpha_w = -1 and +1).
-            key = hashlib.blake2b(np.float64(r).tobytes() + repr(nxt.alpha.shape).encode() +
-                                  nxt.alpha.tobytes() + nxt.types.tobytes(), digest_size=32).digest()
-            if key in searched:
+            if self._same_as_searched(searched, nxt, r, t):
                 self.duplicates += 1
                 continue
-            searched.add(key)
             self.dfs(nxt, t + 1, v_sofar + r, path + [(st, rules)])
 
 
