@@ -107,3 +107,15 @@ def test_cbg_best_above_uses_the_group_search_with_a_best_response_start():
         assert v == pytest.approx(v_enum, abs=1e-9)
         assert _value(U, types, asz, rules) == pytest.approx(v_enum, abs=1e-9)
         assert cbg.best_above(v_enum + 1e-6, 100_000) is None
+
+
+@pytest.mark.parametrize("a0,actions", [(15688, [0, 13, 22]), (9931, [6, 17, 26])])
+def test_group_bnb_agrees_with_the_per_entry_branch_and_bound_on_3_agent_hybrid_subgames(a0, actions):
+    # 3 agents x 8 types x 3 actions: 3^16 rules for agents 0 and 1, beyond enumeration in a
+    # test; the exact solver's older per-entry branch and bound is an independent exact method
+    from formation.decpomdp.solvers.exact import _bnb_best
+    U, types = _hybrid_stage1_game(3, a0, actions)
+    v_old, _ = _bnb_best(U, types, [8] * 3, [3] * 3, -np.inf, 2_000_000)
+    v, rules, _ = group_bnb_best(U, types, [8] * 3, [3] * 3, -np.inf, 100_000)
+    assert v == pytest.approx(v_old, abs=1e-9)
+    assert _value(U, types, [3] * 3, rules) == pytest.approx(v, abs=1e-9)
