@@ -4,7 +4,7 @@ Encoding a tick for Foxglove (protobuf packing, the SDK's MCAP writer, zstd) cos
 much as the whole outer loop; the tick loop cannot go on before JSBSim releases the GIL (it
 never does), so a writer thread would only move that cost. A child process takes it off:
 :class:`ProcessFlightLog` has the calls of :class:`formation.log.FlightLog` that the
-orchestrator makes, copies their arguments into plain tuples (one ``attrgetter`` per record),
+orchestrator makes, copies their arguments into flat tuples of numbers,
 and once per simulated second pickles the batch down a pipe. The child (``python -m
 formation.logproc``) rebuilds the records and makes the very same ``FlightLog`` calls in the
 same order, so the file is byte-for-byte the one an in-process writer gives (tested).
@@ -20,6 +20,7 @@ libraries never stalls the tick loop.
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import pickle
@@ -29,7 +30,6 @@ import struct
 import subprocess
 import sys
 import threading
-from operator import attrgetter
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -38,26 +38,50 @@ from formation.interfaces import (AgentState, Commands, Estimate, FormationTarge
                                   GeodeticOrigin, ReferenceState)
 
 _FRAME = struct.Struct("<Q")
+_PIPE_BYTES = 1 << 20
 _SEND_EVERY_SIM_S = 1.0
 
 # Record kinds, first element of every tuple in a batch.
-_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT = range(5)
+_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS = range(6)
 
 
-def _fields(cls) -> tuple[str, ...]:
-    return tuple(cls.__dataclass_fields__)
+# Records are flat tuples of numbers (pickle writes those at C speed; nested dataclass
+# tuples cost ~4x more to build and pickle). The layout is the fields of the interface
+# records, in declaration order; FormationTargets travels as what the log draws of it (its
+# points and margins), not the fleet's point lists.
+def _flat_state(s: AgentState) -> tuple:
+    p, v = s.position_ned_m, s.velocity_ned_mps
+    return (s.time_s, p[0], p[1], p[2], v[0], v[1], v[2], s.roll_rad, s.pitch_rad,
+            s.heading_rad, s.airspeed_mps, s.turn_rate_rps, s.sideslip_rad, s.altitude_m,
+            s.latitude_deg, s.longitude_deg, s.throttle)
 
 
-_STATE_F = _fields(AgentState)
-_EST_F = _fields(Estimate)
-_CMD_F = _fields(Commands)
-_TG_F = _fields(FormationTargets)
-_REF_F = _fields(ReferenceState)
-_state_t = attrgetter(*_STATE_F)
-_est_t = attrgetter(*_EST_F)
-_cmd_t = attrgetter(*_CMD_F)
-_tg_t = attrgetter(*_TG_F)
-_ref_t = attrgetter(*_REF_F)
+def _state(r, i: int) -> AgentState:
+    return AgentState(r[i], (r[i + 1], r[i + 2], r[i + 3]), (r[i + 4], r[i + 5], r[i + 6]),
+                      *r[i + 7:i + 17])
+
+
+def _flat_targets(t: FormationTargets) -> tuple:
+    m, a = t.main_ned_m, t.alt_ned_m
+    return (m[0], m[1], m[2], a[0], a[1], a[2], t.eps_d_m, t.eps_p_m, t.eps_r_m, t.eps_c_m)
+
+
+def _targets(r, i: int) -> FormationTargets:
+    return FormationTargets((r[i], r[i + 1], r[i + 2]), (r[i + 3], r[i + 4], r[i + 5]),
+                            (), (), *r[i + 6:i + 10])
+
+
+def _flat_ref(f: ReferenceState) -> tuple:
+    p = f.position_ned_m
+    return (f.time_s, p[0], p[1], p[2], f.heading_rad, f.speed_mps, f.turn_rate_rps,
+            f.altitude_m)
+
+
+def _ref(r, i: int) -> ReferenceState:
+    return ReferenceState(r[i], (r[i + 1], r[i + 2], r[i + 3]), *r[i + 4:i + 8])
+
+
+_N_STATE, _N_TARGETS = 17, 10
 
 
 class LogWriterError(FormationError, OSError):
@@ -102,6 +126,13 @@ class ProcessFlightLog:
             [sys.executable, "-m", "formation.logproc"], stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, close_fds=True,
             start_new_session=False)
+        try:
+            # A batch (one simulated second, ~100 kB) in one write: with the default 64 kB
+            # pipe, the writer thread would need the GIL back (up to the 5 ms switch
+            # interval) for every 64 kB and fall behind the tick loop.
+            fcntl.fcntl(self._proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
+        except (OSError, AttributeError):  # not Linux, or above pipe-max-size: still works
+            pass
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._failed: str | None = None
         self._writer = threading.Thread(target=self._pump, name="formation-log-pipe",
@@ -109,6 +140,7 @@ class ProcessFlightLog:
         self._writer.start()
         self._send(header)
         self._buf: list = []
+        self._keys: dict[int, tuple[str, ...]] = {}  # agent -> its values' keys, as last sent
         self._next_send_s = _SEND_EVERY_SIM_S
         self._closed = False
 
@@ -145,11 +177,27 @@ class ProcessFlightLog:
     def log_agent(self, time_s: float, agent_id: int, state: AgentState, estimate: Estimate,
                   commands: Commands, targets: FormationTargets,
                   values: Mapping[str, float]) -> None:
-        self._buf.append((_AGENT, time_s, agent_id, _state_t(state), _est_t(estimate),
-                          _cmd_t(commands), _tg_t(targets), dict(values)))
+        keys = tuple(values)
+        if keys != self._keys.get(agent_id):
+            self._keys[agent_id] = keys
+            self._buf.append((_KEYS, agent_id, keys))
+        p, v = state.position_ned_m, state.velocity_ned_mps
+        e, ev = estimate.position_ned_m, estimate.velocity_ned_mps
+        m, a = targets.main_ned_m, targets.alt_ned_m
+        self._buf.append((
+            _AGENT, time_s, agent_id,
+            state.time_s, p[0], p[1], p[2], v[0], v[1], v[2], state.roll_rad, state.pitch_rad,
+            state.heading_rad, state.airspeed_mps, state.turn_rate_rps, state.sideslip_rad,
+            state.altitude_m, state.latitude_deg, state.longitude_deg, state.throttle,
+            e[0], e[1], e[2], estimate.heading_rad, estimate.airspeed_mps, estimate.altitude_m,
+            ev[0], ev[1], ev[2],
+            commands.airspeed_mps, commands.turn_rate_rps, commands.altitude_m,
+            m[0], m[1], m[2], a[0], a[1], a[2],
+            targets.eps_d_m, targets.eps_p_m, targets.eps_r_m, targets.eps_c_m,
+            *values.values()))
 
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
-        self._buf.append((_REFERENCE, time_s, _ref_t(ref)))
+        self._buf.append((_REFERENCE, time_s) + _flat_ref(ref))
         if time_s >= self._next_send_s:
             self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
                 * _SEND_EVERY_SIM_S
@@ -160,8 +208,8 @@ class ProcessFlightLog:
 
     def log_scene(self, time_s: float, states: Mapping[int, AgentState],
                   targets: Mapping[int, FormationTargets], reference: ReferenceState) -> None:
-        self._buf.append((_SCENE, time_s, {a: _state_t(s) for a, s in states.items()},
-                          {a: _tg_t(t) for a, t in targets.items()}, _ref_t(reference)))
+        self._buf.append((_SCENE, time_s, {a: _flat_state(s) for a, s in states.items()},
+                          {a: _flat_targets(t) for a, t in targets.items()}, _flat_ref(reference)))
 
     def log_event(self, time_s: float, level: str, name: str, message: str) -> None:
         self._buf.append((_EVENT, time_s, level, name, message))
@@ -211,22 +259,29 @@ def _frames(stream):
         yield pickle.loads(body)
 
 
-def _replay(log, batch: list) -> None:
+def _replay(log, batch: list, keys: dict[int, tuple[str, ...]]) -> None:
     for rec in batch:
         kind = rec[0]
         if kind == _AGENT:
-            _, t, aid, st, est, cmd, tg, values = rec
-            log.log_agent(t, aid, AgentState(*st), Estimate(*est), Commands(*cmd),
-                          FormationTargets(*tg), values)
+            t, aid = rec[1], rec[2]
+            i = 3 + _N_STATE
+            est = Estimate((rec[i], rec[i + 1], rec[i + 2]), rec[i + 3], rec[i + 4], rec[i + 5],
+                           (rec[i + 6], rec[i + 7], rec[i + 8]))
+            cmd = Commands(rec[i + 9], rec[i + 10], rec[i + 11])
+            j = i + 12
+            names = keys[aid]
+            log.log_agent(t, aid, _state(rec, 3), est, cmd, _targets(rec, j),
+                          dict(zip(names, rec[j + _N_TARGETS:])))
         elif kind == _REFERENCE:
-            log.log_reference(rec[1], ReferenceState(*rec[2]))
+            log.log_reference(rec[1], _ref(rec, 2))
+        elif kind == _KEYS:
+            keys[rec[1]] = rec[2]
         elif kind == _GLOBAL:
             log.log_global(rec[1], rec[2])
         elif kind == _SCENE:
             _, t, sts, tgs, ref = rec
-            log.log_scene(t, {a: AgentState(*s) for a, s in sts.items()},
-                          {a: FormationTargets(*x) for a, x in tgs.items()},
-                          ReferenceState(*ref))
+            log.log_scene(t, {a: _state(s, 0) for a, s in sts.items()},
+                          {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0))
         elif kind == _EVENT:
             log.log_event(*rec[1:])
 
@@ -246,11 +301,12 @@ def _child() -> int:
                     metadata=header["metadata"], flush_interval_s=None,
                     flush_interval_sim_s=header["flush_interval_sim_s"], overwrite=True,
                     **header["options"])
+    keys: dict[int, tuple[str, ...]] = {}
     for msg in frames:
         if isinstance(msg, tuple) and msg[0] == "close":
             log.close(status=msg[1], summary=msg[2])
             return 0
-        _replay(log, msg)
+        _replay(log, msg, keys)
     # Input ended without a close: the simulation died. Keep everything it sent.
     log.close(status="incomplete", summary={"status": "incomplete",
                                             "reason": "the simulation process ended "
@@ -260,7 +316,11 @@ def _child() -> int:
 
 if __name__ == "__main__":
     try:
-        raise SystemExit(_child())
+        code = _child()
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2)
+        code = 2
+    # The file is closed and on disk: skip the interpreter's teardown (tens of ms of module
+    # and native-library clean-up that the simulation would otherwise wait for at close).
+    sys.stderr.flush()
+    os._exit(code)

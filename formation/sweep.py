@@ -272,7 +272,9 @@ def run_one(job: dict) -> dict:
     loaded = LoadedScenario(Scenario.model_validate(job["data"]), doc, Path(job["path"]))
     log_path = Path(job["log_path"]) if job["log_path"] else None
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
-    result = Simulation(loaded, log_path=partial).run()
+    # Inline writer: a sweep already keeps every core busy with runs, and a writer process
+    # per run would only add its pickling to the total.
+    result = Simulation(loaded, log_path=partial, log_writer="inline").run()
     if partial is not None:
         os.replace(partial, log_path)
     return result.summary
