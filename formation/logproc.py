@@ -30,6 +30,7 @@ import struct
 import subprocess
 import sys
 import threading
+from array import array
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -42,7 +43,8 @@ _PIPE_BYTES = 1 << 20
 _SEND_EVERY_SIM_S = 1.0
 
 # Record kinds, first element of every tuple in a batch.
-_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS = range(6)
+_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS, _SIDE = range(7)
+_N_AGENT_FIXED = 3 + 17 + 9 + 3 + 10  # kind, t, id; state, estimate, commands, targets
 
 
 # Records are flat tuples of numbers (pickle writes those at C speed; nested dataclass
@@ -139,7 +141,12 @@ class ProcessFlightLog:
                                         daemon=True)
         self._writer.start()
         self._send(header)
-        self._buf: list = []
+        # The batch: numbers of the per-tick records in one array of doubles (extend and
+        # tobytes are C copies; pickling the same numbers as floats cost ~5 us a tick, and
+        # unpickling them three times that in the child), the rare records in a list that
+        # the numbers refer to by index.
+        self._nums = array("d")
+        self._side: list = []
         self._keys: dict[int, tuple[str, ...]] = {}  # agent -> its values' keys, as last sent
         self._next_send_s = _SEND_EVERY_SIM_S
         self._closed = False
@@ -169,9 +176,14 @@ class ProcessFlightLog:
         self._queue.put(_FRAME.pack(len(data)) + data)
 
     def _batch(self) -> None:
-        if self._buf:
-            self._send(self._buf)
-            self._buf = []
+        if self._nums:
+            self._send((self._nums.tobytes(), self._side))
+            self._nums = array("d")
+            self._side = []
+
+    def _aside(self, record: tuple) -> None:
+        self._nums.extend((_SIDE, len(self._side)))
+        self._side.append(record)
 
     # ---------------------------------------------------------------- FlightLog calls
     def log_agent(self, time_s: float, agent_id: int, state: AgentState, estimate: Estimate,
@@ -180,11 +192,11 @@ class ProcessFlightLog:
         keys = tuple(values)
         if keys != self._keys.get(agent_id):
             self._keys[agent_id] = keys
-            self._buf.append((_KEYS, agent_id, keys))
+            self._aside((_KEYS, agent_id, keys))
         p, v = state.position_ned_m, state.velocity_ned_mps
         e, ev = estimate.position_ned_m, estimate.velocity_ned_mps
         m, a = targets.main_ned_m, targets.alt_ned_m
-        self._buf.append((
+        self._nums.extend((
             _AGENT, time_s, agent_id,
             state.time_s, p[0], p[1], p[2], v[0], v[1], v[2], state.roll_rad, state.pitch_rad,
             state.heading_rad, state.airspeed_mps, state.turn_rate_rps, state.sideslip_rad,
@@ -197,22 +209,24 @@ class ProcessFlightLog:
             *values.values()))
 
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
-        self._buf.append((_REFERENCE, time_s) + _flat_ref(ref))
+        p = ref.position_ned_m
+        self._nums.extend((_REFERENCE, time_s, ref.time_s, p[0], p[1], p[2], ref.heading_rad,
+                           ref.speed_mps, ref.turn_rate_rps, ref.altitude_m))
         if time_s >= self._next_send_s:
             self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
                 * _SEND_EVERY_SIM_S
             self._batch()
 
     def log_global(self, time_s: float, values: Mapping[str, float]) -> None:
-        self._buf.append((_GLOBAL, time_s, dict(values)))
+        self._aside((_GLOBAL, time_s, dict(values)))
 
     def log_scene(self, time_s: float, states: Mapping[int, AgentState],
                   targets: Mapping[int, FormationTargets], reference: ReferenceState) -> None:
-        self._buf.append((_SCENE, time_s, {a: _flat_state(s) for a, s in states.items()},
-                          {a: _flat_targets(t) for a, t in targets.items()}, _flat_ref(reference)))
+        self._aside((_SCENE, time_s, {a: _flat_state(s) for a, s in states.items()},
+                     {a: _flat_targets(t) for a, t in targets.items()}, _flat_ref(reference)))
 
     def log_event(self, time_s: float, level: str, name: str, message: str) -> None:
-        self._buf.append((_EVENT, time_s, level, name, message))
+        self._aside((_EVENT, time_s, level, name, message))
 
     def close(self, *, status: str, summary: Mapping[str, Any]) -> None:
         """Send what is left and the close, wait for the child; raises LogWriterError if
@@ -259,31 +273,44 @@ def _frames(stream):
         yield pickle.loads(body)
 
 
-def _replay(log, batch: list, keys: dict[int, tuple[str, ...]]) -> None:
-    for rec in batch:
-        kind = rec[0]
+def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) -> None:
+    nums = array("d")
+    nums.frombytes(batch[0])
+    side = batch[1]
+    i, n = 0, len(nums)
+    while i < n:
+        kind = nums[i]
         if kind == _AGENT:
-            t, aid = rec[1], rec[2]
-            i = 3 + _N_STATE
-            est = Estimate((rec[i], rec[i + 1], rec[i + 2]), rec[i + 3], rec[i + 4], rec[i + 5],
-                           (rec[i + 6], rec[i + 7], rec[i + 8]))
-            cmd = Commands(rec[i + 9], rec[i + 10], rec[i + 11])
-            j = i + 12
+            aid = int(nums[i + 2])
             names = keys[aid]
-            log.log_agent(t, aid, _state(rec, 3), est, cmd, _targets(rec, j),
+            end = i + _N_AGENT_FIXED + len(names)
+            rec = nums[i:end].tolist()
+            i = end
+            e = 3 + _N_STATE
+            est = Estimate((rec[e], rec[e + 1], rec[e + 2]), rec[e + 3], rec[e + 4], rec[e + 5],
+                           (rec[e + 6], rec[e + 7], rec[e + 8]))
+            cmd = Commands(rec[e + 9], rec[e + 10], rec[e + 11])
+            j = e + 12
+            log.log_agent(rec[1], aid, _state(rec, 3), est, cmd, _targets(rec, j),
                           dict(zip(names, rec[j + _N_TARGETS:])))
         elif kind == _REFERENCE:
+            rec = nums[i:i + 10].tolist()
+            i += 10
             log.log_reference(rec[1], _ref(rec, 2))
-        elif kind == _KEYS:
-            keys[rec[1]] = rec[2]
-        elif kind == _GLOBAL:
-            log.log_global(rec[1], rec[2])
-        elif kind == _SCENE:
-            _, t, sts, tgs, ref = rec
-            log.log_scene(t, {a: _state(s, 0) for a, s in sts.items()},
-                          {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0))
-        elif kind == _EVENT:
-            log.log_event(*rec[1:])
+        else:  # _SIDE
+            rec = side[int(nums[i + 1])]
+            i += 2
+            what = rec[0]
+            if what == _KEYS:
+                keys[rec[1]] = rec[2]
+            elif what == _GLOBAL:
+                log.log_global(rec[1], rec[2])
+            elif what == _SCENE:
+                _, t, sts, tgs, ref = rec
+                log.log_scene(t, {a: _state(x, 0) for a, x in sts.items()},
+                              {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0))
+            elif what == _EVENT:
+                log.log_event(*rec[1:])
 
 
 def _child() -> int:
@@ -303,7 +330,7 @@ def _child() -> int:
                     **header["options"])
     keys: dict[int, tuple[str, ...]] = {}
     for msg in frames:
-        if isinstance(msg, tuple) and msg[0] == "close":
+        if msg[0] == "close":  # a batch starts with its numbers (bytes), never this str
             log.close(status=msg[1], summary=msg[2])
             return 0
         _replay(log, msg, keys)
