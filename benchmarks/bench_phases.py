@@ -46,7 +46,9 @@ def main() -> int:
 
     loaded = apply_overrides(load_scenario(args.scenario), seed=None, duration_s=args.duration)
     with tempfile.TemporaryDirectory() as tmp:
-        sim = Simulation(loaded, log_path=Path(tmp) / "phases.mcap")
+        # The inline writer, so the log's encoding is timed here too (the default writer
+        # process would hide it in another process).
+        sim = Simulation(loaded, log_path=Path(tmp) / "phases.mcap", log_writer="inline")
         for a in sim.agents.values():
             for obj, name, label in ((a.aircraft, "step", "jsbsim steps"),
                                      (a.aircraft, "state", "state read"),
@@ -60,9 +62,9 @@ def main() -> int:
                 wrap(obj, name, label)
         wrap(sim.metrics, "update", "metrics")
         wrap(sim.leader, "state", "reference")
-        wrap(sim.geometry, "points", "formation points")
-        wrap(sim.geometry, "point_velocities", "formation points")
+        wrap(sim.geometry, "resolve", "formation points")
         wrap(sim.link, "broadcast", "radio link")
+        wrap(sim.link, "deliver", "radio link")
         wrap(sim, "_global_values", "observer")
         for name in ("log_agent", "log_reference", "log_scene", "log_global", "log_event"):
             wrap(flightlog.FlightLog, name, "logging")
