@@ -64,7 +64,6 @@ def main() -> int:
         wrap(sim.leader, "state", "reference")
         wrap(sim.geometry, "resolve", "formation points")
         wrap(sim.link, "broadcast", "radio link")
-        wrap(sim.link, "deliver", "radio link")
         wrap(sim, "_global_values", "observer")
         for name in ("log_agent", "log_reference", "log_scene", "log_global", "log_event"):
             wrap(flightlog.FlightLog, name, "logging")
