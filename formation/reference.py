@@ -73,9 +73,9 @@ class VirtualLeader:
 
     def state(self) -> ReferenceState:
         t = self._time
-        return ReferenceState(time_s=t, position_ned_m=(self._north, self._east, -self._alt(t)),
-                              heading_rad=wrap_pi(self._heading), speed_mps=self._speed(t),
-                              turn_rate_rps=self._turn(t), altitude_m=self._alt(t))
+        alt = self._alt(t)
+        return ReferenceState(t, (self._north, self._east, -alt), wrap_pi(self._heading),
+                              self._speed(t), self._turn(t), alt)
 
     def advance(self, dt_s: float) -> None:
         t = self._time

@@ -73,9 +73,8 @@ class GpsSensor:
         else:
             est = fix
         self._est = est
-        return Estimate(position_ned_m=est, heading_rad=truth.heading_rad,
-                        airspeed_mps=truth.airspeed_mps, altitude_m=-est[2],
-                        velocity_ned_mps=(vn, ve, vd))
+        # positional, in field order: once per agent per tick
+        return Estimate(est, truth.heading_rad, truth.airspeed_mps, -est[2], (vn, ve, vd))
 
 
 def distance_m(a: Vec3, b: Vec3) -> float:

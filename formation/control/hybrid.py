@@ -48,7 +48,7 @@ import math
 from typing import Union
 
 from formation.control.config import HybridControllerConfig, PidControllerConfig
-from formation.control.navigation import OBS_COLLISION, navigate
+from formation.control.navigation import OBS_COLLISION, navigate_positional
 from formation.control.pid import PID
 from formation.control.policy_exec import AgentPolicyLike
 from formation.frames import wrap_pi
@@ -217,12 +217,10 @@ class HybridController:
         dt = inp.dt_s
         t = inp.time_s
         ref = inp.reference
-        nav = navigate(inp.own, ref, inp.targets, inp.neighbours,
-                       heading_blend_m=self.heading_blend_m,
-                       abeam_lookahead_m=self.abeam_lookahead_m,
-                       reference_is_obstacle=self.reference_is_obstacle,
-                       collision_lookahead_s=self.collision_lookahead_s, time_s=t,
-                       feed_forward=self.feed_forward, assess=self._needs_threat)
+        nav = navigate_positional(inp.own, ref, inp.targets, inp.neighbours,
+                                  self.heading_blend_m, self.abeam_lookahead_m,
+                                  self.reference_is_obstacle, self.collision_lookahead_s, t,
+                                  self.feed_forward, self._needs_threat)
         self._update_point_velocity(inp)
         if self.wind_tau_s > 0.0:
             self._update_wind(inp.own, dt)
@@ -275,8 +273,8 @@ class HybridController:
         self.cmd_v, self.cmd_w, self.cmd_h = v, w, h
 
         return ControllerOutput(
-            commands=Commands(airspeed_mps=v, turn_rate_rps=w, altitude_m=h),
-            internals={
+            Commands(v, w, h),
+            {
                 "observation": float(nav.observation),
                 "action": float(self.action if self.dp_active else -1),
                 "selector": -1.0 if self.dp_active else 1.0,

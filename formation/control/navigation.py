@@ -224,6 +224,18 @@ def navigate(own: Estimate, reference: ReferenceState, targets: FormationTargets
     -> 0": the reference is a virtual leader, not an aircraft, and the model's state 0 is about
     pairs of agents; the agent then observes 1/2 there. True (the default) is the seed.
     """
+    return navigate_positional(own, reference, targets, neighbours, heading_blend_m,
+                               abeam_lookahead_m, reference_is_obstacle, collision_lookahead_s,
+                               time_s, feed_forward, assess)
+
+
+def navigate_positional(own: Estimate, reference: ReferenceState, targets: FormationTargets,
+                        neighbours: Sequence[RadioMessage], heading_blend_m: float,
+                        abeam_lookahead_m: float, reference_is_obstacle: bool,
+                        collision_lookahead_s: float, time_s: float, feed_forward: bool,
+                        assess: bool) -> Navigation:
+    """:func:`navigate` with every option positional, for controllers that call it every
+    tick (keyword passing costs ~0.3 us a call)."""
     x = own.position_ned_m
     main = targets.main_ned_m
     fd_m = _dist(x, main)
@@ -279,23 +291,13 @@ def navigate(own: Estimate, reference: ReferenceState, targets: FormationTargets
             cross = de * _cos(psi_i) - dn * _sin(psi_i)
             e_psi += _atan(cross / abeam_lookahead_m)
 
-    return Navigation(
-        observation=z,
-        selector=SELECTOR_DECPOMDP if z == OBS_COLLISION else SELECTOR_PID,
-        e_d_m=e_d,
-        e_psi_rad=e_psi,
-        # The seed's e_z is the reference altitude; the main point's altitude is the same for
-        # the seed's planar formations and also honours an offset with a vertical component
-        # (e.g. to cross agents at different heights during a formation change).
-        altitude_target_m=-main[2],
-        bearing_to_point_rad=psi_e,
-        chase_point=chase,
-        distance_main_m=fd_m,
-        distance_alt_m=fdp_m,
-        distance_reference_m=rd_m,
-        nearest_agent_m=nearest_m,
-        threat=threat,
-    )
+    # positional, in field order (keywords cost a third more, once per agent per tick)
+    return Navigation(z, SELECTOR_DECPOMDP if z == OBS_COLLISION else SELECTOR_PID, e_d, e_psi,
+                      # The seed's e_z is the reference altitude; the main point's altitude is
+                      # the same for the seed's planar formations and also honours an offset
+                      # with a vertical component (e.g. to cross agents at different heights
+                      # during a formation change).
+                      -main[2], psi_e, chase, fd_m, fdp_m, rd_m, nearest_m, threat)
 
 
 def _signs_toward(x: Vec3, heading_rad: float, target: Vec3) -> tuple[int, int]:
