@@ -14,8 +14,8 @@ process group; the parent ends the run and closes the log itself) and finishes t
 its input ends, so a simulation killed with SIGKILL still leaves a complete, indexed log of
 everything it had sent (at most the last simulated second is lost). A child that fails is
 reported when the parent next writes or closes: :class:`LogWriterError`, with the child's
-message. A writer thread in the parent does the pipe writes, so a child still importing its
-libraries never stalls the tick loop.
+message. The pipe is enlarged to 1 MB, so the tick loop's writes return at once while the
+child starts up.
 """
 
 from __future__ import annotations
@@ -24,12 +24,10 @@ import fcntl
 import math
 import os
 import pickle
-import queue
 import signal
 import struct
 import subprocess
 import sys
-import threading
 from array import array
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -129,17 +127,13 @@ class ProcessFlightLog:
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, close_fds=True,
             start_new_session=False)
         try:
-            # A batch (one simulated second, ~100 kB) in one write: with the default 64 kB
-            # pipe, the writer thread would need the GIL back (up to the 5 ms switch
-            # interval) for every 64 kB and fall behind the tick loop.
+            # Room for the child's start-up (~50 ms, a few batches) and any hiccup, so the
+            # tick loop's writes do not wait.
             fcntl.fcntl(self._proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
         except (OSError, AttributeError):  # not Linux, or above pipe-max-size: still works
             pass
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._fd = self._proc.stdin.fileno()
         self._failed: str | None = None
-        self._writer = threading.Thread(target=self._pump, name="formation-log-pipe",
-                                        daemon=True)
-        self._writer.start()
         self._send(header)
         # The batch: numbers of the per-tick records in one array of doubles (extend and
         # tobytes are C copies; pickling the same numbers as floats cost ~5 us a tick, and
@@ -152,28 +146,21 @@ class ProcessFlightLog:
         self._closed = False
 
     # ---------------------------------------------------------------- transport
-    def _pump(self) -> None:
-        """Writer thread: frames to the child's stdin (os.write releases the GIL)."""
-        out = self._proc.stdin
-        while True:
-            data = self._queue.get()
-            if data is None:
-                break
-            if self._failed is not None:
-                continue
-            try:
-                out.write(data)
-                out.flush()
-            except (BrokenPipeError, OSError) as exc:
-                self._failed = f"log writer stopped: {exc}"
-        try:
-            out.close()
-        except OSError:
-            pass
-
     def _send(self, obj: Any) -> None:
+        """One frame down the pipe, from the tick loop itself: a batch is a few tens of kB
+        and the pipe holds 1 MB, so the write returns at once unless the child is a second
+        of data behind (then waiting is the right back-pressure). A writer thread was tried:
+        it waits up to the 5 ms switch interval for the GIL before every write and fell
+        behind the tick loop."""
+        if self._failed is not None:
+            return
         data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-        self._queue.put(_FRAME.pack(len(data)) + data)
+        view = memoryview(_FRAME.pack(len(data)) + data)
+        try:
+            while view:
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:  # BrokenPipeError: the child has gone
+            self._failed = f"log writer stopped: {exc}"
 
     def _batch(self) -> None:
         if self._nums:
@@ -236,8 +223,10 @@ class ProcessFlightLog:
         self._closed = True
         self._batch()
         self._send(("close", str(status), dict(summary)))
-        self._queue.put(None)
-        self._writer.join()
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
         err = self._proc.stderr.read().decode("utf-8", "replace")
         rc = self._proc.wait()
         if rc != 0 or self._failed is not None:
