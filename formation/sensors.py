@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from formation.scenario import Gps
 
 NOISE_STREAM_GPS = 1
+_DRAWS_PER_BLOCK = 64
 
 
 def agent_rng(seed: int, agent_id: int, stream: int) -> np.random.Generator:
@@ -42,12 +43,26 @@ class GpsSensor:
         self._vel_sigma = spec.velocity_sigma_mps
         self._est: Vec3 | None = None
         self.dropout = False
+        self._z_block: list[float] = []
+        self._z_next = 0
 
     def _draw(self) -> None:
         # Always draw, even at sigma 0, so a degraded-sigma window keeps later noise aligned.
-        z = self._rng.standard_normal(3)
+        if self._vel_sigma > 0.0:  # velocity draws interleave with these: one at a time
+            z = self._rng.standard_normal(3)
+            z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
+        else:
+            # The generator's normals drawn in blocks are the same numbers, in the same
+            # order, as drawn three at a time (numpy fills sequentially; tested), at a
+            # fraction of the cost of one numpy call per draw.
+            i = self._z_next
+            if i >= len(self._z_block):
+                self._z_block = self._rng.standard_normal(3 * _DRAWS_PER_BLOCK).tolist()
+                i = 0
+            z0, z1, z2 = self._z_block[i:i + 3]
+            self._z_next = i + 3
         s = self.sigma_m
-        self._noise = (s * float(z[0]), s * float(z[1]), s * float(z[2]))
+        self._noise = (s * z0, s * z1, s * z2)
 
     def estimate(self, truth: AgentState) -> Estimate:
         if self._tick % self._hold_ticks == 0:

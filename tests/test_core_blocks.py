@@ -94,6 +94,24 @@ def test_gps_noise_statistics_hold_and_seeding() -> None:
     assert np.all(a[0:10, 0] == a[0, 0]) and a[10, 0] != a[9, 0]
 
 
+def test_gps_block_draws_are_the_one_at_a_time_stream() -> None:
+    """The sensor draws its normals in blocks; they must be the numbers (and the order) of
+    three-at-a-time draws from the same generator, including across a sigma change."""
+    from formation.sensors import NOISE_STREAM_GPS, agent_rng
+
+    gps = GpsSensor(Gps(sigma_m=4.0, bandwidth_hz=50.0), seed=11, agent_id=2, outer_dt_s=0.01)
+    ref = agent_rng(11, 2, NOISE_STREAM_GPS)
+    truth = AgentState(0.0, (0.0, 0.0, -100.0), (17.0, 0.0, 0.0), 0.0, 0.0, 0.0, 17.0, 0.0,
+                       0.0, 100.0, 0.0, 0.0, 0.5)
+    for k in range(500):  # bandwidth 50 Hz at 100 Hz: a new draw every tick
+        if k == 200:
+            gps.sigma_m = 9.0
+        sigma = 4.0 if k < 200 else 9.0
+        z = ref.standard_normal(3)
+        est = gps.estimate(truth).position_ned_m
+        assert est == (sigma * float(z[0]), sigma * float(z[1]), -100.0 + sigma * float(z[2]))
+
+
 def test_gps_fusion_reduces_error_and_dropout_dead_reckons() -> None:
     raw = GpsSensor(Gps(sigma_m=4.0), seed=3, agent_id=1, outer_dt_s=0.01)
     fused = GpsSensor(Gps(sigma_m=4.0, fusion_time_constant_s=2.0), seed=3, agent_id=1,
