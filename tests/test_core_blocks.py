@@ -182,6 +182,26 @@ def test_radio_latency_loss_and_silence() -> None:
     assert a != delivered(6)
 
 
+def test_radio_loss_draws_are_the_one_at_a_time_stream() -> None:
+    """Loss is decided by each receiver's generator, drawn in blocks: the same numbers as one
+    random() per in-range link, in order."""
+    from formation.radio import NOISE_STREAM_RADIO
+    from formation.sensors import agent_rng
+
+    link, r = _link(loss_probability=0.5, seed=9)
+    ref = {aid: agent_rng(9, aid, NOISE_STREAM_RADIO) for aid in r}
+    pos = {1: (0.0, 0.0, -100.0), 2: (50.0, 0.0, -100.0), 3: (80.0, 0.0, -100.0)}
+    expected_dropped = 0
+    for k in range(700):
+        sender = 1 + k % 3
+        for receiver in sorted(r):
+            if receiver != sender:
+                expected_dropped += float(ref[receiver].random()) < 0.5
+        link.broadcast(k * 0.1, sender, r[sender].encode(k * 0.1, _est(0, 0), (0, 0, 0)), pos)
+        link.deliver(k * 0.1)
+    assert link.dropped == expected_dropped
+
+
 def test_radio_decoder_survives_garbage() -> None:
     rx = AgentRadio(2, ORIGIN)
     rng = np.random.default_rng(0)
