@@ -82,6 +82,8 @@ def _ref(r, i: int) -> ReferenceState:
 
 
 _N_STATE, _N_TARGETS = 17, 10
+_REF_PACK = struct.Struct("<10d").pack
+_SIDE_PACK = struct.Struct("<2d").pack
 
 
 class LogWriterError(FormationError, OSError):
@@ -135,12 +137,13 @@ class ProcessFlightLog:
         self._fd = self._proc.stdin.fileno()
         self._failed: str | None = None
         self._send(header)
-        # The batch: numbers of the per-tick records in one array of doubles (extend and
-        # tobytes are C copies; pickling the same numbers as floats cost ~5 us a tick, and
-        # unpickling them three times that in the child), the rare records in a list that
-        # the numbers refer to by index.
-        self._nums = array("d")
+        # The batch: the per-tick records as packed doubles (one struct.pack per record, 0.6
+        # us; pickling the same numbers as floats cost ~5 us a tick, unpickling them three
+        # times that in the child, and array.extend from a tuple 1.6 us a record), the rare
+        # records in a list that the numbers refer to by index.
+        self._chunks: list[bytes] = []
         self._side: list = []
+        self._agent_struct: dict[int, Any] = {}  # number of values -> pack
         self._keys: dict[int, tuple[str, ...]] = {}  # agent -> its values' keys, as last sent
         self._next_send_s = _SEND_EVERY_SIM_S
         self._closed = False
@@ -163,13 +166,13 @@ class ProcessFlightLog:
             self._failed = f"log writer stopped: {exc}"
 
     def _batch(self) -> None:
-        if self._nums:
-            self._send((self._nums.tobytes(), self._side))
-            self._nums = array("d")
+        if self._chunks:
+            self._send((b"".join(self._chunks), self._side))
+            self._chunks = []
             self._side = []
 
     def _aside(self, record: tuple) -> None:
-        self._nums.extend((_SIDE, len(self._side)))
+        self._chunks.append(_SIDE_PACK(_SIDE, len(self._side)))
         self._side.append(record)
 
     # ---------------------------------------------------------------- FlightLog calls
@@ -180,10 +183,14 @@ class ProcessFlightLog:
         if keys != self._keys.get(agent_id):
             self._keys[agent_id] = keys
             self._aside((_KEYS, agent_id, keys))
+        pack = self._agent_struct.get(len(keys))
+        if pack is None:
+            pack = self._agent_struct[len(keys)] = struct.Struct(
+                f"<{_N_AGENT_FIXED + len(keys)}d").pack
         p, v = state.position_ned_m, state.velocity_ned_mps
         e, ev = estimate.position_ned_m, estimate.velocity_ned_mps
         m, a = targets.main_ned_m, targets.alt_ned_m
-        self._nums.extend((
+        self._chunks.append(pack(
             _AGENT, time_s, agent_id,
             state.time_s, p[0], p[1], p[2], v[0], v[1], v[2], state.roll_rad, state.pitch_rad,
             state.heading_rad, state.airspeed_mps, state.turn_rate_rps, state.sideslip_rad,
@@ -197,8 +204,9 @@ class ProcessFlightLog:
 
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
         p = ref.position_ned_m
-        self._nums.extend((_REFERENCE, time_s, ref.time_s, p[0], p[1], p[2], ref.heading_rad,
-                           ref.speed_mps, ref.turn_rate_rps, ref.altitude_m))
+        self._chunks.append(_REF_PACK(_REFERENCE, time_s, ref.time_s, p[0], p[1], p[2],
+                                      ref.heading_rad, ref.speed_mps, ref.turn_rate_rps,
+                                      ref.altitude_m))
         if time_s >= self._next_send_s:
             self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
                 * _SEND_EVERY_SIM_S
