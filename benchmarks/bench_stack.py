@@ -13,6 +13,11 @@ both alike. Usage:
 The full stack writes its log from a child process (the default, ``formation.logproc``); the
 same run with the inline writer, with logging off, and the CPU time of both processes are
 printed beside it, so what the second process buys is visible and not hidden.
+
+The last line is the steadiest figure on a shared machine: one more full run (logging on)
+whose tick observer, after every 100 ticks, steps a bare fleet for 100 ticks, so each pair
+of wall times is measured within ~40 ms of each other (the observer's own call is charged
+to the full stack). Whole-run medians move by +-0.1 between invocations there.
 """
 
 from __future__ import annotations
@@ -35,6 +40,63 @@ from formation.fdm import Aircraft  # noqa: E402
 from formation.interfaces import Commands, GeodeticOrigin, InitialState  # noqa: E402
 from formation.orchestrator import Simulation  # noqa: E402
 from formation.scenario import load_scenario  # noqa: E402
+
+
+def _bare_fleet(loaded) -> list:
+    sc = loaded.scenario
+    origin = GeodeticOrigin(sc.origin.latitude_deg, sc.origin.longitude_deg,
+                            sc.origin.altitude_msl_m)
+    fleet = []
+    for spec in sc.agents:
+        ac = Aircraft(load_airframe(spec.airframe), agent_id=spec.id, origin=origin,
+                      integration_rate_hz=sc.rates.integration_hz, seed=spec.id)
+        i = spec.initial
+        ac.initialise(InitialState(i.north_m, i.east_m, i.altitude_m,
+                                   math.radians(i.heading_deg), i.airspeed_mps))
+        ac.set_commands(Commands(i.airspeed_mps, 0.0, i.altitude_m))
+        fleet.append(ac)
+    return fleet
+
+
+class _Interleave:
+    """Tick observer that, every ``chunk`` ticks of the full run, steps a bare fleet for the
+    same number of ticks and records both wall times: machine noise (the host's other
+    tenants) then lands on adjacent windows of ~20 ms, not on whole runs seconds apart."""
+
+    def __init__(self, loaded, chunk: int) -> None:
+        self.fleet = _bare_fleet(loaded)
+        sc = loaded.scenario
+        self.per_tick = sc.rates.integration_hz // sc.rates.outer_loop_hz
+        self.chunk = chunk
+        self.pairs: list[tuple[float, float]] = []
+        self._t = None
+
+    def on_tick(self, snap) -> None:
+        if self._t is None:
+            self._t = time.perf_counter()
+            return
+        if snap.tick % self.chunk:
+            return
+        full_s = time.perf_counter() - self._t
+        t0 = time.perf_counter()
+        for _ in range(self.chunk):
+            for ac in self.fleet:
+                ac.step(self.per_tick)
+        self.pairs.append((full_s, time.perf_counter() - t0))
+        self._t = time.perf_counter()
+
+    def on_event(self, *args) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def interleaved(loaded, out: Path | None, chunk: int = 100) -> list[tuple[float, float]]:
+    """(full, bare) wall times of every chunk of ticks, side by side in one run."""
+    obs = _Interleave(loaded, chunk)
+    Simulation(loaded, log_path=out, observers=[obs]).run()
+    return obs.pairs
 
 
 def bare(loaded, n_steps: int, lockstep: bool = True) -> float:
@@ -104,6 +166,7 @@ def main() -> int:
     n_ticks = int(round(sc.duration_s * sc.rates.outer_loop_hz))
     n_steps = n_ticks * (sc.rates.integration_hz // sc.rates.outer_loop_hz)
     bare_s, solo_s, full_s, inline_s, nolog_s, rtf, cpu_s, bare_cpu_s = ([] for _ in range(8))
+    pairs: list[tuple[float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
             c0 = _cpu_s()
@@ -116,6 +179,7 @@ def main() -> int:
             rtf.append(sim / wall)
             inline_s.append(full(loaded, Path(tmp) / f"inline{r}.mcap", "inline")[0])
             nolog_s.append(full(loaded, None)[0])
+            pairs += interleaved(loaded, Path(tmp) / f"interleaved{r}.mcap")
     ratios = [f / b for f, b in zip(full_s, bare_s)]
     ratios_solo = [f / b for f, b in zip(full_s, solo_s)]
     ratios_inline = [f / b for f, b in zip(inline_s, bare_s)]
@@ -139,6 +203,11 @@ def main() -> int:
     print(f"ratio CPU full/bare           median {med(ratios_cpu):.3f}  (both processes' "
           f"CPU time against bare stepping's)")
     print(f"real-time factor       median {statistics.median(rtf):.1f}x")
+    chunk_ratios = [f / b for f, b in pairs]
+    print(f"interleaved, logging on: full/bare per 1 s chunk median {med(chunk_ratios):.3f} "
+          f"(quartiles {statistics.quantiles(chunk_ratios, n=4)[0]:.3f}-"
+          f"{statistics.quantiles(chunk_ratios, n=4)[2]:.3f}, {len(pairs)} chunks); "
+          f"sum/sum {sum(f for f, _ in pairs) / sum(b for _, b in pairs):.3f}")
     return 0
 
 
