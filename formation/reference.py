@@ -70,16 +70,21 @@ class VirtualLeader:
         self._east = spec.initial.east_m
         self._heading = math.radians(spec.initial.heading_deg)
         self._time = 0.0
+        self._vw_at = (math.nan, 0.0, 0.0)
 
     def state(self) -> ReferenceState:
         t = self._time
         alt = self._alt(t)
+        v, w = self._speed(t), self._turn(t)
+        self._vw_at = (t, v, w)  # advance() integrates from the same instant, every tick
         return ReferenceState(t, (self._north, self._east, -alt), wrap_pi(self._heading),
-                              self._speed(t), self._turn(t), alt)
+                              v, w, alt)
 
     def advance(self, dt_s: float) -> None:
         t = self._time
-        v, w = self._speed(t), self._turn(t)
+        at, v, w = self._vw_at
+        if at != t:
+            v, w = self._speed(t), self._turn(t)
         psi = self._heading
         if abs(w * dt_s) < 1e-9:
             self._north += v * dt_s * math.cos(psi)
