@@ -9,6 +9,7 @@ get); the attacker is a thread with its own socket, speaking real MAVLink bytes.
 
 from __future__ import annotations
 
+import gc
 import math
 import random
 import socket
@@ -25,22 +26,42 @@ DURATION_S = 30.0
 REALTIME = 4.0
 
 
+class _GcClock:
+    """CPU time this thread spends in the cyclic garbage collector (gc.callbacks)."""
+
+    def __init__(self) -> None:
+        self.total_s = 0.0
+        self._t0: float | None = None
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.thread_time()
+        elif self._t0 is not None:
+            self.total_s += time.thread_time() - self._t0
+            self._t0 = None
+
+
 class _Recorder:
     """Every tick's commands and true states, and the CPU time the MAVLink observer took.
 
     CPU time of this thread (time.thread_time), not wall time: the attacker thread holds the
     GIL while it floods and other engineers' jobs share the cores, neither of which is work
-    the observer does."""
+    the observer does. Nor is a collection of the garbage collector that happens to run in
+    the observer's slice: in a full test session it traverses every earlier test's objects
+    (measured: 104 ms once), so its time is taken out."""
 
-    def __init__(self) -> None:
+    def __init__(self, gc_clock: _GcClock) -> None:
         self.commands = defaultdict(list)
         self.states = defaultdict(list)
         self.tick_start = 0.0
+        self.gc_at_start = 0.0
+        self.gc_clock = gc_clock
         self.max_observer_s = 0.0
         self.ticks = 0
 
     def on_tick(self, snap) -> None:
         self.tick_start = time.thread_time()
+        self.gc_at_start = self.gc_clock.total_s
         self.ticks += 1
         for aid, out in snap.outputs.items():
             self.commands[aid].append(out.commands)
@@ -59,8 +80,9 @@ class _After:
         self.rec = rec
 
     def on_tick(self, snap) -> None:
-        self.rec.max_observer_s = max(self.rec.max_observer_s,
-                                      time.thread_time() - self.rec.tick_start)
+        rec = self.rec
+        spent = time.thread_time() - rec.tick_start - (rec.gc_clock.total_s - rec.gc_at_start)
+        rec.max_observer_s = max(rec.max_observer_s, spent)
 
     def on_event(self, *a) -> None:
         pass
@@ -233,15 +255,18 @@ def test_hostile_traffic_never_crashes_or_escapes_the_limits():
     observers, factory = build_live(loaded, mavlink_endpoints=None,
                                     vehicles_endpoint=f"udpin:{LOOPBACK}:{port}",
                                     realtime_factor=REALTIME, vehicles_wait_s=0.0)
-    rec = _Recorder()
+    gc_clock = _GcClock()
+    rec = _Recorder(gc_clock)
     telemetry, pacer = observers
     sim = Simulation(loaded, log_path=None, observers=[rec, telemetry, _After(rec), pacer],
                      controller_factory=factory)
     attacker = Attacker(port)
     attacker.start()
+    gc.callbacks.append(gc_clock)
     try:
         result = sim.run()
     finally:
+        gc.callbacks.remove(gc_clock)
         attacker.stop.set()
         attacker.join(10)
     assert attacker.error is None, attacker.error

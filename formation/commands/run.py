@@ -1,8 +1,10 @@
 """``formation run SCENARIO``: fly it, write the MCAP log and a summary.
 
 The log is written to ``OUT.partial`` and renamed over ``OUT`` only when the run ends, so
-a bad scenario or a killed run never replaces a good log; after a SIGKILL the partial file
-holds everything flushed so far (``formation repair`` turns it into an indexed file).
+a bad scenario or a killed run never replaces a good log. After a SIGKILL of the run, its log
+writer process finishes the partial file (status ``incomplete``); if the writer was killed
+too, the partial file holds everything flushed so far (``formation repair`` turns it into an
+indexed file).
 """
 
 from __future__ import annotations
