@@ -4,8 +4,8 @@ Encoding a tick for Foxglove (protobuf packing, the SDK's MCAP writer, zstd) cos
 much as the whole outer loop; the tick loop cannot go on before JSBSim releases the GIL (it
 never does), so a writer thread would only move that cost. A child process takes it off:
 :class:`ProcessFlightLog` has the calls of :class:`formation.log.FlightLog` that the
-orchestrator makes, copies their arguments into flat tuples of numbers,
-and once per simulated second pickles the batch down a pipe. The child (``python -m
+orchestrator makes, packs the numbers of each call into one record of doubles, and once per
+simulated second pickles the batch down a pipe. The child (``python -m
 formation.logproc``) rebuilds the records and makes the very same ``FlightLog`` calls in the
 same order, so the file is byte-for-byte the one an in-process writer gives (tested).
 
@@ -13,14 +13,13 @@ Lifetime and failure: the child ignores SIGINT and SIGTERM (a Ctrl-C reaches the
 process group; the parent ends the run and closes the log itself) and finishes the file when
 its input ends, so a simulation killed with SIGKILL still leaves a complete, indexed log of
 everything it had sent (at most the last simulated second is lost). A child that fails is
-reported when the parent next writes or closes: :class:`LogWriterError`, with the child's
-message. The pipe is enlarged to 1 MB, so the tick loop's writes return at once while the
+reported when the parent closes the log: :class:`LogWriterError`, with the child's last
+line. The pipe is enlarged to 1 MB, so the tick loop's writes return at once while the
 child starts up.
 """
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import pickle
@@ -32,6 +31,11 @@ from array import array
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+try:
+    import fcntl  # Linux: the pipe can be enlarged
+except ImportError:  # pragma: no cover - other systems keep their default pipe size
+    fcntl = None
+
 from formation.errors import ConfigError, FormationError
 from formation.interfaces import (AgentState, Commands, Estimate, FormationTargets,
                                   GeodeticOrigin, ReferenceState)
@@ -40,7 +44,7 @@ _FRAME = struct.Struct("<Q")
 _PIPE_BYTES = 1 << 20
 _SEND_EVERY_SIM_S = 1.0
 
-# Record kinds, first element of every tuple in a batch.
+# Record kinds: the first number of every record in a batch.
 _AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS, _SIDE = range(7)
 _N_AGENT_FIXED = 3 + 17 + 9 + 3 + 10  # kind, t, id; state, estimate, commands, targets
 
