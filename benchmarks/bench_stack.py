@@ -106,17 +106,7 @@ def bare(loaded, n_steps: int, lockstep: bool = True) -> float:
     in turn, as the orchestrator steps them (the same cache traffic between instances);
     otherwise each runs all its steps in one go (the most flattering baseline)."""
     sc = loaded.scenario
-    origin = GeodeticOrigin(sc.origin.latitude_deg, sc.origin.longitude_deg,
-                            sc.origin.altitude_msl_m)
-    fleet = []
-    for spec in sc.agents:
-        ac = Aircraft(load_airframe(spec.airframe), agent_id=spec.id, origin=origin,
-                      integration_rate_hz=sc.rates.integration_hz, seed=spec.id)
-        i = spec.initial
-        ac.initialise(InitialState(i.north_m, i.east_m, i.altitude_m,
-                                   math.radians(i.heading_deg), i.airspeed_mps))
-        ac.set_commands(Commands(i.airspeed_mps, 0.0, i.altitude_m))
-        fleet.append(ac)
+    fleet = _bare_fleet(loaded)
     per_tick = sc.rates.integration_hz // sc.rates.outer_loop_hz
     t0 = time.perf_counter()
     if lockstep:
