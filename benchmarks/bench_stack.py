@@ -105,9 +105,15 @@ def bare(loaded, n_steps: int, lockstep: bool = True) -> float:
     ``lockstep``: the three instances advance ``integration_hz / outer_loop_hz`` steps each
     in turn, as the orchestrator steps them (the same cache traffic between instances);
     otherwise each runs all its steps in one go (the most flattering baseline)."""
+    return bare_with_cpu(loaded, n_steps, lockstep)[0]
+
+
+def bare_with_cpu(loaded, n_steps: int, lockstep: bool = True) -> tuple[float, float]:
+    """:func:`bare`'s (wall s, CPU s) of the stepping alone (not building the fleet)."""
     sc = loaded.scenario
     fleet = _bare_fleet(loaded)
     per_tick = sc.rates.integration_hz // sc.rates.outer_loop_hz
+    c0 = time.process_time()
     t0 = time.perf_counter()
     if lockstep:
         for _ in range(n_steps // per_tick):
@@ -116,7 +122,7 @@ def bare(loaded, n_steps: int, lockstep: bool = True) -> float:
     else:
         for ac in fleet:
             ac.step(n_steps)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def full(loaded, out: Path | None, writer: str = "process") -> tuple[float, float, float]:
@@ -159,9 +165,9 @@ def main() -> int:
     pairs: list[tuple[float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
-            c0 = _cpu_s()
-            bare_s.append(bare(loaded, n_steps, lockstep=True))
-            bare_cpu_s.append(_cpu_s() - c0)
+            wall, cpu = bare_with_cpu(loaded, n_steps, lockstep=True)
+            bare_s.append(wall)
+            bare_cpu_s.append(cpu)
             solo_s.append(bare(loaded, n_steps, lockstep=False))
             wall, sim, cpu = full(loaded, Path(tmp) / f"run{r}.mcap")
             full_s.append(wall)
