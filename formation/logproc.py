@@ -23,10 +23,12 @@ from __future__ import annotations
 import math
 import os
 import pickle
+import select
 import signal
 import struct
 import subprocess
 import sys
+import tempfile
 from array import array
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -101,13 +103,19 @@ class ProcessFlightLog:
 
     Takes FlightLog's keyword arguments; ``flush_interval_s`` (wall-clock chunks) is not
     offered: the child's chunks end on simulated time, as the orchestrator asks anyway.
+    ``stall_timeout_s``: a child that takes no data for this long while the pipe is full is
+    stuck; it is killed and the flight goes on unlogged (reported at close).
+    ``close_timeout_s``: how long close waits for the child to finish the file.
     """
 
     def __init__(self, path: Path, *, start_time_ns: int, agent_ids: Sequence[int],
                  origin: GeodeticOrigin, metadata: Mapping[str, str],
                  flush_interval_sim_s: float | None = 1.0, overwrite: bool = False,
+                 stall_timeout_s: float = 60.0, close_timeout_s: float = 120.0,
                  **options: Any) -> None:
         self.path = Path(path)
+        self._stall_timeout_s = stall_timeout_s
+        self._close_timeout_s = close_timeout_s
         # The checks FlightLog makes on opening, here, so bad paths fail before the flight.
         if self.path.exists() and not overwrite:
             raise ConfigError("log file exists (pass overwrite to replace it)",
@@ -128,10 +136,12 @@ class ProcessFlightLog:
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                     else "")
+        # The child's messages go to a file, not a pipe: a pipe nobody reads until the end
+        # would stall a child that wrote more than its buffer, and then this process too.
+        self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "formation.logproc"], stdin=subprocess.PIPE,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, close_fds=True,
-            start_new_session=False)
+            stdout=subprocess.DEVNULL, stderr=self._stderr, env=env, close_fds=True)
         try:
             # Room for the child's start-up (~50 ms, a few batches) and any hiccup, so the
             # tick loop's writes do not wait.
@@ -139,7 +149,12 @@ class ProcessFlightLog:
         except (OSError, AttributeError):  # not Linux, or above pipe-max-size: still works
             pass
         self._fd = self._proc.stdin.fileno()
+        try:
+            os.set_blocking(self._fd, False)  # a full pipe is waited for with a limit (_send)
+        except OSError:  # pragma: no cover - where pipes cannot be non-blocking: plain writes
+            pass
         self._failed: str | None = None
+        self._stuck = False
         self._send(header)
         # The batch: the per-tick records as packed doubles (one struct.pack per record, 0.6
         # us; pickling the same numbers as floats cost ~5 us a tick, unpickling them three
@@ -165,9 +180,20 @@ class ProcessFlightLog:
         view = memoryview(_FRAME.pack(len(data)) + data)
         try:
             while view:
-                view = view[os.write(self._fd, view):]
+                try:
+                    view = view[os.write(self._fd, view):]
+                except BlockingIOError:
+                    # The pipe is full: the child is a whole megabyte behind. Wait for it,
+                    # but a child that takes no data for this long is stuck, and the flight
+                    # goes on without its log rather than hang.
+                    _, ready, _ = select.select([], [self._fd], [], self._stall_timeout_s)
+                    if not ready:
+                        self._failed = f"took no data for {self._stall_timeout_s:g} s"
+                        self._stuck = True
+                        self._proc.kill()
+                        return
         except OSError as exc:  # BrokenPipeError: the child has gone
-            self._failed = f"log writer stopped: {exc}"
+            self._failed = f"stopped taking data: {exc}"
 
     def _batch(self) -> None:
         if self._chunks:
@@ -239,10 +265,24 @@ class ProcessFlightLog:
             self._proc.stdin.close()
         except OSError:
             pass
-        err = self._proc.stderr.read().decode("utf-8", "replace")
-        rc = self._proc.wait()
+        try:
+            # What is left to write is at most the pipe's 1 MB and a batch: well under a
+            # second of work. A child still busy after this long is stuck: never hang on it.
+            rc = self._proc.wait(timeout=self._close_timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+            self._failed = f"did not finish within {self._close_timeout_s:g} s"
+            self._stuck = True
+            rc = -1
+        self._stderr.seek(0)
+        err = self._stderr.read().decode("utf-8", "replace")
+        self._stderr.close()
         if rc != 0 or self._failed is not None:
-            last = (err.strip().splitlines() or [self._failed or f"exit code {rc}"])[-1]
+            lines = err.strip().splitlines()
+            # the child's own last word first (why it stopped), then what this side saw
+            last = lines[-1] if lines and not self._stuck else (self._failed
+                                                                or f"exit code {rc}")
             raise LogWriterError(f"{self.path}: log writer failed: {last}")
 
     @property

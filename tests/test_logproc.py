@@ -103,3 +103,25 @@ def test_simulation_killed_leaves_a_complete_log(tmp_path: Path) -> None:
     assert "without closing" in meta["summary"]["reason"]
     check_with_python_reader(partial)
     check_with_node(partial)
+
+
+def test_stuck_writer_never_hangs_the_flight(tmp_path: Path) -> None:
+    """A writer that stops taking data (here: stopped with SIGSTOP) is killed once the pipe
+    is full for ``stall_timeout_s``; logging goes on as a no-op and close reports it."""
+    from formation.interfaces import ReferenceState
+
+    log = ProcessFlightLog(tmp_path / "stuck.mcap", start_time_ns=0, agent_ids=[1],
+                           origin=GeodeticOrigin(0.0, 0.0, 0.0), metadata={},
+                           stall_timeout_s=0.5, close_timeout_s=5.0)
+    os.kill(log._proc.pid, signal.SIGSTOP)
+    try:
+        ref = ReferenceState(0.0, (0.0, 0.0, -100.0), 0.0, 17.0, 0.0, 100.0)
+        t0 = time.monotonic()
+        # ~80 bytes a record, a batch per simulated second: 2.4 MB, past the 1 MB pipe
+        for k in range(30_000):
+            log.log_reference(k * 0.02, ref)
+        assert time.monotonic() - t0 < 10.0, "a stuck writer stalled the tick loop"
+    finally:
+        os.kill(log._proc.pid, signal.SIGCONT)  # (already killed: harmless)
+    with pytest.raises(LogWriterError, match="took no data"):
+        log.close(status="completed", summary={})
