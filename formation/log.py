@@ -379,6 +379,24 @@ class FlightLog:
         self.message_count += 2
         self._maybe_flush()
 
+    def log_tick(self, time_s: float, agent_ids: Sequence[int],
+                 states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
+                 commands: Mapping[int, Commands], targets: Mapping[int, FormationTargets],
+                 values: Mapping[int, Mapping[str, float]], reference: ReferenceState,
+                 fleet_values: Mapping[str, float] | None = None, scene: bool = False) -> None:
+        """One log tick of the orchestrator: :meth:`log_agent` for each of ``agent_ids``,
+        :meth:`log_reference`, then :meth:`log_global` with ``fleet_values`` if given and
+        :meth:`log_scene` of these agents if ``scene``, in that order (one call, so a writer
+        in another process can take the whole tick as one record)."""
+        for aid in agent_ids:
+            self.log_agent(time_s, aid, states[aid], estimates[aid], commands[aid],
+                           targets[aid], values[aid])
+        self.log_reference(time_s, reference)
+        if fleet_values is not None:
+            self.log_global(time_s, fleet_values)
+        if scene:
+            self.log_scene(time_s, states, targets, reference)
+
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
         """/reference/tf (heading only: the virtual leader has no roll or pitch) and
         /reference/state."""

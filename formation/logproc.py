@@ -47,7 +47,7 @@ _PIPE_BYTES = 1 << 20
 _SEND_EVERY_SIM_S = 1.0
 
 # Record kinds: the first number of every record in a batch.
-_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS, _SIDE = range(7)
+_AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS, _SIDE, _TICK, _FLEET_KEYS = range(9)
 _N_AGENT_FIXED = 3 + 17 + 9 + 3 + 10  # kind, t, id; state, estimate, commands, targets
 
 
@@ -164,6 +164,8 @@ class ProcessFlightLog:
         self._side: list = []
         self._agent_struct: dict[int, Any] = {}  # number of values -> pack
         self._keys: dict[int, tuple[str, ...]] = {}  # agent -> its values' keys, as last sent
+        self._fleet_keys: tuple[str, ...] | None = None
+        self._tick_struct: dict[int, Any] = {}  # record length -> pack
         self._next_send_s = _SEND_EVERY_SIM_S
         self._closed = False
 
@@ -231,6 +233,59 @@ class ProcessFlightLog:
             m[0], m[1], m[2], a[0], a[1], a[2],
             targets.eps_d_m, targets.eps_p_m, targets.eps_r_m, targets.eps_c_m,
             *values.values()))
+
+    def log_tick(self, time_s: float, agent_ids: Sequence[int],
+                 states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
+                 commands: Mapping[int, Commands], targets: Mapping[int, FormationTargets],
+                 values: Mapping[int, Mapping[str, float]], reference: ReferenceState,
+                 fleet_values: Mapping[str, float] | None = None, scene: bool = False) -> None:
+        """:meth:`FlightLog.log_tick` as one record: every aircraft, the reference, the
+        fleet values (the scene is redrawn by the child from the same aircraft records)."""
+        ids = list(agent_ids)
+        n_fleet = -1.0
+        if fleet_values is not None:
+            fkeys = tuple(fleet_values)
+            if fkeys != self._fleet_keys:
+                self._fleet_keys = fkeys
+                self._aside((_FLEET_KEYS, fkeys))
+            n_fleet = len(fkeys)
+        flat = [_TICK, time_s, len(ids), 1.0 if scene else 0.0, n_fleet]
+        extend = flat.extend
+        for aid in ids:
+            vals = values[aid]
+            keys = tuple(vals)
+            if keys != self._keys.get(aid):
+                self._keys[aid] = keys
+                self._aside((_KEYS, aid, keys))
+            st, est, cmd, tg = states[aid], estimates[aid], commands[aid], targets[aid]
+            p, v = st.position_ned_m, st.velocity_ned_mps
+            e, ev = est.position_ned_m, est.velocity_ned_mps
+            m, a = tg.main_ned_m, tg.alt_ned_m
+            extend((aid, st.time_s, p[0], p[1], p[2], v[0], v[1], v[2], st.roll_rad,
+                    st.pitch_rad, st.heading_rad, st.airspeed_mps, st.turn_rate_rps,
+                    st.sideslip_rad, st.altitude_m, st.latitude_deg, st.longitude_deg,
+                    st.throttle,
+                    e[0], e[1], e[2], est.heading_rad, est.airspeed_mps, est.altitude_m,
+                    ev[0], ev[1], ev[2],
+                    cmd.airspeed_mps, cmd.turn_rate_rps, cmd.altitude_m,
+                    m[0], m[1], m[2], a[0], a[1], a[2],
+                    tg.eps_d_m, tg.eps_p_m, tg.eps_r_m, tg.eps_c_m))
+            extend(vals.values())
+        r = reference
+        rp = r.position_ned_m
+        extend((r.time_s, rp[0], rp[1], rp[2], r.heading_rad, r.speed_mps, r.turn_rate_rps,
+                r.altitude_m))
+        if fleet_values is not None:
+            extend(fleet_values.values())
+        n = len(flat)
+        pack = self._tick_struct.get(n)
+        if pack is None:
+            pack = self._tick_struct[n] = struct.Struct(f"<{n}d").pack
+        self._chunks.append(pack(*flat))
+        if time_s >= self._next_send_s:
+            self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
+                * _SEND_EVERY_SIM_S
+            self._batch()
 
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
         p = ref.position_ned_m
@@ -334,6 +389,8 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
             j = e + 12
             log.log_agent(rec[1], aid, _state(rec, 3), est, cmd, _targets(rec, j),
                           dict(zip(names, rec[j + _N_TARGETS:])))
+        elif kind == _TICK:
+            i = _replay_tick(log, nums, i, keys)
         elif kind == _REFERENCE:
             rec = nums[i:i + 10].tolist()
             i += 10
@@ -344,6 +401,8 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
             what = rec[0]
             if what == _KEYS:
                 keys[rec[1]] = rec[2]
+            elif what == _FLEET_KEYS:
+                keys[_FLEET] = rec[1]
             elif what == _GLOBAL:
                 log.log_global(rec[1], rec[2])
             elif what == _SCENE:
@@ -352,6 +411,42 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
                               {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0))
             elif what == _EVENT:
                 log.log_event(*rec[1:])
+
+
+_FLEET = -1  # key under which the fleet values' names are kept (agent ids are >= 0)
+
+
+def _replay_tick(log, nums, i: int, keys: dict) -> int:
+    """Replay one ``log_tick`` record starting at ``i``; return the index after it."""
+    t = nums[i + 1]
+    n_agents = int(nums[i + 2])
+    scene = nums[i + 3] > 0.5
+    n_fleet = int(nums[i + 4])
+    i += 5
+    ids, states, estimates, commands, targets, values = [], {}, {}, {}, {}, {}
+    for _ in range(n_agents):
+        aid = int(nums[i])
+        names = keys[aid]
+        end = i + 1 + _N_STATE + 9 + 3 + _N_TARGETS + len(names)
+        r = nums[i + 1:end].tolist()
+        i = end
+        e = _N_STATE
+        ids.append(aid)
+        states[aid] = _state(r, 0)
+        estimates[aid] = Estimate((r[e], r[e + 1], r[e + 2]), r[e + 3], r[e + 4], r[e + 5],
+                                  (r[e + 6], r[e + 7], r[e + 8]))
+        commands[aid] = Commands(r[e + 9], r[e + 10], r[e + 11])
+        j = e + 12
+        targets[aid] = _targets(r, j)
+        values[aid] = dict(zip(names, r[j + _N_TARGETS:]))
+    ref = _ref(nums[i:i + 8].tolist(), 0)
+    i += 8
+    fleet = None
+    if n_fleet >= 0:
+        fleet = dict(zip(keys[_FLEET], nums[i:i + n_fleet].tolist()))
+        i += n_fleet
+    log.log_tick(t, ids, states, estimates, commands, targets, values, ref, fleet, scene)
+    return i
 
 
 def _child() -> int:

@@ -334,18 +334,14 @@ class Simulation:
         min_sep_m = self.metrics.update(t, true_pos, main_pts, active, ref.position_ned_m)
         # 7. logging
         if self.log is not None and k % self.log_div == 0:
-            log = self.log
-            for a in alive:
-                aid = a.agent_id
-                log.log_agent(t, aid, states[aid], estimates[aid], sent[aid], targets[aid],
-                              outputs[aid].internals)
-            log.log_reference(t, ref)
-            if k % self.scene_div == 0:
-                # The omniscient observer costs ~50 us; its discrete state is plotted, and
-                # 10 Hz resolves every change the 1 s Dec-POMDP decision period can make.
-                log.log_global(t, self._global_values(min_sep_m, true_pos, main_pts, alt_pts,
-                                                      ref))
-                log.log_scene(t, states, targets, ref)
+            scene = k % self.scene_div == 0
+            # The omniscient observer costs ~50 us; its discrete state is plotted, and 10 Hz
+            # resolves every change the 1 s Dec-POMDP decision period can make.
+            fleet = (self._global_values(min_sep_m, true_pos, main_pts, alt_pts, ref)
+                     if scene else None)
+            self.log.log_tick(t, states, states, estimates, sent, targets,
+                              {aid: out.internals for aid, out in outputs.items()}, ref,
+                              fleet, scene)
         for obs in self.observers:
             obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets))
         # health after the flight phase
