@@ -41,32 +41,42 @@ class RunMetrics:
         self.last_time_s = time_s
         dist = math.dist
         tick_min = math.inf
-        items = list(true_pos.items())
-        for i, (a, pa) in enumerate(items):
-            for j in range(i + 1, len(items)):
-                b, pb = items[j]
-                d = dist(pa, pb)
+        pos = list(true_pos.values())
+        n = len(pos)
+        for i in range(n - 1):
+            pa = pos[i]
+            for j in range(i + 1, n):
+                d = dist(pa, pos[j])
                 if d < tick_min:
                     tick_min = d
-                    if d < self.min_separation_m:
-                        self.min_separation_m = d
+        if tick_min < self.min_separation_m:  # rare: find the pair again only then
+            ids = list(true_pos)
+            for i in range(n - 1):
+                for j in range(i + 1, n):
+                    if dist(pos[i], pos[j]) == tick_min:
+                        self.min_separation_m = tick_min
                         self.min_separation_time_s = time_s
-                        self.min_separation_pair = (a, b)
-        joined = bool(items)
+                        self.min_separation_pair = (ids[i], ids[j])
+                        break
+                else:
+                    continue
+                break
+        joined = n > 0
         eps_d = self.eps_d_m
         agents = self.agents
-        for a, pa in items:
+        for a, pa in true_pos.items():
             err = dist(pa, main_points[a])
             s = agents[a]
             s.times_s.append(time_s)
             s.error_m.append(err)
             s.ticks += 1
-            active = decpomdp_active.get(a, False)
-            if active:
+            if decpomdp_active.get(a, False):
                 s.decpomdp_ticks += 1
                 if not s.was_active:
                     s.takeovers_s.append(round(time_s, 6))
-            s.was_active = active
+                s.was_active = True
+            else:
+                s.was_active = False
             if err > eps_d:
                 joined = False
         if joined and self.join_time_s is None:
