@@ -46,15 +46,14 @@ _FRAME = struct.Struct("<Q")
 _PIPE_BYTES = 1 << 20
 _SEND_EVERY_SIM_S = 1.0
 
-# Record kinds: the first number of every record in a batch.
+# Record kinds: _TICK and _SIDE start the packed records of a batch, the others are the
+# first item of a side record.
 _AGENT, _REFERENCE, _GLOBAL, _SCENE, _EVENT, _KEYS, _SIDE, _TICK, _FLEET_KEYS = range(9)
-_N_AGENT_FIXED = 3 + 17 + 9 + 3 + 10  # kind, t, id; state, estimate, commands, targets
 
 
-# Records are flat tuples of numbers (pickle writes those at C speed; nested dataclass
-# tuples cost ~4x more to build and pickle). The layout is the fields of the interface
-# records, in declaration order; FormationTargets travels as what the log draws of it (its
-# points and margins), not the fleet's point lists.
+# Flat layouts of the interface records: their fields in declaration order, vectors
+# unpacked. FormationTargets travels as what the log draws of it (its points and margins),
+# not the fleet's point lists.
 def _flat_state(s: AgentState) -> tuple:
     p, v = s.position_ned_m, s.velocity_ned_mps
     return (s.time_s, p[0], p[1], p[2], v[0], v[1], v[2], s.roll_rad, s.pitch_rad,
@@ -88,7 +87,6 @@ def _ref(r, i: int) -> ReferenceState:
 
 
 _N_STATE, _N_TARGETS = 17, 10
-_REF_PACK = struct.Struct("<10d").pack
 _SIDE_PACK = struct.Struct("<2d").pack
 
 
@@ -162,7 +160,6 @@ class ProcessFlightLog:
         # records in a list that the numbers refer to by index.
         self._chunks: list[bytes] = []
         self._side: list = []
-        self._agent_struct: dict[int, Any] = {}  # number of values -> pack
         self._keys: dict[int, tuple[str, ...]] = {}  # agent -> its values' keys, as last sent
         self._fleet_keys: tuple[str, ...] | None = None
         self._tick_struct: dict[int, Any] = {}  # record length -> pack
@@ -207,32 +204,25 @@ class ProcessFlightLog:
         self._chunks.append(_SIDE_PACK(_SIDE, len(self._side)))
         self._side.append(record)
 
+    def _maybe_send(self, time_s: float) -> None:
+        """Send the batch at the first log time of every simulated second."""
+        if time_s >= self._next_send_s:
+            self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
+                * _SEND_EVERY_SIM_S
+            self._batch()
+
     # ---------------------------------------------------------------- FlightLog calls
+    # The orchestrator logs through log_tick (packed, the hot path); the single calls, for
+    # other callers, travel as plain records beside the numbers.
     def log_agent(self, time_s: float, agent_id: int, state: AgentState, estimate: Estimate,
                   commands: Commands, targets: FormationTargets,
                   values: Mapping[str, float]) -> None:
-        keys = tuple(values)
-        if keys != self._keys.get(agent_id):
-            self._keys[agent_id] = keys
-            self._aside((_KEYS, agent_id, keys))
-        pack = self._agent_struct.get(len(keys))
-        if pack is None:
-            pack = self._agent_struct[len(keys)] = struct.Struct(
-                f"<{_N_AGENT_FIXED + len(keys)}d").pack
-        p, v = state.position_ned_m, state.velocity_ned_mps
-        e, ev = estimate.position_ned_m, estimate.velocity_ned_mps
-        m, a = targets.main_ned_m, targets.alt_ned_m
-        self._chunks.append(pack(
-            _AGENT, time_s, agent_id,
-            state.time_s, p[0], p[1], p[2], v[0], v[1], v[2], state.roll_rad, state.pitch_rad,
-            state.heading_rad, state.airspeed_mps, state.turn_rate_rps, state.sideslip_rad,
-            state.altitude_m, state.latitude_deg, state.longitude_deg, state.throttle,
-            e[0], e[1], e[2], estimate.heading_rad, estimate.airspeed_mps, estimate.altitude_m,
-            ev[0], ev[1], ev[2],
-            commands.airspeed_mps, commands.turn_rate_rps, commands.altitude_m,
-            m[0], m[1], m[2], a[0], a[1], a[2],
-            targets.eps_d_m, targets.eps_p_m, targets.eps_r_m, targets.eps_c_m,
-            *values.values()))
+        e = estimate
+        self._aside((_AGENT, time_s, agent_id, _flat_state(state),
+                     (e.position_ned_m, e.heading_rad, e.airspeed_mps, e.altitude_m,
+                      e.velocity_ned_mps),
+                     (commands.airspeed_mps, commands.turn_rate_rps, commands.altitude_m),
+                     _flat_targets(targets), dict(values)))
 
     def log_tick(self, time_s: float, agent_ids: Sequence[int],
                  states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
@@ -282,20 +272,11 @@ class ProcessFlightLog:
         if pack is None:
             pack = self._tick_struct[n] = struct.Struct(f"<{n}d").pack
         self._chunks.append(pack(*flat))
-        if time_s >= self._next_send_s:
-            self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
-                * _SEND_EVERY_SIM_S
-            self._batch()
+        self._maybe_send(time_s)
 
     def log_reference(self, time_s: float, ref: ReferenceState) -> None:
-        p = ref.position_ned_m
-        self._chunks.append(_REF_PACK(_REFERENCE, time_s, ref.time_s, p[0], p[1], p[2],
-                                      ref.heading_rad, ref.speed_mps, ref.turn_rate_rps,
-                                      ref.altitude_m))
-        if time_s >= self._next_send_s:
-            self._next_send_s = (math.floor(time_s / _SEND_EVERY_SIM_S + 1e-9) + 1) \
-                * _SEND_EVERY_SIM_S
-            self._batch()
+        self._aside((_REFERENCE, time_s, _flat_ref(ref)))
+        self._maybe_send(time_s)
 
     def log_global(self, time_s: float, values: Mapping[str, float]) -> None:
         self._aside((_GLOBAL, time_s, dict(values)))
@@ -376,30 +357,19 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
     i, n = 0, len(nums)
     while i < n:
         kind = nums[i]
-        if kind == _AGENT:
-            aid = int(nums[i + 2])
-            names = keys[aid]
-            end = i + _N_AGENT_FIXED + len(names)
-            rec = nums[i:end].tolist()
-            i = end
-            e = 3 + _N_STATE
-            est = Estimate((rec[e], rec[e + 1], rec[e + 2]), rec[e + 3], rec[e + 4], rec[e + 5],
-                           (rec[e + 6], rec[e + 7], rec[e + 8]))
-            cmd = Commands(rec[e + 9], rec[e + 10], rec[e + 11])
-            j = e + 12
-            log.log_agent(rec[1], aid, _state(rec, 3), est, cmd, _targets(rec, j),
-                          dict(zip(names, rec[j + _N_TARGETS:])))
-        elif kind == _TICK:
+        if kind == _TICK:
             i = _replay_tick(log, nums, i, keys)
-        elif kind == _REFERENCE:
-            rec = nums[i:i + 10].tolist()
-            i += 10
-            log.log_reference(rec[1], _ref(rec, 2))
         else:  # _SIDE
             rec = side[int(nums[i + 1])]
             i += 2
             what = rec[0]
-            if what == _KEYS:
+            if what == _AGENT:
+                _, t, aid, st, est, cmd, tg, values = rec
+                log.log_agent(t, aid, _state(st, 0), Estimate(*est), Commands(*cmd),
+                              _targets(tg, 0), values)
+            elif what == _REFERENCE:
+                log.log_reference(rec[1], _ref(rec[2], 0))
+            elif what == _KEYS:
                 keys[rec[1]] = rec[2]
             elif what == _FLEET_KEYS:
                 keys[_FLEET] = rec[1]

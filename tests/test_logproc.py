@@ -125,3 +125,32 @@ def test_stuck_writer_never_hangs_the_flight(tmp_path: Path) -> None:
         os.kill(log._proc.pid, signal.SIGCONT)  # (already killed: harmless)
     with pytest.raises(LogWriterError, match="took no data"):
         log.close(status="completed", summary={})
+
+
+def test_single_calls_give_the_inline_bytes(tmp_path: Path) -> None:
+    """Every FlightLog call made one by one (as tools other than the orchestrator do) gives
+    the inline writer's bytes through the writer process too."""
+    import math
+
+    from formation.log import FlightLog
+    from test_log import AGENTS, ORIGIN, START_NS, track
+
+    paths = {"inline": tmp_path / "inline.mcap", "process": tmp_path / "process.mcap"}
+    common = dict(start_time_ns=START_NS, agent_ids=AGENTS, origin=ORIGIN,
+                  metadata={"scenario": "single-calls"}, flush_interval_sim_s=1.0)
+    logs = {"inline": FlightLog(paths["inline"], flush_interval_s=None, **common),
+            "process": ProcessFlightLog(paths["process"], **common)}
+    for log in logs.values():
+        log.log_event(0.0, "info", "flight.start", "single calls")
+        for t, ref, states, targets, estimates, commands, values in track(
+                6.0, turn_after_s=2.0, turn_rate_rps=0.15):
+            log.log_reference(t, ref)
+            for a in AGENTS:
+                log.log_agent(t, a, states[a], estimates[a], commands[a], targets[a], values[a])
+            log.log_scene(t, states, targets, ref)
+            d = math.dist(states[1].position_ned_m, states[2].position_ned_m)
+            log.log_global(t, {"global_state": float(t > 3.0), "min_separation_m": d})
+        log.close(status="completed", summary={"duration_s": 6.0})
+    a, b = paths["inline"].read_bytes(), paths["process"].read_bytes()
+    assert len(a) > 20_000
+    assert a == b
