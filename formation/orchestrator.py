@@ -339,7 +339,7 @@ class Simulation:
             # resolves every change the 1 s Dec-POMDP decision period can make.
             fleet = (self._global_values(min_sep_m, true_pos, main_pts, alt_pts, ref)
                      if scene else None)
-            self.log.log_tick(t, states, states, estimates, sent, targets,
+            self.log.log_tick(t, states.keys(), states, estimates, sent, targets,
                               {aid: out.internals for aid, out in outputs.items()}, ref,
                               fleet, scene)
         for obs in self.observers:
