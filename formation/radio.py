@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from formation.frames import LocalFrame, wrap_2pi, wrap_pi
 from formation.interfaces import Estimate, GeodeticOrigin, RadioMessage, Vec3
-from formation.sensors import agent_rng
+from formation.sensors import BlockDraws, agent_rng
 
 NOISE_STREAM_RADIO = 2
 _UNIFORMS_PER_BLOCK = 256
@@ -161,12 +161,9 @@ class RadioLink:
         self.range_m = range_m
         self.loss_probability = loss_probability
         self.latency_s = latency_s
-        self._rng = {aid: agent_rng(seed, aid, NOISE_STREAM_RADIO) for aid in radios}
-        # Loss draws come from each receiver's generator in blocks: the same numbers in the
-        # same order as one random() per link (numpy fills sequentially; tested), at one
-        # numpy call per 256 draws.
-        self._u_block: dict[int, list[float]] = {aid: [] for aid in radios}
-        self._u_next: dict[int, int] = {aid: 0 for aid in radios}
+        # Loss draws: one uniform per in-range link from the receiver's own generator
+        self._loss_draws = {aid: BlockDraws(agent_rng(seed, aid, NOISE_STREAM_RADIO).random,
+                                            _UNIFORMS_PER_BLOCK) for aid in radios}
         # (deliver_s, seq, receiver, data): plain tuples compare in C; seq is unique, so the
         # order is by delivery time, then by sending order
         self._queue: list[tuple[float, int, int, bytes]] = []
@@ -192,20 +189,11 @@ class RadioLink:
                          self.extra_loss.get(receiver, 0.0))
             # Draw for every in-range link whatever p_loss is, so changing the loss
             # probability never shifts the random stream of later packets.
-            if self._uniform(receiver) < p_loss:
+            if self._loss_draws[receiver].one() < p_loss:
                 self.dropped += 1
                 continue
             self._seq += 1
             heapq.heappush(self._queue, (time_s + self.latency_s, self._seq, receiver, data))
-
-    def _uniform(self, receiver: int) -> float:
-        i = self._u_next[receiver]
-        block = self._u_block[receiver]
-        if i >= len(block):
-            block = self._u_block[receiver] = self._rng[receiver].random(_UNIFORMS_PER_BLOCK).tolist()
-            i = 0
-        self._u_next[receiver] = i + 1
-        return block[i]
 
     def deliver(self, time_s: float) -> None:
         """Hand every packet due by ``time_s`` to its receiver's decoder."""

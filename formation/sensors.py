@@ -25,6 +25,39 @@ def agent_rng(seed: int, agent_id: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, agent_id, stream]))
 
 
+class BlockDraws:
+    """Numbers of one generator method (``draw(n)``, e.g. ``rng.standard_normal``) fetched
+    ``block`` at a time: the same numbers in the same order as one call per number (numpy
+    fills sequentially; tested), at one numpy call per block instead of one per draw. Only
+    for a generator nothing else draws from."""
+
+    __slots__ = ("_draw", "_block", "_values", "_next")
+
+    def __init__(self, draw, block: int) -> None:
+        self._draw = draw
+        self._block = block
+        self._values: list[float] = []
+        self._next = 0
+
+    def take(self, n: int) -> list[float]:
+        """The next ``n`` numbers."""
+        i = self._next
+        if i + n > len(self._values):
+            self._values = self._values[i:] + self._draw(self._block).tolist()
+            i = 0
+        self._next = i + n
+        return self._values[i:i + n]
+
+    def one(self) -> float:
+        """The next number."""
+        i = self._next
+        if i >= len(self._values):
+            self._values = self._draw(self._block).tolist()
+            i = 0
+        self._next = i + 1
+        return self._values[i]
+
+
 class GpsSensor:
     """Position fix = truth + held Gaussian noise; optional inertial fusion.
 
@@ -43,8 +76,7 @@ class GpsSensor:
         self._vel_sigma = spec.velocity_sigma_mps
         self._est: Vec3 | None = None
         self.dropout = False
-        self._z_block: list[float] = []
-        self._z_next = 0
+        self._normals = BlockDraws(self._rng.standard_normal, 3 * _DRAWS_PER_BLOCK)
 
     def _draw(self) -> None:
         # Always draw, even at sigma 0, so a degraded-sigma window keeps later noise aligned.
@@ -52,15 +84,7 @@ class GpsSensor:
             z = self._rng.standard_normal(3)
             z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
         else:
-            # The generator's normals drawn in blocks are the same numbers, in the same
-            # order, as drawn three at a time (numpy fills sequentially; tested), at a
-            # fraction of the cost of one numpy call per draw.
-            i = self._z_next
-            if i >= len(self._z_block):
-                self._z_block = self._rng.standard_normal(3 * _DRAWS_PER_BLOCK).tolist()
-                i = 0
-            z0, z1, z2 = self._z_block[i:i + 3]
-            self._z_next = i + 3
+            z0, z1, z2 = self._normals.take(3)
         s = self.sigma_m
         self._noise = (s * z0, s * z1, s * z2)
 

@@ -94,6 +94,15 @@ def test_gps_noise_statistics_hold_and_seeding() -> None:
     assert np.all(a[0:10, 0] == a[0, 0]) and a[10, 0] != a[9, 0]
 
 
+def test_block_draws_keep_the_stream_across_block_edges() -> None:
+    """Takes that straddle a block's end (3 from blocks of 5) still give the stream in order."""
+    from formation.sensors import BlockDraws
+
+    draws = BlockDraws(np.random.default_rng(4).standard_normal, 5)
+    got = [x for _ in range(40) for x in draws.take(3)] + [draws.one() for _ in range(7)]
+    assert got == np.random.default_rng(4).standard_normal(127).tolist()
+
+
 def test_gps_block_draws_are_the_one_at_a_time_stream() -> None:
     """The sensor draws its normals in blocks; they must be the numbers (and the order) of
     three-at-a-time draws from the same generator, including across a sigma change."""
