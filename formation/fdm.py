@@ -23,7 +23,6 @@ from formation.errors import AirframeError, PropertyBindingError, TrimError
 from formation.frames import FT_PER_M, M_PER_FT, LocalFrame, ned_to_geodetic, wrap_pi
 from formation.interfaces import AgentState, Commands, GeodeticOrigin, InitialState
 
-_radians = math.radians
 
 G_MPS2 = 9.80665
 KT_TO_FPS = 1.68781
@@ -346,12 +345,11 @@ class Aircraft:
         lat = self._lat.get_double_value()
         lon = self._lon.get_double_value()
         h_m = self._h_agl_ft.get_double_value() * M_PER_FT
-        fr = self._frame
+        north, east, _ = self._frame.to_ned(lat, lon, self._origin.altitude_msl_m)
         # positional, in field order: this runs every tick for every aircraft
         return AgentState(
             self._t.get_double_value() - self._t0_s,
-            (_radians(lat - fr.lat0_deg) * fr.rm,  # = fr.to_ned(...)[:2], inlined
-             _radians(lon - fr.lon0_deg) * fr.rn * fr.cos_lat0, -h_m),
+            (north, east, -h_m),
             (self._vn.get_double_value() * M_PER_FT,
              self._ve.get_double_value() * M_PER_FT,
              self._vd.get_double_value() * M_PER_FT),

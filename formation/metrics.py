@@ -43,24 +43,19 @@ class RunMetrics:
         tick_min = math.inf
         pos = list(true_pos.values())
         n = len(pos)
+        pair = None
         for i in range(n - 1):
             pa = pos[i]
             for j in range(i + 1, n):
                 d = dist(pa, pos[j])
                 if d < tick_min:
                     tick_min = d
-        if tick_min < self.min_separation_m:  # rare: find the pair again only then
+                    pair = (i, j)
+        if tick_min < self.min_separation_m:
             ids = list(true_pos)
-            for i in range(n - 1):
-                for j in range(i + 1, n):
-                    if dist(pos[i], pos[j]) == tick_min:
-                        self.min_separation_m = tick_min
-                        self.min_separation_time_s = time_s
-                        self.min_separation_pair = (ids[i], ids[j])
-                        break
-                else:
-                    continue
-                break
+            self.min_separation_m = tick_min
+            self.min_separation_time_s = time_s
+            self.min_separation_pair = (ids[pair[0]], ids[pair[1]])
         joined = n > 0
         eps_d = self.eps_d_m
         agents = self.agents

@@ -147,18 +147,18 @@ class FormationGeometry:
         w = ref.turn_rate_rps
         rotating = self.frame == "reference"
         still = not rotating or w == 0.0
-        out = []
-        for offsets in (self._main, self._alt):
-            pts = {}
-            vel = {}
-            for agent, off in offsets.items():
-                f, r, d = off
+
+        def points_and_velocities(offsets: dict[int, Vec3]):
+            pts, vel = {}, {}
+            for agent, (f, r, d) in offsets.items():
                 if rotating:  # rotate_ned_by_heading(off, heading), with c, s computed once
                     pts[agent] = (rn + (f * c - r * s), re + (f * s + r * c), rd + d)
                 else:
                     pts[agent] = (rn + f, re + r, rd + d)
                 vel[agent] = (vn, ve, 0.0) if still else \
                     (vn + w * (-f * s - r * c), ve + w * (f * c - r * s), 0.0)
-            out.append(pts)
-            out.append(vel)
-        return out[0], out[2], out[1], out[3]
+            return pts, vel
+
+        main_pts, main_vel = points_and_velocities(self._main)
+        alt_pts, alt_vel = points_and_velocities(self._alt)
+        return main_pts, alt_pts, main_vel, alt_vel

@@ -273,7 +273,7 @@ def run_one(job: dict) -> dict:
     log_path = Path(job["log_path"]) if job["log_path"] else None
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     # Inline writer: a sweep already keeps every core busy with runs, and a writer process
-    # per run would only add its pickling to the total.
+    # per run would only add its packing and unpacking to the total.
     result = Simulation(loaded, log_path=partial, log_writer="inline").run()
     if partial is not None:
         os.replace(partial, log_path)
