@@ -66,6 +66,20 @@ def _state(r, i: int) -> AgentState:
                       *r[i + 7:i + 17])
 
 
+def _flat_est(e: Estimate) -> tuple:
+    p, v = e.position_ned_m, e.velocity_ned_mps
+    return (p[0], p[1], p[2], e.heading_rad, e.airspeed_mps, e.altitude_m, v[0], v[1], v[2])
+
+
+def _est(r, i: int) -> Estimate:
+    return Estimate((r[i], r[i + 1], r[i + 2]), r[i + 3], r[i + 4], r[i + 5],
+                    (r[i + 6], r[i + 7], r[i + 8]))
+
+
+def _flat_cmd(c: Commands) -> tuple:
+    return (c.airspeed_mps, c.turn_rate_rps, c.altitude_m)
+
+
 def _flat_targets(t: FormationTargets) -> tuple:
     m, a = t.main_ned_m, t.alt_ned_m
     return (m[0], m[1], m[2], a[0], a[1], a[2], t.eps_d_m, t.eps_p_m, t.eps_r_m, t.eps_c_m)
@@ -86,7 +100,7 @@ def _ref(r, i: int) -> ReferenceState:
     return ReferenceState(r[i], (r[i + 1], r[i + 2], r[i + 3]), *r[i + 4:i + 8])
 
 
-_N_STATE, _N_TARGETS = 17, 10
+_N_STATE, _N_EST, _N_CMD, _N_TARGETS = 17, 9, 3, 10
 _SIDE_PACK = struct.Struct("<2d").pack
 
 
@@ -217,12 +231,8 @@ class ProcessFlightLog:
     def log_agent(self, time_s: float, agent_id: int, state: AgentState, estimate: Estimate,
                   commands: Commands, targets: FormationTargets,
                   values: Mapping[str, float]) -> None:
-        e = estimate
-        self._aside((_AGENT, time_s, agent_id, _flat_state(state),
-                     (e.position_ned_m, e.heading_rad, e.airspeed_mps, e.altitude_m,
-                      e.velocity_ned_mps),
-                     (commands.airspeed_mps, commands.turn_rate_rps, commands.altitude_m),
-                     _flat_targets(targets), dict(values)))
+        self._aside((_AGENT, time_s, agent_id, _flat_state(state), _flat_est(estimate),
+                     _flat_cmd(commands), _flat_targets(targets), dict(values)))
 
     def log_tick(self, time_s: float, agent_ids: Sequence[int],
                  states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
@@ -247,24 +257,13 @@ class ProcessFlightLog:
             if keys != self._keys.get(aid):
                 self._keys[aid] = keys
                 self._aside((_KEYS, aid, keys))
-            st, est, cmd, tg = states[aid], estimates[aid], commands[aid], targets[aid]
-            p, v = st.position_ned_m, st.velocity_ned_mps
-            e, ev = est.position_ned_m, est.velocity_ned_mps
-            m, a = tg.main_ned_m, tg.alt_ned_m
-            extend((aid, st.time_s, p[0], p[1], p[2], v[0], v[1], v[2], st.roll_rad,
-                    st.pitch_rad, st.heading_rad, st.airspeed_mps, st.turn_rate_rps,
-                    st.sideslip_rad, st.altitude_m, st.latitude_deg, st.longitude_deg,
-                    st.throttle,
-                    e[0], e[1], e[2], est.heading_rad, est.airspeed_mps, est.altitude_m,
-                    ev[0], ev[1], ev[2],
-                    cmd.airspeed_mps, cmd.turn_rate_rps, cmd.altitude_m,
-                    m[0], m[1], m[2], a[0], a[1], a[2],
-                    tg.eps_d_m, tg.eps_p_m, tg.eps_r_m, tg.eps_c_m))
+            flat.append(aid)
+            extend(_flat_state(states[aid]))
+            extend(_flat_est(estimates[aid]))
+            extend(_flat_cmd(commands[aid]))
+            extend(_flat_targets(targets[aid]))
             extend(vals.values())
-        r = reference
-        rp = r.position_ned_m
-        extend((r.time_s, rp[0], rp[1], rp[2], r.heading_rad, r.speed_mps, r.turn_rate_rps,
-                r.altitude_m))
+        extend(_flat_ref(reference))
         if fleet_values is not None:
             extend(fleet_values.values())
         n = len(flat)
@@ -365,7 +364,7 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
             what = rec[0]
             if what == _AGENT:
                 _, t, aid, st, est, cmd, tg, values = rec
-                log.log_agent(t, aid, _state(st, 0), Estimate(*est), Commands(*cmd),
+                log.log_agent(t, aid, _state(st, 0), _est(est, 0), Commands(*cmd),
                               _targets(tg, 0), values)
             elif what == _REFERENCE:
                 log.log_reference(rec[1], _ref(rec[2], 0))
@@ -397,16 +396,16 @@ def _replay_tick(log, nums, i: int, keys: dict) -> int:
     for _ in range(n_agents):
         aid = int(nums[i])
         names = keys[aid]
-        end = i + 1 + _N_STATE + 9 + 3 + _N_TARGETS + len(names)
+        end = i + 1 + _N_STATE + _N_EST + _N_CMD + _N_TARGETS + len(names)
         r = nums[i + 1:end].tolist()
         i = end
-        e = _N_STATE
         ids.append(aid)
         states[aid] = _state(r, 0)
-        estimates[aid] = Estimate((r[e], r[e + 1], r[e + 2]), r[e + 3], r[e + 4], r[e + 5],
-                                  (r[e + 6], r[e + 7], r[e + 8]))
-        commands[aid] = Commands(r[e + 9], r[e + 10], r[e + 11])
-        j = e + 12
+        e = _N_STATE
+        estimates[aid] = _est(r, e)
+        c = e + _N_EST
+        commands[aid] = Commands(*r[c:c + _N_CMD])
+        j = c + _N_CMD
         targets[aid] = _targets(r, j)
         values[aid] = dict(zip(names, r[j + _N_TARGETS:]))
     ref = _ref(nums[i:i + 8].tolist(), 0)
