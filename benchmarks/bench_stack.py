@@ -200,9 +200,9 @@ def main() -> int:
           f"CPU time against bare stepping's)")
     print(f"real-time factor       median {statistics.median(rtf):.1f}x")
     chunk_ratios = [f / b for f, b in pairs]
+    q1, _, q3 = statistics.quantiles(chunk_ratios, n=4)
     print(f"interleaved, logging on: full/bare per 1 s chunk median {med(chunk_ratios):.3f} "
-          f"(quartiles {statistics.quantiles(chunk_ratios, n=4)[0]:.3f}-"
-          f"{statistics.quantiles(chunk_ratios, n=4)[2]:.3f}, {len(pairs)} chunks); "
+          f"(quartiles {q1:.3f}-{q3:.3f}, {len(pairs)} chunks); "
           f"sum/sum {sum(f for f, _ in pairs) / sum(b for _, b in pairs):.3f}")
     return 0
 
