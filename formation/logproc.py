@@ -303,7 +303,7 @@ class ProcessFlightLog:
         try:
             # What is left to write is at most the pipe's 1 MB and a batch: well under a
             # second of work. A child still busy after this long is stuck: never hang on it.
-            rc = self._proc.wait(timeout=self._close_timeout_s)
+            rc = _wait_exit(self._proc, self._close_timeout_s)
         except subprocess.TimeoutExpired:
             self._proc.kill()
             self._proc.wait()
@@ -323,6 +323,22 @@ class ProcessFlightLog:
     @property
     def closed(self) -> bool:
         return self._closed
+
+
+def _wait_exit(proc: subprocess.Popen, timeout_s: float) -> int:
+    """``proc.wait(timeout)`` that returns as soon as the child exits: Popen.wait with a
+    timeout polls with doubling sleeps, which overslept the child's last ~8 ms of work by as
+    much again at the end of every run. A pidfd (Linux >= 5.3) wakes exactly on exit."""
+    try:
+        fd = os.pidfd_open(proc.pid)
+    except (AttributeError, OSError):  # other systems, or the child already reaped
+        return proc.wait(timeout=timeout_s)
+    try:
+        if not select.select([fd], [], [], timeout_s)[0]:
+            raise subprocess.TimeoutExpired(proc.args, timeout_s)
+    finally:
+        os.close(fd)
+    return proc.wait()
 
 
 # ------------------------------------------------------------------------- child side

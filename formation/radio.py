@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -29,7 +30,10 @@ _GPI = mavlink.MAVLink_global_position_int_message
 _GPI_ID = _GPI.id
 _GPI_CRC_EXTRA = bytes([_GPI.crc_extra])
 _GPI_UNPACK = _GPI.unpacker.unpack
+_GPI_PACK = _GPI.unpacker.pack
 _GPI_SIZE = _GPI.unpacker.size
+_V2_HEADER = struct.Struct("<BBBBBBBHB").pack  # pymavlink's MAVLink 2 header layout
+_CRC = struct.Struct("<H").pack
 _x25crc = mavlink.x25crc
 
 
@@ -47,10 +51,7 @@ class AgentRadio:
         self.agent_id = agent_id
         self.origin = origin
         self._frame = LocalFrame(origin)
-        self._tx = mavlink.MAVLink(_Sink(), srcSystem=agent_id, srcComponent=COMPONENT_ID)
-        # One message object, refilled per broadcast: pack() reads its fields, and building a
-        # pymavlink message costs as much as packing it.
-        self._tx_msg = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self._tx_seq = 0  # MAVLink's per-sender sequence number, as a modem's stack counts
         self._rx = mavlink.MAVLink(_Sink(), srcSystem=agent_id, srcComponent=COMPONENT_ID)
         self.heard: dict[int, tuple[float, RadioMessage]] = {}  # sender -> (rx time, msg)
         self.decode_errors = 0
@@ -61,18 +62,24 @@ class AgentRadio:
         self._nb_horizon_s = math.inf       # the cache holds entries heard at or after this
 
     def encode(self, time_s: float, est: Estimate, velocity_ned_mps: Vec3) -> bytes:
+        """One unsigned MAVLink 2 GLOBAL_POSITION_INT from this agent, the bytes pymavlink's
+        ``pack`` gives for the same fields and sequence number (tested). Framed here from
+        pymavlink's own payload layout, CRC and CRC_EXTRA: its generic pack cost ~9 us a
+        message in the tick loop, most of it building objects around the same three steps."""
         lat, lon, alt_msl = self._frame.to_geodetic(est.position_ned_m)
-        msg = self._tx_msg
-        msg.time_boot_ms = int(round(time_s * 1000.0)) & 0xFFFFFFFF
-        msg.lat = int(round(lat * 1e7))
-        msg.lon = int(round(lon * 1e7))
-        msg.alt = int(round(alt_msl * 1000.0))
-        msg.relative_alt = int(round(est.altitude_m * 1000.0))
-        msg.vx = _cm(velocity_ned_mps[0])
-        msg.vy = _cm(velocity_ned_mps[1])
-        msg.vz = _cm(velocity_ned_mps[2])
-        msg.hdg = int(round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0)) % 36000
-        return msg.pack(self._tx)
+        payload = _GPI_PACK(int(round(time_s * 1000.0)) & 0xFFFFFFFF,
+                            int(round(lat * 1e7)), int(round(lon * 1e7)),
+                            int(round(alt_msl * 1000.0)), int(round(est.altitude_m * 1000.0)),
+                            _cm(velocity_ned_mps[0]), _cm(velocity_ned_mps[1]),
+                            _cm(velocity_ned_mps[2]),
+                            int(round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0)) % 36000)
+        # MAVLink 2 sends the payload without its trailing zero bytes (at least one byte)
+        payload = payload.rstrip(b"\0") or b"\0"
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) & 0xFF
+        frame = _V2_HEADER(_V2_MAGIC, len(payload), 0, 0, seq, self.agent_id, COMPONENT_ID,
+                           _GPI_ID & 0xFFFF, _GPI_ID >> 16) + payload
+        return frame + _CRC(_x25crc(frame[1:] + _GPI_CRC_EXTRA).crc)
 
     def receive(self, time_s: float, data: bytes) -> None:
         n = len(data)

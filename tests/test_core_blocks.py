@@ -271,6 +271,52 @@ def test_radio_fast_decoder_agrees_with_pymavlink() -> None:
     assert checked == 400 and truncated > 50
 
 
+def test_radio_encoder_frames_exactly_as_pymavlink() -> None:
+    """The sender's own framing gives pymavlink's bytes: every frame parses with pymavlink,
+    re-packing the parsed fields with pymavlink's pack (same sender, component and sequence
+    number) gives the same bytes, the fields are the estimate's, and the sequence number
+    counts up and wraps at 256 like a real MAVLink stack's."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from formation.frames import LocalFrame
+
+    rng = np.random.default_rng(11)
+    frame = LocalFrame(ORIGIN)
+    tx = AgentRadio(7, ORIGIN)
+    zero_fields = 0
+    for k in range(600):
+        n, e = rng.uniform(-5e4, 5e4, size=2)
+        if k % 7 == 0:
+            n = e = 0.0
+        alt = 0.0 if k % 11 == 0 else float(rng.uniform(-50.0, 3000.0))
+        vel = tuple(float(v) for v in rng.uniform(-400.0, 400.0, size=3))  # beyond int16 cm/s
+        if k % 5 == 0:
+            vel = (0.0, 0.0, 0.0)
+        heading = 0.0 if k % 5 == 0 else float(rng.uniform(-10.0, 10.0))
+        t = float(rng.uniform(0.0, 5e6))  # past 2**32 ms: the time field wraps
+        est = Estimate((float(n), float(e), -alt), heading, 17.0, alt)
+        data = tx.encode(t, est, vel)
+        parsed = mavlink.MAVLink(None, srcSystem=250, srcComponent=1).parse_buffer(data)
+        assert parsed is not None and len(parsed) == 1
+        m = parsed[0]
+        assert (m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) == (7, 191, k % 256)
+        ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=191)
+        ref.seq = k % 256
+        again = mavlink.MAVLink_global_position_int_message(
+            m.time_boot_ms, m.lat, m.lon, m.alt, m.relative_alt, m.vx, m.vy, m.vz,
+            m.hdg).pack(ref)
+        assert again == data
+        zero_fields += len(data) < 12 + 28
+        lat, lon, alt_msl = frame.to_geodetic(est.position_ned_m)
+        assert m.lat == round(lat * 1e7) and m.lon == round(lon * 1e7)
+        assert m.alt == round(alt_msl * 1000.0) and m.relative_alt == round(alt * 1000.0)
+        assert (m.vx, m.vy, m.vz) == tuple(max(-32768, min(32767, round(v * 100.0)))
+                                           for v in vel)
+        assert m.hdg == round(math.degrees(heading % (2 * math.pi)) * 100.0) % 36000
+        assert m.time_boot_ms == round(t * 1000.0) % 2**32
+    assert zero_fields > 50  # frames whose trailing zero bytes MAVLink 2 leaves out
+
+
 def test_point_velocity_is_the_derivative_of_the_point() -> None:
     geo = FormationGeometry(Formation.model_validate({
         "margins": {"eps_d_m": 1, "eps_p_m": 2, "eps_r_m": 3, "eps_c_m": 4},
