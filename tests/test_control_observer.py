@@ -83,3 +83,59 @@ def test_detached_states():
     r = detached_state(swapped, MAIN, **e)
     assert r.state == 1 and r.max_nearest_point_m == pytest.approx(0.0)
     assert r.max_main_error_m == pytest.approx(40.0)
+
+
+def _hybrid_state_by_definition(pos, main, alt, ref, *, eps_d_m, eps_p_m, eps_r_m, eps_c_m,
+                                hears):
+    """The state and figures spelled out with the builtins, term by term (the oracle for the
+    single-loop implementation)."""
+    import math
+
+    n = len(pos)
+    heard = [any(j != i for j in hears[i]) for i in range(n)]
+    sep = min((math.dist(pos[i], pos[j]) for i in range(n) for j in range(i + 1, n)),
+              default=math.inf)
+    main_err = [math.dist(p, q) for p, q in zip(pos, main)]
+    alt_err = [math.dist(p, q) for p, q in zip(pos, alt)]
+    isolated = sum(1 for h in heard if not h)
+    if n >= 2 and isolated:
+        s = 7
+    elif sep <= eps_p_m:
+        s = 0
+    elif max(main_err, default=0.0) <= eps_d_m:
+        s = 3
+    elif max(alt_err, default=0.0) <= eps_d_m:
+        s = 4
+    else:
+        nearer_main = sum(main_err) <= sum(alt_err)
+        if any(math.dist(p, ref) > eps_r_m for p in pos):
+            s = 5 if nearer_main else 6
+        else:
+            s = 1 if nearer_main else 2
+    return (s, sep, max(main_err, default=0.0), max(alt_err, default=0.0),
+            max((min(a, b) for a, b in zip(main_err, alt_err)), default=0.0), isolated)
+
+
+def test_hybrid_state_equals_its_definition_on_random_fleets():
+    import random
+
+    rng = random.Random(5)
+    states = set()
+    for _ in range(3000):
+        n = rng.randint(1, 5)
+        spread = rng.choice([3.0, 12.0, 40.0])
+
+        def pt():
+            return (rng.uniform(-spread, spread), rng.uniform(-spread, spread),
+                    -100.0 + rng.uniform(-3.0, 3.0))
+
+        pos = [pt() for _ in range(n)]
+        main = [pt() for _ in range(n)]
+        alt = [main[i] if rng.random() < 0.2 else pt() for i in range(n)]
+        hears = [[j for j in range(n) if j != i and rng.random() < 0.9] for i in range(n)]
+        got = hybrid_state(pos, main, alt, REF, hears=hears, **EPS)
+        want = _hybrid_state_by_definition(pos, main, alt, REF, hears=hears, **EPS)
+        assert (got.state, got.min_separation_m, got.max_main_error_m, got.max_alt_error_m,
+                got.max_nearest_point_m, got.isolated_agents) == want
+        states.add(got.state)
+    assert states == set(range(8))  # every state was reached

@@ -213,7 +213,6 @@ class HybridController:
             self.policy.reset()
 
     def step(self, inp: ControllerInput) -> ControllerOutput:
-        lim = self.limits
         dt = inp.dt_s
         t = inp.time_s
         ref = inp.reference
@@ -264,11 +263,10 @@ class HybridController:
                 v, w, _, mode, orbit_weight = self._pid_commands(nav, inp, dt)
             elif self._split:
                 self._split = False  # back to full avoidance, from the commands in force
+            v, w, h = self._clip(v, w, h)
         else:
+            # already inside the envelope: _pid_commands clips what it returns
             v, w, h, mode, orbit_weight = self._pid_commands(nav, inp, dt)
-
-        v, w, h = self._clip(v, w, h)
-        if not self.dp_active:
             self.cmd_h_rate = (h - self.cmd_h) / dt
         self.cmd_v, self.cmd_w, self.cmd_h = v, w, h
 
@@ -578,7 +576,5 @@ class HybridController:
             self.off_h = new_h
             if abs(self.off_v) < 1e-6 and abs(self.off_w) < 1e-7 and abs(self.off_h) < 1e-4:
                 self.off_v = self.off_w = self.off_h = 0.0
-            v += self.off_v
-            w += self.off_w
-            h += self.off_h
+            v, w, h = self._clip(v + self.off_v, w + self.off_w, h + self.off_h)
         return v, w, h, (0 if wt >= 1.0 else 1), 1.0 - wt

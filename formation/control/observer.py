@@ -87,11 +87,32 @@ def hybrid_state(positions_ned_m: Sequence[Vec3], main_ned_m: Sequence[Vec3],
         raise ValueError("one main and one alternative point per agent are needed")
     heard = _hearing(positions_ned_m, eps_c_m, hears)
     sep = _min_separation(positions_ned_m)
-    main_err = [_dist(p, q) for p, q in zip(positions_ned_m, main_ned_m)]
-    alt_err = [_dist(p, q) for p, q in zip(positions_ned_m, alt_ned_m)]
-    isolated = sum(1 for h in heard if not h)
-    max_main = max(main_err, default=0.0)
-    max_alt = max(alt_err, default=0.0)
+    # One plain loop over the agents (the log asks for this state at the scene rate; the
+    # generator expressions it replaced cost as much as the geometry).
+    isolated = 0
+    max_main = max_alt = nearest = 0.0
+    sum_main = sum_alt = 0.0
+    outside = False
+    for i in range(n):
+        p = positions_ned_m[i]
+        dm = _dist(p, main_ned_m[i])
+        da = _dist(p, alt_ned_m[i])
+        if not heard[i]:
+            isolated += 1
+        near = da if da < dm else dm  # min(dm, da), and max() below, as the builtins pick
+        if i == 0:
+            max_main, max_alt, nearest = dm, da, near
+        else:
+            if dm > max_main:
+                max_main = dm
+            if da > max_alt:
+                max_alt = da
+            if near > nearest:
+                nearest = near
+        sum_main += dm
+        sum_alt += da
+        if not outside and _dist(p, reference_ned_m) > eps_r_m:
+            outside = True
 
     if n >= 2 and isolated:
         s = 7
@@ -101,14 +122,10 @@ def hybrid_state(positions_ned_m: Sequence[Vec3], main_ned_m: Sequence[Vec3],
         s = 3
     elif max_alt <= eps_d_m:
         s = 4
+    elif outside:
+        s = 5 if sum_main <= sum_alt else 6
     else:
-        nearer_main = sum(main_err) <= sum(alt_err)
-        outside = any(_dist(p, reference_ned_m) > eps_r_m for p in positions_ned_m)
-        if outside:
-            s = 5 if nearer_main else 6
-        else:
-            s = 1 if nearer_main else 2
-    nearest = max((min(a, b) for a, b in zip(main_err, alt_err)), default=0.0)
+        s = 1 if sum_main <= sum_alt else 2
     return GlobalState(state=s, min_separation_m=sep, max_main_error_m=max_main,
                        max_alt_error_m=max_alt, max_nearest_point_m=nearest,
                        isolated_agents=isolated)
