@@ -18,7 +18,6 @@ class _AgentSeries:
     times_s: array = field(default_factory=lambda: array("d"))
     error_m: array = field(default_factory=lambda: array("d"))
     decpomdp_ticks: int = 0
-    ticks: int = 0
     takeovers_s: list[float] = field(default_factory=list)
     was_active: bool = False
 
@@ -43,19 +42,19 @@ class RunMetrics:
         tick_min = math.inf
         pos = list(true_pos.values())
         n = len(pos)
-        pair = None
+        bi = bj = 0
         for i in range(n - 1):
             pa = pos[i]
             for j in range(i + 1, n):
                 d = dist(pa, pos[j])
                 if d < tick_min:
                     tick_min = d
-                    pair = (i, j)
+                    bi, bj = i, j
         if tick_min < self.min_separation_m:
             ids = list(true_pos)
             self.min_separation_m = tick_min
             self.min_separation_time_s = time_s
-            self.min_separation_pair = (ids[pair[0]], ids[pair[1]])
+            self.min_separation_pair = (ids[bi], ids[bj])
         joined = n > 0
         eps_d = self.eps_d_m
         agents = self.agents
@@ -64,13 +63,12 @@ class RunMetrics:
             s = agents[a]
             s.times_s.append(time_s)
             s.error_m.append(err)
-            s.ticks += 1
-            if decpomdp_active.get(a, False):
+            if decpomdp_active[a]:
                 s.decpomdp_ticks += 1
                 if not s.was_active:
                     s.takeovers_s.append(round(time_s, 6))
                 s.was_active = True
-            else:
+            elif s.was_active:
                 s.was_active = False
             if err > eps_d:
                 joined = False
@@ -107,10 +105,10 @@ class RunMetrics:
                 "max_error_last_quarter_m": max(tail),
                 "final_error_m": s.error_m[-1],
                 "rms_error_m": math.sqrt(sum(e * e for e in s.error_m) / n),
-                "decpomdp_active_fraction": s.decpomdp_ticks / s.ticks,
+                "decpomdp_active_fraction": s.decpomdp_ticks / n,
                 "decpomdp_takeover_times_s": s.takeovers_s,
             }
-        ticks = sum(s.ticks for s in self.agents.values())
+        ticks = sum(len(s.error_m) for s in self.agents.values())
         active = sum(s.decpomdp_ticks for s in self.agents.values())
         return {
             "min_separation_m": None if math.isinf(self.min_separation_m) else self.min_separation_m,

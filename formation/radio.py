@@ -67,12 +67,12 @@ class AgentRadio:
         pymavlink's own payload layout, CRC and CRC_EXTRA: its generic pack cost ~9 us a
         message in the tick loop, most of it building objects around the same three steps."""
         lat, lon, alt_msl = self._frame.to_geodetic(est.position_ned_m)
-        payload = _GPI_PACK(int(round(time_s * 1000.0)) & 0xFFFFFFFF,
-                            int(round(lat * 1e7)), int(round(lon * 1e7)),
-                            int(round(alt_msl * 1000.0)), int(round(est.altitude_m * 1000.0)),
-                            _cm(velocity_ned_mps[0]), _cm(velocity_ned_mps[1]),
-                            _cm(velocity_ned_mps[2]),
-                            int(round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0)) % 36000)
+        vn, ve, vd = velocity_ned_mps
+        # round() of a float is already the nearest int (ties to even)
+        payload = _GPI_PACK(round(time_s * 1000.0) & 0xFFFFFFFF,
+                            round(lat * 1e7), round(lon * 1e7), round(alt_msl * 1000.0),
+                            round(est.altitude_m * 1000.0), _cm(vn), _cm(ve), _cm(vd),
+                            round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0) % 36000)
         # MAVLink 2 sends the payload without its trailing zero bytes (at least one byte)
         payload = payload.rstrip(b"\0") or b"\0"
         seq = self._tx_seq
@@ -132,10 +132,10 @@ class AgentRadio:
             return
         self.packets_received += 1
         ned = self._frame.to_ned(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+        # positional, in field order: sender, sent time, position, heading, velocity
         self.heard[sender] = (time_s, RadioMessage(
-            sender_id=sender, sent_time_s=time_boot_ms / 1000.0, position_ned_m=ned,
-            heading_rad=wrap_pi(math.radians(hdg / 100.0)),
-            velocity_ned_mps=(vx * 0.01, vy * 0.01, vz * 0.01)))
+            sender, time_boot_ms / 1000.0, ned, wrap_pi(math.radians(hdg / 100.0)),
+            (vx * 0.01, vy * 0.01, vz * 0.01)))
         self._nb_valid_until_s = -math.inf
 
     def neighbours(self, time_s: float, stale_after_s: float) -> list[RadioMessage]:
@@ -156,7 +156,9 @@ class AgentRadio:
 
 
 def _cm(v_mps: float) -> int:
-    return max(-32768, min(32767, int(round(v_mps * 100.0))))
+    """m/s -> the int16 cm/s of GLOBAL_POSITION_INT, saturated."""
+    c = round(v_mps * 100.0)
+    return 32767 if c > 32767 else (-32768 if c < -32768 else c)
 
 
 class RadioLink:
