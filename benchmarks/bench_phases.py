@@ -64,7 +64,8 @@ def main() -> int:
         wrap(sim.leader, "state", "reference")
         wrap(sim.geometry, "resolve", "formation points")
         wrap(sim.link, "broadcast", "radio link")
-        wrap(sim, "_global_values", "observer")
+        wrap(sim, "_heard", "hearing")
+        wrap(flightlog, "_fleet_state", "observer")
         for name in ("log_agent", "log_reference", "log_scene", "log_global", "log_event"):
             wrap(flightlog.FlightLog, name, "logging")
         t0 = clock()

@@ -105,6 +105,20 @@ class _ValueChannel:
     nan_tail: list[float]
 
 
+
+def _fleet_state(agent_ids: Sequence[int], states: Mapping[int, AgentState],
+                 targets: Mapping[int, FormationTargets], reference: ReferenceState,
+                 heard: Mapping[int, bool]) -> int:
+    from formation.control.observer import global_state
+
+    ids = list(agent_ids)
+    return global_state(
+        true_positions={a: states[a].position_ned_m for a in ids},
+        main_points={a: targets[a].main_ned_m for a in ids},
+        alt_points={a: targets[a].alt_ned_m for a in ids},
+        reference_ned_m=reference.position_ned_m, margins=targets[ids[0]],
+        heard={a: heard[a] for a in ids})
+
 class FlightLog:
     """Writer of one flight's MCAP file. Not thread-safe; one instance per file.
 
@@ -383,16 +397,27 @@ class FlightLog:
                  states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
                  commands: Mapping[int, Commands], targets: Mapping[int, FormationTargets],
                  values: Mapping[int, Mapping[str, float]], reference: ReferenceState,
-                 fleet_values: Mapping[str, float] | None = None, scene: bool = False) -> None:
+                 fleet_values: Mapping[str, float] | None = None, scene: bool = False,
+                 heard: Mapping[int, bool] | None = None) -> None:
         """One log tick of the orchestrator: :meth:`log_agent` for each of ``agent_ids``,
         :meth:`log_reference`, then :meth:`log_global` with ``fleet_values`` if given and
         :meth:`log_scene` of these agents if ``scene``, in that order (one call, so a writer
-        in another process can take the whole tick as one record)."""
+        in another process can take the whole tick as one record).
+
+        ``heard`` (with ``fleet_values``): whether each agent decoded any other recently; the
+        fleet values then also get ``global_state``, the omniscient observer's Dec-POMDP state
+        of these agents (their true positions, formation points and margins, the reference).
+        It is computed here, where the log is written, because only the log needs it (in a
+        writer process it then costs the flight nothing)."""
         for aid in agent_ids:
             self.log_agent(time_s, aid, states[aid], estimates[aid], commands[aid],
                            targets[aid], values[aid])
         self.log_reference(time_s, reference)
         if fleet_values is not None:
+            if heard is not None and agent_ids:
+                fleet_values = dict(fleet_values)
+                fleet_values["global_state"] = float(_fleet_state(agent_ids, states, targets,
+                                                                  reference, heard))
             self.log_global(time_s, fleet_values)
         if scene:
             self.log_scene(time_s, states, targets, reference)

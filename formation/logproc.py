@@ -238,9 +238,11 @@ class ProcessFlightLog:
                  states: Mapping[int, AgentState], estimates: Mapping[int, Estimate],
                  commands: Mapping[int, Commands], targets: Mapping[int, FormationTargets],
                  values: Mapping[int, Mapping[str, float]], reference: ReferenceState,
-                 fleet_values: Mapping[str, float] | None = None, scene: bool = False) -> None:
+                 fleet_values: Mapping[str, float] | None = None, scene: bool = False,
+                 heard: Mapping[int, bool] | None = None) -> None:
         """:meth:`FlightLog.log_tick` as one record: every aircraft, the reference, the
-        fleet values (the scene is redrawn by the child from the same aircraft records)."""
+        fleet values and who hears anyone (the scene and the fleet's global state are
+        computed by the child from the same aircraft records)."""
         ids = list(agent_ids)
         n_fleet = -1.0
         if fleet_values is not None:
@@ -249,7 +251,9 @@ class ProcessFlightLog:
                 self._fleet_keys = fkeys
                 self._aside((_FLEET_KEYS, fkeys))
             n_fleet = len(fkeys)
-        flat = [_TICK, time_s, len(ids), 1.0 if scene else 0.0, n_fleet]
+        with_heard = fleet_values is not None and heard is not None
+        flat = [_TICK, time_s, len(ids), 1.0 if scene else 0.0, n_fleet,
+                1.0 if with_heard else 0.0]
         extend = flat.extend
         for aid in ids:
             vals = values[aid]
@@ -266,6 +270,8 @@ class ProcessFlightLog:
         extend(_flat_ref(reference))
         if fleet_values is not None:
             extend(fleet_values.values())
+            if with_heard:
+                extend([1.0 if heard[aid] else 0.0 for aid in ids])
         n = len(flat)
         pack = self._tick_struct.get(n)
         if pack is None:
@@ -407,7 +413,8 @@ def _replay_tick(log, nums, i: int, keys: dict) -> int:
     n_agents = int(nums[i + 2])
     scene = nums[i + 3] > 0.5
     n_fleet = int(nums[i + 4])
-    i += 5
+    with_heard = nums[i + 5] > 0.5
+    i += 6
     ids, states, estimates, commands, targets, values = [], {}, {}, {}, {}, {}
     for _ in range(n_agents):
         aid = int(nums[i])
@@ -426,11 +433,15 @@ def _replay_tick(log, nums, i: int, keys: dict) -> int:
         values[aid] = dict(zip(names, r[j + _N_TARGETS:]))
     ref = _ref(nums[i:i + 8].tolist(), 0)
     i += 8
-    fleet = None
+    fleet = heard = None
     if n_fleet >= 0:
         fleet = dict(zip(keys[_FLEET], nums[i:i + n_fleet].tolist()))
         i += n_fleet
-    log.log_tick(t, ids, states, estimates, commands, targets, values, ref, fleet, scene)
+        if with_heard:
+            heard = {aid: nums[i + k] > 0.5 for k, aid in enumerate(ids)}
+            i += n_agents
+    log.log_tick(t, ids, states, estimates, commands, targets, values, ref, fleet, scene,
+                 heard)
     return i
 
 

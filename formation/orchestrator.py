@@ -30,7 +30,6 @@ from typing import Callable, Iterator, Protocol, Sequence
 from formation.errors import ConfigError, TrimError
 from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
                                   InitialState)
-from formation.control.observer import global_state
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
@@ -335,13 +334,17 @@ class Simulation:
         # 7. logging
         if self.log is not None and k % self.log_div == 0:
             scene = k % self.scene_div == 0
-            # The omniscient observer costs ~50 us; its discrete state is plotted, and 10 Hz
-            # resolves every change the 1 s Dec-POMDP decision period can make.
-            fleet = (self._global_values(min_sep_m, true_pos, main_pts, alt_pts, ref)
-                     if scene else None)
+            # The fleet's values at the scene rate: the log adds the omniscient observer's
+            # discrete state (plotted; 10 Hz resolves every change the 1 s Dec-POMDP decision
+            # period can make), from who hears whom and what it logs anyway.
+            fleet = heard = None
+            if scene:
+                fleet = {"min_separation_m": min_sep_m if not math.isinf(min_sep_m) else -1.0,
+                         "agents_alive": float(len(true_pos))}
+                heard = self._heard(ref.time_s, true_pos)
             self.log.log_tick(t, states.keys(), states, estimates, sent, targets,
                               {aid: out.internals for aid, out in outputs.items()}, ref,
-                              fleet, scene)
+                              fleet, scene, heard)
         for obs in self.observers:
             obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets))
         # health after the flight phase
@@ -359,15 +362,12 @@ class Simulation:
         return True
 
     # ------------------------------------------------------------------ helpers
-    def _global_values(self, min_sep_m, true_pos, main_pts, alt_pts, ref) -> dict:
-        values = {"min_separation_m": min_sep_m if not math.isinf(min_sep_m) else -1.0,
-                  "agents_alive": float(len(true_pos))}
-        hears = {aid: {m.sender_id for m in self.agents[aid].radio.neighbours(
-            ref.time_s, self._stale_after_s)} for aid in true_pos}
-        values["global_state"] = float(global_state(
-            true_positions=true_pos, main_points=main_pts, alt_points=alt_pts,
-            reference_ned_m=ref.position_ned_m, margins=self.margins, hears=hears))
-        return values
+    def _heard(self, t: float, alive_pos: dict) -> dict[int, bool]:
+        """Whether each agent decoded any other agent still flying, recently enough to use."""
+        stale_s = self._stale_after_s
+        return {aid: any(m.sender_id in alive_pos
+                         for m in self.agents[aid].radio.neighbours(t, stale_s))
+                for aid in alive_pos}
 
     def _lose(self, a: _Agent, t: float, cause: str) -> None:
         a.alive = False

@@ -139,3 +139,24 @@ def test_hybrid_state_equals_its_definition_on_random_fleets():
                 got.max_nearest_point_m, got.isolated_agents) == want
         states.add(got.state)
     assert states == set(range(8))  # every state was reached
+
+
+def test_heard_flags_stand_for_hears():
+    """``heard`` (does each agent hear anyone) gives the state that ``hears`` gives, also for
+    ids of agents no longer flying, which do not count as heard."""
+    import random
+
+    rng = random.Random(8)
+    m = SimpleNamespace(**EPS)
+    for _ in range(500):
+        ids = rng.sample(range(1, 9), 3)
+        pos = {a: (rng.uniform(-40, 40), rng.uniform(-40, 40), -100.0) for a in ids}
+        main = dict(zip(ids, MAIN))
+        alt = dict(zip(ids, ALT))
+        hears = {a: [b for b in ids + [99] if b != a and rng.random() < 0.6] for a in ids}
+        heard = {a: any(b in pos for b in hears[a]) for a in ids}
+        kw = dict(true_positions=pos, main_points=main, alt_points=alt, reference_ned_m=REF,
+                  margins=m)
+        assert global_state(**kw, heard=heard) == global_state(**kw, hears=hears)
+    with pytest.raises(ValueError):
+        hybrid_state(MAIN, MAIN, ALT, REF, heard=[True], **EPS)

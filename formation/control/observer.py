@@ -80,12 +80,19 @@ def _min_separation(positions: Sequence[Vec3]) -> float:
 def hybrid_state(positions_ned_m: Sequence[Vec3], main_ned_m: Sequence[Vec3],
                  alt_ned_m: Sequence[Vec3], reference_ned_m: Vec3, *, eps_d_m: float,
                  eps_p_m: float, eps_r_m: float, eps_c_m: float,
-                 hears: Optional[Sequence[Collection[int]]] = None) -> GlobalState:
-    """Global state 0..7 of the hybrid model (§3.4.1); see the module docstring for ties."""
+                 hears: Optional[Sequence[Collection[int]]] = None,
+                 heard: Optional[Sequence[bool]] = None) -> GlobalState:
+    """Global state 0..7 of the hybrid model (§3.4.1); see the module docstring for ties.
+
+    ``heard[i]``, if given, says whether agent i hears at least one other agent (all that
+    ``hears`` is used for); it takes the place of ``hears``."""
     n = len(positions_ned_m)
     if not (len(main_ned_m) == len(alt_ned_m) == n):
         raise ValueError("one main and one alternative point per agent are needed")
-    heard = _hearing(positions_ned_m, eps_c_m, hears)
+    if heard is None:
+        heard = _hearing(positions_ned_m, eps_c_m, hears)
+    elif len(heard) != n:
+        raise ValueError(f"heard has {len(heard)} entries for {n} agents")
     sep = _min_separation(positions_ned_m)
     # One plain loop over the agents (the log asks for this state at the scene rate; the
     # generator expressions it replaced cost as much as the geometry).
@@ -173,20 +180,23 @@ def detached_state(positions_ned_m: Sequence[Vec3], formation_points_ned_m: Sequ
 
 def global_state(*, true_positions: Mapping[int, Vec3], main_points: Mapping[int, Vec3],
                  alt_points: Mapping[int, Vec3], reference_ned_m: Vec3, margins,
-                 hears: Optional[Mapping[int, Collection[int]]] = None) -> int:
-    """The orchestrator's entry point: :func:`hybrid_state` on per-agent-id mappings.
+                 hears: Optional[Mapping[int, Collection[int]]] = None,
+                 heard: Optional[Mapping[int, bool]] = None) -> int:
+    """The entry point on per-agent-id mappings (the flight log's): :func:`hybrid_state`.
 
     ``margins`` has ``eps_d_m``, ``eps_p_m``, ``eps_r_m``, ``eps_c_m``; ``hears[id]`` holds the
     ids agent ``id`` decoded recently (ids absent from ``true_positions``, e.g. lost aircraft,
-    are ignored). Returns the state 0..7.
+    are ignored); or ``heard[id]``: whether it decoded any of them. Returns the state 0..7.
     """
     ids = sorted(true_positions)
     pos = [true_positions[i] for i in ids]
-    index = {aid: k for k, aid in enumerate(ids)}
-    hears_idx = None
-    if hears is not None:
+    hears_idx = heard_list = None
+    if heard is not None:
+        heard_list = [bool(heard[aid]) for aid in ids]
+    elif hears is not None:
+        index = {aid: k for k, aid in enumerate(ids)}
         hears_idx = [[index[j] for j in hears.get(aid, ()) if j in index] for aid in ids]
     return hybrid_state(pos, [main_points[i] for i in ids], [alt_points[i] for i in ids],
                         reference_ned_m, eps_d_m=margins.eps_d_m, eps_p_m=margins.eps_p_m,
                         eps_r_m=margins.eps_r_m, eps_c_m=margins.eps_c_m,
-                        hears=hears_idx).state
+                        hears=hears_idx, heard=heard_list).state
