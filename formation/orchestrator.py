@@ -365,9 +365,14 @@ class Simulation:
     def _heard(self, t: float, alive_pos: dict) -> dict[int, bool]:
         """Whether each agent decoded any other agent still flying, recently enough to use."""
         stale_s = self._stale_after_s
-        return {aid: any(m.sender_id in alive_pos
-                         for m in self.agents[aid].radio.neighbours(t, stale_s))
-                for aid in alive_pos}
+        heard = {}
+        for aid in alive_pos:
+            heard[aid] = False
+            for m in self.agents[aid].radio.neighbours(t, stale_s):
+                if m.sender_id in alive_pos:
+                    heard[aid] = True
+                    break
+        return heard
 
     def _lose(self, a: _Agent, t: float, cause: str) -> None:
         a.alive = False
