@@ -145,20 +145,29 @@ class FormationGeometry:
         c, s = math.cos(ref.heading_rad), math.sin(ref.heading_rad)
         vn, ve = ref.speed_mps * c, ref.speed_mps * s
         w = ref.turn_rate_rps
-        rotating = self.frame == "reference"
-        still = not rotating or w == 0.0
-
-        def points_and_velocities(offsets: dict[int, Vec3]):
-            pts, vel = {}, {}
-            for agent, (f, r, d) in offsets.items():
-                if rotating:  # rotate_ned_by_heading(off, heading), with c, s computed once
-                    pts[agent] = (rn + (f * c - r * s), re + (f * s + r * c), rd + d)
-                else:
-                    pts[agent] = (rn + f, re + r, rd + d)
-                vel[agent] = (vn, ve, 0.0) if still else \
+        main_pts: dict[int, Vec3] = {}
+        alt_pts: dict[int, Vec3] = {}
+        main_vel: dict[int, Vec3] = {}
+        alt_vel: dict[int, Vec3] = {}
+        alt = self._alt
+        v0 = (vn, ve, 0.0)  # every point's velocity when the offsets do not turn (shared)
+        if self.frame == "reference":
+            # rotate_ned_by_heading(offset, heading) with c, s computed once; the velocity
+            # adds omega x offset while the reference turns
+            still = w == 0.0
+            for agent, (f, r, d) in self._main.items():
+                main_pts[agent] = (rn + (f * c - r * s), re + (f * s + r * c), rd + d)
+                main_vel[agent] = v0 if still else \
                     (vn + w * (-f * s - r * c), ve + w * (f * c - r * s), 0.0)
-            return pts, vel
-
-        main_pts, main_vel = points_and_velocities(self._main)
-        alt_pts, alt_vel = points_and_velocities(self._alt)
+                f, r, d = alt[agent]
+                alt_pts[agent] = (rn + (f * c - r * s), re + (f * s + r * c), rd + d)
+                alt_vel[agent] = v0 if still else \
+                    (vn + w * (-f * s - r * c), ve + w * (f * c - r * s), 0.0)
+        else:
+            for agent, (f, r, d) in self._main.items():
+                main_pts[agent] = (rn + f, re + r, rd + d)
+                main_vel[agent] = v0
+                f, r, d = alt[agent]
+                alt_pts[agent] = (rn + f, re + r, rd + d)
+                alt_vel[agent] = v0
         return main_pts, alt_pts, main_vel, alt_vel
