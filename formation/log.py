@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from formation import foxglove_pb as pb
+from formation.control.observer import global_state
 from formation.errors import ConfigError
 from formation.foxglove_pb import DoubleRecord, field_name
 from formation.foxglove_pb import double_message_descriptor  # noqa: F401  (re-exported)
@@ -109,15 +110,15 @@ class _ValueChannel:
 def _fleet_state(agent_ids: Sequence[int], states: Mapping[int, AgentState],
                  targets: Mapping[int, FormationTargets], reference: ReferenceState,
                  heard: Mapping[int, bool]) -> int:
-    from formation.control.observer import global_state
-
     ids = list(agent_ids)
     return global_state(
         true_positions={a: states[a].position_ned_m for a in ids},
         main_points={a: targets[a].main_ned_m for a in ids},
         alt_points={a: targets[a].alt_ned_m for a in ids},
+        # every agent's targets carry the fleet's margins (eps_d, eps_p, eps_r, eps_c)
         reference_ned_m=reference.position_ned_m, margins=targets[ids[0]],
         heard={a: heard[a] for a in ids})
+
 
 class FlightLog:
     """Writer of one flight's MCAP file. Not thread-safe; one instance per file.
