@@ -68,7 +68,7 @@ class RunMetrics:
                 if not s.was_active:
                     s.takeovers_s.append(round(time_s, 6))
                 s.was_active = True
-            elif s.was_active:
+            else:
                 s.was_active = False
             if err > eps_d:
                 joined = False
