@@ -186,10 +186,7 @@ class Simulation:
                               latency_s=sc.radio.latency_s, seed=sc.seed)
         self.metrics = RunMetrics(agent_ids, m.eps_d_m)
         self.events: list[dict] = []
-        self._faults = sorted(
-            [(f.start_s, "start", i, f) for i, f in enumerate(sc.faults)] +
-            [(f.end_s, "end", i, f) for i, f in enumerate(sc.faults) if hasattr(f, "end_s")],
-            key=lambda e: (e[0], 0 if e[1] == "end" else 1, e[2]))
+        self._faults = sc.fault_timeline()
         self._next_fault = 0
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
@@ -390,14 +387,7 @@ class Simulation:
             a = self.agents[f.agent]
             starting = phase == "start"
             kind = f.type
-            if kind == "radio_silent":
-                (self.link.silent.add if starting else self.link.silent.discard)(f.agent)
-            elif kind == "radio_lossy":
-                if starting:
-                    self.link.extra_loss[f.agent] = f.loss_probability
-                else:
-                    self.link.extra_loss.pop(f.agent, None)
-            elif kind == "gps_degraded":
+            if kind == "gps_degraded":
                 a.sensor.sigma_m = f.sigma_m if starting else a.base_sigma_m
             elif kind == "gps_dropout":
                 a.sensor.dropout = starting
@@ -407,6 +397,8 @@ class Simulation:
             elif kind == "agent_removed":
                 if a.alive:
                     self._lose(a, t, "removed by scenario")
+            else:
+                self.link.apply_fault(f, starting)  # radio_silent, radio_lossy
             self._event(t, "warning", f"fault_{kind}_{phase}",
                         f"fault {index} ({kind}) {phase}s for agent {f.agent}")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 import math
 import struct
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -130,12 +131,19 @@ class AgentRadio:
         """Keep a decoded GLOBAL_POSITION_INT (raw MAVLink units) as the sender's latest."""
         if sender == self.agent_id:
             return
-        self.packets_received += 1
         ned = self._frame.to_ned(lat * 1e-7, lon * 1e-7, alt * 1e-3)
         # positional, in field order: sender, sent time, position, heading, velocity
-        self.heard[sender] = (time_s, RadioMessage(
+        self.keep(time_s, RadioMessage(
             sender, time_boot_ms / 1000.0, ned, wrap_pi(math.radians(hdg / 100.0)),
             (vx * 0.01, vy * 0.01, vz * 0.01)))
+
+    def keep(self, time_s: float, msg: RadioMessage) -> None:
+        """Keep a received message as its sender's latest (for a link that carries messages
+        already decoded, e.g. ``formation fly``'s from the aircraft's telemetry)."""
+        if msg.sender_id == self.agent_id:
+            return
+        self.packets_received += 1
+        self.heard[msg.sender_id] = (time_s, msg)
         self._nb_valid_until_s = -math.inf
 
     def neighbours(self, time_s: float, stale_after_s: float) -> list[RadioMessage]:
@@ -161,10 +169,17 @@ def _cm(v_mps: float) -> int:
     return 32767 if c > 32767 else (-32768 if c < -32768 else c)
 
 
+class Receiver(Protocol):
+    """What the link hands packets to: an AgentRadio (MAVLink bytes), or a receiver of
+    messages already decoded elsewhere."""
+
+    def receive(self, time_s: float, data: Any) -> None: ...
+
+
 class RadioLink:
     """The shared medium: decides who hears what, and when."""
 
-    def __init__(self, radios: dict[int, AgentRadio], *, range_m: float, loss_probability: float,
+    def __init__(self, radios: dict[int, Receiver], *, range_m: float, loss_probability: float,
                  latency_s: float, seed: int) -> None:
         self.radios = radios
         self.range_m = range_m
@@ -175,14 +190,26 @@ class RadioLink:
                                             _UNIFORMS_PER_BLOCK) for aid in radios}
         # (deliver_s, seq, receiver, data): plain tuples compare in C; seq is unique, so the
         # order is by delivery time, then by sending order
-        self._queue: list[tuple[float, int, int, bytes]] = []
+        self._queue: list[tuple[float, int, int, Any]] = []
         self._seq = 0
         self.silent: set[int] = set()
         self.extra_loss: dict[int, float] = {}
         self.sent = 0
         self.dropped = 0
 
-    def broadcast(self, time_s: float, sender: int, data: bytes,
+    def apply_fault(self, fault, starting: bool) -> None:
+        """The start or end of a scenario fault on the link (``radio_silent``: the agent
+        neither sends nor receives; ``radio_lossy``: its links lose at least the fault's
+        probability). Faults of other kinds are not the link's: nothing is done."""
+        if fault.type == "radio_silent":
+            (self.silent.add if starting else self.silent.discard)(fault.agent)
+        elif fault.type == "radio_lossy":
+            if starting:
+                self.extra_loss[fault.agent] = fault.loss_probability
+            else:
+                self.extra_loss.pop(fault.agent, None)
+
+    def broadcast(self, time_s: float, sender: int, data: Any,
                   true_positions: dict[int, Vec3]) -> None:
         if sender in self.silent:
             return

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import datetime as dt
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_validator)
@@ -281,6 +281,15 @@ class Scenario(Strict):
     def radio_range_m(self) -> float:
         return self.radio.range_m if self.radio.range_m is not None else \
             self.formation.margins.eps_c_m
+
+    def fault_timeline(self) -> list[tuple[float, str, int, Any]]:
+        """Every fault's start and end as ``(time_s, "start" | "end", index, fault)``, in the
+        order they take effect: by time, an end before a start at the same time (a window
+        that ends as another begins never overlaps it), then by the fault's index."""
+        return sorted(
+            [(f.start_s, "start", i, f) for i, f in enumerate(self.faults)]
+            + [(f.end_s, "end", i, f) for i, f in enumerate(self.faults) if hasattr(f, "end_s")],
+            key=lambda e: (e[0], 0 if e[1] == "end" else 1, e[2]))
 
 
 # ---------------------------------------------------------------- loading
