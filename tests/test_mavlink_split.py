@@ -291,6 +291,39 @@ def test_fly_carries_on_when_an_aircraft_is_lost(tmp_path):
     assert b["per_agent"]["1"]["lost"] is None and b["per_agent"]["2"]["lost"] is None
 
 
+def test_fly_hears_neighbours_through_the_scenarios_radio(tmp_path):
+    """The companion's neighbours come through the simulator's inter-agent radio model, faults
+    included: agent 2 silent for the whole flight, agent 3 for 4-8 s, 30 % packet loss."""
+    import yaml
+
+    d = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    d["faults"] = [{"type": "radio_silent", "agent": 2, "start_s": 0.0, "end_s": 100.0},
+                   {"type": "radio_silent", "agent": 3, "start_s": 4.0, "end_s": 8.0}]
+    d["radio"] = {"loss_probability": 0.3, "latency_s": 0.0}
+    scenario = tmp_path / "radio.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    port = free_udp_port()
+    sim = formation_popen(["run", str(scenario), "--duration", "12", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress"])
+    time.sleep(0.5)
+    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "12",
+                     "--summary", str(tmp_path / "fly.json")])
+    rc_fly, out_fly, err_fly = _wait(fly, 60)
+    rc_sim, _, err_sim = _wait(sim, 60)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["control_steps"] >= 0.95 * 120
+    radio = f["radio"]
+    heard = radio["delivered"]
+    # a silent agent neither sends nor receives
+    assert heard["2"] == {} and "2" not in heard["1"] and "2" not in heard["3"], heard
+    # 1 <-> 3: a sample each per step, except while 3 is silent (40 of 120 steps)
+    attempts = heard["1"]["3"] + heard["3"]["1"] + radio["dropped"]
+    assert 0.9 * 160 <= attempts <= 164, radio
+    assert 0.15 <= radio["dropped"] / attempts <= 0.45, radio
+
+
 def test_one_companion_per_aircraft(tmp_path):
     """The lab's layout: each aircraft's companion flies only its own agent (--agent) and hears
     the others as neighbours. Two fly processes (agents 1+2, agent 3) against one simulator fly

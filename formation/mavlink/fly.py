@@ -13,8 +13,11 @@ Per control step (``--rate`` Hz, default 10), for each flown aircraft with fresh
 
 - own estimate = its GLOBAL_POSITION_INT (lat/lon -> NED about the scenario origin,
   relative_alt = height above home = the origin, vx/vy/vz), ATTITUDE yaw, VFR_HUD airspeed;
-- neighbours = the other aircraft's GLOBAL_POSITION_INT, as the inter-agent radio would
-  give them (only those heard within the scenario's ``radio.stale_after_s``);
+- neighbours = the other aircraft's GLOBAL_POSITION_INT, through the scenario's inter-agent
+  radio as the simulator models it (formation.radio.RadioLink: range between the reported
+  positions, loss from the scenario's seed, latency, the ``radio_silent`` and ``radio_lossy``
+  faults), only those heard within ``radio.stale_after_s``. On real aircraft the radio is
+  real: give such a flight a scenario without radio loss, latency and faults;
 - reference = formation.reference.VirtualLeader integrated at the scenario's outer-loop step
   up to the step's time, formation points and their velocities from FormationGeometry;
 - commands -> three COMMAND_INT to that system: MAV_CMD_GUIDED_CHANGE_SPEED (airspeed),
@@ -113,9 +116,26 @@ class _Vehicle:
     age_n: int = 0
     intervals_sent_wall_s: float = -1e9
     started: bool = False
+    on_air_gpi_time_s: float = -1.0  # the last sample put on the inter-agent radio
 
     def ready(self) -> bool:
         return self.gpi is not None and self.yaw_rad is not None and self.airspeed_mps is not None
+
+
+class _Companion:
+    """One flown aircraft's end of the inter-agent radio (a RadioLink receiver): the link
+    delivers the other aircraft's samples already decoded from their telemetry, and the
+    agent's AgentRadio keeps them and answers for its neighbours, as in the simulator."""
+
+    def __init__(self, agent_id: int, origin) -> None:
+        from formation.radio import AgentRadio
+
+        self.radio = AgentRadio(agent_id, origin)
+        self.delivered: Counter = Counter()  # sender -> samples delivered
+
+    def receive(self, time_s: float, msg) -> None:
+        self.radio.keep(time_s, msg)
+        self.delivered[msg.sender_id] += 1
 
 
 class _Flight:
@@ -124,6 +144,7 @@ class _Flight:
         from formation.interfaces import GeodeticOrigin
         from formation.mavlink.transport import Transport, parse_endpoint
         from formation.orchestrator import build_agent_controller
+        from formation.radio import RadioLink
         from formation.reference import FormationGeometry, VirtualLeader
         from formation.scenario import load_scenario
 
@@ -161,6 +182,13 @@ class _Flight:
             self.limits[spec.id] = airframe.gains.limits
         self.leader = VirtualLeader(sc.reference)
         self.geometry = FormationGeometry(sc.formation)
+        # The simulator's inter-agent radio, between the aircraft as they report themselves
+        self.link = RadioLink({aid: _Companion(aid, self.origin) for aid in self.controlled},
+                              range_m=sc.radio_range_m,
+                              loss_probability=sc.radio.loss_probability,
+                              latency_s=sc.radio.latency_s, seed=sc.seed)
+        self._faults = sc.fault_timeline()
+        self._next_fault = 0
         self.outer_dt_s = 1.0 / sc.rates.outer_loop_hz
         self.leader_steps = 0
         self.dt_s = 1.0 / args.rate
@@ -289,12 +317,24 @@ class _Flight:
             self.leader.advance(self.outer_dt_s)
             self.leader_steps += 1
 
+    def _apply_radio_faults(self, time_s: float) -> None:
+        faults = self._faults
+        while self._next_fault < len(faults) and faults[self._next_fault][0] <= time_s + 1e-9:
+            _, phase, _, f = faults[self._next_fault]
+            self._next_fault += 1
+            if f.type == "agent_removed":
+                self.link.silent.add(f.agent)  # as the simulator's radio after a loss
+            else:
+                # radio_silent and radio_lossy; the GPS and engine faults happen aboard
+                self.link.apply_fault(f, phase == "start")
+
     def step(self, time_s: float, live: list[_Vehicle]) -> None:
         from formation.frames import geodetic_to_ned, wrap_2pi
         from formation.interfaces import (ControllerInput, Estimate, FormationTargets,
                                           RadioMessage)
 
         self._advance_leader(time_s)
+        self._apply_radio_faults(time_s)
         for text in self.geometry.apply_changes(time_s):
             print(f"t={time_s:.1f} s: {text}", file=sys.stderr)
         ref = self.leader.state()
@@ -321,14 +361,18 @@ class _Flight:
                 n, e = n + vel[0] * age, e + vel[1] * age
                 rel_alt_m -= vel[2] * age
             own[v.sysid] = ((n, e, -rel_alt_m), rel_alt_m, vel)
+        # Each new sample goes on the air once, as the simulator's agents broadcast theirs:
+        # what the inter-agent radio carries, the same GLOBAL_POSITION_INT fields
+        positions = {aid: o[0] for aid, o in own.items()}
+        for o in live:
+            if o.gpi_time_s != o.on_air_gpi_time_s:
+                o.on_air_gpi_time_s = o.gpi_time_s
+                self.link.broadcast(time_s, o.sysid, RadioMessage(
+                    sender_id=o.sysid, sent_time_s=o.gpi_time_s,
+                    position_ned_m=own[o.sysid][0], heading_rad=_neighbour_heading_rad(o),
+                    velocity_ned_mps=own[o.sysid][2]), positions)
+        self.link.deliver(time_s)
         stale_s = self.sc.radio.stale_after_s
-        now_wall = time.monotonic()
-
-        def heard(o: _Vehicle) -> bool:  # as the radio: only what is recent enough
-            if self.args.clock == "local":
-                return now_wall - o.gpi_wall_s <= stale_s
-            return o.gpi_time_s >= time_s - stale_s
-
         for v in live:
             aid = v.sysid
             if aid not in self.controllers:
@@ -336,12 +380,7 @@ class _Flight:
             pos, alt_m, vel = own[aid]
             est = Estimate(position_ned_m=pos, heading_rad=v.yaw_rad,
                            airspeed_mps=v.airspeed_mps, altitude_m=alt_m, velocity_ned_mps=vel)
-            # what the inter-agent radio carries: the same GLOBAL_POSITION_INT fields
-            neighbours = [RadioMessage(sender_id=o.sysid, sent_time_s=o.gpi_time_s,
-                                       position_ned_m=own[o.sysid][0],
-                                       heading_rad=_neighbour_heading_rad(o),
-                                       velocity_ned_mps=own[o.sysid][2])
-                          for o in live if o.sysid != aid and heard(o)]
+            neighbours = self.link.radios[aid].radio.neighbours(time_s, stale_s)
             tg = FormationTargets(main_pts[aid], alt_pts[aid], all_main, all_alt,
                                   m.eps_d_m, m.eps_p_m, m.eps_r_m, m.eps_c_m,
                                   main_velocity_ned_mps=main_vel[aid],
@@ -487,6 +526,10 @@ class _Flight:
                    "acks": {f"{c}:{r}": n for (c, r), n in sorted(self.acks.items())},
                    "rx_errors": self.rx_errors, "telemetry_rates_hz_wall": rates,
                    "decpomdp_takeovers": self.decpomdp_takeovers,
+                   "radio": {"sent": self.link.sent, "dropped": self.link.dropped,
+                             "delivered": {str(a): {str(o): n for o, n in
+                                                    sorted(c.delivered.items())}
+                                           for a, c in sorted(self.link.radios.items())}},
                    "rate_hz": self.args.rate, "clock": self.args.clock,
                    "agents": self.controlled,
                    "sample_age_ms": {str(a): round(1000.0 * v.age_sum_s / v.age_n, 2)
