@@ -324,6 +324,50 @@ def test_fly_hears_neighbours_through_the_scenarios_radio(tmp_path):
     assert 0.15 <= radio["dropped"] / attempts <= 0.45, radio
 
 
+def test_fly_on_its_own_clock_dates_neighbours_on_that_clock():
+    """--clock local: an autopilot's time_boot_ms counts from its power-on, not from the
+    flight's t = 0. The neighbour a controller sees must be dated on the step's clock (its
+    position carried there), or it is extrapolated by the autopilots' uptime."""
+    import argparse
+
+    from formation.frames import ned_to_geodetic
+    from formation.mavlink import fly
+    from formation.scenario import load_scenario
+
+    parser = argparse.ArgumentParser()
+    fly.configure(parser)
+    scenario = SCENARIOS / "sine_pid.yaml"
+    args = parser.parse_args([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+                              "--clock", "local"])
+    flight = fly._Flight(args)
+    origin = flight.origin
+    uptime_s = 600.0  # the autopilots were powered on ten minutes before the flight
+    t = 10.0
+    now_ns = time.monotonic_ns()
+    vehicles = []
+    for aid, (n, e) in {1: (0.0, 0.0), 2: (30.0, 0.0), 3: (0.0, 30.0)}.items():
+        lat, lon, alt = ned_to_geodetic(origin, (n, e, -100.0))
+        v = fly._Vehicle(aid, 0)
+        v.gpi = mav.MAVLink_global_position_int_message(
+            int((uptime_s + t) * 1000), int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000)), 100000, 1700, 0, 0, 0)
+        v.gpi_time_s = v.gpi.time_boot_ms / 1000.0
+        # TIMESYNC put this sample 50 ms in our past
+        v.clock_offset_ns = v.gpi.time_boot_ms * 1e6 - (now_ns - 50e6)
+        v.yaw_rad, v.airspeed_mps = 0.0, 17.0
+        vehicles.append(v)
+    flight.step(t, vehicles)
+    heard = flight.link.radios[1].radio.neighbours(t, load_scenario(scenario).scenario
+                                                   .radio.stale_after_s)
+    assert [m.sender_id for m in heard] == [2, 3]
+    for m in heard:
+        assert m.sent_time_s == t  # not the autopilot's 610 s
+        # carried forward ~50 ms on 17 m/s north, not by the uptime
+        assert 0.5 < m.position_ned_m[0] - {2: 30.0, 3: 0.0}[m.sender_id] < 1.5, m
+    for tr in flight.transports:
+        tr.close()
+
+
 def test_one_companion_per_aircraft(tmp_path):
     """The lab's layout: each aircraft's companion flies only its own agent (--agent) and hears
     the others as neighbours. Two fly processes (agents 1+2, agent 3) against one simulator fly

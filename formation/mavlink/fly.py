@@ -362,13 +362,17 @@ class _Flight:
                 rel_alt_m -= vel[2] * age
             own[v.sysid] = ((n, e, -rel_alt_m), rel_alt_m, vel)
         # Each new sample goes on the air once, as the simulator's agents broadcast theirs:
-        # what the inter-agent radio carries, the same GLOBAL_POSITION_INT fields
+        # what the inter-agent radio carries, the same GLOBAL_POSITION_INT fields. Its time
+        # is on the step's clock: the sample's own on the vehicle clock; on ours, the step's,
+        # to which its position was carried (time_boot_ms counts from the autopilot's
+        # power-on, and controllers extrapolate a neighbour by time_s - sent_time_s).
+        local = self.args.clock == "local"
         positions = {aid: o[0] for aid, o in own.items()}
         for o in live:
             if o.gpi_time_s != o.on_air_gpi_time_s:
                 o.on_air_gpi_time_s = o.gpi_time_s
                 self.link.broadcast(time_s, o.sysid, RadioMessage(
-                    sender_id=o.sysid, sent_time_s=o.gpi_time_s,
+                    sender_id=o.sysid, sent_time_s=time_s if local else o.gpi_time_s,
                     position_ned_m=own[o.sysid][0], heading_rad=_neighbour_heading_rad(o),
                     velocity_ned_mps=own[o.sysid][2]), positions)
         self.link.deliver(time_s)
