@@ -148,7 +148,7 @@ def timestamp_field(number: int, ns: int) -> bytes:
 class LocationFixEncoder:
     """foxglove.LocationFix: latitude=1, longitude=2, altitude=3, (position_covariance=4 and
     position_covariance_type=5 left empty = unknown), timestamp=6, frame_id=7, color=8,
-    heading=10 (degrees)."""
+    heading=10 (radians clockwise from north, as the schema defines it)."""
 
     __slots__ = ("_const", "_pack")
 
@@ -157,10 +157,10 @@ class LocationFixEncoder:
         self._pack = struct.Struct("<BdBdBdBd").pack
 
     def encode(self, ts6_field: bytes, latitude_deg: float, longitude_deg: float,
-               altitude_m: float, heading_deg: float) -> bytes:
+               altitude_m: float, heading_rad: float) -> bytes:
         """``ts6_field`` is ``timestamp_field(6, ns)``."""
         return ts6_field + self._const + self._pack(0x09, latitude_deg, 0x11, longitude_deg,
-                                                    0x19, altitude_m, 0x51, heading_deg)
+                                                    0x19, altitude_m, 0x51, heading_rad)
 
 
 # ------------------------------------------------------------------------- SceneUpdate parts

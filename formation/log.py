@@ -33,7 +33,7 @@ from formation.control.observer import global_state
 from formation.errors import ConfigError
 from formation.foxglove_pb import DoubleRecord, field_name
 from formation.foxglove_pb import double_message_descriptor  # noqa: F401  (re-exported)
-from formation.frames import euler_ned_frd_to_quat_enu_flu
+from formation.frames import euler_ned_frd_to_quat_enu_flu, wrap_2pi
 from formation.interfaces import (
     AgentState,
     Commands,
@@ -354,7 +354,7 @@ class FlightLog:
             self._fix[agent_id].log(self._fix_enc[agent_id].encode(
                 self._ts6, state.latitude_deg, state.longitude_deg,
                 self.origin.altitude_msl_m + state.altitude_m,
-                heading_deg % 360.0), ns)  # LocationFix.heading: degrees clockwise from north
+                wrap_2pi(heading)), ns)  # LocationFix.heading: radians clockwise from north
             self.message_count += 1
 
         if not self._eps_written:

@@ -206,6 +206,8 @@ def test_decoded_messages_match_what_was_logged(flight):
     assert fix_time == ns
     assert fix["latitude"] == s2.latitude_deg and fix["longitude"] == s2.longitude_deg
     assert fix["altitude"] == pytest.approx(ORIGIN.altitude_msl_m + s2.altitude_m)
+    # the schema's unit: radians clockwise from north, in [0, 2 pi)
+    assert fix["heading"] == pytest.approx(s2.heading_rad % (2 * math.pi), abs=1e-12)
     _, state = py.messages["/uav2/state"][k]
     assert state["time_s"] == t
     assert state["true_north_m"] == s2.position_ned_m[0]
@@ -503,7 +505,7 @@ def test_timestamp_fields_cache_gives_plain_encoding(times_ns):
 
 @settings(max_examples=100, deadline=None)
 @given(st.integers(0, (2**32 - 1) * 10**9), st.floats(-90, 90), st.floats(-180, 180), finite,
-       st.floats(0, 359.9))
+       st.floats(0, 6.28))
 def test_location_fix_encoder_matches_the_sdk(ns, lat, lon, alt, heading):
     from foxglove import messages as m
 
