@@ -336,7 +336,8 @@ class Simulation:
             # period can make), from who hears whom and what it logs anyway.
             fleet = heard = None
             if scene:
-                fleet = {"min_separation_m": min_sep_m if not math.isinf(min_sep_m) else -1.0,
+                # with fewer than two aircraft there is no separation: NaN, a gap in a plot
+                fleet = {"min_separation_m": min_sep_m if not math.isinf(min_sep_m) else math.nan,
                          "agents_alive": float(len(true_pos))}
                 heard = self._heard(ref.time_s, true_pos)
             self.log.log_tick(t, states.keys(), states, estimates, sent, targets,

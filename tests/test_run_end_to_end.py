@@ -130,3 +130,23 @@ def test_sigkill_leaves_a_recoverable_log(tmp_path: Path) -> None:
     with open(fixed, "rb") as f:
         count = sum(1 for _ in make_reader(f).iter_messages())
     assert count > 1000
+
+
+def test_a_lone_aircraft_logs_no_separation(tmp_path) -> None:
+    """With fewer than two aircraft there is no separation: the fleet channel says NaN (a gap
+    in Foxglove's plot), not a number that plots as a distance."""
+    import math
+
+    import yaml
+
+    d = yaml.safe_load(SCENARIO.read_text())
+    d["agents"] = d["agents"][:1]
+    d["formation"]["offsets"] = d["formation"]["offsets"][:1]
+    scenario = tmp_path / "lone.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    out = tmp_path / "lone.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(out), "--duration", "2", "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    fleet = [m for _, m in check_with_python_reader(out).messages["/fleet/state"]]
+    assert len(fleet) == 20
+    assert all(math.isnan(m["min_separation_m"]) and m["agents_alive"] == 1.0 for m in fleet)
