@@ -187,7 +187,10 @@ def test_fly_bad_input_and_no_aircraft():
                          ([scenario, "--mavlink", f"udpout:{LOOPBACK}:14550",
                            "--source-system", "2"], "--source-system"),
                          ([scenario, "--mavlink", f"udpout:{LOOPBACK}:14550", "--agent", "9"],
-                          "--agent")):
+                          "--agent"),
+                         # checked before the flight, not when it is over
+                         ([scenario, "--mavlink", f"udpout:{LOOPBACK}:14550", "--summary",
+                           str(SCENARIOS)], "is a directory")):
         rc, out, err = _wait(fly_popen(args), 60)
         assert rc == 2 and len(err.strip().splitlines()) == 1 and expect in err, (args, err)
     # nobody there: a clear failure after --wait, not a hang
@@ -366,6 +369,102 @@ def test_fly_on_its_own_clock_dates_neighbours_on_that_clock():
         assert 0.5 < m.position_ned_m[0] - {2: 30.0, 3: 0.0}[m.sender_id] < 1.5, m
     for tr in flight.transports:
         tr.close()
+
+
+def _flight(*extra: str):
+    """fly's companion state for sine_pid, as the CLI builds it (nothing is flown)."""
+    import argparse
+
+    from formation.mavlink import fly
+
+    parser = argparse.ArgumentParser()
+    fly.configure(parser)
+    return fly._Flight(parser.parse_args(
+        [str(SCENARIOS / "sine_pid.yaml"), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+         *extra]))
+
+
+def test_fly_follows_an_autopilot_clock_that_jumps():
+    """TIMESYNC keeps the fastest of the recent round trips, and forgets the old clock at once
+    when a reply cannot be reconciled with it (an autopilot that rebooted): before, the
+    fastest round trip of the whole flight was kept, and after a reboot every sample was
+    carried forward by the 0.5 s limit for the rest of the flight."""
+    from formation.mavlink import fly
+
+    flight = _flight("--clock", "local")
+    v = fly._Vehicle(1, 0)
+
+    def reply(vehicle_ns: float, rtt_ms: float) -> None:
+        ts1 = time.monotonic_ns() - int(rtt_ms * 1e6)
+        flight._timesync_sent.append(ts1)
+        flight._timesync_reply(v, mav.MAVLink_timesync_message(int(vehicle_ns), ts1))
+
+    up_s = 2600.0  # the autopilot's clock at our t0
+    t0 = time.monotonic_ns()
+    reply(up_s * 1e9 + (time.monotonic_ns() - t0), 20.0)
+    first = v.clock_offset_ns
+    for _ in range(30):  # slower round trips later: the offset holds within them
+        reply(up_s * 1e9 + (time.monotonic_ns() - t0), 25.0)
+    assert abs(v.clock_offset_ns - first) < 20e6
+    # the autopilot reboots: its clock restarts near 0
+    reply(1.0e9, 25.0)
+    assert abs(v.clock_offset_ns - (1.0e9 - time.monotonic_ns())) < 50e6
+    # and ages come out right again: a sample stamped 50 ms ago is 50 ms old
+    now_ns = time.monotonic_ns()
+    v.gpi = mav.MAVLink_global_position_int_message(
+        int((now_ns + v.clock_offset_ns) / 1e6) - 50, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert 0.0 < flight._sample_age_s(v, now_ns) < 0.2
+    for tr in flight.transports:
+        tr.close()
+
+
+def test_fly_on_its_own_clock_skips_the_steps_a_stall_missed(tmp_path):
+    """--clock local: a companion stopped for 1.5 s (a loaded computer) runs the step due
+    when it comes back, not the 15 it missed back to back onto the radio."""
+    import signal
+
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "6", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "1", "--no-log",
+                           "--no-progress"])
+    time.sleep(0.5)
+    fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "6",
+                     "--clock", "local", "--summary", str(tmp_path / "fly.json")])
+    time.sleep(3.0)
+    fly.send_signal(signal.SIGSTOP)
+    time.sleep(1.5)
+    fly.send_signal(signal.SIGCONT)
+    rc_fly, out_fly, err_fly = _wait(fly, 60)
+    rc_sim, _, err_sim = _wait(sim, 60)
+    assert rc_fly == 0, err_fly
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["skipped_steps"] >= 10, f
+    assert f["control_steps"] + f["skipped_steps"] <= 61, f
+
+
+def test_fly_stops_when_the_vehicles_clock_restarts(tmp_path):
+    """--clock vehicle: scenario time is the vehicles' clock, so a simulator started again
+    under a running fly is a failure with its reason, not a silent pause of the commands
+    until the new clock catches up with the old."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    argv = ["run", scenario, "--duration", "60", "--vehicles", f"udpin:{LOOPBACK}:{port}",
+            "--realtime", "4", "--no-log", "--no-progress"]
+    first = formation_popen(argv)
+    time.sleep(0.5)
+    fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "60"])
+    time.sleep(4.0)
+    first.kill()
+    first.wait()
+    second = formation_popen(argv)
+    try:
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+    finally:
+        second.kill()
+        second.communicate()
+    assert rc_fly == 1, (out_fly, err_fly)
+    assert "clock went back" in out_fly and "start fly again" in out_fly, out_fly
 
 
 def test_one_companion_per_aircraft(tmp_path):

@@ -57,6 +57,11 @@ INTERVAL_RETRY_S = 1.0
 STEP_WAIT_WALL_S = 0.5  # vehicle clock: step anyway once a sample is this late
 MAX_EXTRAPOLATION_S = 0.5  # local clock: positions are carried forward by at most this
 STALE_SAMPLE_S = 1.0  # vehicle clock: positions this much older than the newest are not waited for
+CLOCK_BACK_S = 1.0  # vehicle clock: a sample this much older than the last is a restarted clock
+TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock offset
+# Two offsets agree within half their round trips plus this (clock resolution, drift over the
+# window); one that does not means the vehicle's clock jumped (a reboot, a re-anchored simulator)
+TIMESYNC_SLACK_NS = 5e6
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 EXIT_INTERRUPTED = 130
 _TELEMETRY = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -112,6 +117,7 @@ class _Vehicle:
     # TIMESYNC: vehicle clock - our monotonic clock [ns], from the fastest round trip so far
     clock_offset_ns: float | None = None
     best_rtt_ns: float = math.inf
+    timesync: list = field(default_factory=list)  # recent (rtt ns, offset ns), oldest first
     age_sum_s: float = 0.0
     age_n: int = 0
     intervals_sent_wall_s: float = -1e9
@@ -163,6 +169,8 @@ class _Flight:
         if not 1 <= args.source_system <= 255 or args.source_system in self.ids:
             raise ConfigError(f"{args.source_system} must be 1..255 and not an "
                               f"aircraft's id {self.ids}", field="--source-system")
+        if args.summary is not None and args.summary.is_dir():
+            raise ConfigError("is a directory", source=str(args.summary), field="--summary")
         self.controlled = sorted(set(args.agent)) if args.agent else list(self.ids)
         for aid in self.controlled:
             if aid not in self.ids:
@@ -205,6 +213,8 @@ class _Flight:
         self.decpomdp_active: dict[int, bool] = {}
         self._timesync_sent: list[int] = []
         self.decpomdp_takeovers = 0
+        self.skipped_steps = 0
+        self.clock_went_back: tuple[int, float, float] | None = None
 
     # ------------------------------------------------------------------ I/O
     def poll(self, timeout_s: float) -> None:
@@ -247,8 +257,13 @@ class _Flight:
         if kind == "HEARTBEAT":
             v.custom_mode = m.custom_mode
         elif kind == "GLOBAL_POSITION_INT":
+            t = m.time_boot_ms / 1000.0
+            if self.args.clock == "vehicle" and t < v.gpi_time_s - CLOCK_BACK_S \
+                    and self.clock_went_back is None:
+                # scenario time is the vehicles' clock: it cannot run backwards
+                self.clock_went_back = (sysid, v.gpi_time_s, t)
             v.gpi = m
-            v.gpi_time_s = m.time_boot_ms / 1000.0
+            v.gpi_time_s = t
             v.gpi_wall_s = now
         elif kind == "ATTITUDE":
             v.yaw_rad = m.yaw
@@ -284,9 +299,21 @@ class _Flight:
         if m.tc1 == 0 or m.ts1 not in self._timesync_sent:
             return
         rtt = time.monotonic_ns() - m.ts1
-        if 0 <= rtt < v.best_rtt_ns:
-            v.best_rtt_ns = rtt
-            v.clock_offset_ns = m.tc1 - (m.ts1 + rtt / 2.0)
+        if rtt < 0:
+            return
+        offset = m.tc1 - (m.ts1 + rtt / 2.0)
+        # The fastest of the recent round trips, not of the whole flight: a clock that jumps
+        # must be followed, and one that jumped is forgotten at once.
+        if v.clock_offset_ns is not None and abs(offset - v.clock_offset_ns) > \
+                (rtt + v.best_rtt_ns) / 2.0 + TIMESYNC_SLACK_NS:
+            if self.args.clock == "local":  # (on the vehicle clock a paced simulator drifts)
+                print(f"aircraft {v.sysid}: its clock jumped by "
+                      f"{(offset - v.clock_offset_ns) * 1e-9:+.3f} s (a reboot?): re-synced",
+                      file=sys.stderr)
+            v.timesync.clear()
+        v.timesync.append((rtt, offset))
+        del v.timesync[:-TIMESYNC_WINDOW]
+        v.best_rtt_ns, v.clock_offset_ns = min(v.timesync)
 
     def _sample_age_s(self, v: _Vehicle, now_ns: int) -> float:
         """How old v's GLOBAL_POSITION_INT is on our clock (0 until TIMESYNC has answered)."""
@@ -471,6 +498,11 @@ class _Flight:
             if now >= next_hb:
                 self.heartbeat()
                 next_hb = now + HEARTBEAT_PERIOD_S
+            if self.clock_went_back is not None:
+                sid, before, after = self.clock_went_back
+                return self._finish(f"aircraft {sid}'s clock went back from {before:.1f} to "
+                                    f"{after:.1f} s (a restarted simulator or autopilot): "
+                                    "start fly again", EXIT_FLIGHT_FAILED)
             live = [v for v in self.vehicles.values() if now - v.heard_wall_s < args.link_timeout]
             for v in live:
                 self.request_streams(v, now)
@@ -510,7 +542,14 @@ class _Flight:
                 if args.clock == "vehicle":
                     # skip steps whose samples never came (the vehicles ran ahead of us)
                     newest = max(v.gpi_time_s for v in live)
-                    k = max(k, int(math.floor(newest / self.dt_s + 1e-6)))
+                    latest = int(math.floor(newest / self.dt_s + 1e-6))
+                else:
+                    # after a stall (a loaded companion), the step due now, not a burst of
+                    # stale ones whose targets would all reach the radio at once
+                    latest = int(math.floor((time.monotonic() - local0) / self.dt_s + 1e-6))
+                if latest > k:
+                    self.skipped_steps += latest - k
+                    k = latest
                 continue
             self.poll(min(wait_s, max(0.0, next_hb - now)) if wait_s > 0 else 0.0)
 
@@ -534,6 +573,7 @@ class _Flight:
                              "delivered": {str(a): {str(o): n for o, n in
                                                     sorted(c.delivered.items())}
                                            for a, c in sorted(self.link.radios.items())}},
+                   "skipped_steps": self.skipped_steps,
                    "rate_hz": self.args.rate, "clock": self.args.clock,
                    "agents": self.controlled,
                    "sample_age_ms": {str(a): round(1000.0 * v.age_sum_s / v.age_n, 2)
@@ -541,13 +581,20 @@ class _Flight:
                    "timesync_rtt_ms": {str(a): round(v.best_rtt_ns * 1e-6, 3)
                                        for a, v in sorted(self.vehicles.items())
                                        if v.clock_offset_ns is not None}}
+        unwritable = None
         if self.args.summary is not None:
-            self.args.summary.parent.mkdir(parents=True, exist_ok=True)
-            self.args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+            try:
+                self.args.summary.parent.mkdir(parents=True, exist_ok=True)
+                self.args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+            except OSError as exc:
+                unwritable = exc
         print(f"{self.sc.name}: fly {reason}; {self.steps} control steps, "
               f"{self.commands_sent} guided commands, {accepted} accepted, {rejected} rejected")
         for t in self.transports:
             t.close()
+        if unwritable is not None:
+            raise ConfigError(f"cannot write the summary: {unwritable.strerror or unwritable}",
+                              source=str(self.args.summary), field="--summary")
         return code
 
 
