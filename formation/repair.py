@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
+import struct
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,29 +57,83 @@ def default_output(path_in: Path) -> Path:
     return path_in.with_name(path_in.stem + ".repaired.mcap")
 
 
-def repair(path_in: Path | str, path_out: Path | str) -> RepairReport:
-    """Copy every complete record of ``path_in`` into an indexed MCAP file at ``path_out``.
+def check_input(path_in: Path) -> None:
+    """Refuse, before anything is written, an input from which nothing can be recovered."""
+    from mcap.opcode import Opcode
+
+    if not path_in.is_file():
+        raise ConfigError("no such file", source=str(path_in))
+    with open(path_in, "rb") as f:
+        magic = f.read(len(MCAP_MAGIC))
+        head = f.read(9)
+        if magic != MCAP_MAGIC:
+            raise ConfigError("not an MCAP file (bad magic bytes)", source=str(path_in))
+        # The Header comes first; a file cut inside it holds nothing to copy.
+        complete = False
+        if len(head) == 9:
+            opcode, length = struct.unpack("<BQ", head)
+            if opcode != Opcode.HEADER:
+                raise ConfigError(f"first record is not a Header (opcode {opcode:#04x})",
+                                  source=str(path_in))
+            complete = len(f.read(length)) == length
+    if not complete:
+        raise ConfigError(f"cut inside the MCAP header ({path_in.stat().st_size} bytes): "
+                          "nothing to recover", source=str(path_in))
+
+
+def check_output(path_out: Path) -> None:
+    if path_out.is_dir():
+        raise ConfigError("output is a directory", source=str(path_out))
+    if not path_out.parent.is_dir():
+        raise ConfigError(f"output directory {path_out.parent} does not exist",
+                          source=str(path_out))
+
+
+def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
+           ) -> RepairReport:
+    """Copy every complete record of ``path_in`` into an indexed MCAP file at ``path_out``
+    (which may be ``path_in`` itself only with ``in_place``).
 
     Complete chunks are read with ``mcap``'s StreamReader (CRC-checked). The chunk the writer
     was filling when it died (foxglove-sdk streams it to disk with placeholder lengths) is then
     salvaged too: its compressed prefix is decompressed as far as it goes and every whole
     record in it is kept (no CRC exists for it yet; zstd/lz4 framing still rejects garbage).
+
+    The file is built next to ``path_out`` and renamed onto it when complete, so a failure
+    leaves neither a half-written file nor a damaged previous one at ``path_out``.
     """
+    path_in, path_out = Path(path_in), Path(path_out)
+    check_input(path_in)
+    check_output(path_out)
+    if (not in_place and path_out.exists()
+            and path_out.resolve() == path_in.resolve()):
+        raise ConfigError("output would overwrite the input", source=str(path_in))
+    # A private directory rather than mkstemp: the file in it gets the user's usual mode
+    # (mkstemp's is 0600), and the rename within one file system is atomic.
+    try:
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path_out.name}.", suffix=".repair",
+                                        dir=path_out.parent))
+    except OSError as exc:
+        raise ConfigError(f"cannot write in {path_out.parent}: {exc.strerror}",
+                          source=str(path_out)) from exc
+    try:
+        tmp = tmp_dir / path_out.name
+        report = _copy(path_in, tmp)
+        if in_place:
+            shutil.copymode(path_in, tmp)
+        os.replace(tmp, path_out)
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    report.path_out = path_out
+    return report
+
+
+def _copy(path_in: Path, path_out: Path) -> RepairReport:
     import foxglove
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
     from mcap.exceptions import McapError
     from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
-
-    path_in, path_out = Path(path_in), Path(path_out)
-    if not path_in.is_file():
-        raise ConfigError("no such file", source=str(path_in))
-    with open(path_in, "rb") as f:
-        magic = f.read(len(MCAP_MAGIC))
-    if magic != MCAP_MAGIC:
-        raise ConfigError("not an MCAP file (bad magic bytes)", source=str(path_in))
-    if path_out.exists() and path_out.resolve() == path_in.resolve():
-        raise ConfigError("output would overwrite the input", source=str(path_in))
 
     report = RepairReport(path_in, path_out, path_in.stat().st_size, complete=False,
                           stop_reason="")
@@ -150,8 +206,10 @@ def repair(path_in: Path | str, path_out: Path | str) -> RepairReport:
                 for record in reader.records:
                     if not copy(record):
                         break
-            except (McapError, ValueError, EOFError, OSError) as exc:
-                # The cut (or damage): everything before it has been copied.
+            except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
+                # The cut (or damage): everything before it has been copied. A killed writer
+                # can stop at any byte; a record cut inside a fixed-size field (a MessageIndex,
+                # say) leaves a short read that mcap unpacks as it is: struct.error.
                 report.stop_reason = _reason(exc)
         if not report.complete:
             try:
@@ -259,18 +317,11 @@ def execute(args: argparse.Namespace) -> int:
     if args.in_place and args.out is not None:
         raise ConfigError("--in-place and --out exclude each other")
     if args.in_place:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path_in.name}.", suffix=".repair",
-                                   dir=path_in.parent)
-        os.close(fd)
-        try:
-            report = repair(path_in, Path(tmp))
-            os.replace(tmp, path_in)  # same directory: atomic, the log is never half-written
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        report.path_out = path_in
+        report = repair(path_in, path_in, in_place=True)
     else:
         out = args.out if args.out is not None else default_output(path_in)
+        check_input(path_in)  # a missing input is the error to report, not the output
+        check_output(out)
         if out.exists() and not args.force:
             raise ConfigError("output exists (use --force to overwrite)", source=str(out))
         report = repair(path_in, out)

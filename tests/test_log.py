@@ -464,6 +464,106 @@ def test_repair_cli_parser():
     assert args.log == Path("x.mcap") and args.out == Path("y.mcap") and not args.in_place
 
 
+def _repair_cli(argv: list[str], capsys) -> tuple[int, list[str]]:
+    """Exit code and stderr lines of ``formation repair ARGV``, as formation.cli.main maps
+    them, without its 12 ms parser build (one test repairs a thousand cuts). Anything but a
+    FormationError propagates: a traceback fails the test."""
+    from formation.errors import FormationError
+
+    parser = argparse.ArgumentParser()
+    repair_cmd.configure(parser)
+    try:
+        code = repair_cmd.execute(parser.parse_args(argv))
+        err = capsys.readouterr().err
+    except FormationError as exc:
+        code, err = exc.exit_code, f"formation repair: {exc}"
+    return code, err.strip().splitlines()
+
+
+def test_repair_handles_a_cut_at_any_byte(tmp_path, capsys):
+    """A killed writer can stop at any byte: inside the header (nothing to recover: one line,
+    exit 2, nothing written), inside a chunk, a MessageIndex record, DataEnd or the summary
+    (an indexed file of everything complete before the cut)."""
+    from mcap.reader import make_reader
+
+    whole = tmp_path / "whole.mcap"
+    fly(whole, duration_s=3.0, chunk_size_bytes=32 * 1024)  # a dozen chunks, each indexed
+    data = whole.read_bytes()
+    with open(whole, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    header_end = 8 + 9 + int.from_bytes(data[9:17], "little")
+    ends = [(c.chunk_start_offset + c.chunk_length,
+             c.chunk_start_offset + c.chunk_length + c.message_index_length) for c in chunks]
+    data_end = ends[-1][1]
+    cuts = set(range(header_end + 20))
+    # Every byte of the first chunk's MessageIndex records (each field of each record), a
+    # sample of the second's.
+    for step, c, (chunk_end, index_end) in zip((1, 37), chunks, ends):
+        cuts.update(range(c.chunk_start_offset, c.chunk_start_offset + 50, 3))
+        cuts.update(range(chunk_end - 2, index_end, step))
+        cuts.update(range(index_end - 2, index_end + 2))
+    cuts.update(range(data_end - 2, data_end + 30))  # DataEnd and the summary's first records
+    cuts.update(range(header_end, len(data), 9973))
+    cuts.update(range(len(data) - 20, len(data)))
+    full_check = {ends[0][0] + 1, ends[0][1] - 1, ends[1][0] + 5, data_end, len(data) - 1}
+    cut, out = tmp_path / "cut.mcap", tmp_path / "out" / "cut.repaired.mcap"
+    out.parent.mkdir()
+    recovered: dict[int, int] = {}
+    for n in sorted(cuts):
+        cut.write_bytes(data[:n])
+        out.unlink(missing_ok=True)
+        code, err = _repair_cli([str(cut), "--out", str(out)], capsys)
+        if n < header_end:
+            assert code == 2 and len(err) == 1 and err[0].startswith(
+                f"formation repair: {cut}: "), (n, err)
+            assert not any(out.parent.iterdir()), n  # nothing written, not even a temp file
+            continue
+        assert code == 0, (n, err)
+        assert [p.name for p in out.parent.iterdir()] == [out.name], n
+        with open(out, "rb") as f:  # indexed: a summary with statistics and the repair record
+            reader = make_reader(f)
+            recovered[n] = reader.get_summary().statistics.message_count
+            assert "repair" in {m.name for m in reader.iter_metadata()}, n
+        if n in full_check:  # every message decoded, through the index, as counted
+            assert mcap_check.check_with_python_reader(
+                out, keep_messages=False).message_count == recovered[n]
+    counts = [recovered[n] for n in sorted(recovered)]
+    assert counts == sorted(counts)  # a longer prefix never recovers less
+    total = mcap_check.check_with_python_reader(whole, keep_messages=False).message_count
+    assert recovered[data_end] == recovered[len(data) - 1] == total
+    for chunk_end, index_end in ends[:2]:  # a cut index loses nothing of its chunk
+        in_index = {recovered[n] for n in recovered if chunk_end <= n <= index_end}
+        assert len(in_index) == 1 and in_index.pop() > 0
+
+
+def test_repair_of_a_file_cut_in_its_header_is_one_line_exit_2(tmp_path):
+    from conftest import run_cli
+
+    whole = tmp_path / "whole.mcap"
+    fly(whole, duration_s=1.0)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[:20])
+    proc = run_cli(["repair", str(cut)], cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"formation repair: {cut}: cut inside the MCAP header (20 bytes): nothing to recover"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap", "whole.mcap"]
+
+
+def test_repair_output_in_a_missing_directory_is_one_line_exit_2(tmp_path, capsys):
+    log = tmp_path / "good.mcap"
+    fly(log, duration_s=1.0)
+    before = sorted(tmp_path.iterdir())
+    code, err = _repair_cli([str(tmp_path / "nodir" / "x.mcap"), "--in-place"], capsys)
+    assert code == 2 and err == [f"formation repair: {tmp_path / 'nodir' / 'x.mcap'}: no such file"]
+    code, err = _repair_cli([str(log), "--out", str(tmp_path / "nodir" / "x.mcap")], capsys)
+    assert code == 2 and len(err) == 1 and "does not exist" in err[0], err
+    code, err = _repair_cli([str(log), "--out", str(tmp_path), "--force"], capsys)
+    assert code == 2 and len(err) == 1 and "is a directory" in err[0], err
+    assert sorted(tmp_path.iterdir()) == before
+
+
 # ------------------------------------------------------------------------- hand encoders
 
 def _sdk_decoded(msg) -> dict:
