@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -115,7 +116,9 @@ def read_flight(path: Path) -> FlightData:
                 metadata = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
             except (McapError, ValueError):
                 metadata = {}  # a truncated file has no metadata index
-    except (McapError, ValueError, EOFError) as exc:
+    except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
+        # A cut file fails in the reader wherever the cut fell: a seek before the start when
+        # it is shorter than a footer (OSError), a short field (struct.error), a short record.
         raise ConfigError(f"cannot read log: {exc} (a killed run? try `formation repair`)",
                           source=str(path)) from exc
     if not agents:
@@ -133,7 +136,11 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     matplotlib.use("Agg")  # files only; never a window
     import matplotlib.pyplot as plt
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out cannot be created: {exc.strerror}", source=str(out_dir),
+                          field="out") from exc
     written: list[Path] = []
     name = data.metadata.get("run", {}).get("scenario", "flight")
 
@@ -292,9 +299,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--svg", action="store_true", help="also write SVG files")
 
 
+def check_out_dir(out: Path) -> None:
+    """Refuse, before the log is read, an output directory that cannot be made."""
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                what = ("--out exists and is not a directory" if p == out
+                        else f"--out cannot be created: {p} is not a directory")
+                raise ConfigError(what, source=str(out), field="out")
+            return
+
+
 def execute(args: argparse.Namespace) -> int:
     path: Path = args.log
     out = args.out if args.out is not None else path.with_name(path.stem + "_plots")
+    check_out_dir(out)
     data = read_flight(path)
     written = make_figures(data, out, svg=args.svg)
     print(f"{len(written)} figures in {out}")

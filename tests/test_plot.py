@@ -81,3 +81,44 @@ def test_truncated_log_is_plotted_or_refused_clearly(log_path, tmp_path):
         assert "repair" in str(exc)
     else:
         assert data.agents
+
+
+def _plot_cli(argv: list[str], capsys) -> tuple[int, list[str]]:
+    from formation.cli import main
+
+    code = main(["plot", *argv])
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+def test_a_log_cut_anywhere_is_plotted_or_refused_in_one_line(log_path, tmp_path, capsys):
+    """A killed run can leave any prefix: a 20-byte one made the reader seek before the start
+    (OSError), one cut in a record field gave struct.error; neither was a clear error."""
+    data = log_path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:20])
+    out = tmp_path / "figs"
+    code, err = _plot_cli([str(cut), "--out", str(out)], capsys)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith(f"formation plot: {cut}: cannot read log") and "repair" in err[0]
+    assert not out.exists()
+    for n in [*range(300), *range(300, len(data), 7919)]:
+        cut.write_bytes(data[:n])
+        try:
+            assert plot.read_flight(cut).agents, n
+        except ConfigError as exc:
+            assert "\n" not in str(exc) and str(exc).startswith(f"{cut}: "), n
+
+
+@pytest.mark.parametrize("under", ["", "sub"])
+def test_out_that_is_a_file_is_one_line_exit_2_before_reading(log_path, tmp_path, capsys,
+                                                              under):
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    out = afile / under if under else afile
+    code, err = _plot_cli([str(log_path), "--out", str(out)], capsys)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith(f"formation plot: {out}: out: --out "), err
+    assert afile.read_text() == "keep" and sorted(tmp_path.iterdir()) == [afile]
+    # checked before the log is read: a bad log behind a bad --out still names --out
+    code, err = _plot_cli([str(tmp_path / "missing.mcap"), "--out", str(out)], capsys)
+    assert code == 2 and "--out" in err[0], err
