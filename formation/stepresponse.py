@@ -233,9 +233,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="JSBSim integration rate (default 200)")
 
 
+def check_rate(rate_hz: float) -> None:
+    """The ``--rate`` option of ``steps`` and ``tune``, refused before any flight: JSBSim's
+    Aircraft takes 1..10000 Hz (and NaN compares false with both bounds)."""
+    from formation.errors import ConfigError
+
+    if not 1.0 <= rate_hz <= 10000.0:
+        raise ConfigError("--rate must be in [1, 10000] Hz", field="rate")
+
+
 def execute(args: argparse.Namespace) -> int:
     from formation.airframe import load_airframe
 
+    check_rate(args.rate)
     airframe = load_airframe(args.airframe)
     metrics = all_steps(airframe, integration_rate_hz=args.rate)
     print(format_table(airframe.name, metrics))

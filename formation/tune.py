@@ -943,8 +943,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_arguments(parser)
 
 
+def check_png(png: Path) -> None:
+    """Refuse, before any flight, a --png that cannot be written: found only after minutes of
+    flying, and after --write has changed the gains file, it would lose the run's figure."""
+    if png.is_dir():
+        raise ConfigError("--png is a directory, not a file", source=str(png), field="png")
+    for parent in png.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"--png cannot be written: {parent} is not a directory",
+                                  source=str(png), field="png")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ConfigError(f"--png cannot be written: {parent} is not writable",
+                                  source=str(png), field="png")
+            return
+
+
 def execute(args: argparse.Namespace) -> int:
     from formation.airframe import load_airframe
+    from formation.stepresponse import check_rate
 
     backend: BackendSpec = spec_from_args(args)
     if args.write and not args.auto:
@@ -953,13 +970,17 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--budget must be at least 1", field="budget")
     if args.wind_seeds < 0:
         raise ConfigError("--wind-seeds must not be negative", field="wind-seeds")
-    if not 1.0 <= args.rate <= 10000.0:
-        raise ConfigError("--rate must be in [1, 10000] Hz", field="rate")
+    check_rate(args.rate)
     airframe = load_airframe(args.airframe)           # unknown airframe: ConfigError here
     if args.loop == "outer" and args.no_outer:
         raise ConfigError("--loop outer needs the outer-loop manoeuvres (drop --no-outer)")
     chosen = choose_gains(airframe, args.gains, args.loop) if args.auto else {}
     png = args.png or Path("logs") / f"tune-{airframe.name}.png"
+    check_png(png)
+    if args.write and not os.access(airframe.directory, os.W_OK | os.X_OK):
+        # write_gains puts the new file, its backup and a temporary next to the old one
+        raise ConfigError("--write: the airframe directory is not writable",
+                          source=str(airframe.directory), field="write")
     show = not args.no_progress
     report: dict[str, Any] = {"airframe": airframe.name, "gains_file":
                               str(airframe.directory / "gains.yaml")}

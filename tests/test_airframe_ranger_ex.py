@@ -83,6 +83,17 @@ def test_step_table_command_prints_every_channel():
     assert "FAIL" not in out.stdout
 
 
+@pytest.mark.parametrize("rate", ["0", "nan", "1e9", "-inf"])
+def test_step_table_command_refuses_a_bad_rate_in_one_line(rate, capsys):
+    """JSBSim's Aircraft raised ValueError with a traceback; `tune --rate` already said this."""
+    from formation.cli import main
+
+    assert main(["steps", "ranger_ex", f"--rate={rate}"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == ["formation steps: rate: --rate must be in [1, 10000] Hz"]
+    assert captured.out == ""
+
+
 # ------------------------------------------------------------------ trim
 
 @pytest.mark.parametrize("airspeed_mps", [13.5, 16.0, 20.0, 26.0, 28.0])

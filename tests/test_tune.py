@@ -131,6 +131,41 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, expected) 
     assert not png.exists() and not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("case", ["directory", "under_a_file", "default_under_a_file"])
+def test_unwritable_png_is_refused_before_any_flight(tmp_path, case) -> None:
+    """Found after the flights, a bad --png lost the figure (and left a .partial.png);
+    with --auto --write the gains file had already changed (see the next test)."""
+    (tmp_path / "afile").write_text("keep")
+    args = ["ranger_ex", "--no-progress"]
+    if case == "directory":
+        (tmp_path / "pngdir").mkdir()
+        args += ["--png", str(tmp_path / "pngdir")]
+    elif case == "under_a_file":
+        args += ["--png", str(tmp_path / "afile" / "t.png")]
+    else:  # the default, logs/tune-ranger_ex.png, where logs is a file
+        (tmp_path / "logs").write_text("keep")
+    before = sorted(tmp_path.rglob("*"))
+    proc = run_job_cli("tune", args, cwd=tmp_path, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "png: --png " in lines[0], proc.stderr
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_auto_write_with_a_bad_png_leaves_the_gains_file_alone(poor_ranger, tmp_path) -> None:
+    gains_file = poor_ranger / "ranger_ex" / "gains.yaml"
+    text = gains_file.read_text()
+    (tmp_path / "pngdir").mkdir()
+    proc = run_job_cli("tune", ["ranger_ex", "--auto", "--write", "--gains", "speed_kp",
+                                "--budget", "2", "--wind-seeds", "0", "--no-outer",
+                                "--workers", "1", "--no-progress",
+                                "--png", str(tmp_path / "pngdir")], cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2 and "--png is a directory" in proc.stderr, proc.stderr
+    assert gains_file.read_text() == text
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+    assert not list(tmp_path.glob("*.partial.png"))
+
+
 def test_auto_outer_loop_writes_the_flow_style_pid_line(tmp_path, monkeypatch, capsys) -> None:
     root = tmp_path / "aircraft"
     shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
