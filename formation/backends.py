@@ -4,27 +4,43 @@ One call, :func:`run_jobs`, maps a picklable top-level function over picklable j
 returns the results in job order, whatever the order they finished in, so a sweep's table
 does not depend on the backend or on scheduling. Two backends:
 
-* ``local``: a ``concurrent.futures.ProcessPoolExecutor``. Workers are started with
-  ``spawn``, never ``fork``: a JSBSim instance (and its C++ statics) must be created inside
-  the worker, not inherited half-built from a parent that may already have flown something.
-  Workers are started once per :class:`Runner` and reused by its batches.
+* ``local``: worker processes of our own, each fed one job at a time through its own pipe.
+  Workers are started with ``spawn``, never ``fork``: a JSBSim instance (and its C++
+  statics) must be created inside the worker, not inherited half-built from a parent that
+  may already have flown something. Workers are started once per :class:`Runner` and
+  reused by its batches. Not ``concurrent.futures.ProcessPoolExecutor``: when one of its
+  workers dies it fails every unfinished job (the whole pool is "broken"), and it queues
+  jobs ahead of the workers, so after an interrupt a worker can still pick one up and fly
+  it. Here the parent knows which job each worker holds: a worker that dies (killed, out
+  of memory, crashed in JSBSim) costs exactly that job, as a lost Ray task does, and a new
+  worker takes over the rest; nothing is handed out that is not about to run.
 * ``ray``: Ray tasks, on a cluster at ``address`` or a local instance Ray starts. Ray is an
   optional dependency (``pip install formation[ray]``); asking for it without it installed,
   or at an address nothing answers on, is a ConfigError raised before any job runs.
 
-A job that raises inside a worker does not end the batch: the exception becomes a
-:class:`JobFailure` in that job's slot, and the caller decides what a failed job means.
+A job that raises inside a worker, or whose worker dies, does not end the batch: it becomes
+a :class:`JobFailure` in that job's slot (kind ``exception`` or ``worker_lost``, the same on
+both backends), and the caller decides what a failed job means.
+
+Interrupts: inside a Runner, SIGTERM is turned into KeyboardInterrupt, so it ends a job
+command as Ctrl-C does (exit 130 through the CLI). Either way the Runner hands out nothing
+more, asks every local worker to stop (SIGTERM: a run in progress ends at its next tick with
+its log closed, see ``orchestrator``), kills those still there after ``STOP_GRACE_S``, and
+waits for them, so no worker outlives the command; pending Ray tasks are cancelled.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import multiprocessing.connection
 import os
+import pickle
+import signal
 import socket
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -37,6 +53,9 @@ BACKENDS = ("local", "ray")
 RAY_PROBE_TIMEOUT_S = 3.0
 RAY_DEFAULT_PORT = 6379
 RAY_CLIENT_DEFAULT_PORT = 10001
+# How long stopped workers get to end their runs (an interrupted run closes and indexes its
+# log, which takes well under a second) before they are killed.
+STOP_GRACE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -123,13 +142,16 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())
+
+
 def _guarded(fn: Callable[[Any], Any], job: Any) -> Any:
     """Run one job; an exception becomes a JobFailure instead of ending the batch."""
     try:
         return fn(job)
     except Exception as exc:  # noqa: BLE001 - any failure of one run is that run's result
-        text = " ".join(f"{type(exc).__name__}: {exc}".split())
-        return JobFailure("exception", text)
+        return JobFailure("exception", _one_line(exc))
 
 
 def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], spec: BackendSpec, *,
@@ -151,22 +173,30 @@ class Runner:
         check_backend(spec)
         self.spec = spec
         self.workers = spec.workers or default_workers()
-        self._pool: ProcessPoolExecutor | None = None
+        self._local: list[_Worker] = []
         self._ray = None
         self._ray_started_here = False
+        self._previous_sigterm: Any = None
 
     def __enter__(self) -> "Runner":
+        try:
+            before = signal.getsignal(signal.SIGTERM)
+        except ValueError:
+            before = None
         if self.spec.name == "ray":
-            self._start_ray()
+            self._start_ray()   # ray.init replaces the SIGTERM handler with its own exit(1)
+        self._sigterm_as_interrupt(before)
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        try:
+            self.close(interrupted=exc[0] is not None)
+        finally:
+            self._restore_sigterm()
 
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+    def close(self, *, interrupted: bool = False) -> None:
+        if self._local:
+            self._end_workers(interrupted=interrupted)
         if self._ray is not None and self._ray_started_here:
             self._ray.shutdown()
         self._ray = None
@@ -179,34 +209,114 @@ class Runner:
             return self._map_ray(fn, jobs, progress)
         return self._map_local(fn, jobs, progress)
 
-    # -------------------------------------------------------------- local pool
+    # -------------------------------------------------------------- signals
+    def _sigterm_as_interrupt(self, before: Any) -> None:
+        # Left to its default, SIGTERM would end this process on the spot (exit 143) and
+        # leave the workers flying; as KeyboardInterrupt it goes through the same cleanup
+        # as Ctrl-C. A handler the caller installed is theirs: left alone (one that a Ray
+        # start of ours put there is not the caller's).
+        if before != signal.SIG_DFL:
+            return
+        try:
+            signal.signal(signal.SIGTERM, _raise_interrupt)
+        except ValueError:  # not the main thread: signals are not ours to handle
+            return
+        self._previous_sigterm = before
+
+    def _restore_sigterm(self) -> None:
+        if self._previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, self._previous_sigterm)
+            self._previous_sigterm = None
+
+    # -------------------------------------------------------------- local workers
     def _map_local(self, fn, jobs, progress) -> list[Any]:
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=_mp_context())
         results: list[Any] = [None] * len(jobs)
+        todo = deque(range(len(jobs)))
         done = 0
-        futures = {self._pool.submit(_guarded, fn, job): i for i, job in enumerate(jobs)}
-        pending = set(futures)
-        broken = False
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                i = futures[fut]
-                try:
-                    results[i] = fut.result()
-                except BrokenProcessPool:
-                    broken = True
-                    results[i] = JobFailure("worker_lost", "the worker process died "
-                                            "(killed, out of memory or crashed in JSBSim)")
-                except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
-                    results[i] = JobFailure("exception", f"{type(exc).__name__}: {exc}")
-                done += 1
-                if progress is not None:
-                    progress(done, len(jobs))
-        if broken:  # a broken pool takes no more work: the next batch gets a fresh one
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+
+        def finish(i: int, result: Any) -> None:
+            nonlocal done
+            results[i] = result
+            done += 1
+            if progress is not None:
+                progress(done, len(jobs))
+
+        try:
+            while todo or any(w.job is not None for w in self._local):
+                while todo:
+                    worker = self._idle_worker()
+                    if worker is None:
+                        break
+                    i = todo.popleft()
+                    try:
+                        message = pickle.dumps((fn, jobs[i]))
+                    except Exception as exc:  # noqa: BLE001 - an unpicklable job fails alone
+                        finish(i, JobFailure("exception", _one_line(exc)))
+                        continue
+                    fresh = worker.jobs_done == 0
+                    if not worker.give(i, message):
+                        self._discard(worker)
+                        if fresh:   # a worker that cannot even start: the job is lost
+                            finish(i, JobFailure("worker_lost", "the worker process died "
+                                                 f"before it took this job ({worker.death()})"))
+                        else:       # died while idle: not this job's doing
+                            todo.appendleft(i)
+                busy = [w for w in self._local if w.job is not None]
+                ready = set(multiprocessing.connection.wait(
+                    [w.conn for w in busy] + [w.process.sentinel for w in busy]))
+                for worker in busy:
+                    if worker.conn in ready or worker.process.sentinel in ready:
+                        i, result = worker.collect()
+                        if result is _LOST or worker.process.sentinel in ready:
+                            self._discard(worker)   # dead: a new one takes the next job
+                        if result is _LOST:
+                            result = JobFailure("worker_lost", "the worker process died "
+                                                f"while running this job ({worker.death()})")
+                        finish(i, result)
+        except BaseException:
+            # Ctrl-C, SIGTERM (see __enter__) or a failing progress callback: the workers'
+            # runs are abandoned, so end them now rather than let them fly on unobserved.
+            self._end_workers(interrupted=True)
+            raise
         return results
+
+    def _idle_worker(self) -> _Worker | None:
+        for worker in self._local:
+            if worker.job is None:
+                return worker
+        if len(self._local) < self.workers:   # one per job handed out: never more than jobs
+            worker = _Worker(_mp_context())
+            self._local.append(worker)   # before it starts: a stop must find it
+            worker.start()
+            return worker
+        return None
+
+    def _discard(self, worker: _Worker) -> None:
+        self._local.remove(worker)
+        worker.conn.close()
+        worker.process.join(STOP_GRACE_S)
+        if worker.process.exitcode is None:   # its pipe broke but it lives on: a stray
+            worker.process.kill()
+            worker.process.join()
+
+    def _end_workers(self, *, interrupted: bool) -> None:
+        workers, self._local = self._local, []
+        started = [w for w in workers if w.process.pid is not None]
+        for worker in started:
+            if interrupted:
+                worker.process.terminate()
+            else:
+                worker.give(None, b"")
+            worker.conn.close()
+        deadline = time.monotonic() + STOP_GRACE_S
+        try:
+            for worker in started:
+                worker.process.join(max(0.0, deadline - time.monotonic()))
+        finally:  # also on a second Ctrl-C: no more grace, but no orphans either
+            for worker in started:
+                if worker.process.exitcode is None:
+                    worker.process.kill()
+                    worker.process.join()
 
     # -------------------------------------------------------------- ray
     def _start_ray(self) -> None:
@@ -240,19 +350,119 @@ class Runner:
         results: list[Any] = [None] * len(jobs)
         pending = list(refs)
         done = 0
-        while pending:
-            finished, pending = ray.wait(pending, num_returns=1)
-            for ref in finished:
-                i = index[ref]
-                try:
-                    results[i] = ray.get(ref)
-                except Exception as exc:  # noqa: BLE001 - worker died, task cancelled
-                    results[i] = JobFailure("worker_lost", " ".join(
-                        f"{type(exc).__name__}: {exc}".split())[:300])
-                done += 1
-                if progress is not None:
-                    progress(done, len(jobs))
+        try:
+            while pending:
+                finished, pending = ray.wait(pending, num_returns=1)
+                for ref in finished:
+                    i = index[ref]
+                    try:
+                        results[i] = ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001 - worker died, task cancelled
+                        results[i] = JobFailure("worker_lost", _one_line(exc)[:300])
+                    done += 1
+                    if progress is not None:
+                        progress(done, len(jobs))
+        except BaseException:
+            # On a cluster at --address the tasks would outlive this driver. Not force:
+            # a running task gets KeyboardInterrupt, which ends a run with its log closed.
+            for ref in pending:
+                with contextlib.suppress(Exception):  # already finished, or Ray going down
+                    ray.cancel(ref)
+            raise
         return results
+
+
+def _raise_interrupt(_signum, _frame) -> None:
+    raise KeyboardInterrupt
+
+
+_LOST = object()   # what collect() gives for a job whose worker died before answering
+
+
+class _Worker:
+    """One worker process and the parent's end of its pipe; holds at most one job."""
+
+    def __init__(self, ctx) -> None:
+        self.conn, self._child_conn = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=_worker_main, args=(self._child_conn,),
+                                   name="formation-worker")
+        self.job: int | None = None
+        self.jobs_done = 0
+
+    def start(self) -> None:
+        try:
+            self.process.start()
+        finally:
+            # Only the child may hold its end: then the death of either side is an EOF
+            # to the other (a worker whose parent died stops once its current job ends).
+            self._child_conn.close()
+
+    def give(self, index: int | None, message: bytes) -> bool:
+        self.job = index
+        try:
+            self.conn.send_bytes(message)
+        except OSError:  # BrokenPipeError: it is gone
+            return False
+        return True
+
+    def collect(self) -> tuple[int, Any]:
+        """The held job's index and result, or _LOST if the worker died without one."""
+        index, self.job = self.job, None
+        self.jobs_done += 1
+        try:
+            if self.conn.poll():   # a result sent just before dying still counts
+                return index, pickle.loads(self.conn.recv_bytes())
+        except (EOFError, OSError):
+            pass
+        except Exception as exc:  # noqa: BLE001 - e.g. a result class the parent lacks
+            return index, JobFailure("exception", f"result could not be read: {_one_line(exc)}")
+        return index, _LOST
+
+    def death(self) -> str:
+        code = self.process.exitcode
+        if code is None:
+            return "it closed its pipe"
+        if code >= 0:
+            return f"exit code {code}"
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        why = {"SIGKILL": ": out of memory, or killed",
+               "SIGSEGV": ": crashed, e.g. in JSBSim", "SIGABRT": ": crashed, e.g. in JSBSim",
+               "SIGBUS": ": crashed, e.g. in JSBSim"}.get(name, "")
+        return f"{name}{why}"
+
+
+def _worker_main(conn) -> None:
+    """A worker's loop: one pickled (fn, job) in, one pickled result out, until told to
+    stop (an empty message) or its parent is gone."""
+    # Ctrl-C reaches the whole process group; the parent decides what it means (and
+    # SIGTERMs the workers), so an idle worker must not die of it with a traceback. A run
+    # in progress still hears it: the orchestrator installs its own handler while flying.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            message = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        if not message:
+            return
+        try:
+            fn, job = pickle.loads(message)
+        except Exception as exc:  # noqa: BLE001 - e.g. the job's module not importable here
+            result: Any = JobFailure("exception", _one_line(exc))
+        else:
+            result = _guarded(fn, job)
+        try:
+            payload = pickle.dumps(result)
+        except Exception as exc:  # noqa: BLE001 - the result, not the run, is the problem
+            payload = pickle.dumps(JobFailure("exception",
+                                              f"result not picklable: {_one_line(exc)}"))
+        try:
+            conn.send_bytes(payload)
+        except OSError:  # the parent stopped listening (interrupted): nothing to report to
+            return
 
 
 def _mp_context():
