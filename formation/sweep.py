@@ -12,8 +12,8 @@ number, seed, parameters, status, and every scalar figure of the summary flatten
 dotted name (``per_agent.1.steady_state_error_m``; list items by number). Rows are in grid
 order then seed order, whatever order the runs finished in, and wall-clock figures are kept
 out of the rows, so the same sweep gives the same table on every backend. A run that fails
-(``aircraft_lost``, or an exception in its worker: status ``error``) is a row with its
-status; the sweep goes on and exits 1 at the end.
+(``aircraft_lost``, or an exception in its worker or the death of that worker: status
+``error``) is a row with its status; the sweep goes on and exits 1 at the end.
 
 For every numeric figure the median and the worst value over the runs are printed and stored
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
@@ -23,6 +23,11 @@ run that never joined) is counted as ``missing``.
 
 Outputs are written to ``*.partial`` files and renamed at the end, so a failed start (bad
 input, unreachable Ray) leaves an earlier sweep's files untouched.
+
+Non-finite numbers (a ``--set radio.range_m=.inf``, the NaN ``min_separation_m`` of a lone
+aircraft) are the strings ``"inf"``, ``"-inf"`` and ``"nan"`` in sweep.json, which has no
+such numbers (strict JSON parsers reject ``Infinity``), and the same text in sweep.csv:
+``float()`` reads either back. Median and worst are taken over the finite values only.
 """
 
 from __future__ import annotations
@@ -388,9 +393,22 @@ def write_outputs(out_dir: Path, table: Table, stats: dict, meta: dict) -> None:
     tmp_csv = csv_path.with_name(csv_path.name + ".partial")
     tmp_json = json_path.with_name(json_path.name + ".partial")
     tmp_csv.write_text(table.csv_text())
-    tmp_json.write_text(json.dumps(doc, indent=1, default=str, allow_nan=False) + "\n")
+    tmp_json.write_text(json.dumps(_finite_json(doc), indent=1, default=str, allow_nan=False)
+                        + "\n")
     os.replace(tmp_csv, csv_path)
     os.replace(tmp_json, json_path)
+
+
+def _finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float as the text the CSV cell holds (see the module
+    docstring); allow_nan=False stays on, so anything else non-finite still fails loudly."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(float(value))          # "inf", "-inf", "nan", as _cell writes them
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    return value
 
 
 def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list[dict]) -> str:

@@ -5,11 +5,17 @@ from __future__ import annotations
 
 import csv
 import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from conftest import SCENARIOS
+from conftest import REPO, SCENARIOS
 from job_support import run_job_cli
 
 SCENARIO = SCENARIOS / "sine_pid.yaml"
@@ -138,3 +144,109 @@ def test_ray_not_installed_is_a_clear_error(tmp_path) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install 'formation[ray]'" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def _strict_json(text: str):
+    def refuse(name):
+        raise AssertionError(f"{name} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_infinite_parameter_is_written_as_text_not_a_crash(tmp_path) -> None:
+    out = tmp_path / "inf"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
+                                 "--set", "radio.range_m=.inf", "--no-progress",
+                                 "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    rows, _ = _read(out)
+    assert rows[0]["set.radio.range_m"] == "inf" and rows[0]["status"] == "completed"
+    doc = _strict_json((out / "sweep.json").read_text())
+    assert doc["rows"][0]["set.radio.range_m"] == "inf"
+    assert doc["sweep"]["parameters"] == [{"path": "duration_s", "values": [2]},
+                                          {"path": "radio.range_m", "values": ["inf"]}]
+    assert not list(out.glob("*.partial"))
+
+
+def test_nan_and_minus_inf_figures_read_back_from_both_files(tmp_path) -> None:
+    from formation.sweep import Table, write_outputs
+
+    # a lone aircraft's min_separation_m is NaN; -inf stands for any other non-finite figure
+    rows = [{"run": 0, "seed": 1, "status": "completed", "min_separation_m": math.nan,
+             "x": -math.inf}, {"run": 1, "seed": 2, "status": "completed",
+                               "min_separation_m": 3.5, "x": 1.0}]
+    table = Table.from_rows(rows)
+    stats = table.statistics()
+    write_outputs(tmp_path, table, stats, {"scenario": "t", "limits": [math.inf]})
+    doc = _strict_json((tmp_path / "sweep.json").read_text())
+    assert doc["rows"][0]["min_separation_m"] == "nan" and doc["rows"][0]["x"] == "-inf"
+    assert doc["sweep"]["limits"] == ["inf"]
+    assert doc["statistics"]["min_separation_m"]["worst"] == 3.5   # finite values only
+    with open(tmp_path / "sweep.csv", newline="") as f:
+        cells = next(csv.DictReader(f))
+    assert (cells["min_separation_m"], cells["x"]) == ("nan", "-inf")
+    assert math.isnan(float(doc["rows"][0]["min_separation_m"]))
+    assert float(cells["x"]) == float(doc["rows"][0]["x"]) == -math.inf
+
+
+def _live_in_group(pgid: int) -> list[int]:
+    """Processes of the group that still run (a zombie has ended; init reaps it later)."""
+    live = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            live.append(int(entry.name))
+    return live
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["SIGTERM to the sweep", "Ctrl-C to its group"])
+def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig,
+                                                                   to_group) -> None:
+    out = tmp_path / "out"
+    logs = out / "logs"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # 4 runs of 3000 s on 2 workers: runs 0 and 1 fly for a minute or more; 2 and 3 wait
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), "--seeds", "4",
+         "--set", "duration_s=3000", "--workers", "2", "--keep-logs", "--no-progress",
+         "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        # Signal once both runs are in their loop (their logs grow a chunk per simulated
+        # second), where the orchestrator turns the signal into a clean end of the run.
+        first: dict[str, int] = {}
+        deadline = time.monotonic() + 60
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the runs did not start"
+            sizes = {p.name: p.stat().st_size for p in logs.glob("*.partial")} \
+                if logs.is_dir() else {}
+            for name, size in sizes.items():
+                first.setdefault(name, size)
+            if len(sizes) == 2 and all(sizes[n] > first[n] for n in sizes):
+                break
+            time.sleep(0.05)
+        (os.killpg if to_group else os.kill)(proc.pid, sig)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert time.monotonic() - t0 < 15
+        assert err.strip().splitlines() == ["formation sweep: interrupted"], err
+        # the resource tracker spawn starts ends when its last holder does: allow a moment
+        deadline = time.monotonic() + 5
+        while _live_in_group(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _live_in_group(proc.pid) == []
+        # the two runs in flight ended with their logs closed; the queued ones never began
+        assert sorted(p.name for p in logs.iterdir()) == ["run0000-seed1.mcap",
+                                                          "run0001-seed2.mcap"]
+        assert not (out / "sweep.csv").exists()
+    finally:
+        if proc.poll() is None or _live_in_group(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
