@@ -467,6 +467,107 @@ def test_fly_stops_when_the_vehicles_clock_restarts(tmp_path):
     assert "clock went back" in out_fly and "start fly again" in out_fly, out_fly
 
 
+class _LossyRadio:
+    """A UDP relay between fly and the simulator that loses fly's first DO_SET_MODE to one
+    aircraft, as a radio may (real datagrams both ways, parsed with pymavlink)."""
+
+    def __init__(self, sim_port: int, lose_for: int) -> None:
+        import socket
+        import threading
+
+        self.lose_for = lose_for
+        self.lost = 0
+        self.fly_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.fly_side.bind((LOOPBACK, 0))
+        self.port = self.fly_side.getsockname()[1]
+        self.sim_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sim_side.connect((LOOPBACK, sim_port))
+        self._fly_addr = None
+        self._stop = False
+        self._parser = mav.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while not self._stop:
+            ready, _, _ = select.select([self.fly_side, self.sim_side], [], [], 0.1)
+            for sock in ready:
+                data, addr = sock.recvfrom(65536)
+                if sock is self.sim_side:
+                    if self._fly_addr is not None:
+                        self.fly_side.sendto(data, self._fly_addr)
+                    continue
+                self._fly_addr = addr
+                msgs = self._parser.parse_buffer(data) or []
+                if not self.lost and any(
+                        m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE
+                        and m.target_system == self.lose_for for m in msgs):
+                    self.lost += 1
+                    continue
+                try:
+                    self.sim_side.send(data)
+                except ConnectionRefusedError:  # the simulator has ended its run
+                    pass
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(2.0)
+        self.fly_side.close()
+        self.sim_side.close()
+
+
+def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
+    """--engage against aircraft in a failsafe LOITER, over a radio that loses the DO_SET_MODE
+    to aircraft 2: fly sends it again a second later, all three fly in GUIDED and the mode
+    changes are reported. Before, it was sent once and aircraft 2 refused every guided target
+    of the flight while fly still exited 0."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port, gcs_port = free_udp_port(), free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port}", source_system=255)
+    sim = formation_popen(["run", scenario, "--duration", "24", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--mavlink", f"udpout:{LOOPBACK}:{gcs_port}",
+                           "--realtime", "2", "--no-log", "--no-progress"])
+    time.sleep(0.5)
+    # a first companion flies 3 s and stops: 3 s later the aircraft are in LOITER
+    first = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "3"])
+    radio = fly = None
+    try:
+        loiter: set = set()
+        deadline = time.monotonic() + 60.0
+        while len(loiter) < 3 and time.monotonic() < deadline and sim.poll() is None:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+            if m is not None and m.custom_mode == mav.PLANE_MODE_LOITER:
+                loiter.add(m.get_srcSystem())
+        assert loiter == {1, 2, 3}, loiter
+        assert _wait(first, 30)[0] == 0
+        radio = _LossyRadio(port, lose_for=2)
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
+                         "--duration", "24", "--engage", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+    finally:
+        for p in (first, fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+        if radio is not None:
+            radio.close()
+        gcs.close()
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    assert radio.lost == 1
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["engage_requests"] == {"1": 1, "2": 2, "3": 1}, f["engage_requests"]
+    assert f["acks"][f"{mav.MAV_CMD_DO_SET_MODE}:{mav.MAV_RESULT_ACCEPTED}"] == 3
+    assert f["control_steps"] >= 50
+    # (1 and 3 may be GUIDED before fly hears their first HEARTBEAT: no change to report)
+    assert "aircraft 2: mode LOITER -> GUIDED" in err_fly, err_fly
+    # aircraft 2 refused targets only until its GUIDED came: about a second of wall time,
+    # 20 control steps at 2x, three targets each
+    assert f["acks_rejected"] <= 3 * 30, f["acks"]
+
+
 def test_one_companion_per_aircraft(tmp_path):
     """The lab's layout: each aircraft's companion flies only its own agent (--agent) and hears
     the others as neighbours. Two fly processes (agents 1+2, agent 3) against one simulator fly

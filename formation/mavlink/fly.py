@@ -123,6 +123,11 @@ class _Vehicle:
     intervals_sent_wall_s: float = -1e9
     started: bool = False
     on_air_gpi_time_s: float = -1.0  # the last sample put on the inter-agent radio
+    # --engage: DO_SET_MODE GUIDED resent until the aircraft answers it or reports GUIDED
+    engage_sent_wall_s: float = -1e9
+    engage_requests: int = 0
+    engage_settled: bool = False
+    left_guided: int = 0
 
     def ready(self) -> bool:
         return self.gpi is not None and self.yaw_rad is not None and self.airspeed_mps is not None
@@ -255,7 +260,18 @@ class _Flight:
             v.first_wall_s = now
         v.counts[kind] += 1
         if kind == "HEARTBEAT":
+            if sysid in self.controllers and v.custom_mode is not None \
+                    and m.custom_mode != v.custom_mode:
+                # the aircraft refuses guided targets outside GUIDED: say so, once per change
+                left = m.custom_mode != mavlink.PLANE_MODE_GUIDED
+                v.left_guided += left
+                print(f"aircraft {sysid}: mode {_mode_name(v.custom_mode)} -> "
+                      f"{_mode_name(m.custom_mode)}"
+                      + (": its guided targets are refused until it is back in GUIDED"
+                         if left else ""), file=sys.stderr)
             v.custom_mode = m.custom_mode
+            if m.custom_mode == mavlink.PLANE_MODE_GUIDED:
+                v.engage_settled = True
         elif kind == "GLOBAL_POSITION_INT":
             t = m.time_boot_ms / 1000.0
             if self.args.clock == "vehicle" and t < v.gpi_time_s - CLOCK_BACK_S \
@@ -274,6 +290,11 @@ class _Flight:
             if getattr(m, "target_system", 0) not in (0, self.args.source_system):
                 return
             self.acks[(m.command, m.result)] += 1
+            if m.command == mavlink.MAV_CMD_DO_SET_MODE and not v.engage_settled:
+                v.engage_settled = True  # answered: resending would not change the answer
+                if m.result != mavlink.MAV_RESULT_ACCEPTED:
+                    print(f"aircraft {sysid}: GUIDED refused (result {m.result})",
+                          file=sys.stderr)
             if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
                     m.result == mavlink.MAV_RESULT_ACCEPTED:
                 v.intervals_acked.add("all")
@@ -335,6 +356,20 @@ class _Flight:
         v.intervals_sent_wall_s = now
         for mid in _TELEMETRY:
             self._long(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / self.args.rate)
+
+    def engage(self, now: float) -> None:
+        """--engage: DO_SET_MODE GUIDED to each flown aircraft, resent each second until it
+        answers or reports GUIDED (one lost datagram must not leave it in its old mode for
+        the whole flight). Then it is left alone: a later mode change is the pilot's or a
+        failsafe's, reported, never fought."""
+        for aid in self.controlled:
+            v = self.vehicles.get(aid)
+            if v is None or v.engage_settled or now - v.engage_sent_wall_s < INTERVAL_RETRY_S:
+                continue
+            v.engage_sent_wall_s = now
+            v.engage_requests += 1
+            self._long(v, mavlink.MAV_CMD_DO_SET_MODE,
+                       mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavlink.PLANE_MODE_GUIDED)
 
     # ------------------------------------------------------------------ control
     def _advance_leader(self, time_s: float) -> None:
@@ -479,9 +514,7 @@ class _Flight:
                                     EXIT_FLIGHT_FAILED)
             self.poll(0.05)
         if args.engage:
-            for v in (self.vehicles[a] for a in self.controlled):
-                self._long(v, mavlink.MAV_CMD_DO_SET_MODE,
-                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavlink.PLANE_MODE_GUIDED)
+            self.engage(time.monotonic())
         # 2. fly
         k = 0
         if args.clock == "vehicle":
@@ -506,6 +539,8 @@ class _Flight:
             live = [v for v in self.vehicles.values() if now - v.heard_wall_s < args.link_timeout]
             for v in live:
                 self.request_streams(v, now)
+            if args.engage:
+                self.engage(now)
             if not live:
                 return self._finish(f"every aircraft silent for {args.link_timeout} s",
                                     EXIT_FLIGHT_FAILED)
@@ -574,6 +609,11 @@ class _Flight:
                                                     sorted(c.delivered.items())}
                                            for a, c in sorted(self.link.radios.items())}},
                    "skipped_steps": self.skipped_steps,
+                   "engage_requests": {str(a): v.engage_requests
+                                       for a, v in sorted(self.vehicles.items())
+                                       if v.engage_requests},
+                   "left_guided": {str(a): v.left_guided for a, v in sorted(self.vehicles.items())
+                                   if v.left_guided},
                    "rate_hz": self.args.rate, "clock": self.args.clock,
                    "agents": self.controlled,
                    "sample_age_ms": {str(a): round(1000.0 * v.age_sum_s / v.age_n, 2)
@@ -596,6 +636,11 @@ class _Flight:
             raise ConfigError(f"cannot write the summary: {unwritable.strerror or unwritable}",
                               source=str(self.args.summary), field="--summary")
         return code
+
+
+def _mode_name(custom_mode: int) -> str:
+    entry = mavlink.enums["PLANE_MODE"].get(custom_mode)
+    return entry.name.removeprefix("PLANE_MODE_") if entry is not None else str(custom_mode)
 
 
 def _neighbour_heading_rad(v: _Vehicle) -> float:
