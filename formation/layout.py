@@ -55,7 +55,7 @@ def build_layout(agent_ids: Sequence[int]) -> dict[str, Any]:
                   "labelScaleFactor": 1.0},
         "transforms": {f"frame:{f}": {"visible": True}
                        for f in [WORLD_FRAME, REFERENCE_FRAME] + [frame_id(a) for a in agent_ids]},
-        "topics": {"/scene": {"visible": True}},
+        "topics": {"/scene": {"visible": True}, "/trails": {"visible": True}},
         "layers": {"grid": {"visible": True, "layerId": "foxglove.Grid", "frameId": WORLD_FRAME,
                             "size": 1000, "divisions": 20, "lineWidth": 1, "color": "#248eff66",
                             "position": [0, 0, 0], "rotation": [0, 0, 0], "order": 1}},

@@ -44,6 +44,9 @@ from formation.interfaces import (
 )
 
 WORLD_FRAME = "world"
+# /trails keeps this many points an aircraft (one a trail segment: the last ~5 min at 1 s),
+# so a long flight's trail message stays a few kB
+TRAIL_HISTORY_POINTS = 300
 REFERENCE_FRAME = "reference"
 STATE_PACKAGE = "formation"
 
@@ -131,8 +134,11 @@ class FlightLog:
     (at 20x real time, 20 simulated seconds is one wall second).
     ``scene_period_s`` decimates ``log_scene`` and ``fix_period_s`` the ``/uavN/fix``
     messages (a 3D view or a map needs no more than ~10 Hz; 0 logs every call);
-    ``trail_segment_s`` is the length of each trail piece (trails are persistent line-strip
-    entities, one per piece, so a long trail costs nothing per update); ``model_scale``
+    ``trail_segment_s`` is how often each aircraft's trail history (``/trails``, one line
+    strip per aircraft through a point every segment, the last ``TRAIL_HISTORY_POINTS``) is
+    published, the stretch since then being drawn in every ``/scene`` update. Every message
+    is whole, so after a seek, when Foxglove's 3D panel keeps only the latest message of each
+    topic, the latest of both still draw the whole trail; ``model_scale``
     enlarges the aircraft models so a 2 m airframe stays visible at formation scale.
     ``wall_clock`` exists so tests can drive the flush schedule.
     """
@@ -233,11 +239,16 @@ class FlightLog:
         self._alt_spheres = {a: pb.SphereEncoder(2.0, self._colour[a][:3] + (0.8,))
                              for a in self.agent_ids}
         self._trail_enc = {a: pb.LineStripEncoder(2.0, self._colour[a]) for a in self.agent_ids}
-        self._trail_head: dict[int, bytes] = {}
+        self._trails = self._channel("/trails", m.SceneUpdate.get_schema())
+        self._trail_entity = {a: pb.entity_head(WORLD_FRAME, f"trail/{frame_id(a)}", False)
+                              for a in self.agent_ids}
+        self._recent_entity = {a: pb.entity_head(WORLD_FRAME, f"trail/{frame_id(a)}/recent",
+                                                 False) for a in self.agent_ids}
         self._in_scene: set[int] = set()
-        self._trail_points: dict[int, list[bytes]] = {a: [] for a in self.agent_ids}
-        self._trail_index: dict[int, int] = {a: 0 for a in self.agent_ids}
-        self._trail_start_s: dict[int, float] = {a: math.nan for a in self.agent_ids}
+        # per aircraft: the history's points (one a segment) and the stretch drawn since
+        self._trail_history: dict[int, list[bytes]] = {a: [] for a in self.agent_ids}
+        self._trail_recent: dict[int, list[bytes]] = {a: [] for a in self.agent_ids}
+        self._next_trail_s = -math.inf
 
         run_meta = {str(k): str(v) for k, v in metadata.items()}
         run_meta.update({
@@ -487,7 +498,18 @@ class FlightLog:
             name = frame_id(agent_id)
             parts.append(pb.deletion(ts, f"aircraft/{name}"))
             parts.append(pb.deletion(ts, f"target/{name}"))
+            parts.append(pb.deletion(ts, f"trail/{name}/recent"))
+            # a lost aircraft's trail ends where it was last seen, in the history it keeps
+            recent = self._trail_recent[agent_id]
+            if recent:
+                self._trail_history[agent_id].append(recent[-1])
+                recent.clear()
         self._in_scene = set(states)
+        publish = False
+        if self._trail_segment_s and time_s >= self._next_trail_s:
+            publish = True
+            self._next_trail_s = (math.floor(time_s / self._trail_segment_s + 1e-9) + 1) \
+                * self._trail_segment_s - 1e-9
         for agent_id, state in states.items():
             parts.append(pb.scene_entity(ts, self._aircraft_body[agent_id]))
             tg = targets.get(agent_id)
@@ -504,31 +526,33 @@ class FlightLog:
                                              + self._alt_spheres[agent_id].encode(
                                                  ma[1], ma[0], -ma[2])))
             if self._trail_segment_s:
-                parts.append(self._trail(time_s, ts, agent_id, state))
+                parts.append(self._recent_trail(ts, agent_id, state, publish))
         parts.append(pb.scene_entity(ts, self._reference_body))
         self._scene.log(b"".join(parts), ns)
         self.message_count += 1
+        if publish:
+            self._trails.log(b"".join(
+                pb.scene_entity(ts, self._trail_entity[a] + self._trail_enc[a].encode(h))
+                for a, h in self._trail_history.items() if len(h) >= 2), ns)
+            self.message_count += 1
         self._maybe_flush()
 
-    def _trail(self, time_s: float, ts: bytes, agent_id: int, state: AgentState) -> bytes:
-        """Current trail piece of one aircraft; a finished piece keeps its id and stays drawn."""
-        pts = self._trail_points[agent_id]
+    def _recent_trail(self, ts: bytes, agent_id: int, state: AgentState,
+                      publish: bool) -> bytes:
+        """The trail since the history's last point, as one entity of ``/scene`` (a fixed
+        id: each update replaces the last). At a publish, this point joins the history and
+        the recent stretch starts again from it, so the two lines always meet."""
         p = state.position_ned_m
-        pts.append(pb.point3_field(p[1], p[0], -p[2]))
-        if math.isnan(self._trail_start_s[agent_id]):
-            self._trail_start_s[agent_id] = time_s
-        head = self._trail_head.get(agent_id)
-        if head is None:
-            head = self._trail_head[agent_id] = pb.entity_head(
-                WORLD_FRAME, f"trail/{frame_id(agent_id)}/{self._trail_index[agent_id]}", False)
-        entity = pb.scene_entity(ts, head + self._trail_enc[agent_id].encode(pts))
-        if time_s - self._trail_start_s[agent_id] >= self._trail_segment_s:
-            # Start the next piece at this point so the pieces join without a gap.
-            self._trail_index[agent_id] += 1
-            del self._trail_head[agent_id]
-            self._trail_points[agent_id] = [pts[-1]]
-            self._trail_start_s[agent_id] = time_s
-        return entity
+        point = pb.point3_field(p[1], p[0], -p[2])
+        recent = self._trail_recent[agent_id]
+        recent.append(point)
+        if publish:
+            history = self._trail_history[agent_id]
+            history.append(point)
+            del history[:-TRAIL_HISTORY_POINTS]
+            recent[:] = [point]
+        return pb.scene_entity(ts, self._recent_entity[agent_id]
+                               + self._trail_enc[agent_id].encode(recent))
 
     def close(self, *, status: str, summary: Mapping[str, Any]) -> None:
         """Final event, ``summary`` metadata record, indexed summary section. Idempotent.

@@ -171,7 +171,7 @@ def test_flight_passes_all_three_checkers(flight):
     py = mcap_check.check_all(path)
     topics = set(py.channels)
     expected = {f"/uav{a}/{k}" for a in AGENTS for k in ("tf", "fix", "state")} | {
-        "/reference/tf", "/reference/state", "/scene", "/fleet/state", "/events"}
+        "/reference/tf", "/reference/state", "/scene", "/trails", "/fleet/state", "/events"}
     assert topics == expected
     schemas = {t: c["schema"] for t, c in py.channels.items()}
     assert schemas["/uav1/tf"] == "foxglove.FrameTransform"
@@ -240,8 +240,30 @@ def test_scene_entities_keep_their_ids(flight):
         assert fixed <= s_ids  # the same ids every update: Foxglove replaces, never piles up
     body = next(e for e in scenes[0]["entities"] if e["id"] == "aircraft/uav1")
     assert body["frame_id"] == "uav1" and body["frame_locked"] and len(body["cubes"]) == 4
-    trails = sorted({i for s in ids for i in s if i.startswith("trail/uav1/")})
-    assert len(trails) >= 10  # a new piece every 1 s of a 20 s flight
+    # The trail: the stretch since the last second in every /scene update (one fixed id), the
+    # history in /trails once a second (one line per aircraft). After a seek Foxglove keeps
+    # only the latest message of each topic: at any time, the latest of both must still
+    # draw the whole path flown, joined, from the first scene point on.
+    for s_ids in ids:
+        assert {f"trail/uav{a}/recent" for a in AGENTS} <= s_ids
+        assert not any(i.startswith("trail/uav1/") and i != "trail/uav1/recent" for i in s_ids)
+    trails = py.messages["/trails"]
+    assert len(trails) == pytest.approx(len(ticks) * DT_S, abs=2)  # once a second
+    scene_times = [t for t, _ in py.messages["/scene"]]
+
+    def line(msg, entity_id):
+        e = next(e for e in msg["entities"] if e["id"] == entity_id)
+        assert e["frame_id"] == "world" and len(e["lines"]) == 1
+        return [(p["x"], p["y"], p["z"]) for p in e["lines"][0]["points"]]
+
+    flown = [line(m, "trail/uav1/recent")[-1] for _, m in py.messages["/scene"]]
+    for k in (len(scenes) // 3, len(scenes) - 1):  # "seek" to two scene times
+        t = scene_times[k]
+        hist = line(max((x for x in trails if x[0] <= t), key=lambda x: x[0])[1], "trail/uav1")
+        recent = line(scenes[k], "trail/uav1/recent")
+        last = k - k % 10  # the last whole second: 10 scene updates a second
+        assert hist == flown[0:last + 1:10]  # a point a second, from the start
+        assert recent == flown[last:k + 1]  # and every point since, from where it ends
 
 
 def test_values_added_later_are_reported_and_missing_ones_are_nan(tmp_path):
