@@ -313,3 +313,37 @@ def test_hostile_traffic_never_crashes_or_escapes_the_limits():
     for aid in (2, 3):
         assert not any(abs(c.airspeed_mps - 21.0) < 1e-9 for c in rec.commands[aid])
     assert not any(abs(c.altitude_m - 40.0) < 1e-9 for c in rec.commands[2])
+
+
+def test_targets_clipped_to_a_limit_float32_cannot_hold_are_accepted():
+    """A companion clips its targets to the airframe's limits and sends them as float32, the
+    type of COMMAND_INT's parameters (and of ArduPlane's limits): a limit such as 13.7 m/s
+    arrives as 13.6999998 and must be inside the range, as on the aircraft; beyond it, by
+    even one float32 step, is still DENIED."""
+    import struct
+    from dataclasses import replace
+
+    from formation.airframe import load_airframe
+    from formation.mavlink.vehicle import GuidedTargets
+
+    lim = replace(load_airframe("ranger_ex").gains.limits, airspeed_min_mps=13.7,
+                  airspeed_max_mps=21.1, altitude_min_m=30.3)
+
+    def f32(x: float) -> float:
+        return struct.unpack("<f", struct.pack("<f", x))[0]
+
+    def step(x: float, k: int) -> float:  # k float32 steps from x (positive x)
+        bits = struct.unpack("<i", struct.pack("<f", x))[0]
+        return struct.unpack("<f", struct.pack("<i", bits + k))[0]
+
+    g = GuidedTargets(lim, 1100.0)
+    S, A = mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    ok, no = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+    speed = lambda v: g.command(S, (0.0, v, 0.0, 0.0, 0, 0, 0.0), rel, 1.0)  # noqa: E731
+    alt = lambda z: g.command(A, (0.0, 0.0, 0.0, 0.0, 0, 0, z), rel, 1.0)  # noqa: E731
+    # the cases: float32 rounds the minima down and the maximum up, out of float64's range
+    assert f32(13.7) < 13.7 and f32(30.3) < 30.3 and f32(21.1) > 21.1
+    assert speed(f32(13.7)) == ok and speed(f32(21.1)) == ok and alt(f32(30.3)) == ok
+    assert speed(step(f32(13.7), -1)) == no and speed(step(f32(21.1), 1)) == no
+    assert alt(step(f32(30.3), -1)) == no

@@ -51,6 +51,7 @@ are answered with simulated time in ns.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -128,6 +129,16 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+def _f32(x: float) -> float:
+    """``x`` as a float32, the type of the command's parameters and of ArduPlane's limits
+    (its parameters are floats): a target clipped to a limit that float32 cannot hold
+    exactly, 13.7 m/s say, arrives as 13.6999998 and must still be inside it."""
+    return _F32.unpack(_F32.pack(x))[0]
+
+
+_F32 = struct.Struct("<f")
+
+
 @dataclass
 class GuidedTargets:
     """The latest accepted guided targets of one aircraft (written by the links, read by its
@@ -182,7 +193,7 @@ class GuidedTargets:
         if command == mavlink.MAV_CMD_GUIDED_CHANGE_SPEED:
             if not _finite(p1, p2, p3) or int(round(p1)) != mavlink.SPEED_TYPE_AIRSPEED:
                 return _DENIED
-            if not lim.airspeed_min_mps <= p2 <= lim.airspeed_max_mps:
+            if not _f32(lim.airspeed_min_mps) <= p2 <= _f32(lim.airspeed_max_mps):
                 return _DENIED
             self.airspeed_mps = float(p2)
             self.airspeed_accel_mps2 = abs(float(p3))
@@ -208,7 +219,7 @@ class GuidedTargets:
             alt = float(z) - self.origin_msl_m
         else:
             return _DENIED
-        if not lim.altitude_min_m <= alt <= ALTITUDE_CEILING_M:
+        if not _f32(lim.altitude_min_m) <= alt <= ALTITUDE_CEILING_M:
             return _DENIED
         self.altitude_m = alt
         return _ACCEPTED
