@@ -222,7 +222,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     from formation.airframe import list_airframes, load_airframe
+    from formation.stepresponse import check_rate
 
+    check_rate(args.rate)
     names = args.airframes or list_airframes()
     for i, name in enumerate(names):
         env = compute_envelope(load_airframe(name), altitude_m=args.altitude,

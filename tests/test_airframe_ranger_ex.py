@@ -83,14 +83,16 @@ def test_step_table_command_prints_every_channel():
     assert "FAIL" not in out.stdout
 
 
+@pytest.mark.parametrize("command", ["steps", "envelope"])
 @pytest.mark.parametrize("rate", ["0", "nan", "1e9", "-inf"])
-def test_step_table_command_refuses_a_bad_rate_in_one_line(rate, capsys):
+def test_step_table_command_refuses_a_bad_rate_in_one_line(command, rate, capsys):
     """JSBSim's Aircraft raised ValueError with a traceback; `tune --rate` already said this."""
     from formation.cli import main
 
-    assert main(["steps", "ranger_ex", f"--rate={rate}"]) == 2
+    assert main([command, "ranger_ex", f"--rate={rate}"]) == 2
     captured = capsys.readouterr()
-    assert captured.err.splitlines() == ["formation steps: rate: --rate must be in [1, 10000] Hz"]
+    assert captured.err.splitlines() == [
+        f"formation {command}: rate: --rate must be in [1, 10000] Hz"]
     assert captured.out == ""
 
 
