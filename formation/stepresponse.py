@@ -60,6 +60,7 @@ class StepMetrics:
     final_value: float
     passed: bool
     failures: tuple[str, ...] = field(default_factory=tuple)
+    lost: str | None = None  # the aircraft was lost during the step ("stall", ...)
 
 
 @dataclass
@@ -72,7 +73,11 @@ class _Trace:
 
 
 def _fly(airframe: Airframe, *, rate_hz: float, before_s: float, after_s: float,
-         step_commands: Commands, seed: int) -> tuple[_Trace, Commands]:
+         step_commands: Commands, seed: int) -> tuple[_Trace, Commands, str | None]:
+    """The trace of one step; it ends early, with the cause, if the aircraft is lost (a
+    stalled or crashed aircraft's figures would read as a slow response)."""
+    from formation.tune import HEALTH_CHECK_EVERY
+
     from formation.fdm import Aircraft  # JSBSim import only when flying
 
     cruise = airframe.gains.limits.cruise_airspeed_mps
@@ -88,14 +93,25 @@ def _fly(airframe: Airframe, *, rate_hz: float, before_s: float, after_s: float,
     beta = ac.property_node("aero/beta-rad")
     trace = _Trace([], [], [], [], [])
     dt = 1.0 / rate_hz
+    lost = ac.health()
     for k in range(1, steps_after + 1):
+        if lost is not None:
+            break
         ac.step(1)
         trace.t_s.append(k * dt)
         trace.airspeed_mps.append(vt.get_double_value() * 0.3048)
         trace.turn_rate_rps.append(psidot.get_double_value())
         trace.altitude_m.append(h.get_double_value() * 0.3048)
         trace.sideslip_rad.append(beta.get_double_value())
-    return trace, step_commands
+        if k % HEALTH_CHECK_EVERY == 0:
+            lost = ac.health()
+    if not trace.t_s:  # lost before the step: one sample, so every figure is defined
+        trace.t_s.append(0.0)
+        trace.airspeed_mps.append(vt.get_double_value() * 0.3048)
+        trace.turn_rate_rps.append(psidot.get_double_value())
+        trace.altitude_m.append(h.get_double_value() * 0.3048)
+        trace.sideslip_rad.append(beta.get_double_value())
+    return trace, step_commands, lost
 
 
 def _settling_time(t: list[float], y: list[float], target: float, band: float) -> float | None:
@@ -112,7 +128,9 @@ def _tail_mean(t: list[float], y: list[float], last_s: float) -> float:
 
 
 def _result(channel: str, step: float, rate: float, *, settle, overshoot, rise, sse, trace,
-            cmd: Commands, final: float, checks: list[tuple[bool, str]]) -> StepMetrics:
+            cmd: Commands, final: float, checks: list[tuple[bool, str]],
+            lost: str | None) -> StepMetrics:
+    checks = [(lost is None, f"aircraft lost ({lost})")] + checks
     failures = tuple(msg for ok, msg in checks if not ok)
     return StepMetrics(
         channel=channel, step=step, integration_rate_hz=rate, settling_time_s=settle,
@@ -120,7 +138,7 @@ def _result(channel: str, step: float, rate: float, *, settle, overshoot, rise, 
         max_sideslip_deg=math.degrees(max(abs(b) for b in trace.sideslip_rad)),
         max_airspeed_deviation_mps=max(abs(v - cmd.airspeed_mps) for v in trace.airspeed_mps),
         max_altitude_deviation_m=max(abs(h - cmd.altitude_m) for h in trace.altitude_m),
-        final_value=final, passed=not failures, failures=failures)
+        final_value=final, passed=not failures, failures=failures, lost=lost)
 
 
 def airspeed_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
@@ -129,15 +147,15 @@ def airspeed_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.airspeed_step_mps
     cmd = Commands(v0 + step, 0.0, START_ALTITUDE_M)
-    tr, _ = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
-                 after_s=duration_s, step_commands=cmd, seed=seed)
+    tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
+                       after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.airspeed_mps, cmd.airspeed_mps,
                             spec.airspeed_band_frac * abs(step))
     overshoot = max(0.0, (max(tr.airspeed_mps) - cmd.airspeed_mps) / step * 100.0)
     final = _tail_mean(tr.t_s, tr.airspeed_mps, 2.0)
     return _result("airspeed", step, integration_rate_hz, settle=settle, overshoot=overshoot,
                    rise=None, sse=abs(final - cmd.airspeed_mps) / step * 100.0, trace=tr,
-                   cmd=cmd, final=final, checks=[
+                   cmd=cmd, final=final, lost=lost, checks=[
                        (settle is not None and settle <= spec.airspeed_settle_max_s,
                         f"settling {settle} s > {spec.airspeed_settle_max_s} s"),
                        (overshoot <= spec.airspeed_overshoot_max_pct,
@@ -150,8 +168,8 @@ def turn_rate_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.turn_step_rps
     cmd = Commands(v0, step, START_ALTITUDE_M)
-    tr, _ = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
-                 after_s=duration_s, step_commands=cmd, seed=seed)
+    tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
+                       after_s=duration_s, step_commands=cmd, seed=seed)
     rise = next((t for t, r in zip(tr.t_s, tr.turn_rate_rps) if r >= 0.9 * step), None)
     final = _tail_mean(tr.t_s, tr.turn_rate_rps, 2.0)
     sse = abs(final - step) / step * 100.0
@@ -159,7 +177,7 @@ def turn_rate_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     settle = _settling_time(tr.t_s, tr.turn_rate_rps, step, 0.05 * step)
     beta_max = math.degrees(max(abs(b) for b in tr.sideslip_rad))
     return _result("turn_rate", step, integration_rate_hz, settle=settle, overshoot=overshoot,
-                   rise=rise, sse=sse, trace=tr, cmd=cmd, final=final, checks=[
+                   rise=rise, sse=sse, trace=tr, cmd=cmd, final=final, lost=lost, checks=[
                        (rise is not None and rise <= spec.turn_rise90_max_s,
                         f"90 % after {rise} s > {spec.turn_rise90_max_s} s"),
                        (sse <= spec.turn_sse_max_pct,
@@ -174,15 +192,15 @@ def altitude_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.altitude_step_m
     cmd = Commands(v0, 0.0, START_ALTITUDE_M + step)
-    tr, _ = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
-                 after_s=duration_s, step_commands=cmd, seed=seed)
+    tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
+                       after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.altitude_m, cmd.altitude_m, spec.altitude_band_m)
     overshoot = max(0.0, max(tr.altitude_m) - cmd.altitude_m)
     final = _tail_mean(tr.t_s, tr.altitude_m, 2.0)
     v_dev = max(abs(v - v0) for v in tr.airspeed_mps)
     return _result("altitude", step, integration_rate_hz, settle=settle, overshoot=overshoot,
                    rise=None, sse=abs(final - cmd.altitude_m) / step * 100.0, trace=tr,
-                   cmd=cmd, final=final, checks=[
+                   cmd=cmd, final=final, lost=lost, checks=[
                        (settle is not None and settle <= spec.altitude_settle_max_s,
                         f"settling {settle} s > {spec.altitude_settle_max_s} s"),
                        (overshoot <= spec.altitude_overshoot_max_m,
@@ -221,7 +239,9 @@ def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec 
             want = (f"<= {spec.altitude_settle_max_s:g} s, <= {spec.altitude_overshoot_max_m:g} m, "
                     f"<= {spec.altitude_airspeed_dev_max_mps:g} m/s")
             name = f"altitude +{m.step:g} m"
-        rows.append(f"{name:26s} {meas:44s} {want:34s} {'PASS' if m.passed else 'FAIL'}")
+        result = "PASS" if m.passed else (f"FAIL: aircraft lost ({m.lost})" if m.lost
+                                           else "FAIL")
+        rows.append(f"{name:26s} {meas:44s} {want:34s} {result}")
     return "\n".join(rows)
 
 

@@ -183,3 +183,25 @@ def test_envelope_is_computed_and_contains_the_configured_limits(ranger):
     for row in ("stall speed", "cruise speed", "maximum level speed", "best climb rate",
                 "max sustained turn rate"):
         assert row in table
+
+
+def test_step_table_reports_a_lost_aircraft(tmp_path, monkeypatch, capsys):
+    """Gains that stall the aircraft: `steps` says it was lost, as `tune` does, instead of
+    reporting a stalled trace's figures as a slow response."""
+    import re
+    import shutil
+
+    from formation.cli import main
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    root = tmp_path / "aircraft"
+    shutil.copytree(repo / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(repo / "aircraft" / "systems", root / "systems")
+    gains = root / "ranger_ex" / "gains.yaml"
+    text, n = re.subn(r"^(  pitch_kp:\s*)[^\s#]+", r"\g<1>-8.0", gains.read_text(), flags=re.M)
+    assert n == 1
+    gains.write_text(text)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(root))
+    assert main(["steps", "ranger_ex"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL: aircraft lost (stall)" in out, out
