@@ -468,15 +468,17 @@ def test_fly_stops_when_the_vehicles_clock_restarts(tmp_path):
 
 
 class _LossyRadio:
-    """A UDP relay between fly and the simulator that loses fly's first DO_SET_MODE to one
-    aircraft, as a radio may (real datagrams both ways, parsed with pymavlink)."""
+    """A UDP relay between fly and the simulator that loses the first datagram of fly's that
+    carries a message ``lose`` picks, as a radio may (real datagrams both ways, parsed with
+    pymavlink); ``sent`` keeps every message fly sent, in order."""
 
-    def __init__(self, sim_port: int, lose_for: int) -> None:
+    def __init__(self, sim_port: int, lose) -> None:
         import socket
         import threading
 
-        self.lose_for = lose_for
+        self.lose = lose
         self.lost = 0
+        self.sent: list = []
         self.fly_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.fly_side.bind((LOOPBACK, 0))
         self.port = self.fly_side.getsockname()[1]
@@ -495,16 +497,18 @@ class _LossyRadio:
         while not self._stop:
             ready, _, _ = select.select([self.fly_side, self.sim_side], [], [], 0.1)
             for sock in ready:
-                data, addr = sock.recvfrom(65536)
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except ConnectionRefusedError:  # the simulator's port is not (or no longer) open
+                    continue
                 if sock is self.sim_side:
                     if self._fly_addr is not None:
                         self.fly_side.sendto(data, self._fly_addr)
                     continue
                 self._fly_addr = addr
                 msgs = self._parser.parse_buffer(data) or []
-                if not self.lost and any(
-                        m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE
-                        and m.target_system == self.lose_for for m in msgs):
+                self.sent += msgs
+                if not self.lost and any(self.lose(m) for m in msgs):
                     self.lost += 1
                     continue
                 try:
@@ -543,7 +547,8 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
                 loiter.add(m.get_srcSystem())
         assert loiter == {1, 2, 3}, loiter
         assert _wait(first, 30)[0] == 0
-        radio = _LossyRadio(port, lose_for=2)
+        radio = _LossyRadio(port, lambda m: m.get_type() == "COMMAND_LONG" and
+                            m.command == mav.MAV_CMD_DO_SET_MODE and m.target_system == 2)
         fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
                          "--duration", "24", "--engage", "--summary", str(tmp_path / "fly.json")])
         rc_fly, out_fly, err_fly = _wait(fly, 60)
@@ -566,6 +571,49 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
     # aircraft 2 refused targets only until its GUIDED came: about a second of wall time,
     # 20 control steps at 2x, three targets each
     assert f["acks_rejected"] <= 3 * 30, f["acks"]
+
+
+def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
+    """The three SET_MESSAGE_INTERVAL requests go one at a time, each resent until answered:
+    a COMMAND_ACK does not say which message it answers. Over a radio that loses aircraft
+    1's ATTITUDE request, that request is sent again; before, the first answer (to another
+    request) counted for all three, and the lost one was never resent."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress"])
+    attitude = mav.MAVLINK_MSG_ID_ATTITUDE
+
+    def interval_request(m, target=None):
+        return (m.get_type() == "COMMAND_LONG"
+                and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+                and (target is None or m.target_system == target))
+
+    time.sleep(0.5)
+    radio = _LossyRadio(port, lambda m: interval_request(m, 1) and int(m.param1) == attitude)
+    fly = None
+    try:
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
+                         "--duration", "8", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+    finally:
+        for p in (fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+        radio.close()
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    assert radio.lost == 1
+    asked = defaultdict(list)
+    for m in radio.sent:
+        if interval_request(m):
+            asked[m.target_system].append(int(m.param1))
+    telemetry = [mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, attitude, mav.MAVLINK_MSG_ID_VFR_HUD]
+    assert asked[1] == [telemetry[0], attitude, attitude, telemetry[2]], asked
+    assert asked[2] == asked[3] == telemetry, asked
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["acks"][f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:{mav.MAV_RESULT_ACCEPTED}"] == 9
 
 
 def test_one_companion_per_aircraft(tmp_path):

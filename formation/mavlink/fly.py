@@ -113,7 +113,8 @@ class _Vehicle:
     airspeed_mps: float | None = None
     counts: Counter = field(default_factory=Counter)
     first_wall_s: float | None = None
-    intervals_acked: set = field(default_factory=set)
+    intervals_acked: set = field(default_factory=set)  # message ids answered
+    interval_pending: int | None = None  # the one request awaiting its COMMAND_ACK
     # TIMESYNC: vehicle clock - our monotonic clock [ns], from the fastest round trip so far
     clock_offset_ns: float | None = None
     best_rtt_ns: float = math.inf
@@ -296,8 +297,14 @@ class _Flight:
                     print(f"aircraft {sysid}: GUIDED refused (result {m.result})",
                           file=sys.stderr)
             if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
-                    m.result == mavlink.MAV_RESULT_ACCEPTED:
-                v.intervals_acked.add("all")
+                    v.interval_pending is not None:
+                # one request in flight at a time: this answer is that request's
+                if m.result != mavlink.MAV_RESULT_ACCEPTED:
+                    print(f"aircraft {sysid}: message {v.interval_pending} interval refused "
+                          f"(result {m.result}): it comes at the autopilot's own rate",
+                          file=sys.stderr)
+                v.intervals_acked.add(v.interval_pending)
+                v.interval_pending = None
         elif kind == "TIMESYNC":
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
@@ -327,11 +334,13 @@ class _Flight:
         # must be followed, and one that jumped is forgotten at once.
         if v.clock_offset_ns is not None and abs(offset - v.clock_offset_ns) > \
                 (rtt + v.best_rtt_ns) / 2.0 + TIMESYNC_SLACK_NS:
+            v.timesync.clear()
             if self.args.clock == "local":  # (on the vehicle clock a paced simulator drifts)
                 print(f"aircraft {v.sysid}: its clock jumped by "
                       f"{(offset - v.clock_offset_ns) * 1e-9:+.3f} s (a reboot?): re-synced",
                       file=sys.stderr)
-            v.timesync.clear()
+                v.intervals_acked.clear()  # a rebooted autopilot has forgotten the intervals
+                v.interval_pending = None
         v.timesync.append((rtt, offset))
         del v.timesync[:-TIMESYNC_WINDOW]
         v.best_rtt_ns, v.clock_offset_ns = min(v.timesync)
@@ -350,12 +359,19 @@ class _Flight:
 
     def request_streams(self, v: _Vehicle, now: float) -> None:
         """Ask for the three flight messages at the control rate (ArduPilot honours
-        SET_MESSAGE_INTERVAL per link); resent until one is acknowledged."""
-        if "all" in v.intervals_acked or now - v.intervals_sent_wall_s < INTERVAL_RETRY_S:
+        SET_MESSAGE_INTERVAL per link), one at a time: a COMMAND_ACK does not say which
+        message it answers, so each request is resent each second until answered before the
+        next goes out (a lost one would leave its stream at the autopilot's default rate)."""
+        if v.interval_pending is None:
+            todo = [mid for mid in _TELEMETRY if mid not in v.intervals_acked]
+            if not todo:
+                return
+            v.interval_pending = todo[0]
+        elif now - v.intervals_sent_wall_s < INTERVAL_RETRY_S:
             return
         v.intervals_sent_wall_s = now
-        for mid in _TELEMETRY:
-            self._long(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / self.args.rate)
+        self._long(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, v.interval_pending,
+                   1e6 / self.args.rate)
 
     def engage(self, now: float) -> None:
         """--engage: DO_SET_MODE GUIDED to each flown aircraft, resent each second until it
