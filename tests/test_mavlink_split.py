@@ -84,18 +84,25 @@ def test_split_mode_flies_sine_pid_like_the_in_process_run(tmp_path):
             assert abs(pa[key] - pb[key]) < ERROR_TOL_M, (aid, key, pa[key], pb[key])
 
 
+def _simulator_with_ground_station(scenario: str, duration_s: str):
+    """The simulator's vehicles at 2x on a free port, its telemetry to a pymavlink ground
+    station: (simulator process, vehicles port, ground station)."""
+    port, gcs_port = free_udp_port(), free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port}", source_system=255)
+    sim = formation_popen(["run", scenario, "--duration", duration_s, "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--mavlink", f"udpout:{LOOPBACK}:{gcs_port}",
+                           "--realtime", "2", "--no-log", "--no-progress"])
+    time.sleep(0.5)
+    return sim, port, gcs
+
+
 def test_failsafe_loiter_when_the_companion_stops(tmp_path):
     """fly stops at 4 s; 3 s of simulated silence later every aircraft is in LOITER, says so,
     circles inside its turn-rate limit; a second fly with --engage joins the flight in
     progress, puts them back in GUIDED and flies them to the end. At 2x real time the second
     fly has ~6 s of wall time to start, plenty even on a busy machine."""
     scenario = str(SCENARIOS / "sine_pid.yaml")
-    port, gcs_port = free_udp_port(), free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port}", source_system=255)
-    sim = formation_popen(["run", scenario, "--duration", "20", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--mavlink", f"udpout:{LOOPBACK}:{gcs_port}",
-                           "--realtime", "2", "--no-log", "--no-progress"])
-    time.sleep(0.5)
+    sim, port, gcs = _simulator_with_ground_station(scenario, "20")
     fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "4"])
     msgs = defaultdict(lambda: defaultdict(list))
     order = defaultdict(list)  # per aircraft, every message in arrival order
@@ -529,12 +536,7 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
     changes are reported. Before, it was sent once and aircraft 2 refused every guided target
     of the flight while fly still exited 0."""
     scenario = str(SCENARIOS / "sine_pid.yaml")
-    port, gcs_port = free_udp_port(), free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port}", source_system=255)
-    sim = formation_popen(["run", scenario, "--duration", "24", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--mavlink", f"udpout:{LOOPBACK}:{gcs_port}",
-                           "--realtime", "2", "--no-log", "--no-progress"])
-    time.sleep(0.5)
+    sim, port, gcs = _simulator_with_ground_station(scenario, "24")
     # a first companion flies 3 s and stops: 3 s later the aircraft are in LOITER
     first = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "3"])
     radio = fly = None
