@@ -575,6 +575,54 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
     assert f["acks_rejected"] <= 3 * 30, f["acks"]
 
 
+def test_fly_and_a_simulator_holding_t0_do_not_wait_for_each_other(tmp_path):
+    """The simulator holds t = 0 until every aircraft has accepted a guided target; fly, on
+    the vehicles' clock, steps when their time moves. Aircraft put in LOITER before the start
+    and a lost DO_SET_MODE for aircraft 2: its t = 0 targets are refused. fly sends the last
+    targets again while the aircraft's time stands still, so once the resent GUIDED arrives
+    the flight starts. Before, each waited for the other (one control step, then exit 1)."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress"])
+    radio = fly = None
+    try:
+        gcs = mavutil.mavlink_connection(f"udpout:{LOOPBACK}:{port}", source_system=251)
+        loiter: set = set()
+        deadline = time.monotonic() + 30.0
+        while len(loiter) < 3 and time.monotonic() < deadline:
+            gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            for aid in {1, 2, 3} - loiter:
+                gcs.mav.command_long_send(aid, 1, mav.MAV_CMD_DO_SET_MODE, 0,
+                                          mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                          mav.PLANE_MODE_LOITER, 0, 0, 0, 0, 0)
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+            if m is not None and m.custom_mode == mav.PLANE_MODE_LOITER:
+                loiter.add(m.get_srcSystem())
+        gcs.close()
+        assert loiter == {1, 2, 3}, loiter
+        radio = _LossyRadio(port, lambda m: m.get_type() == "COMMAND_LONG" and
+                            m.command == mav.MAV_CMD_DO_SET_MODE and m.target_system == 2)
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
+                         "--duration", "8", "--engage", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+    finally:
+        for p in (fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+        if radio is not None:
+            radio.close()
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, out_fly, err_fly)
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["engage_requests"]["2"] == 2 and f["targets_resent"] > 0, f
+    # the whole flight, from the start it was held at (some steps skipped while fly catches
+    # up with the simulator's first wall second, as on the vehicle clock it does)
+    assert f["status"] == "completed" and f["control_steps"] >= 50, f
+    assert 76 <= f["control_steps"] + f["skipped_steps"] <= 81, f
+
+
 def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
     """The three SET_MESSAGE_INTERVAL requests go one at a time, each resent until answered:
     a COMMAND_ACK does not say which message it answers. Over a radio that loses aircraft

@@ -124,6 +124,7 @@ class _Vehicle:
     intervals_sent_wall_s: float = -1e9
     started: bool = False
     on_air_gpi_time_s: float = -1.0  # the last sample put on the inter-agent radio
+    targets: tuple | None = None  # the last guided targets sent (speed, heading, accel, alt)
     # --engage: DO_SET_MODE GUIDED resent until the aircraft answers it or reports GUIDED
     engage_sent_wall_s: float = -1e9
     engage_requests: int = 0
@@ -220,6 +221,8 @@ class _Flight:
         self._timesync_sent: list[int] = []
         self.decpomdp_takeovers = 0
         self.skipped_steps = 0
+        self.targets_resent = 0
+        self.targets_wall_s = -math.inf
         self.clock_went_back: tuple[int, float, float] | None = None
 
     # ------------------------------------------------------------------ I/O
@@ -491,19 +494,36 @@ class _Flight:
             heading_deg = round(math.degrees(target_rad), 4) % 360.0
             accel_mps2 = max(v.airspeed_mps, lim.airspeed_min_mps) * abs(omega)
             altitude = max(cmd.altitude_m, lim.altitude_min_m)
-            mav = self.mav[v.link]
-            mav.command_int_send(aid, 1, mavlink.MAV_FRAME_GLOBAL,
-                                 mavlink.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0,
-                                 mavlink.SPEED_TYPE_AIRSPEED, speed, 0.0, 0.0, 0, 0, 0.0)
-            mav.command_int_send(aid, 1, mavlink.MAV_FRAME_GLOBAL,
-                                 mavlink.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
-                                 mavlink.HEADING_TYPE_HEADING, heading_deg, accel_mps2, 0.0,
-                                 0, 0, 0.0)
-            mav.command_int_send(aid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                 mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0, 0.0, 0.0, 0.0,
-                                 0.0, 0, 0, altitude)
+            v.targets = (speed, heading_deg, accel_mps2, altitude)
+            self._send_targets(v)
             self.commands_sent += 3
         self.steps += 1
+        self.targets_wall_s = time.monotonic()
+
+    def _send_targets(self, v: _Vehicle) -> None:
+        speed, heading_deg, accel_mps2, altitude = v.targets
+        mav = self.mav[v.link]
+        mav.command_int_send(v.sysid, 1, mavlink.MAV_FRAME_GLOBAL,
+                             mavlink.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0,
+                             mavlink.SPEED_TYPE_AIRSPEED, speed, 0.0, 0.0, 0, 0, 0.0)
+        mav.command_int_send(v.sysid, 1, mavlink.MAV_FRAME_GLOBAL,
+                             mavlink.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
+                             mavlink.HEADING_TYPE_HEADING, heading_deg, accel_mps2, 0.0,
+                             0, 0, 0.0)
+        mav.command_int_send(v.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0, 0, 0.0, 0.0, 0.0,
+                             0.0, 0, 0, altitude)
+
+    def resend_targets(self, live: list[_Vehicle]) -> None:
+        """The last step's targets again, to every flown aircraft: on the vehicle clock fly
+        steps only when the aircraft's time moves, and the simulator holds t = 0 until every
+        aircraft has accepted a target, so one refused at t = 0 (not yet in GUIDED) would
+        leave each waiting for the other."""
+        for v in live:
+            if v.sysid in self.controllers and v.targets is not None:
+                self._send_targets(v)
+                self.targets_resent += 3
+        self.targets_wall_s = time.monotonic()
 
     # ------------------------------------------------------------------ main loop
     def run(self, stop) -> int:
@@ -580,6 +600,9 @@ class _Flight:
                 due = all(fresh) or late
                 if newest >= t_k + self.dt_s - eps and not all(fresh):
                     due = True  # a vehicle is behind (lost samples): do not hold the rest
+                if not due and not any(fresh) and self.steps \
+                        and now - self.targets_wall_s > STEP_WAIT_WALL_S:
+                    self.resend_targets(live)  # the aircraft's time stands still
                 wait_s = 0.02
             if due:
                 # command only aircraft whose position is current (a lost one's stops)
@@ -625,6 +648,7 @@ class _Flight:
                                                     sorted(c.delivered.items())}
                                            for a, c in sorted(self.link.radios.items())}},
                    "skipped_steps": self.skipped_steps,
+                   "targets_resent": self.targets_resent,
                    "engage_requests": {str(a): v.engage_requests
                                        for a, v in sorted(self.vehicles.items())
                                        if v.engage_requests},
