@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -239,6 +240,23 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
             assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < 1.5, (aid, key)
 
 
+def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: str = "4"):
+    """The simulator's vehicles and one fly for the whole fleet over loopback, flown to the
+    end; both must exit 0. Returns fly's summary, its stderr and the simulator's summary."""
+    port = free_udp_port()
+    sim = formation_popen(["run", str(scenario), "--duration", duration_s, "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", realtime, "--no-log",
+                           "--no-progress", "--summary", str(tmp_path / "split.json")])
+    time.sleep(0.5)
+    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
+                     duration_s, "--summary", str(tmp_path / "fly.json")])
+    rc_fly, _, err_fly = _wait(fly, 60)
+    rc_sim, _, err_sim = _wait(sim, 60)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    return (json.loads((tmp_path / "fly.json").read_text()), err_fly,
+            json.loads((tmp_path / "split.json").read_text()))
+
+
 def test_split_mode_runs_the_hybrid_dec_pomdp_branch(tmp_path):
     """sine_hybrid with agent 3 starting 7 m from agent 2: the companion's hybrid controller
     hands agent 3 to the Dec-POMDP at once; its action accelerations travel as guided targets,
@@ -251,22 +269,11 @@ def test_split_mode_runs_the_hybrid_dec_pomdp_branch(tmp_path):
     d["agents"][2]["initial"].update(north_m=-15.0, east_m=7.0)
     scenario = tmp_path / "close.yaml"
     scenario.write_text(yaml.safe_dump(d))
-    port = free_udp_port()
-    sim = formation_popen(["run", str(scenario), "--duration", "8", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "8", "--no-log",
-                           "--no-progress", "--summary", str(tmp_path / "split.json")])
-    time.sleep(0.5)
-    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
-                     "--summary", str(tmp_path / "fly.json")])
-    rc_fly, out_fly, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
-    f = json.loads((tmp_path / "fly.json").read_text())
+    f, err_fly, b = _split_flight(scenario, "8", tmp_path, realtime="8")
     assert f["decpomdp_takeovers"] >= 1
     assert "agent 3 Dec-POMDP avoidance engaged" in err_fly
     _flew_every_step(f, 80)
     assert f["acks_rejected"] == 0
-    b = json.loads((tmp_path / "split.json").read_text())
     assert b["status"] == "completed" and b["min_separation_m"] > 3.0
 
 
@@ -280,23 +287,12 @@ def test_fly_carries_on_when_an_aircraft_is_lost(tmp_path):
     d["termination"] = {"continue_on_aircraft_loss": True}
     scenario = tmp_path / "lost.yaml"
     scenario.write_text(yaml.safe_dump(d))
-    port = free_udp_port()
-    sim = formation_popen(["run", str(scenario), "--duration", "12", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
-                           "--no-progress", "--summary", str(tmp_path / "split.json")])
-    time.sleep(0.5)
-    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "12",
-                     "--summary", str(tmp_path / "fly.json")])
-    rc_fly, out_fly, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    f, err_fly, b = _split_flight(scenario, "12", tmp_path)
     assert "aircraft 3: agent 3 lost: removed by scenario" in err_fly
-    f = json.loads((tmp_path / "fly.json").read_text())
     steps = f["control_steps"]
     assert steps >= 0.95 * 120 and f["acks_rejected"] == 0
     # 3 aircraft x 3 commands for the first 4 s (40 steps), then 2 x 3
     assert 2 * 3 * steps + 3 * 35 <= f["commands_sent"] <= 2 * 3 * steps + 3 * 41
-    b = json.loads((tmp_path / "split.json").read_text())
     assert b["per_agent"]["3"]["lost"]["cause"] == "removed by scenario"
     assert b["per_agent"]["1"]["lost"] is None and b["per_agent"]["2"]["lost"] is None
 
@@ -312,17 +308,7 @@ def test_fly_hears_neighbours_through_the_scenarios_radio(tmp_path):
     d["radio"] = {"loss_probability": 0.3, "latency_s": 0.0}
     scenario = tmp_path / "radio.yaml"
     scenario.write_text(yaml.safe_dump(d))
-    port = free_udp_port()
-    sim = formation_popen(["run", str(scenario), "--duration", "12", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
-                           "--no-progress"])
-    time.sleep(0.5)
-    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "12",
-                     "--summary", str(tmp_path / "fly.json")])
-    rc_fly, out_fly, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
-    f = json.loads((tmp_path / "fly.json").read_text())
+    f, _, _ = _split_flight(scenario, "12", tmp_path)
     assert f["control_steps"] >= 0.95 * 120
     radio = f["radio"]
     heard = radio["delivered"]
