@@ -33,7 +33,7 @@ from formation.interfaces import (Commands, ControllerInput, FormationTargets, G
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
-from formation.scenario import LoadedScenario, Scenario
+from formation.scenario import FaultSchedule, LoadedScenario, Scenario
 from formation.sensors import GpsSensor
 
 
@@ -186,8 +186,7 @@ class Simulation:
                               latency_s=sc.radio.latency_s, seed=sc.seed)
         self.metrics = RunMetrics(agent_ids, m.eps_d_m)
         self.events: list[dict] = []
-        self._faults = sc.fault_timeline()
-        self._next_fault = 0
+        self._faults = FaultSchedule(sc)
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
@@ -263,7 +262,7 @@ class Simulation:
     def _tick(self, k: int) -> bool:
         t = k * self.outer_dt_s
         # 0. events
-        if self._next_fault < len(self._faults):
+        if t + 1e-9 >= self._faults.next_time_s:
             self._apply_faults(t)
         geometry = self.geometry
         if geometry.has_changes_due(t):
@@ -381,10 +380,7 @@ class Simulation:
         self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}")
 
     def _apply_faults(self, t: float) -> None:
-        while self._next_fault < len(self._faults) and \
-                self._faults[self._next_fault][0] <= t + 1e-9:
-            _, phase, index, f = self._faults[self._next_fault]
-            self._next_fault += 1
+        for phase, index, f in self._faults.due(t):
             a = self.agents[f.agent]
             starting = phase == "start"
             kind = f.type

@@ -10,8 +10,9 @@ the reference" only stays true through a turn if the offsets turn with the refer
 from __future__ import annotations
 
 import datetime as dt
+import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Iterator, Literal, Union
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_validator)
@@ -290,6 +291,26 @@ class Scenario(Strict):
             [(f.start_s, "start", i, f) for i, f in enumerate(self.faults)]
             + [(f.end_s, "end", i, f) for i, f in enumerate(self.faults) if hasattr(f, "end_s")],
             key=lambda e: (e[0], 0 if e[1] == "end" else 1, e[2]))
+
+
+class FaultSchedule:
+    """A scenario's fault timeline taken in order as simulated time passes: the simulator
+    and ``formation fly`` each keep one, so both apply the same events at the same times."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self._events = scenario.fault_timeline()
+        self._next = 0
+        # checked every tick, so a plain number: the time of the next event, inf when none
+        self.next_time_s = self._events[0][0] if self._events else math.inf
+
+    def due(self, time_s: float) -> Iterator[tuple[str, int, Any]]:
+        """``(phase, index, fault)`` of every event due by ``time_s`` not taken yet."""
+        events = self._events
+        while self._next < len(events) and events[self._next][0] <= time_s + 1e-9:
+            _, phase, index, fault = events[self._next]
+            self._next += 1
+            self.next_time_s = events[self._next][0] if self._next < len(events) else math.inf
+            yield phase, index, fault
 
 
 # ---------------------------------------------------------------- loading

@@ -159,7 +159,7 @@ class _Flight:
         from formation.orchestrator import build_agent_controller
         from formation.radio import RadioLink
         from formation.reference import FormationGeometry, VirtualLeader
-        from formation.scenario import load_scenario
+        from formation.scenario import FaultSchedule, load_scenario
 
         if not (math.isfinite(args.rate) and 0.2 <= args.rate <= 50.0):
             raise ConfigError(f"must be in [0.2, 50] Hz, got {args.rate}", field="--rate")
@@ -202,8 +202,7 @@ class _Flight:
                               range_m=sc.radio_range_m,
                               loss_probability=sc.radio.loss_probability,
                               latency_s=sc.radio.latency_s, seed=sc.seed)
-        self._faults = sc.fault_timeline()
-        self._next_fault = 0
+        self._faults = FaultSchedule(sc)
         self.outer_dt_s = 1.0 / sc.rates.outer_loop_hz
         self.leader_steps = 0
         self.dt_s = 1.0 / args.rate
@@ -399,10 +398,7 @@ class _Flight:
             self.leader_steps += 1
 
     def _apply_radio_faults(self, time_s: float) -> None:
-        faults = self._faults
-        while self._next_fault < len(faults) and faults[self._next_fault][0] <= time_s + 1e-9:
-            _, phase, _, f = faults[self._next_fault]
-            self._next_fault += 1
+        for phase, _, f in self._faults.due(time_s):
             if f.type == "agent_removed":
                 self.link.silent.add(f.agent)  # as the simulator's radio after a loss
             else:
