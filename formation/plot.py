@@ -26,6 +26,7 @@ from pathlib import Path
 from formation.errors import EXIT_OK, ConfigError
 
 MARK_EVERY_S = 10.0
+FIGURES = ("trajectories", "formation_error", "separation", "decision", "reference")
 _AGENT_TOPIC = re.compile(r"^/uav(\d+)/state$")
 
 
@@ -136,20 +137,19 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     matplotlib.use("Agg")  # files only; never a window
     import matplotlib.pyplot as plt
 
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"--out cannot be created: {exc.strerror}", source=str(out_dir),
-                          field="out") from exc
-    written: list[Path] = []
+    import io
+
+    # Every figure is drawn in memory first, so a figure that fails to draw leaves no
+    # half-written set behind, and the files are written only once all of them exist.
+    drawn: list[tuple[Path, bytes]] = []
     name = data.metadata.get("run", {}).get("scenario", "flight")
 
     def save(fig, stem: str) -> None:
         fig.tight_layout()
-        for ext in ("png", "svg") if svg else ("png",):
-            p = out_dir / f"{stem}.{ext}"
-            fig.savefig(p, dpi=120)
-            written.append(p)
+        for ext in _extensions(svg):
+            buf = io.BytesIO()
+            fig.savefig(buf, format=ext, dpi=120)
+            drawn.append((out_dir / f"{stem}.{ext}", buf.getvalue()))
         plt.close(fig)
 
     # 1. trajectories, top view: x = east, y = north, so north is up as on a map.
@@ -264,6 +264,19 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     ax2.grid(True, alpha=0.3)
     ax1.set_title(f"{name}: reference (virtual leader)")
     save(fig, "reference")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out cannot be created: {exc.strerror}", source=str(out_dir),
+                          field="out") from exc
+    written: list[Path] = []
+    for p, content in drawn:
+        try:
+            p.write_bytes(content)
+        except OSError as exc:
+            raise ConfigError(f"cannot write figure: {exc.strerror}", source=str(p),
+                              field="out") from exc
+        written.append(p)
     return written
 
 
@@ -299,21 +312,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--svg", action="store_true", help="also write SVG files")
 
 
-def check_out_dir(out: Path) -> None:
-    """Refuse, before the log is read, an output directory that cannot be made."""
+def _extensions(svg: bool) -> tuple[str, ...]:
+    return ("png", "svg") if svg else ("png",)
+
+
+def check_out_dir(out: Path, *, svg: bool = False) -> None:
+    """Refuse, before the log is read, an output directory that cannot be made, or one in
+    which a figure's name is taken by something that is not a file."""
     for p in (out, *out.parents):
         if p.exists():
             if not p.is_dir():
                 what = ("--out exists and is not a directory" if p == out
                         else f"--out cannot be created: {p} is not a directory")
                 raise ConfigError(what, source=str(out), field="out")
-            return
+            break
+    for stem in FIGURES:
+        for ext in _extensions(svg):
+            target = out / f"{stem}.{ext}"
+            if target.exists() and not target.is_file():
+                raise ConfigError("a figure's name is taken by something that is not a file",
+                                  source=str(target), field="out")
 
 
 def execute(args: argparse.Namespace) -> int:
     path: Path = args.log
     out = args.out if args.out is not None else path.with_name(path.stem + "_plots")
-    check_out_dir(out)
+    check_out_dir(out, svg=args.svg)
     data = read_flight(path)
     written = make_figures(data, out, svg=args.svg)
     print(f"{len(written)} figures in {out}")

@@ -122,3 +122,25 @@ def test_out_that_is_a_file_is_one_line_exit_2_before_reading(log_path, tmp_path
     # checked before the log is read: a bad log behind a bad --out still names --out
     code, err = _plot_cli([str(tmp_path / "missing.mcap"), "--out", str(out)], capsys)
     assert code == 2 and "--out" in err[0], err
+
+
+@pytest.mark.parametrize("taken", ["decision.png", "reference.svg"])
+def test_a_figure_name_taken_by_a_directory_is_one_line_and_writes_nothing(
+        log_path, tmp_path, capsys, taken):
+    """A directory where a figure goes (e.g. decision.png/) was a matplotlib traceback
+    (IsADirectoryError) after the first figures had already been written."""
+    out = tmp_path / "figs"
+    (out / taken).mkdir(parents=True)
+    code, err = _plot_cli([str(log_path), "--out", str(out), "--svg"], capsys)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith(f"formation plot: {out / taken}: out: "), err
+    assert sorted(p.name for p in out.iterdir()) == [taken]
+
+
+def test_without_svg_an_svg_name_taken_by_a_directory_does_not_matter(log_path, tmp_path,
+                                                                    capsys):
+    out = tmp_path / "figs"
+    (out / "decision.svg").mkdir(parents=True)
+    code, err = _plot_cli([str(log_path), "--out", str(out)], capsys)
+    assert code == 0, err
+    assert {p.name for p in out.iterdir()} == {"decision.svg", *(f"{s}.png" for s in plot.FIGURES)}
