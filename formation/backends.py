@@ -66,6 +66,18 @@ class JobFailure:
     message: str
 
 
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during :meth:`Runner.map`: a KeyboardInterrupt that carries what
+    was finished by then, so a long batch stopped halfway still leaves its results.
+
+    ``results`` is in job order, ``None`` where a job had not finished (runs in flight
+    when the stop came are abandoned, not waited for)."""
+
+    def __init__(self, results: list[Any]) -> None:
+        super().__init__("interrupted")
+        self.results = results
+
+
 @dataclass(frozen=True)
 class BackendSpec:
     name: str = "local"           # "local" or "ray"
@@ -277,6 +289,8 @@ class Runner:
             # Ctrl-C, SIGTERM (see __enter__) or a failing progress callback: the workers'
             # runs are abandoned, so end them now rather than let them fly on unobserved.
             self._end_workers(interrupted=True)
+            if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+                raise BatchInterrupted(results) from None
             raise
         return results
 
@@ -368,6 +382,8 @@ class Runner:
             for ref in pending:
                 with contextlib.suppress(Exception):  # already finished, or Ray going down
                     ray.cancel(ref)
+            if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+                raise BatchInterrupted(results) from None
             raise
         return results
 

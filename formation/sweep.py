@@ -24,6 +24,10 @@ run that never joined) is counted as ``missing``.
 Outputs are written to ``*.partial`` files and renamed at the end, so a failed start (bad
 input, unreachable Ray) leaves an earlier sweep's files untouched.
 
+Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
+ended and left out. If any run had finished, the table holds those runs and sweep.json's
+``sweep`` block says ``"interrupted": true`` with ``runs_done`` of ``runs_planned``.
+
 Non-finite numbers (a ``--set radio.range_m=.inf``, the NaN ``min_separation_m`` of a lone
 aircraft) are the strings ``"inf"``, ``"-inf"`` and ``"nan"`` in sweep.json, which has no
 such numbers (strict JSON parsers reject ``Infinity``), and the same text in sweep.csv:
@@ -46,7 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from formation.backends import (JobFailure, StderrProgress, add_arguments,
+from formation.backends import (BatchInterrupted, JobFailure, StderrProgress, add_arguments,
                                 check_backend, default_workers, run_jobs, spec_from_args)
 from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
 
@@ -111,19 +115,32 @@ def execute(args: argparse.Namespace) -> int:
     if args.keep_logs:
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results = run_jobs(run_one, jobs, backend, progress=progress)
+    interrupted = None
+    try:
+        results = run_jobs(run_one, jobs, backend, progress=progress)
+    except BatchInterrupted as exc:
+        # Hours of a long sweep are not thrown away for a Ctrl-C: the runs that finished
+        # are tabled (marked as a partial sweep), then the command ends as interrupted.
+        interrupted = exc
+        results = exc.results
     wall_s = time.perf_counter() - t0
-    rows = [result_row(job, res) for job, res in zip(jobs, results)]
+    rows = [result_row(job, res) for job, res in zip(jobs, results) if res is not None]
+    if interrupted is not None and not rows:
+        raise interrupted
     table = Table.from_rows(rows)
     stats = table.statistics()
     meta = {"scenario": name, "source": str(loaded.path), "seeds": seeds,
             "parameters": [{"path": ".".join(o.path), "values": list(o.values)}
                            for o in overrides],
-            "backend": backend.name, "workers": workers, "wall_time_s": wall_s}
+            "backend": backend.name, "workers": workers, "wall_time_s": wall_s,
+            "runs_planned": len(jobs), "runs_done": len(rows),
+            "interrupted": interrupted is not None}
     write_outputs(out_dir, table, stats, meta)
     failed = [r for r in rows if r["status"] != "completed"]
     print(format_report(name, table, stats, meta, failed))
     print(f"table: {out_dir / 'sweep.csv'}  (and sweep.json)")
+    if interrupted is not None:
+        raise interrupted
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
 
 
@@ -413,10 +430,17 @@ def _finite_json(value: Any) -> Any:
 
 def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list[dict]) -> str:
     n = len(table.rows)
-    lines = [f"sweep {name}: {n} runs ({n // max(1, len(meta['seeds']))} parameter sets x "
+    planned = meta.get("runs_planned", n)
+    sets = planned // max(1, len(meta['seeds']))
+    lines = [f"sweep {name}: {n} runs ({sets} parameter sets x "
              f"{len(meta['seeds'])} seeds) on {meta['backend']} with {meta['workers']} "
              f"workers in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed, "
              f"{len(failed)} failed"]
+    if meta.get("interrupted"):
+        lines[0] = (f"sweep {name}: INTERRUPTED, {n} of {planned} runs done ({sets} parameter "
+                    f"sets x {len(meta['seeds'])} seeds) on {meta['backend']} with "
+                    f"{meta['workers']} workers in {meta['wall_time_s']:.1f} s; "
+                    f"{n - len(failed)} completed, {len(failed)} failed")
     for r in failed:
         lines.append(f"  run {r['run']} seed {r['seed']}: {r['status']}"
                      f"{': ' + r['error'] if r.get('error') else ''}")

@@ -250,3 +250,46 @@ def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig
         if proc.poll() is None or _live_in_group(proc.pid):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
+    """A long sweep stopped halfway wrote nothing at all: the finished runs are tabled,
+    marked as a partial sweep, and the command still ends as interrupted (130)."""
+    out = tmp_path / "out"
+    logs = out / "logs"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # one worker: a 2 s run finishes, then a 3000 s run flies until the signal
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), "--seeds", "1",
+         "--set", "duration_s=2,3000", "--workers", "1", "--keep-logs", "--no-progress",
+         "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        first = None
+        deadline = time.monotonic() + 90
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the second run did not start"
+            partial = list(logs.glob("run0001-*.partial")) if logs.is_dir() else []
+            if partial:
+                size = partial[0].stat().st_size
+                first = size if first is None else first
+                if size > first:
+                    break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGTERM)
+        outs, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert err.strip().splitlines() == ["formation sweep: interrupted"], err
+        assert "INTERRUPTED, 1 of 2 runs done" in outs, outs
+        rows, doc = _read(out)
+        assert [(r["run"], r["status"], r["set.duration_s"]) for r in rows] == \
+            [("0", "completed", "2")]
+        assert doc["sweep"]["interrupted"] is True
+        assert (doc["sweep"]["runs_done"], doc["sweep"]["runs_planned"]) == (1, 2)
+        assert doc["statistics"]["sim_time_s"]["median"] == 2.0
+        assert not list(out.glob("*.partial"))
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
