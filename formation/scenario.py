@@ -29,6 +29,9 @@ class Strict(BaseModel):
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 Vec3Field = tuple[float, float, float]
+# A GPS error beyond a kilometre is no fix at all; far larger ones (1e6 m) put a noisy altitude
+# outside the radio's int32 millimetres and crashed the run mid-flight.
+GpsSigma = Annotated[float, Field(ge=0, le=1000.0)]
 
 
 # ---------------------------------------------------------------- profiles
@@ -178,7 +181,7 @@ class Gps(Strict):
     """Band-limited white noise on position: i.i.d. N(0, sigma^2) per axis, drawn at
     2 x bandwidth (the Nyquist rate) and held between draws, as Simulink's block does."""
 
-    sigma_m: NonNegFloat = 0.0
+    sigma_m: GpsSigma = 0.0
     bandwidth_hz: PositiveFloat = 5.0
     # 0: the estimate is the raw fix. > 0: a complementary filter blends the fix with
     # dead reckoning on the inertial velocity, with this time constant (noise / lag trade).
@@ -217,7 +220,7 @@ class GpsDegradedFault(Strict):
     agent: int
     start_s: NonNegFloat
     end_s: NonNegFloat
-    sigma_m: NonNegFloat
+    sigma_m: GpsSigma
 
 
 class GpsDropoutFault(Strict):
@@ -338,8 +341,71 @@ def validate_document(doc: SourcedDocument, path: str | Path, *,
         scenario = Scenario.model_validate(doc.data)
     except ValidationError as exc:
         raise pydantic_error(doc, exc) from None
+    _check_finite(scenario, doc)
     _check_semantics(scenario, doc, check_airframes)
     return LoadedScenario(scenario, doc, Path(path))
+
+
+# Fields where an infinity means something: no radio range limit, neighbours never stale, a
+# plain-difference derivative (docs/controllers.md: "Nf = inf"), an unbounded PID output.
+# ``None`` matches any list index. NaN is never accepted, anywhere.
+_INFINITY_ALLOWED: tuple[tuple[Any, ...], ...] = (
+    ("radio", "range_m"), ("radio", "stale_after_s"),
+    *((("agents", None, "controller", channel, key)
+       for channel in ("speed", "turn") for key in ("n_f", "output_min", "output_max"))),
+)
+
+
+def _infinity_allowed(path: tuple[Any, ...]) -> bool:
+    return any(len(path) == len(pattern) and all(
+        want is None and isinstance(got, int) or want == got for want, got in zip(pattern, path))
+        for pattern in _INFINITY_ALLOWED)
+
+
+# Largest magnitude of any number in a scenario (outside the fields above): 1000 km, 11 days,
+# 1000 km/s. Beyond it a value is a typo, and one of 1e300 overflowed mid-flight (a squared
+# distance to inf, a position to a latitude no MAVLink field holds) into a traceback.
+MAX_MAGNITUDE = 1e6
+
+
+def _non_finite(value: Any, path: tuple[Any, ...]) -> Iterator[tuple[tuple[Any, ...], float]]:
+    if isinstance(value, float):  # the schema converts ints given for floats
+        if not (math.isfinite(value) and abs(value) <= MAX_MAGNITUDE):
+            yield path, value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _non_finite(item, path + (key,))
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _non_finite(item, path + (i,))
+
+
+def _check_finite(sc: Scenario, doc: SourcedDocument) -> None:
+    """No NaN, and no infinity or huge number outside the few fields where it means
+    "unlimited".
+
+    Checked on the validated values, not the YAML, because pydantic also turns the strings
+    "nan", "inf" and "1e999" into floats. A NaN or an infinity elsewhere used to pass and then
+    crash the run mid-flight (or when its summary was written) with a traceback."""
+    for path, value in _non_finite(sc.model_dump(), ()):
+        if _infinity_allowed(path) and not math.isnan(value):
+            continue
+        if not math.isfinite(value):
+            raise doc.error(f"must be a finite number (got {value!r})", path)
+        raise doc.error(f"{value:g} is out of range (at most {MAX_MAGNITUDE:g} in magnitude)",
+                        path)
+
+
+def check_duration(duration_s: float, rates: Rates) -> str | None:
+    """Why ``duration_s`` cannot be flown at ``rates``, or None."""
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        return f"must be a positive finite number of seconds (got {duration_s!r})"
+    if duration_s > MAX_MAGNITUDE:
+        return f"{duration_s:g} s is out of range (at most {MAX_MAGNITUDE:g} s)"
+    if round(duration_s * rates.outer_loop_hz) < 1:
+        return (f"{duration_s:g} s is shorter than one outer-loop tick "
+                f"({1 / rates.outer_loop_hz:g} s at {rates.outer_loop_hz} Hz): nothing would fly")
+    return None
 
 
 def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) -> None:
@@ -354,6 +420,9 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
         if r.outer_loop_hz % value:
             raise doc.error(f"{value} Hz does not divide outer_loop_hz ({r.outer_loop_hz} Hz)",
                             ("rates", name))
+    problem = check_duration(sc.duration_s, r)
+    if problem:
+        raise doc.error(problem, ("duration_s",))
     ids: dict[int, int] = {}
     for i, agent in enumerate(sc.agents):
         if agent.id in ids:

@@ -45,17 +45,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def apply_overrides(loaded, *, seed: int | None, duration_s: float | None):
-    from formation.scenario import Scenario
+    """``--seed`` and ``--duration`` over the scenario's, held to the checks of the file's."""
+    from formation.scenario import Scenario, check_duration
 
     sc = loaded.scenario
     update = {}
     if seed is not None:
         if not 0 <= seed < 2**31:
-            raise ConfigError("--seed must be in [0, 2^31)", field="seed")
+            raise ConfigError(f"must be in [0, 2^31), got {seed}", field="--seed")
         update["seed"] = seed
     if duration_s is not None:
-        if not duration_s > 0:
-            raise ConfigError("--duration must be positive", field="duration_s")
+        # inf and 1e308 used to pass "positive" and crash counting the ticks; 0.001 s flew
+        # no tick at all and wrote an empty log with exit 0.
+        problem = check_duration(duration_s, sc.rates)
+        if problem:
+            raise ConfigError(problem, field="--duration")
         update["duration_s"] = duration_s
     if update:
         loaded.scenario = Scenario.model_validate({**sc.model_dump(), **update})

@@ -1,0 +1,103 @@
+"""Bad input found in review: each case through the real CLI, in a fresh interpreter.
+
+The standard: exit 2, one line on stderr naming the file, the line and the field, no
+traceback, and nothing written (an existing log is left untouched).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from conftest import SCENARIOS, run_cli
+
+BASE = (SCENARIOS / "sine_pid.yaml").read_text()
+
+
+def _mutate(old: str, new: str) -> str:
+    assert old in BASE, old
+    return BASE.replace(old, new, 1)
+
+
+def _assert_bad_input(proc, *needles: str) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def _bad_run_writes_nothing(tmp_path: Path, text: str, *needles: str,
+                            extra: tuple[str, ...] = ()) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    keep = logs / "keep.mcap"
+    keep.write_bytes(b"precious")
+    _assert_bad_input(run_cli(["validate", str(bad)], cwd=tmp_path), *needles)
+    _assert_bad_input(run_cli(["run", str(bad), "--out", str(keep), "--no-progress", *extra],
+                              cwd=tmp_path), *needles)
+    assert sorted(p.name for p in logs.iterdir()) == ["keep.mcap"]
+    assert keep.read_bytes() == b"precious"
+
+
+# Each of these passed validation; `run` then crashed mid-flight with a traceback (NaN to int,
+# inf to int, a summary JSON refusing inf), leaving a partial log or a log without a summary.
+NON_FINITE = {
+    "nan_speed": (_mutate("speed_mps: 17.0", "speed_mps: .nan"), ":19:", "reference.speed_mps"),
+    "nan_string_speed": (_mutate("speed_mps: 17.0", "speed_mps: nan"), ":19:",
+                         "reference.speed_mps"),
+    "inf_altitude": (_mutate("altitude_m: 100.0\nformation", "altitude_m: .inf\nformation"),
+                     ":21:", "reference.altitude_m"),
+    "nan_wind": (_mutate("radio: {", "environment: {wind_ned_mps: [.nan, 0, 0]}\nradio: {"),
+                 ":44:", "environment.wind_ned_mps[0]"),
+    "inf_offset": (_mutate("main_m: [15.0, 0.0, 0.0]", "main_m: [.inf, 0.0, 0.0]"), ":27:",
+                   "formation.offsets[1].main_m[0]"),
+    "huge_offset": (_mutate("main_m: [15.0, 0.0, 0.0]", "main_m: [1.0e+300, 0.0, 0.0]"), ":27:",
+                    "formation.offsets[1].main_m[0]"),
+    "inf_gps_sigma": (_mutate("sigma_m: 0.0", "sigma_m: .inf"), ":43:", "sensors.gps.sigma_m"),
+    "huge_gps_sigma": (_mutate("sigma_m: 0.0", "sigma_m: 1.0e+6"), ":43:", "sensors.gps.sigma_m"),
+    "inf_duration": (_mutate("duration_s: 100", "duration_s: .inf"), ":12:", "duration_s"),
+    "huge_duration": (_mutate("duration_s: 100", "duration_s: 1.0e+308"), ":12:", "duration_s"),
+    "inf_latency": (_mutate("latency_s: 0.0", "latency_s: .inf"), ":44:", "radio.latency_s"),
+    "nan_gain": (_mutate("controller: {type: pid}", "controller: {type: pid, speed: {kp: .nan}}"),
+                 ":33:", "agents[0].controller.speed.kp"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(NON_FINITE))
+def test_non_finite_and_huge_numbers_are_bad_input(case: str, tmp_path: Path) -> None:
+    text, line, field = NON_FINITE[case]
+    _bad_run_writes_nothing(tmp_path, text, f"bad.yaml{line}", field)
+
+
+def test_infinity_where_it_means_unlimited_still_validates(tmp_path: Path) -> None:
+    good = tmp_path / "inf.yaml"
+    good.write_text(_mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
+                            "radio: {range_m: .inf, stale_after_s: .inf}").replace(
+        "controller: {type: pid}", "controller: {type: pid, turn: {n_f: .inf}}", 1))
+    proc = run_cli(["validate", str(good)], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_duration_shorter_than_one_tick_is_bad_input(tmp_path: Path) -> None:
+    # used to "complete" with exit 0 after 0.0 s, writing an empty log and a summary of n/a
+    _bad_run_writes_nothing(tmp_path, _mutate("duration_s: 100", "duration_s: 0.001"),
+                            "bad.yaml:12:", "duration_s", "outer-loop tick")
+
+
+@pytest.mark.parametrize("value", ["inf", "1e308", "0.001", "nan", "0", "-3"])
+def test_bad_duration_option_is_bad_input(value: str, tmp_path: Path) -> None:
+    good = tmp_path / "good.yaml"
+    good.write_text(BASE)
+    keep = tmp_path / "keep.mcap"
+    keep.write_bytes(b"precious")
+    proc = run_cli(["run", str(good), f"--duration={value}", "--out", str(keep),
+                    "--no-progress"], cwd=tmp_path)
+    _assert_bad_input(proc, "--duration")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.yaml", "keep.mcap"]
+    assert keep.read_bytes() == b"precious"
