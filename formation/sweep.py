@@ -60,8 +60,9 @@ EXCLUDED_KEYS = ("wall_time_s", "realtime_factor", "events", "scenario", "seed",
 # Figures where a lower value is the worse one (substring match on the dotted name).
 LOWER_IS_WORSE = ("separation_m", "separations_deg", "packets_received", "sim_time_s",
                   "agents_alive")
-# Figures that identify rather than measure (no median or worst).
-NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost")
+# Figures that identify rather than measure, or that no value makes worse (packets sent
+# follow from the radio rate and the time flown): no median or worst.
+NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.sent")
 
 
 @dataclass(frozen=True)
@@ -449,7 +450,8 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     for key, s in stats.items():
         miss = f", missing in {s['missing']}" if s["missing"] else ""
         lines.append(f"{key:{width}s} {_num(s['median']):>12s} {_num(s['worst']):>12s}  "
-                     f"{s['worst_run']} ({s['worse_is']} is worse{miss})")
+                     f"{'-' if s['worst_run'] is None else s['worst_run']} "
+                     f"({s['worse_is']} is worse{miss})")
     return "\n".join(lines)
 
 

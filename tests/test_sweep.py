@@ -59,6 +59,8 @@ def test_rows_one_per_run_in_grid_then_seed_order(local_sweep) -> None:
     assert stats["min_separation_m"]["worst"] == pytest.approx(min(seps))
     assert stats["min_separation_m"]["worse_is"] == "lower"
     assert doc["sweep"]["seeds"] == [1, 2] and not list(local_sweep.glob("*.partial"))
+    # a count set by the radio rate is tabled but has no "worst"
+    assert "radio.sent" not in stats and "radio.dropped" in stats
 
 
 def test_ray_gives_the_same_table_as_the_local_pool(local_sweep, tmp_path) -> None:
@@ -293,3 +295,16 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> None:
+    """join_time_s of runs that never joined: the report printed "None" as the worst run."""
+    from formation.sweep import Table, format_report
+
+    rows, doc = _read(local_sweep)
+    table = Table(doc["columns"], doc["rows"])
+    stats = table.statistics()
+    assert stats["join_time_s"]["worst_run"] is None   # 3-4 s: nobody joins that soon
+    line = next(ln for ln in format_report("x", table, stats, doc["sweep"], []).splitlines()
+                if ln.startswith("join_time_s "))
+    assert line.split()[1:4] == ["n/a", "n/a", "-"], line
