@@ -370,8 +370,9 @@ class Table:
             values = [r.get(col) for r in self.rows]
             numbers = [v for v in values if isinstance(v, (int, float)) and
                        not isinstance(v, bool) and math.isfinite(v)]
-            if not numbers and any(v is not None for v in values):
-                continue      # text (a cause, a kind): not a measure
+            if not numbers and any(v is not None and not isinstance(v, float)
+                                   for v in values):
+                continue      # text (a cause, a kind): not a measure; NaN and inf are numbers
             lower_worse = any(n in col for n in LOWER_IS_WORSE)
             if not numbers:   # e.g. join_time_s of runs that never joined
                 stats[col] = {"median": None, "worst": None, "worst_run": None,

@@ -308,3 +308,18 @@ def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> No
     line = next(ln for ln in format_report("x", table, stats, doc["sweep"], []).splitlines()
                 if ln.startswith("join_time_s "))
     assert line.split()[1:4] == ["n/a", "n/a", "-"], line
+
+
+def test_a_figure_that_is_nan_in_every_run_is_a_missing_measure_not_text() -> None:
+    """min_separation_m of lone aircraft is NaN in every run: it was dropped from the
+    statistics as if it were text."""
+    from formation.sweep import Table
+
+    table = Table.from_rows([{"run": 0, "status": "completed", "min_separation_m": math.nan,
+                              "cause": "x"},
+                             {"run": 1, "status": "completed", "min_separation_m": math.nan,
+                              "cause": "y"}])
+    stats = table.statistics()
+    assert stats["min_separation_m"] == {"median": None, "worst": None, "worst_run": None,
+                                         "worse_is": "lower", "missing": 2}
+    assert "cause" not in stats
