@@ -187,6 +187,7 @@ class Simulation:
         self.metrics = RunMetrics(agent_ids, m.eps_d_m)
         self.events: list[dict] = []
         self._faults = FaultSchedule(sc)
+        self._open_faults: dict[tuple[int, str], dict] = {}  # (agent, type) -> index -> fault
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
@@ -384,10 +385,21 @@ class Simulation:
             a = self.agents[f.agent]
             starting = phase == "start"
             kind = f.type
+            # Windows of one kind on one agent may overlap: the effect lasts while any of
+            # them is open, at the strongest open one (one window ending must not end another).
+            windows = self._open_faults.setdefault((f.agent, kind), {})
+            if starting:
+                windows[index] = f
+            else:
+                windows.pop(index, None)
             if kind == "gps_degraded":
-                a.sensor.sigma_m = f.sigma_m if starting else a.base_sigma_m
+                a.sensor.sigma_m = max((w.sigma_m for w in windows.values()),
+                                       default=a.base_sigma_m)
             elif kind == "gps_dropout":
-                a.sensor.dropout = starting
+                a.sensor.dropout = bool(windows)
+            elif kind in ("radio_silent", "radio_lossy") and windows:
+                self.link.apply_fault(max(windows.values(), key=lambda w: getattr(
+                    w, "loss_probability", 1.0)), True)
             elif kind == "engine_failure":
                 a.aircraft.set_engine_running(False)
                 a.engine_failed = True

@@ -1,0 +1,92 @@
+"""What a flight reports when faults overlap, aircraft are lost, or times sit on boundaries:
+short real flights of the shipped scenarios with faults added, checked through the summary
+and the MCAP log."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from conftest import SCENARIOS, run_cli
+from formation.foxglove_pb import DoubleRecordDecoder
+
+
+def _variant(tmp_path: Path, base: str, name: str, *, replace: tuple = (),
+             append: str = "") -> Path:
+    text = (SCENARIOS / f"{base}.yaml").read_text()
+    for old, new in replace:
+        assert old in text, old
+        text = text.replace(old, new)
+    text += append
+    # policy paths are relative to the scenario file: point them at the shipped policies
+    text = re.sub(r"policy: (\S+)", lambda m: f"policy: {SCENARIOS / m.group(1)}", text)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    return path
+
+
+def _fly(scenario: Path, *, log: bool = False, expect_rc: int = 0) -> dict:
+    summary = scenario.with_suffix(".json")
+    args = ["run", str(scenario), "--no-progress", "--summary", str(summary)]
+    args += ["--out", str(scenario.with_suffix(".mcap"))] if log else ["--no-log"]
+    proc = run_cli(args)
+    assert proc.returncode == expect_rc, proc.stderr
+    return json.loads(summary.read_text())
+
+
+def _state_series(mcap: Path, topic: str, field: str) -> list[tuple[float, float]]:
+    out = []
+    with open(mcap, "rb") as f:
+        dec = None
+        for schema, _, msg in make_reader(f).iter_messages(topics=[topic], log_time_order=True):
+            dec = dec or DoubleRecordDecoder(schema.name, schema.data)
+            d = dec.decode(msg.data)
+            out.append((d["time_s"], d[field]))
+    return out
+
+
+SHORT = ("duration_s: 100", "duration_s: 30")
+
+
+def test_a_window_nested_in_another_does_not_end_it(tmp_path: Path) -> None:
+    """Two radio_silent windows on agent 2, 5-25 s and 10-15 s: it is silent from 5 to 25 s,
+    exactly as with the outer window alone (the inner one's end used to end the silence)."""
+    outer = "  - {type: radio_silent, agent: 2, start_s: 5.0, end_s: 25.0}\n"
+    one = _fly(_variant(tmp_path, "sine_hybrid", "one", replace=(SHORT,),
+                        append="faults:\n" + outer))
+    nested = _fly(_variant(tmp_path, "sine_hybrid", "nested", replace=(SHORT,), append=(
+        "faults:\n" + outer + "  - {type: radio_silent, agent: 2, start_s: 10.0, end_s: 15.0}\n")))
+    # 30 s at 10 Hz from two peers, silent for 20 s: 2 x 10 x 10 packets
+    assert one["per_agent"]["2"]["radio_packets_received"] == 200
+    assert nested["per_agent"]["2"]["radio_packets_received"] == 200
+    assert nested["radio"] == one["radio"]
+
+
+def test_nested_lossy_windows_keep_the_strongest_loss(tmp_path: Path) -> None:
+    """radio_lossy 1.0 over 5-25 s with a 0.5 window inside (10-15 s): agent 2 hears nothing
+    over the whole 20 s, as with the 1.0 window alone."""
+    outer = "  - {type: radio_lossy, agent: 2, start_s: 5.0, end_s: 25.0, loss_probability: 1.0}\n"
+    one = _fly(_variant(tmp_path, "sine_hybrid", "one", replace=(SHORT,),
+                        append="faults:\n" + outer))
+    nested = _fly(_variant(tmp_path, "sine_hybrid", "nested", replace=(SHORT,), append=(
+        "faults:\n" + outer + "  - {type: radio_lossy, agent: 2, start_s: 10.0, end_s: 15.0, "
+        "loss_probability: 0.5}\n")))
+    assert one["per_agent"]["2"]["radio_packets_received"] == 200
+    assert nested["per_agent"]["2"]["radio_packets_received"] == 200
+
+
+def test_overlapping_gps_degraded_windows(tmp_path: Path) -> None:
+    """gps_degraded (sigma 15 m) on agent 1 over 5-25 s and 10-15 s, on a noise-free GPS: the
+    fix stays noisy until 25 s (it used to be exact again from 15 s) and is exact after."""
+    path = _variant(tmp_path, "sine_hybrid", "gps", replace=(SHORT,), append=(
+        "faults:\n"
+        "  - {type: gps_degraded, agent: 1, start_s: 5.0, end_s: 25.0, sigma_m: 15.0}\n"
+        "  - {type: gps_degraded, agent: 1, start_s: 10.0, end_s: 15.0, sigma_m: 15.0}\n"))
+    _fly(path, log=True)
+    err = _state_series(path.with_suffix(".mcap"), "/uav1/state", "gps_error_m")
+    assert max(e for t, e in err if t < 5.0) < 1e-6
+    assert max(e for t, e in err if 16.0 <= t < 24.9) > 5.0
+    assert max(e for t, e in err if t >= 25.1) < 1e-6
