@@ -55,7 +55,9 @@ class RunMetrics:
             self.min_separation_m = tick_min
             self.min_separation_time_s = time_s
             self.min_separation_pair = (ids[bi], ids[bj])
-        joined = n > 0
+        # Joined: every agent of the fleet within eps_d. An agent already lost can never be,
+        # so its loss must not complete a join the others alone would meet.
+        joined = n == len(self.agents)
         eps_d = self.eps_d_m
         agents = self.agents
         for a, pa in true_pos.items():

@@ -438,7 +438,8 @@ class Simulation:
         s.update(self.metrics.summary(lost={aid for aid, a in self.agents.items() if not a.alive}))
         for aid, a in self.agents.items():
             pa = s["per_agent"].setdefault(str(aid), {})
-            pa["lost"] = None if a.alive else {"time_s": a.lost_time_s, "cause": a.lost_cause}
+            pa["lost"] = None if a.alive else {"time_s": round(a.lost_time_s, 6),
+                                               "cause": a.lost_cause}
             pa["radio_packets_received"] = a.radio.packets_received
         s["radio"] = {"sent": self.link.sent, "dropped": self.link.dropped}
         s["faults"] = fault_effects(self.metrics, list(self.scenario.faults))

@@ -90,3 +90,31 @@ def test_overlapping_gps_degraded_windows(tmp_path: Path) -> None:
     assert max(e for t, e in err if t < 5.0) < 1e-6
     assert max(e for t, e in err if 16.0 <= t < 24.9) > 5.0
     assert max(e for t, e in err if t >= 25.1) < 1e-6
+
+
+def test_a_loss_does_not_complete_the_join(tmp_path: Path) -> None:
+    """Agent 3's engine fails at t = 0: it glides down without ever reaching its point and hits
+    the ground. The others fly on; every agent was never within eps_d of its point at once, so
+    there is no join time (the crash instant used to be reported as the join)."""
+    path = _variant(tmp_path, "fault_engine_failure", "engine0", replace=(
+        ("agent: 3, start_s: 50.0", "agent: 3, start_s: 0.0"), ("duration_s: 100", "duration_s: 40")))
+    s = _fly(path)
+    assert s["status"] == "completed"
+    lost = s["per_agent"]["3"]["lost"]
+    assert lost is not None and lost["cause"] == "ground_contact"
+    assert s["join_time_s"] is None
+    # the loss time as the event gives it (it was k * dt + dt's rounding noise)
+    lost_events = [e["time_s"] for e in s["events"] if e["name"] == "aircraft_lost"]
+    assert lost_events == [lost["time_s"]]
+
+
+def test_a_loss_after_the_join_keeps_it(tmp_path: Path) -> None:
+    """Removal of agent 3 at 20 s, after all three joined: the join time is the one of the
+    flight without the removal."""
+    base = _fly(_variant(tmp_path, "sine_hybrid", "base", replace=(SHORT,)))
+    removed = _fly(_variant(tmp_path, "sine_hybrid", "removed", replace=(SHORT,), append=(
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 20.0}\n"
+        "termination: {continue_on_aircraft_loss: true}\n")))
+    assert base["join_time_s"] is not None and base["join_time_s"] < 20.0
+    assert removed["join_time_s"] == base["join_time_s"]
+    assert removed["per_agent"]["3"]["lost"] == {"time_s": 20.0, "cause": "removed by scenario"}
