@@ -101,3 +101,54 @@ def test_bad_duration_option_is_bad_input(value: str, tmp_path: Path) -> None:
     _assert_bad_input(proc, "--duration")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.yaml", "keep.mcap"]
     assert keep.read_bytes() == b"precious"
+
+
+# --out / --summary: on the original code the first three flew and then overwrote an input or
+# the log; the last two raised a traceback (one of them after the whole flight, log written).
+OUTPUTS = {
+    "out_is_the_scenario": (["--out", "s.yaml"], "is the scenario file"),
+    "summary_is_the_scenario": (["--out", "a.mcap", "--summary", "s.yaml"],
+                                "is the scenario file"),
+    "summary_is_the_log": (["--out", "keep.mcap", "--summary", "keep.mcap"], "same file"),
+    "default_summary_is_the_log": (["--out", "keep.json"], "same file"),
+    "out_under_a_file": (["--out", "keep.mcap/a.mcap"], "keep.mcap is not a directory"),
+    "summary_under_a_file": (["--out", "a.mcap", "--summary", "keep.mcap/s.json"],
+                             "keep.mcap is not a directory"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OUTPUTS))
+def test_outputs_that_would_replace_an_input_or_cannot_be_written(case: str,
+                                                                  tmp_path: Path) -> None:
+    args, needle = OUTPUTS[case]
+    (tmp_path / "s.yaml").write_text(BASE)
+    for name in ("keep.mcap", "keep.json"):
+        (tmp_path / name).write_bytes(b"precious")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    proc = run_cli(["run", "s.yaml", "--duration", "1", "--no-progress", *args], cwd=tmp_path)
+    option = "--summary" if "--summary" in args or case == "default_summary_is_the_log" \
+        else "--out"
+    _assert_bad_input(proc, needle, option)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_summary_may_not_replace_a_policy_file(tmp_path: Path) -> None:
+    import shutil
+
+    shutil.copy(SCENARIOS / "sine_hybrid.yaml", tmp_path / "h.yaml")
+    shutil.copytree(SCENARIOS / "policies", tmp_path / "policies")
+    policy = tmp_path / "policies" / "hybrid_jesp_h2.json"
+    before = policy.read_bytes()
+    proc = run_cli(["run", "h.yaml", "--duration", "1", "--no-progress", "--summary",
+                    "policies/hybrid_jesp_h2.json"], cwd=tmp_path)
+    _assert_bad_input(proc, "policy file", "--summary")
+    assert policy.read_bytes() == before
+    assert not (tmp_path / "logs").exists()
+
+
+def test_good_run_writes_log_and_summary(tmp_path: Path) -> None:
+    (tmp_path / "s.yaml").write_text(BASE)
+    proc = run_cli(["run", "s.yaml", "--duration", "1", "--no-progress", "--out",
+                    "new/dir/a.mcap"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp_path / "new" / "dir").iterdir()) == ["a.json", "a.mcap"]

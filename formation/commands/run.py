@@ -90,9 +90,7 @@ def execute(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
     summary_path = args.summary or (log_path.with_suffix(".json") if log_path else None)
-    for p in (log_path, summary_path):
-        if p is not None and p.exists() and p.is_dir():
-            raise ConfigError("is a directory", source=str(p))
+    _check_outputs(loaded, log_path, summary_path)
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     show = not args.no_progress and sys.stderr.isatty()
     progress = _Progress() if show else None
@@ -106,8 +104,7 @@ def execute(args: argparse.Namespace) -> int:
                                         vehicles_wait_s=args.vehicles_wait)
     sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
                      controller_factory=factory, log_writer=args.log_writer)  # bad input raises here
-    if partial is not None:
-        partial.parent.mkdir(parents=True, exist_ok=True)
+    _prepare_outputs(log_path, summary_path)
     result = sim.run()
     if progress is not None:
         progress.close()
@@ -134,6 +131,72 @@ def execute(args: argparse.Namespace) -> int:
     if result.status == RunStatus.INTERRUPTED:
         return EXIT_INTERRUPTED
     return EXIT_FLIGHT_FAILED
+
+
+def _inputs(loaded) -> list[tuple[Path, str]]:
+    """The files a run reads: never to be overwritten by one of its outputs."""
+    files = [(Path(loaded.path), "the scenario file")]
+    for i, agent in enumerate(loaded.scenario.agents):
+        policy = getattr(agent.controller, "policy", None)
+        if policy is not None:
+            full = policy if Path(policy).is_absolute() else loaded.base_dir / policy
+            files.append((Path(full), f"agents[{i}]'s policy file"))
+    return files
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.abspath(a) == os.path.abspath(b)
+
+
+def _check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> None:
+    """Before flying: every output can be written where asked and replaces no input.
+
+    ``--out`` naming the scenario file used to overwrite it with the MCAP log, ``--summary``
+    naming the log (or ``--out x.json``, whose default summary is x.json too) replaced the log
+    by the summary, and a summary under a path whose parent is a file raised a traceback
+    after the whole flight."""
+    outputs = [(p, opt) for p, opt in ((log_path, "--out"), (summary_path, "--summary"))
+               if p is not None]
+    for path, option in outputs:
+        if path.is_dir():
+            raise ConfigError("is a directory", source=str(path), field=option)
+        for parent in path.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise ConfigError(f"{parent} is not a directory", source=str(path),
+                                      field=option)
+                break
+        for source, what in _inputs(loaded):
+            if _same_file(path, source):
+                raise ConfigError(f"is {what}: refusing to overwrite it", source=str(path),
+                                  field=option)
+    if len(outputs) == 2 and _same_file(outputs[0][0], outputs[1][0]):
+        raise ConfigError("the summary and the log would be the same file (give --summary "
+                          "another path)",
+                          source=str(summary_path), field="--summary")
+
+
+def _prepare_outputs(log_path: Path | None, summary_path: Path | None) -> None:
+    """Create the output folders and make sure the summary can be written, before flying,
+    so an unwritable summary path is bad input now, not a traceback after the flight."""
+    for path, option in ((log_path, "--out"), (summary_path, "--summary")):
+        if path is None:
+            continue
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if option == "--summary":
+                probe = path.with_name(path.name + ".partial")
+                with open(probe, "w"):
+                    pass
+                probe.unlink()
+        except OSError as exc:
+            raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(path),
+                              field=option) from None
 
 
 def _fmt(v) -> str:
