@@ -87,8 +87,8 @@ class RunMetrics:
 
     def summary(self, lost: set[int] = frozenset()) -> dict:
         """Figures of the run. Agents in ``lost`` keep their own figures but are left out of
-        the fleet's steady-state error: a crashed aircraft's distance to its point says
-        nothing about how the others hold the formation."""
+        the fleet's steady-state error and final angular separations: a crashed aircraft's
+        distance to its point says nothing about how the others hold the formation."""
         per_agent = {}
         steady = []
         for aid, s in self.agents.items():
@@ -121,7 +121,10 @@ class RunMetrics:
             "decpomdp_active_fraction": active / ticks if ticks else 0.0,
             "decpomdp_takeover_times_s": sorted({t for s in self.agents.values()
                                                  for t in s.takeovers_s}),
-            "final_angular_separations_deg": angular_separations_deg(self.final_bearings_rad()),
+            # of the agents still flying, like the steady-state error: a run that ends with a
+            # loss has the lost aircraft's last position in its final tick
+            "final_angular_separations_deg": angular_separations_deg(
+                {a: b for a, b in self.final_bearings_rad().items() if a not in lost}),
             "per_agent": per_agent,
         }
 

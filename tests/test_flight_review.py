@@ -118,3 +118,22 @@ def test_a_loss_after_the_join_keeps_it(tmp_path: Path) -> None:
     assert base["join_time_s"] is not None and base["join_time_s"] < 20.0
     assert removed["join_time_s"] == base["join_time_s"]
     assert removed["per_agent"]["3"]["lost"] == {"time_s": 20.0, "cause": "removed by scenario"}
+
+
+def test_a_loss_that_ends_the_run(tmp_path: Path) -> None:
+    """Engine failure of agent 3 without continue_on_aircraft_loss: the run ends at its ground
+    contact, exit 1, status aircraft_lost; the fleet's figures are the others' (the final
+    angles used to include the crashed aircraft's last position: three gaps, not two)."""
+    path = _variant(tmp_path, "fault_engine_failure", "ends", replace=(
+        ("termination: {continue_on_aircraft_loss: true}",
+         "termination: {continue_on_aircraft_loss: false}"),))
+    s = _fly(path, expect_rc=1)
+    assert s["status"] == "aircraft_lost"
+    lost = s["per_agent"]["3"]["lost"]
+    assert lost["cause"] == "ground_contact"
+    assert s["sim_time_s"] == lost["time_s"]
+    assert [e["name"] for e in s["events"]][-2:] == ["aircraft_lost", "end"]
+    assert s["steady_state_error_m"] == max(s["per_agent"][a]["steady_state_error_m"]
+                                            for a in ("1", "2"))
+    gaps = s["final_angular_separations_deg"]
+    assert len(gaps) == 2 and abs(sum(gaps) - 360.0) < 1e-6
