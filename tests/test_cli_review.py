@@ -152,3 +152,9 @@ def test_good_run_writes_log_and_summary(tmp_path: Path) -> None:
                     "new/dir/a.mcap"], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in (tmp_path / "new" / "dir").iterdir()) == ["a.json", "a.mcap"]
+
+
+def test_validate_agrees_with_run_about_an_untrimmable_start(tmp_path: Path) -> None:
+    # validate said "ok" and run refused it: no ranger_ex trims at 300 m/s
+    _bad_run_writes_nothing(tmp_path, _mutate("airspeed_mps: 17.0}", "airspeed_mps: 300.0}"),
+                            "bad.yaml:32:", "agents[0].initial", "cannot start here")

@@ -10,12 +10,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.orchestrator import build_agent_controller
+    from formation.orchestrator import Simulation
     from formation.scenario import load_scenario
 
     loaded = load_scenario(args.scenario)
-    for index in range(len(loaded.scenario.agents)):
-        build_agent_controller(loaded, index)
+    # Build the run as `formation run` does, without a log and without flying: airframes,
+    # controllers and policy files, and each aircraft's trim at its initial state (an agent
+    # that cannot start where the file puts it passed validate and failed run before).
+    Simulation(loaded, log_path=None)
     sc = loaded.scenario
     print(f"{args.scenario}: ok ({sc.name}: {len(sc.agents)} agents, {sc.duration_s:g} s)")
     return 0
