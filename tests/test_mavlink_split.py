@@ -465,12 +465,20 @@ class _LossyRadio:
     carries a message ``lose`` picks, as a radio may (real datagrams both ways, parsed with
     pymavlink); ``sent`` keeps every message fly sent, in order."""
 
-    def __init__(self, sim_port: int, lose) -> None:
+    def __init__(self, sim_port: int, lose, *, delay_reply=None, delay_s: float = 0.0) -> None:
         import socket
         import threading
 
         self.lose = lose
         self.lost = 0
+        # the first datagram of the simulator's carrying a message delay_reply picks reaches
+        # fly delay_s late (a reply overtaken by the answer to a resent request)
+        self.delay_reply = delay_reply
+        self.delay_s = delay_s
+        self.delayed = 0
+        self._held: list = []   # (due monotonic s, datagram)
+        self._reply_parser = mav.MAVLink(None)
+        self._reply_parser.robust_parsing = True
         self.sent: list = []
         self.fly_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.fly_side.bind((LOOPBACK, 0))
@@ -488,7 +496,10 @@ class _LossyRadio:
         import select
 
         while not self._stop:
-            ready, _, _ = select.select([self.fly_side, self.sim_side], [], [], 0.1)
+            ready, _, _ = select.select([self.fly_side, self.sim_side], [], [], 0.02)
+            now = time.monotonic()
+            while self._held and self._held[0][0] <= now:
+                self.fly_side.sendto(self._held.pop(0)[1], self._fly_addr)
             for sock in ready:
                 try:
                     data, addr = sock.recvfrom(65536)
@@ -496,7 +507,18 @@ class _LossyRadio:
                     continue
                 if sock is self.sim_side:
                     if self._fly_addr is not None:
-                        self.fly_side.sendto(data, self._fly_addr)
+                        replies = self._reply_parser.parse_buffer(data) or []
+                        late = [m for m in replies if self.delay_reply is not None
+                                and not self.delayed and self.delay_reply(m)][:1]
+                        if late:
+                            # only that message is held back: the telemetry beside it
+                            # arrives on time, as over a serial radio
+                            self.delayed += 1
+                            self._held.append((now + self.delay_s, bytes(late[0].get_msgbuf())))
+                            data = b"".join(bytes(m.get_msgbuf()) for m in replies
+                                            if m is not late[0])
+                        if data:
+                            self.fly_side.sendto(data, self._fly_addr)
                     continue
                 self._fly_addr = addr
                 msgs = self._parser.parse_buffer(data) or []
@@ -650,6 +672,49 @@ def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
     assert asked[2] == asked[3] == telemetry, asked
     f = json.loads((tmp_path / "fly.json").read_text())
     assert f["acks"][f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:{mav.MAV_RESULT_ACCEPTED}"] == 9
+
+
+def test_a_late_answer_to_a_resent_stream_request_is_not_taken_for_the_next(tmp_path):
+    """The answer to aircraft 1's first GLOBAL_POSITION_INT request comes 1.5 s late, after
+    fly resent it and had the resend answered, and the ATTITUDE request that followed is
+    lost: the late answer was credited to ATTITUDE, which was then never sent again (its
+    stream left at the autopilot's default rate)."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress"])
+    gpi, attitude = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_ATTITUDE
+
+    def interval_request(m, target=None):
+        return (m.get_type() == "COMMAND_LONG"
+                and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+                and (target is None or m.target_system == target))
+
+    def interval_ack(m):
+        return (m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 1
+                and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+
+    time.sleep(0.5)
+    radio = _LossyRadio(port, lambda m: interval_request(m, 1) and int(m.param1) == attitude,
+                        delay_reply=interval_ack, delay_s=1.5)
+    fly = None
+    try:
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
+                         "--duration", "8", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+    finally:
+        for p in (fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+        radio.close()
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    assert (radio.delayed, radio.lost) == (1, 1)
+    asked = [int(m.param1) for m in radio.sent if interval_request(m, 1)]
+    assert asked[:2] == [gpi, gpi], asked          # the first answer came too late
+    assert asked.count(attitude) >= 2, asked       # the lost ATTITUDE request went again
+    assert asked[-1] == mav.MAVLINK_MSG_ID_VFR_HUD, asked
 
 
 def test_one_companion_per_aircraft(tmp_path):

@@ -115,6 +115,9 @@ class _Vehicle:
     first_wall_s: float | None = None
     intervals_acked: set = field(default_factory=set)  # message ids answered
     interval_pending: int | None = None  # the one request awaiting its COMMAND_ACK
+    interval_sends: int = 0  # copies of the pending request sent so far
+    # answers still owed to copies of an already answered request: not the next request's
+    interval_stale_acks: int = 0
     # TIMESYNC: vehicle clock - our monotonic clock [ns], from the fastest round trip so far
     clock_offset_ns: float | None = None
     best_rtt_ns: float = math.inf
@@ -299,6 +302,13 @@ class _Flight:
                     print(f"aircraft {sysid}: GUIDED refused (result {m.result})",
                           file=sys.stderr)
             if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
+                    v.interval_stale_acks > 0:
+                # A late answer to a resent copy of the request answered before: crediting it
+                # to the next request would leave that one unsent if it was lost. Where the
+                # copy itself was lost, the next request's answer is taken for it instead, and
+                # that request is only resent a second later.
+                v.interval_stale_acks -= 1
+            elif m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
                     v.interval_pending is not None:
                 # one request in flight at a time: this answer is that request's
                 if m.result != mavlink.MAV_RESULT_ACCEPTED:
@@ -307,6 +317,8 @@ class _Flight:
                           file=sys.stderr)
                 v.intervals_acked.add(v.interval_pending)
                 v.interval_pending = None
+                v.interval_stale_acks = v.interval_sends - 1
+                v.interval_sends = 0
         elif kind == "TIMESYNC":
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
@@ -363,7 +375,8 @@ class _Flight:
         """Ask for the three flight messages at the control rate (ArduPilot honours
         SET_MESSAGE_INTERVAL per link), one at a time: a COMMAND_ACK does not say which
         message it answers, so each request is resent each second until answered before the
-        next goes out (a lost one would leave its stream at the autopilot's default rate)."""
+        next goes out (a lost one would leave its stream at the autopilot's default rate),
+        and the answers still owed to its resent copies are not taken for the next one's."""
         if v.interval_pending is None:
             todo = [mid for mid in _TELEMETRY if mid not in v.intervals_acked]
             if not todo:
@@ -372,6 +385,7 @@ class _Flight:
         elif now - v.intervals_sent_wall_s < INTERVAL_RETRY_S:
             return
         v.intervals_sent_wall_s = now
+        v.interval_sends += 1
         self._long(v, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, v.interval_pending,
                    1e6 / self.args.rate)
 
