@@ -355,6 +355,7 @@ class _Flight:
                       file=sys.stderr)
                 v.intervals_acked.clear()  # a rebooted autopilot has forgotten the intervals
                 v.interval_pending = None
+                v.interval_sends = v.interval_stale_acks = 0  # nor will it answer old requests
         v.timesync.append((rtt, offset))
         del v.timesync[:-TIMESYNC_WINDOW]
         v.best_rtt_ns, v.clock_offset_ns = min(v.timesync)
