@@ -48,14 +48,43 @@ def dotted(path: PathKey) -> str:
     return out
 
 
+# An alias is expanded where it is used, so a few lines of nested aliases ("billion laughs")
+# expand to billions of values: the build stops at this many values, or this depth, instead
+# of filling the memory (it used to run until killed). A scenario has a few hundred values.
+MAX_VALUES = 100_000
+MAX_DEPTH = 64
+
+
 class _Builder:
     def __init__(self, source: str) -> None:
         self.source = source
         self.lines: dict[PathKey, int] = {}
         self._constructor = yaml.SafeLoader(stream="")
+        self._count = 0
+        self._open: set[int] = set()  # ids of the collection nodes being built (alias cycles)
 
     def build(self, node: yaml.Node, path: PathKey) -> Any:
-        self.lines.setdefault(path, node.start_mark.line + 1)
+        line = node.start_mark.line + 1
+        self.lines.setdefault(path, line)
+        self._count += 1
+        if self._count > MAX_VALUES:
+            raise ConfigError(f"more than {MAX_VALUES} values (aliases expanding without end?)",
+                              source=self.source, line=line, field=dotted(path) or None)
+        if len(path) > MAX_DEPTH:
+            raise ConfigError(f"nested more than {MAX_DEPTH} levels deep", source=self.source,
+                              line=line, field=dotted(path) or None)
+        if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+            if id(node) in self._open:
+                raise ConfigError("an alias refers to a node that contains it",
+                                  source=self.source, line=line, field=dotted(path) or None)
+            self._open.add(id(node))
+            try:
+                return self._build_collection(node, path)
+            finally:
+                self._open.discard(id(node))
+        return self._constructor.construct_object(node)
+
+    def _build_collection(self, node: yaml.Node, path: PathKey) -> Any:
         if isinstance(node, yaml.MappingNode):
             out: dict[Any, Any] = {}
             for key_node, value_node in node.value:
@@ -74,9 +103,7 @@ class _Builder:
                 self.lines[path + (key,)] = key_node.start_mark.line + 1
                 out[key] = self.build(value_node, path + (key,))
             return out
-        if isinstance(node, yaml.SequenceNode):
-            return [self.build(item, path + (i,)) for i, item in enumerate(node.value)]
-        return self._constructor.construct_object(node)
+        return [self.build(item, path + (i,)) for i, item in enumerate(node.value)]
 
 
 def load_yaml(path: str | Path) -> SourcedDocument:
@@ -84,21 +111,27 @@ def load_yaml(path: str | Path) -> SourcedDocument:
     source = str(path)
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        raw = p.read_bytes()
     except FileNotFoundError:
         raise ConfigError("file not found", source=source) from None
     except IsADirectoryError:
         raise ConfigError("is a directory, not a file", source=source) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"not UTF-8 text ({exc.reason})", source=source) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=source) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(f"not UTF-8 text ({exc.reason}: byte 0x{raw[exc.start]:02x})",
+                          source=source, line=line) from None
     return parse_yaml(text, source)
 
 
 def parse_yaml(text: str, source: str) -> SourcedDocument:
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:  # PyYAML's parser recurses once per level of nesting
+        raise ConfigError("YAML nested too deeply", source=source) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark is not None else None

@@ -158,3 +158,37 @@ def test_validate_agrees_with_run_about_an_untrimmable_start(tmp_path: Path) -> 
     # validate said "ok" and run refused it: no ranger_ex trims at 300 m/s
     _bad_run_writes_nothing(tmp_path, _mutate("airspeed_mps: 17.0}", "airspeed_mps: 300.0}"),
                             "bad.yaml:32:", "agents[0].initial", "cannot start here")
+
+
+def _bomb(levels: int) -> str:
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, levels):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    return "\n".join(lines) + "\n"
+
+
+YAML_SHAPES = {
+    # 10^6 values here; 10 levels (10^10) ran until killed, filling the memory
+    "alias_bomb": (_bomb(6), ["bad.yaml:", "aliases"]),
+    "recursive_alias_sequence": ("name: &a [*a]\n", ["bad.yaml:1:", "name[0]", "contains it"]),
+    "recursive_alias_mapping": ("name: &a {x: *a}\n", ["bad.yaml:1:", "name.x", "contains it"]),
+    "nested_too_deeply": ("name: " + "[" * 3000 + "]" * 3000 + "\n",
+                          ["bad.yaml", "nested too deeply"]),
+    "nested_deep_but_parseable": ("name: " + "[" * 200 + "]" * 200 + "\n",
+                                  ["bad.yaml:1:", "nested more than"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(YAML_SHAPES))
+def test_hostile_yaml_shapes_are_one_line(case: str, tmp_path: Path) -> None:
+    text, needles = YAML_SHAPES[case]
+    (tmp_path / "bad.yaml").write_text(text)
+    for command in (["validate", "bad.yaml"], ["run", "bad.yaml", "--no-progress"]):
+        _assert_bad_input(run_cli(command, cwd=tmp_path, timeout=120), *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
+
+
+def test_non_utf8_byte_names_its_line(tmp_path: Path) -> None:
+    (tmp_path / "bad.yaml").write_bytes(BASE.encode().replace(b"seed: 1\n", b"seed: 1 \xff\n"))
+    _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:13:",
+                      "not UTF-8", "0xff")
