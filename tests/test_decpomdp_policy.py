@@ -207,3 +207,64 @@ def test_cli_builder_agents_option(capsys):
         run_cli(["detached", "--agents", "1", "--horizon", "2", "--solver", "exact"], capsys)
     with pytest.raises(ConfigError, match="stationary"):   # 27^5 initial joint actions: refused, not swapped
         run_cli(["hybrid", "--agents", "5", "--horizon", "inf", "--solver", "stationary"], capsys)
+
+
+# ------------------------------------------------------------------ bad input through the real CLI
+def _one_line_exit_2(proc, *fragments):
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("extra,field", [
+    (["--seed", "-5"], "seed"),                 # was a numpy ValueError traceback, exit 1
+    (["--time-limit", "-1"], "time-limit"),     # was accepted and ignored
+    (["--time-limit", "nan"], "time-limit"),
+])
+def test_cli_bad_numbers_exit_2_one_line_nothing_written(extra, field, tmp_path):
+    from conftest import run_cli as run_process
+    out = tmp_path / "p.json"
+    proc = run_process(["solve", TIGER, "--horizon", "2", "--solver", "exact",
+                        "--out", str(out), *extra], timeout=120)
+    _one_line_exit_2(proc, f"{field}:")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("solver", ["brute-force", "jesp", "dp-jesp", "exact"])
+@pytest.mark.parametrize("horizon", ["40", "99999999999999999999"])
+def test_cli_huge_horizon_is_refused_at_once(solver, horizon, tmp_path):
+    """Was: brute force computing A ** (O^h) as a Python integer for ever, the others a
+    MemoryError traceback (exit 1) while allocating 8 TiB policy trees."""
+    from conftest import run_cli as run_process
+    out = tmp_path / "p.json"
+    proc = run_process(["solve", TIGER, "--horizon", horizon, "--solver", solver,
+                        "--out", str(out)], timeout=60)
+    _one_line_exit_2(proc, "horizon:", "too long")
+    assert not out.exists()
+
+
+def test_brute_force_count_beyond_4300_digits_is_a_limit_error(tiger):
+    """3^8191 joint policies at h = 14: formatting the count raised Python's int-to-str
+    ValueError instead of the SolverLimitError."""
+    from formation.decpomdp.solvers import SolverLimitError, brute_force
+    from formation.decpomdp.solvers.jesp import _exhaustive_response
+    with pytest.raises(SolverLimitError, match=r"about 10\^15633"):
+        brute_force(tiger, 14)
+    tree = TreePolicy(14, tuple(np.zeros(2 ** 14 - 1, dtype=np.int64) for _ in range(2)))
+    with pytest.raises(SolverLimitError, match=r"about 10\^7817 trees for agent 0"):
+        _exhaustive_response(tiger, tree, 0, 1.0, 20_000)
+
+
+def test_exact_evaluation_refuses_a_horizon_whose_histories_do_not_fit(tiger):
+    """dectiger has 4^t reachable joint observation histories: at h = 13 the forward pass
+    needed ~1.5 GB (h = 22 took more than 11 GB, unbounded); now a limit error naming the
+    horizon. Shorter horizons still evaluate."""
+    from formation.decpomdp.evaluate import EvaluationLimitError, evaluate_tree
+    zeros = lambda h: TreePolicy(h, tuple(np.zeros(2 ** h - 1, dtype=np.int64) for _ in range(2)))
+    assert evaluate_tree(tiger, zeros(6)).value == pytest.approx(-12.0)   # listen six times
+    with pytest.raises(EvaluationLimitError, match="horizon 13") as info:
+        evaluate_tree(tiger, zeros(13))
+    assert isinstance(info.value, ConfigError) and info.value.field == "horizon"

@@ -98,6 +98,11 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
     from formation.decpomdp.solvers import brute_force, dp_jesp, exact, jesp_exhaustive, stationary
     if restarts < 1:
         raise ConfigError(f"--restarts must be at least 1, not {restarts}", field="restarts")
+    if seed < 0:   # numpy's generators take non-negative seeds only
+        raise ConfigError(f"--seed must be a non-negative integer, not {seed}", field="seed")
+    if time_limit is not None and not time_limit > 0.0:
+        raise ConfigError(f"--time-limit must be a positive number of seconds, not {time_limit}",
+                          field="time-limit")
     if solver == "brute-force":
         return brute_force(model, horizon, discount)
     if solver == "jesp":

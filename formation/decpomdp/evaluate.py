@@ -29,7 +29,16 @@ from typing import Sequence
 import numpy as np
 
 from formation.decpomdp.model import DecPOMDP
-from formation.errors import ModelError
+from formation.errors import ConfigError, ModelError
+
+# Doubles in one stage of the forward pass over joint observation histories (K x S x JO, ~160
+# MB): the number of reachable histories grows as JO^t, so a long horizon is refused here
+# rather than exhausting the machine (dectiger at h = 22 took > 11 GB before this check).
+MAX_FORWARD_ELEMENTS = 20_000_000
+
+
+class EvaluationLimitError(ConfigError):
+    """Evaluating a policy exactly would need more memory than :data:`MAX_FORWARD_ELEMENTS`."""
 
 
 # --------------------------------------------------------------------------- history indexing
@@ -172,7 +181,8 @@ def reward_columns(model: DecPOMDP, ja: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- tree evaluation
-def forward_stages(model: DecPOMDP, policy: TreePolicy):
+def forward_stages(model: DecPOMDP, policy: TreePolicy,
+                   max_elements: int = MAX_FORWARD_ELEMENTS):
     """Yield ``(t, alpha, ind, ja)`` for t = 0..h-1: ``alpha[k, s]`` = P(s_t = s, joint
     observation history k), ``ind[i][k]`` = agent i's history index within length t, ``ja[k]``
     the joint action taken. Histories with zero probability are dropped as they appear, so the
@@ -189,6 +199,13 @@ def forward_stages(model: DecPOMDP, policy: TreePolicy):
         yield t, alpha, ind, ja
         if t == policy.horizon - 1:
             return
+        size = len(alpha) * model.n_states * model.n_joint_observations
+        if size > max_elements:
+            raise EvaluationLimitError(
+                f"evaluating the policy at stage {t + 1} needs {size:,} doubles (limit "
+                f"{max_elements:,}): {len(alpha):,} reachable joint observation histories; "
+                f"horizon {policy.horizon} is too long for exact evaluation on {model.name}",
+                field="horizon")
         nxt = np.einsum("ks,ksz->kz", alpha, _gather(model.transition, ja))
         joint = nxt[:, :, None] * _gather(model.observation, ja)          # (K, S', JO)
         alpha = joint.transpose(0, 2, 1).reshape(-1, model.n_states)

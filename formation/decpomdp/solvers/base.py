@@ -2,19 +2,56 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from formation.decpomdp.evaluate import StationaryPolicy, TreePolicy, evaluate
+from formation.decpomdp.evaluate import StationaryPolicy, TreePolicy, evaluate, n_histories
 from formation.decpomdp.model import DecPOMDP
 from formation.errors import ConfigError
 
 
 class SolverLimitError(ConfigError):
     """The requested problem is beyond what this solver can do within its stated limits."""
+
+
+# Nodes of one agent's policy tree (observation histories of length 0..h-1) a finite-horizon
+# solver agrees to allocate: 10^7 int64 entries are 80 MB per agent. Checked before anything
+# horizon-sized is built (or a power like O**(h-1) is even computed), so a huge --horizon is a
+# one-line refusal instead of hours of big-integer arithmetic or an exhausted machine.
+MAX_TREE_NODES = 10_000_000
+
+
+def check_horizon(model: DecPOMDP, horizon, solver: str,
+                  max_nodes: int = MAX_TREE_NODES) -> int:
+    """``horizon`` as an int >= 1 whose policy trees have at most ``max_nodes`` nodes per agent;
+    :class:`SolverLimitError` (field ``horizon``) otherwise."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+        raise SolverLimitError(f"{solver} needs an integer horizon, not {horizon!r}",
+                               field="horizon")
+    h = int(horizon)
+    if h < 1:
+        raise SolverLimitError(f"horizon must be at least 1, not {h}", field="horizon")
+    for i, o in enumerate(model.observation_sizes):
+        # n_histories(o, h) = 1 + o + ... + o^(h-1) >= o^(h-1) (= h when o = 1): compare in
+        # logarithms first so the power is only computed when it is small
+        if (h if o == 1 else (h - 1) * math.log(o)) > math.log(max_nodes) + 1 \
+                or n_histories(o, h) > max_nodes:
+            raise SolverLimitError(f"horizon {h} is too long for {solver} on {model.name}: "
+                                   f"agent {i}'s policy tree would have more than "
+                                   f"{max_nodes:,} nodes ({o} observations)", field="horizon")
+    return h
+
+
+def count_text(log10: float, count: int | None) -> str:
+    """A count for a message: exact with separators when small, else its order of magnitude
+    (str() of an int beyond 4,300 digits raises in Python >= 3.11)."""
+    if count is not None and log10 < 18:
+        return f"{count:,}"
+    return f"about 10^{log10:.0f}"
 
 
 @dataclass

@@ -40,7 +40,8 @@ import numpy as np
 from formation.decpomdp.evaluate import (TreePolicy, history_offset, joint_component_table,
                                          joint_strides, n_histories)
 from formation.decpomdp.model import DecPOMDP
-from formation.decpomdp.solvers.base import SolverLimitError, SolverResult, finish, resolve_discount
+from formation.decpomdp.solvers.base import (SolverLimitError, SolverResult, check_horizon, finish,
+                                            resolve_discount)
 from formation.decpomdp.solvers.group_bnb import GroupTableTooLarge, group_bnb_best
 from formation.decpomdp.solvers.jesp import dp_jesp
 
@@ -644,6 +645,7 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
     ``bnb_nodes`` caps the branch and bound used for a Bayesian game too large to enumerate."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
+    horizon = check_horizon(model, horizon, "the exact solver")
     search = _Search(model, horizon, g, heuristic, max_combos, time_limit)
     search.bnb_nodes = bnb_nodes
     # incumbent from DP-JESP: a good lower bound makes the first pruning decisions count

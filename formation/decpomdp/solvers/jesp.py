@@ -29,7 +29,8 @@ import numpy as np
 from formation.decpomdp.evaluate import (TreePolicy, evaluate_tree, history_offset, joint_component_table,
                                          joint_strides, n_histories)
 from formation.decpomdp.model import DecPOMDP
-from formation.decpomdp.solvers.base import SolverLimitError, SolverResult, finish, resolve_discount
+from formation.decpomdp.solvers.base import (SolverLimitError, SolverResult, check_horizon, count_text,
+                                            finish, resolve_discount)
 
 MAX_BR_ELEMENTS = 60_000_000   # doubles in one stage's alpha (~480 MB): refuse beyond this
 IMPROVE_TOL = 1e-10
@@ -146,6 +147,7 @@ def dp_jesp(model: DecPOMDP, horizon: int, discount: float | None = None, restar
             seed: int = 0) -> SolverResult:
     started = time.perf_counter()
     g = resolve_discount(model, discount)
+    horizon = check_horizon(model, horizon, "DP-JESP")
     rng = np.random.default_rng(seed)
     best, best_v, values = None, -math.inf, []
     for _ in range(max(1, restarts)):
@@ -161,9 +163,11 @@ def dp_jesp(model: DecPOMDP, horizon: int, discount: float | None = None, restar
 
 def _exhaustive_response(model: DecPOMDP, policy: TreePolicy, agent: int, discount: float,
                          limit: int) -> tuple[np.ndarray, float]:
-    count = model.action_sizes[agent] ** n_histories(model.observation_sizes[agent], policy.horizon)
-    if count > limit:
-        raise SolverLimitError(f"exhaustive JESP would evaluate {count:,} trees for agent {agent} "
+    nh = n_histories(model.observation_sizes[agent], policy.horizon)
+    log10 = nh * math.log10(model.action_sizes[agent])
+    count = model.action_sizes[agent] ** nh if log10 < 18 else None
+    if count is None or count > limit:
+        raise SolverLimitError(f"exhaustive JESP would evaluate {count_text(log10, count)} trees for agent {agent} "
                                f"(limit {limit:,}); use dp-jesp", field="solver")
     best, best_v = None, -math.inf
     acts = list(policy.actions)
@@ -180,6 +184,7 @@ def jesp_exhaustive(model: DecPOMDP, horizon: int, discount: float | None = None
                     seed: int = 0, limit: int = 20_000) -> SolverResult:
     started = time.perf_counter()
     g = resolve_discount(model, discount)
+    horizon = check_horizon(model, horizon, "exhaustive JESP")
     rng = np.random.default_rng(seed)
     best, best_v, values = None, -math.inf, []
     for _ in range(max(1, restarts)):
