@@ -252,6 +252,10 @@ class Termination(Strict):
     continue_on_aircraft_loss: bool = False
 
 
+_EARLIEST_START = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
+_LATEST_START = dt.datetime(2100, 1, 1, tzinfo=dt.timezone.utc)
+
+
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1)]
     description: str = ""
@@ -274,6 +278,13 @@ class Scenario(Strict):
     def _aware(cls, v: dt.datetime) -> dt.datetime:
         if v.tzinfo is None:
             raise ValueError("start_time_utc needs a time zone, e.g. 2026-01-01T00:00:00Z")
+        # The log's clock: MCAP times are unsigned nanoseconds since 1970 and the log's
+        # Timestamp seconds stop in 2106, so a start outside these years used to validate and
+        # then fail the run when the first message was written (a traceback with
+        # --log-writer inline, exit 1 and a stray .partial file otherwise).
+        if not _EARLIEST_START <= v < _LATEST_START:
+            raise ValueError(f"start_time_utc must lie in [{_EARLIEST_START:%Y-%m-%d}, "
+                             f"{_LATEST_START:%Y-%m-%d}) (the log's time base)")
         return v
 
     @property

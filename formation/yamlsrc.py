@@ -184,6 +184,8 @@ def _message(err: dict) -> str:
     if kind == "extra_forbidden":
         return "unknown field"
     msg = err.get("msg", "invalid value")
+    if kind == "value_error":  # pydantic's prefix on a validator's own message
+        msg = msg.removeprefix("Value error, ")
     if "input" in err and kind not in ("union_tag_invalid",) and not isinstance(
             err["input"], (dict, list)):
         msg += f" (got {err['input']!r})"

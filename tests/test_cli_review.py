@@ -192,3 +192,13 @@ def test_non_utf8_byte_names_its_line(tmp_path: Path) -> None:
     (tmp_path / "bad.yaml").write_bytes(BASE.encode().replace(b"seed: 1\n", b"seed: 1 \xff\n"))
     _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:13:",
                       "not UTF-8", "0xff")
+
+
+@pytest.mark.parametrize("start", ["0001-01-01T00:00:00Z", "1960-01-01T00:00:00Z",
+                                   "2600-01-01T00:00:00Z", "9999-12-31T23:59:59Z"])
+def test_start_time_outside_the_log_clock_is_bad_input(start: str, tmp_path: Path) -> None:
+    # validated, then the log writer failed on the first message: exit 1 and a stray
+    # .partial file (with --log-writer inline, a traceback)
+    _bad_run_writes_nothing(tmp_path, _mutate('"2026-01-01T12:00:00Z"', f'"{start}"'),
+                            "bad.yaml:14:", "start_time_utc", "must lie in",
+                            extra=("--log-writer", "inline"))
