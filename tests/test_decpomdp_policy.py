@@ -268,3 +268,28 @@ def test_exact_evaluation_refuses_a_horizon_whose_histories_do_not_fit(tiger):
     with pytest.raises(EvaluationLimitError, match="horizon 13") as info:
         evaluate_tree(tiger, zeros(13))
     assert isinstance(info.value, ConfigError) and info.value.field == "horizon"
+
+
+@pytest.mark.parametrize("out", [".", "sub", "sub/", "missing/p.json"])
+def test_cli_unwritable_out_exit_2_and_nothing_left_behind(out, tmp_path):
+    """--out . was a ValueError traceback (Path('.').with_name), --out DIR exited 2 but left
+    DIR.tmp behind; both are now refused before the solve, with nothing written."""
+    from conftest import run_cli as run_process
+    work = tmp_path / "work"
+    (work / "sub").mkdir(parents=True)
+    proc = run_process(["solve", TIGER, "--horizon", "2", "--solver", "exact", "--out", out],
+                       cwd=work, timeout=120)
+    _one_line_exit_2(proc, "cannot write policy")
+    left = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*"))
+    assert left == ["work", "work/sub"]
+
+
+def test_save_policy_into_a_directory_leaves_no_temp_file(tiger, tmp_path):
+    result = exact(tiger, 2)
+    for target in (tmp_path, tmp_path / "."):
+        with pytest.raises(IsADirectoryError):
+            save_result(target, tiger, result)
+    assert list(tmp_path.parent.glob(tmp_path.name + "*.tmp")) == []
+    assert list(tmp_path.iterdir()) == []
+    save_result(tmp_path / "p.json", tiger, result)     # a file path still works
+    assert [p.name for p in tmp_path.iterdir()] == ["p.json"]

@@ -93,6 +93,15 @@ def _parse_horizon(text: str, solver: str) -> int | None:
     return h
 
 
+def _check_out(out: Path) -> None:
+    """Refuse an output path that cannot be written before spending time on the solve."""
+    if out.is_dir() or out.name in ("", ".", ".."):
+        raise ConfigError("cannot write policy: Is a directory", source=str(out))
+    if not out.parent.is_dir():
+        raise ConfigError(f"cannot write policy: no such directory {str(out.parent)!r}",
+                          source=str(out))
+
+
 def solve(model, solver: str, horizon: int | None, discount: float | None, restarts: int,
           seed: int, time_limit: float | None = None):
     from formation.decpomdp.solvers import brute_force, dp_jesp, exact, jesp_exhaustive, stationary
@@ -118,6 +127,8 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
 def execute(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     horizon = _parse_horizon(args.horizon, args.solver)
+    if args.out is not None:
+        _check_out(args.out)
     model = load_model_spec(args.model, args.agents)
     loaded = time.perf_counter()
     result = solve(model, args.solver, horizon, args.discount, args.restarts, args.seed,

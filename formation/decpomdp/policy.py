@@ -16,6 +16,7 @@ the executor then fails loudly if such a history ever occurs, rather than invent
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -64,10 +65,18 @@ def policy_document(model, policy, *, value: float | None = None,
 def save_policy(path, model, policy, **meta) -> Path:
     """Write atomically (temp file + rename) so a controller never reads half a policy."""
     path = Path(path)
+    if path.is_dir() or path.name in ("", ".", ".."):
+        # with_name('.') raises ValueError, and a temp file beside a directory would be left
+        # behind when the rename fails: refuse before writing anything
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
     doc = policy_document(model, policy, **meta)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(doc, indent=1) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)     # a failed write leaves nothing behind
+        raise
     return path
 
 
