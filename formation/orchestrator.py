@@ -377,7 +377,7 @@ class Simulation:
         self._alive = [x for x in self._alive if x.alive]
         a.lost_cause = cause
         a.lost_time_s = t
-        self.link.silent.add(a.agent_id)
+        self.link.remove(a.agent_id)
         self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}")
 
     def _apply_faults(self, t: float) -> None:
@@ -386,7 +386,8 @@ class Simulation:
             starting = phase == "start"
             kind = f.type
             # Windows of one kind on one agent may overlap: the effect lasts while any of
-            # them is open, at the strongest open one (one window ending must not end another).
+            # them is open, at the strongest open one (one window ending must not end another;
+            # the radio link keeps its own windows the same way, for fly too).
             windows = self._open_faults.setdefault((f.agent, kind), {})
             if starting:
                 windows[index] = f
@@ -397,9 +398,6 @@ class Simulation:
                                        default=a.base_sigma_m)
             elif kind == "gps_dropout":
                 a.sensor.dropout = bool(windows)
-            elif kind in ("radio_silent", "radio_lossy") and windows:
-                self.link.apply_fault(max(windows.values(), key=lambda w: getattr(
-                    w, "loss_probability", 1.0)), True)
             elif kind == "engine_failure":
                 a.aircraft.set_engine_running(False)
                 a.engine_failed = True

@@ -191,6 +191,38 @@ def test_radio_latency_loss_and_silence() -> None:
     assert a != delivered(6)
 
 
+def test_radio_fault_windows_that_overlap_and_a_loss_during_one() -> None:
+    """Overlapping windows of one kind on one agent: the first to end ended the effect for
+    both (in fly too, which shares the link); the end of a silence un-silenced a lost agent."""
+    from formation.scenario import RadioLossyFault as RadioLossy, RadioSilentFault as RadioSilent
+
+    link, _ = _link()
+    long_s = RadioSilent(type="radio_silent", agent=2, start_s=5.0, end_s=25.0)
+    short_s = RadioSilent(type="radio_silent", agent=2, start_s=10.0, end_s=15.0)
+    link.apply_fault(long_s, True)
+    link.apply_fault(short_s, True)
+    link.apply_fault(short_s, False)
+    assert 2 in link.silent                  # the 5-25 s window is still open
+    link.apply_fault(long_s, False)
+    assert 2 not in link.silent
+
+    weak = RadioLossy(type="radio_lossy", agent=3, start_s=0.0, end_s=20.0, loss_probability=0.2)
+    strong = RadioLossy(type="radio_lossy", agent=3, start_s=5.0, end_s=10.0,
+                        loss_probability=0.9)
+    link.apply_fault(weak, True)
+    link.apply_fault(strong, True)
+    assert link.extra_loss[3] == 0.9         # the strongest open window
+    link.apply_fault(strong, False)
+    assert link.extra_loss[3] == 0.2         # back to the one still open
+    link.apply_fault(weak, False)
+    assert 3 not in link.extra_loss
+
+    link.apply_fault(short_s, True)
+    link.remove(2)                           # lost during its silence
+    link.apply_fault(short_s, False)
+    assert 2 in link.silent
+
+
 def test_radio_loss_draws_are_the_one_at_a_time_stream() -> None:
     """Loss is decided by each receiver's generator, drawn in blocks: the same numbers as one
     random() per in-range link, in order."""

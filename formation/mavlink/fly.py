@@ -415,7 +415,7 @@ class _Flight:
     def _apply_radio_faults(self, time_s: float) -> None:
         for phase, _, f in self._faults.due(time_s):
             if f.type == "agent_removed":
-                self.link.silent.add(f.agent)  # as the simulator's radio after a loss
+                self.link.remove(f.agent)  # as the simulator's radio after a loss
             else:
                 # radio_silent and radio_lossy; the GPS and engine faults happen aboard
                 self.link.apply_fault(f, phase == "start")
