@@ -75,6 +75,16 @@ class StepsProfile(Strict):
     initial: float
     steps: list[tuple[float, float]] = Field(default_factory=list)
 
+    @field_validator("steps")
+    @classmethod
+    def _increasing(cls, v):
+        # formation.reference looks the time up by bisection: out of order, a step was
+        # silently never taken (the schema checked this for piecewise_linear only)
+        for (t0, _), (t1, _) in zip(v, v[1:]):
+            if t1 < t0:
+                raise ValueError("times must not decrease")
+        return v
+
 
 Profile = Union[float, Annotated[Union[ConstantProfile, PiecewiseLinearProfile, SineProfile,
                                        StepsProfile], Field(discriminator="type")]]

@@ -156,8 +156,29 @@ def parse_yaml(text: str, source: str) -> SourcedDocument:
 
 
 def pydantic_error(doc: SourcedDocument, exc: Any) -> ConfigError:
-    """Turn the first error of a pydantic ValidationError into one sourced line."""
-    err = exc.errors()[0]
+    """Turn the first error of a pydantic ValidationError into one sourced line.
+
+    A union (a profile: a number or a typed mapping) reports one error per branch, the
+    number's first: "Input should be a valid number" for a sine profile with a typo inside.
+    Of the errors at or below the first one's field, the deepest is the one the user made."""
+    errors = exc.errors()
+    paths = [_document_path(doc, err) for err in errors]
+    first = paths[0]
+    best = max((i for i, p in enumerate(paths) if p[:len(first)] == first),
+               key=lambda i: (len(paths[i]), not _wrong_branch(errors[i]), -i))
+    err, path = errors[best], paths[best]
+    message = _message(err)
+    return ConfigError(message, source=doc.source, line=doc.line_of(path),
+                       field=dotted(path) or None)
+
+
+def _wrong_branch(err: dict) -> bool:
+    """A union branch that wanted a number (or a string...) and was given a mapping or list."""
+    return err["type"].endswith(("_type", "_parsing")) and isinstance(err.get("input"),
+                                                                      (dict, list))
+
+
+def _document_path(doc: SourcedDocument, err: dict) -> PathKey:
     loc = tuple(err.get("loc", ()))
     # Union and tagged-union validators insert their tag names into ``loc``; keep only the
     # parts that address real document nodes, so the field path is what the user wrote.
@@ -172,9 +193,7 @@ def pydantic_error(doc: SourcedDocument, exc: Any) -> ConfigError:
             node = node[part]
         elif i == len(loc) - 1 and err["type"] in ("missing", "extra_forbidden"):
             path.append(part)
-    message = _message(err)
-    return ConfigError(message, source=doc.source, line=doc.line_of(tuple(path)),
-                       field=dotted(tuple(path)) or None)
+    return tuple(path)
 
 
 def _message(err: dict) -> str:

@@ -202,3 +202,31 @@ def test_start_time_outside_the_log_clock_is_bad_input(start: str, tmp_path: Pat
     _bad_run_writes_nothing(tmp_path, _mutate('"2026-01-01T12:00:00Z"', f'"{start}"'),
                             "bad.yaml:14:", "start_time_utc", "must lie in",
                             extra=("--log-writer", "inline"))
+
+
+def test_steps_out_of_order_are_bad_input(tmp_path: Path) -> None:
+    # validated, and the reference never took the 120 m step (bisection on unsorted times)
+    text = _mutate("altitude_m: 100.0\nformation",
+                   "altitude_m: {type: steps, initial: 100, steps: [[50, 120], [10, 80]]}\n"
+                   "formation")
+    _bad_run_writes_nothing(tmp_path, text, "bad.yaml:21:", "reference.altitude_m.steps",
+                            "must not decrease")
+
+
+PROFILE_MESSAGES = {
+    # was "reference.turn_rate_rps: Input should be a valid number" (the number branch of the
+    # profile union) for every mistake inside a profile mapping
+    "typo_inside_a_sine": (_mutate("amplitude: 0.05", "amplitud: 0.05"),
+                           "reference.turn_rate_rps.amplitud"),
+    "bad_value_inside_a_sine": (_mutate("amplitude: 0.05", "amplitude: big"),
+                                "reference.turn_rate_rps.amplitude: Input should be a valid "
+                                "number"),
+    "unknown_profile_type": (_mutate("type: sine", "type: sawtooth"), "'sawtooth'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PROFILE_MESSAGES))
+def test_mistake_inside_a_profile_is_named(case: str, tmp_path: Path) -> None:
+    text, needle = PROFILE_MESSAGES[case]
+    (tmp_path / "bad.yaml").write_text(text)
+    _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:20:", needle)
