@@ -55,7 +55,7 @@ from formation.scenario import load_scenario  # noqa: E402
 
 _CMD = struct.Struct("<4d")     # steps, airspeed_mps, turn_rate_rps, altitude_m
 _REPLY = struct.Struct("<18d")  # the state, flat, then the health code
-_HEALTH_CODE = {None: 0.0, "nan": 1.0, "ground_contact": 2.0, "stall": 3.0}
+_HEALTH_CODE = {None: 0.0, "nan": 1.0, "ground_contact": 2.0, "stall": 3.0, "diverged": 4.0}
 _HEALTH = {v: k for k, v in _HEALTH_CODE.items()}
 _REMOTE_AGENT = 1
 

@@ -40,6 +40,10 @@ _GROUND_CONTACT_AGL_M = 0.3
 # health(): "stall" once alpha has stayed beyond this for this long (deep stall, not a buffet)
 _DEEP_STALL_ALPHA_RAD = math.radians(25.0)
 _DEEP_STALL_TIME_S = 2.0
+# health(): "diverged" at or beyond this true airspeed (the speed of sound at sea level): no
+# propeller UAV gets there, a numerical blow-up of the integration (too coarse a step) does,
+# and its huge but finite numbers must end the flight before they reach the radio encoder
+_DIVERGED_VT_FPS = 340.0 / M_PER_FT
 
 
 @dataclass(frozen=True)
@@ -366,11 +370,14 @@ class Aircraft:
         )
 
     def health(self) -> str | None:
-        """None when fine; else "nan", "ground_contact" or "stall" (deep stall held 2 s)."""
+        """None when fine; else "nan", "diverged" (a numerical blow-up: airspeed at Mach 1
+        or infinite), "ground_contact" or "stall" (deep stall held 2 s)."""
         h_ft = self._h_agl_ft.get_double_value()
         vt = self._vt.get_double_value()
         if math.isnan(h_ft) or math.isnan(vt) or math.isnan(self._phi.get_double_value()):
             return "nan"
+        if vt >= _DIVERGED_VT_FPS or math.isinf(h_ft):
+            return "diverged"
         if h_ft * M_PER_FT < _GROUND_CONTACT_AGL_M:
             return "ground_contact"
         if (self._stall_since_s is not None

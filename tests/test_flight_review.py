@@ -137,3 +137,24 @@ def test_a_loss_that_ends_the_run(tmp_path: Path) -> None:
                                             for a in ("1", "2"))
     gaps = s["final_angular_separations_deg"]
     assert len(gaps) == 2 and abs(sum(gaps) - 360.0) < 1e-6
+
+
+def test_a_numerical_blow_up_is_a_lost_aircraft_not_a_traceback(tmp_path: Path) -> None:
+    """JSBSim integrated at 20 Hz blows up within a second (airspeed 1.9e5 m/s, then 1e27):
+    finite, so not "nan", the next tick's radio encoder raised struct.error and the log was
+    closed as "crashed". Now the flight ends at once with a status, exit 1, a complete log."""
+    scenario = _variant(tmp_path, "sine_pid", "coarse", replace=(
+        ("rates: {integration_hz: 500, outer_loop_hz: 100, radio_hz: 10, log_hz: 50, "
+         "scene_hz: 10}",
+         "rates: {integration_hz: 20, outer_loop_hz: 10, radio_hz: 10, log_hz: 10, "
+         "scene_hz: 10}"),))
+    summary = _fly(scenario, log=True, expect_rc=1)
+    assert summary["status"] == "aircraft_lost"
+    lost = [e["message"] for e in summary["events"] if e["name"] == "aircraft_lost"]
+    assert lost and all(m.endswith("lost: diverged") for m in lost), summary["events"]
+    assert summary["sim_time_s"] < 3.0
+    with open(scenario.with_suffix(".mcap"), "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None   # closed and indexed
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert "crashed" not in json.dumps(meta)
