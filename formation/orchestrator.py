@@ -188,6 +188,7 @@ class Simulation:
         self.events: list[dict] = []
         self._faults = FaultSchedule(sc)
         self._open_faults: dict[tuple[int, str], dict] = {}  # (agent, type) -> index -> fault
+        self._removed_in_tick = False
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
@@ -346,7 +347,8 @@ class Simulation:
         for obs in self.observers:
             obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets))
         # health after the flight phase
-        lost = False
+        lost = self._removed_in_tick
+        self._removed_in_tick = False
         for a in alive:
             cause = a.aircraft.health()
             if cause is not None:
@@ -404,6 +406,7 @@ class Simulation:
             elif kind == "agent_removed":
                 if a.alive:
                     self._lose(a, t, "removed by scenario")
+                    self._removed_in_tick = True  # a loss like any: termination rules apply
             else:
                 self.link.apply_fault(f, starting)  # radio_silent, radio_lossy
             self._event(t, "warning", f"fault_{kind}_{phase}",

@@ -158,3 +158,25 @@ def test_a_numerical_blow_up_is_a_lost_aircraft_not_a_traceback(tmp_path: Path) 
         assert reader.get_summary() is not None   # closed and indexed
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert "crashed" not in json.dumps(meta)
+
+
+def test_a_removal_is_a_loss_under_the_termination_rules(tmp_path: Path) -> None:
+    """agent_removed is logged as aircraft_lost, yet it never ended a run: not without
+    continue_on_aircraft_loss, nor with one aircraft left (status completed). Now it ends
+    the run as any loss does, after the tick in which it came (flown by the others)."""
+    ends = _fly(_variant(tmp_path, "sine_pid", "removed", replace=(SHORT,), append=(
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 5.0}\n")), expect_rc=1)
+    assert ends["status"] == "aircraft_lost"
+    assert ends["per_agent"]["3"]["lost"] == {"time_s": 5.0, "cause": "removed by scenario"}
+    assert abs(ends["sim_time_s"] - 5.01) < 1e-9
+    # continuing on losses, the run ends when fewer than two aircraft remain
+    lone = _fly(_variant(tmp_path, "sine_pid", "two_removed", replace=(SHORT,), append=(
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 5.0}\n"
+        "  - {type: agent_removed, agent: 2, start_s: 8.0}\n"
+        "termination: {continue_on_aircraft_loss: true}\n")), expect_rc=1)
+    assert lone["status"] == "aircraft_lost" and abs(lone["sim_time_s"] - 8.01) < 1e-9
+    # and one removal with two left flies on to the end
+    on = _fly(_variant(tmp_path, "sine_pid", "one_removed", replace=(SHORT,), append=(
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 5.0}\n"
+        "termination: {continue_on_aircraft_loss: true}\n")))
+    assert on["status"] == "completed" and on["per_agent"]["3"]["lost"]["time_s"] == 5.0
