@@ -267,7 +267,9 @@ _LATEST_START = dt.datetime(2100, 1, 1, tzinfo=dt.timezone.utc)
 
 
 class Scenario(Strict):
-    name: Annotated[str, Field(min_length=1)]
+    # Names the default log (logs/<name>-seed<seed>.mcap) and sweep folder: "../x" or "/x"
+    # wrote outside logs/ (an absolute name anywhere), "a/b" into a new subfolder.
+    name: Annotated[str, Field(min_length=1, max_length=100)]
     description: str = ""
     duration_s: PositiveFloat
     seed: Annotated[int, Field(ge=0, lt=2**31)] = 0
@@ -282,6 +284,14 @@ class Scenario(Strict):
     radio: Radio = Radio()
     faults: list[Fault] = Field(default_factory=list)
     termination: Termination = Termination()
+
+    @field_validator("name")
+    @classmethod
+    def _file_name(cls, v: str) -> str:
+        if v[0] in ". \t" or any(c in "/\\" or not c.isprintable() for c in v):
+            raise ValueError("a name must not start with '.' or a space, nor contain '/', "
+                             "'\\' or control characters: it names the log file")
+        return v
 
     @field_validator("start_time_utc")
     @classmethod

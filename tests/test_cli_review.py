@@ -230,3 +230,16 @@ def test_mistake_inside_a_profile_is_named(case: str, tmp_path: Path) -> None:
     text, needle = PROFILE_MESSAGES[case]
     (tmp_path / "bad.yaml").write_text(text)
     _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:20:", needle)
+
+
+@pytest.mark.parametrize("name", ["../escape", "sub/dir", "/abs/path", '"a\\nb"', "' lead'"])
+def test_a_name_that_is_not_a_file_name_is_bad_input(name: str, tmp_path: Path) -> None:
+    # the default log is logs/<name>-seed<seed>.mcap: "../escape" wrote beside logs/, an
+    # absolute name anywhere on the disk
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "s.yaml").write_text(_mutate("name: sine_pid", f"name: {name}"))
+    for command in (["validate", "s.yaml"], ["run", "s.yaml", "--duration", "1",
+                                             "--no-progress"]):
+        _assert_bad_input(run_cli(command, cwd=work), "s.yaml:10:", "name:", "log file")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["s.yaml", "work"]
