@@ -373,6 +373,7 @@ def validate_document(doc: SourcedDocument, path: str | Path, *,
     except ValidationError as exc:
         raise pydantic_error(doc, exc) from None
     _check_finite(scenario, doc)
+    _check_no_boolean_numbers(scenario, doc)
     _check_semantics(scenario, doc, check_airframes)
     return LoadedScenario(scenario, doc, Path(path))
 
@@ -425,6 +426,35 @@ def _check_finite(sc: Scenario, doc: SourcedDocument) -> None:
             raise doc.error(f"must be a finite number (got {value!r})", path)
         raise doc.error(f"{value:g} is out of range (at most {MAX_MAGNITUDE:g} in magnitude)",
                         path)
+
+
+def _booleans(value: Any, path: tuple[Any, ...]) -> Iterator[tuple[tuple[Any, ...], bool]]:
+    if isinstance(value, bool):
+        yield path, value
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _booleans(item, path + (key,))
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            yield from _booleans(item, path + (i,))
+
+
+def _check_no_boolean_numbers(sc: Scenario, doc: SourcedDocument) -> None:
+    """A YAML boolean (true, yes, on, ...) where a number belongs is a mistake, not 1 or 0:
+    pydantic took ``loss_probability: on`` for 1.0 (every packet lost) and ``duration_s: yes``
+    for a one-second flight."""
+    dumped = sc.model_dump()
+    for path, value in _booleans(doc.data, ()):
+        node: Any = dumped
+        for part in path:
+            try:
+                node = node[part]
+            except (KeyError, IndexError, TypeError):
+                node = None
+                break
+        if isinstance(node, (int, float)) and not isinstance(node, bool):
+            raise doc.error(f"expected a number, got a YAML boolean ({str(value).lower()}: "
+                            "yes, no, on and off are booleans too)", path)
 
 
 def check_duration(duration_s: float, rates: Rates) -> str | None:

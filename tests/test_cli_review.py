@@ -243,3 +243,18 @@ def test_a_name_that_is_not_a_file_name_is_bad_input(name: str, tmp_path: Path) 
                                              "--no-progress"]):
         _assert_bad_input(run_cli(command, cwd=work), "s.yaml:10:", "name:", "log file")
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["s.yaml", "work"]
+
+
+BOOLEANS = {
+    # pydantic took these for 1.0: every packet lost, a one-second flight, seed 1
+    "loss_probability_on": (_mutate("radio: {loss_probability: 0.0", "radio: {loss_probability: on"),
+                            ":44:", "radio.loss_probability"),
+    "duration_yes": (_mutate("duration_s: 100", "duration_s: yes"), ":12:", "duration_s"),
+    "seed_true": (_mutate("seed: 1", "seed: true"), ":13:", "seed"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BOOLEANS))
+def test_a_boolean_where_a_number_belongs_is_bad_input(case: str, tmp_path: Path) -> None:
+    text, line, field = BOOLEANS[case]
+    _bad_run_writes_nothing(tmp_path, text, f"bad.yaml{line}", field, "YAML boolean")
