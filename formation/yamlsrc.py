@@ -52,6 +52,9 @@ def dotted(path: PathKey) -> str:
 # expand to billions of values: the build stops at this many values, or this depth, instead
 # of filling the memory (it used to run until killed). A scenario has a few hundred values.
 MAX_VALUES = 100_000
+# Read no more than this: /dev/zero (or a multi-gigabyte log passed by mistake) was read
+# until the memory ran out.
+MAX_BYTES = 16 * 2**20
 MAX_DEPTH = 64
 
 
@@ -111,13 +114,17 @@ def load_yaml(path: str | Path) -> SourcedDocument:
     source = str(path)
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        with open(p, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError("file not found", source=source) from None
     except IsADirectoryError:
         raise ConfigError("is a directory, not a file", source=source) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=source) from None
+    if len(raw) > MAX_BYTES:
+        raise ConfigError(f"larger than {MAX_BYTES // 2**20} MiB: not a YAML input file",
+                          source=source)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -258,3 +258,13 @@ BOOLEANS = {
 def test_a_boolean_where_a_number_belongs_is_bad_input(case: str, tmp_path: Path) -> None:
     text, line, field = BOOLEANS[case]
     _bad_run_writes_nothing(tmp_path, text, f"bad.yaml{line}", field, "YAML boolean")
+
+
+def test_an_oversized_input_is_refused_unread(tmp_path: Path) -> None:
+    # /dev/zero (or a huge log passed by mistake) was read until the memory ran out; a file
+    # past the limit stands in for it here
+    big = tmp_path / "big.yaml"
+    big.write_text(("#" * 1023 + "\n") * (17 * 1024))
+    _assert_bad_input(run_cli(["validate", "big.yaml"], cwd=tmp_path), "big.yaml",
+                      "larger than 16 MiB")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.yaml"]
