@@ -393,3 +393,29 @@ def test_branch_and_bound_cbg_equals_enumeration():
         ja = sum(rules[j][types[:, j]] * A ** (n - 1 - j) for j in range(n))
         assert U[np.arange(len(U)), ja].sum() == pytest.approx(v_bnb, abs=1e-9)
         assert _bnb_best(U, types, [T] * n, [A] * n, v_enum + 1e-6) is None
+
+
+def test_cbg_children_above_the_threshold_are_capped():
+    """_CBG.above listed every decision rule above the threshold with no bound (Grid3x3corners
+    at h = 4, no incumbent: more than 9 GB after 300 s). Now a SolverLimitError past
+    ``limit``; below it the list is complete and sorted."""
+    from formation.decpomdp.solvers.exact import _CBG
+    rng = np.random.default_rng(3)
+    n, A, T = 2, 3, 3
+    types = np.stack(np.meshgrid(*[np.arange(T)] * n, indexing="ij"), -1).reshape(-1, n)
+    U = rng.normal(size=(len(types), A ** n))
+    cbg = _CBG(U, types, [T] * n, [A] * n)
+    everything = cbg.above(-np.inf, limit=A ** (n * T))
+    assert len(everything) == A ** (n * T)                       # 729 joint rules, all kept
+    assert [v for v, _ in everything] == sorted((v for v, _ in everything), reverse=True)
+    best_v, _ = cbg.best()
+    assert everything[0][0] == pytest.approx(best_v)
+    with pytest.raises(SolverLimitError, match="100 children"):
+        cbg.above(-np.inf, limit=100)
+    assert len(cbg.above(everything[50][0], limit=100)) == 50     # under the cap: unaffected
+
+
+def test_exact_on_grid3x3corners_h4_stops_at_the_children_limit():
+    m = load("Grid3x3corners")
+    with pytest.raises(SolverLimitError, match="children a search node may keep"):
+        exact(m, 4)

@@ -47,6 +47,10 @@ from formation.decpomdp.solvers.jesp import dp_jesp
 
 MAX_COMBOS = 2_000_000       # decision rules of agents 0..n-2 enumerated per CBG
 BATCH_ELEMENTS = 4_000_000   # doubles per numpy batch while enumerating
+# Children (decision rules above the incumbent) one search node keeps: ~0.5 kB each, so ~100 MB.
+# The benchmarks need at most 146 (dectiger h = 5); Grid3x3corners h = 4 listed them without
+# bound and passed 9 GB.
+MAX_CHILDREN = 200_000
 CLUSTER_DECIMALS = 10        # conditional distributions equal to 1e-10 are merged
 PAYOFF_LIMIT = 60_000_000    # doubles in one CBG payoff table (~480 MB)
 QMDP_CHUNK = 65_536          # joint actions per chunk when a heuristic sweeps all of them
@@ -160,14 +164,19 @@ class _CBG:
                 best_v, best_rule = float(tot[b]), self._rules(int(combos[b]), c[b].argmax(axis=1))
         return best_v, best_rule
 
-    def above(self, threshold: float) -> list[tuple[float, list[np.ndarray]]]:
-        """Every decision rule worth more than ``threshold``, best first."""
+    def above(self, threshold: float,
+              limit: int = MAX_CHILDREN) -> list[tuple[float, list[np.ndarray]]]:
+        """Every decision rule worth more than ``threshold``, best first; SolverLimitError
+        when there are more than ``limit`` (each is a child the search keeps in memory)."""
         out = []
         for combos in self._batches():
             c = self._last_table(combos)
             tot = c.max(axis=2).sum(axis=1)
             for b in np.nonzero(tot > threshold)[0]:
-                for v, last in _assignments_above(c[b], threshold):
+                found = _assignments_above(c[b], threshold, limit - len(out))
+                if found is None:
+                    raise _too_many_children(limit)
+                for v, last in found:
                     out.append((v, self._rules(int(combos[b]), last)))
         out.sort(key=lambda x: -x[0])
         return out
@@ -295,8 +304,11 @@ def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
     return best_v, best_rules
 
 
-def _assignments_above(c: np.ndarray, threshold: float):
-    """All rows-of-choices a (one per type) with sum_t c[t, a_t] > threshold (c: (T, A))."""
+def _assignments_above(c: np.ndarray, threshold: float, limit: int | None = None):
+    """All rows-of-choices a (one per type) with sum_t c[t, a_t] > threshold (c: (T, A)).
+
+    Every prefix kept has a completion above the threshold (the rest at its maximum), so the
+    prefixes never outnumber the answers: None as soon as there are more than ``limit``."""
     T, A = c.shape
     best_rest = np.concatenate([np.cumsum(c.max(axis=1)[::-1])[::-1], [0.0]])
     partial = np.zeros(1)
@@ -307,7 +319,15 @@ def _assignments_above(c: np.ndarray, threshold: float):
         choice = np.concatenate([np.repeat(choice, A, axis=0),
                                  np.tile(np.arange(A), len(partial))[:, None]], axis=1)[keep]
         partial = cand[keep]
+        if limit is not None and len(partial) > limit:
+            return None
     return list(zip(partial.tolist(), choice))
+
+
+def _too_many_children(limit: int) -> SolverLimitError:
+    return SolverLimitError(f"a Bayesian game has more decision rules worth more than the "
+                            f"incumbent than the {limit:,} children a search node may keep",
+                            field="horizon")
 
 
 # --------------------------------------------------------------------------- heuristics
