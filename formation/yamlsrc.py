@@ -214,5 +214,8 @@ def _message(err: dict) -> str:
         msg = msg.removeprefix("Value error, ")
     if "input" in err and kind not in ("union_tag_invalid",) and not isinstance(
             err["input"], (dict, list)):
-        msg += f" (got {err['input']!r})"
+        got = repr(err["input"])
+        if len(got) > 80:  # the whole of a pasted megabyte is not a useful line
+            got = got[:60] + f"... ({len(got)} characters)"
+        msg += f" (got {got})"
     return msg

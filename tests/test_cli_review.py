@@ -268,3 +268,10 @@ def test_an_oversized_input_is_refused_unread(tmp_path: Path) -> None:
     _assert_bad_input(run_cli(["validate", "big.yaml"], cwd=tmp_path), "big.yaml",
                       "larger than 16 MiB")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.yaml"]
+
+
+def test_a_huge_bad_value_is_not_echoed_whole(tmp_path: Path) -> None:
+    (tmp_path / "bad.yaml").write_text(_mutate("duration_s: 100", "duration_s: " + "x" * 100_000))
+    err = _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:12:",
+                            "duration_s")
+    assert len(err) < 400, len(err)
