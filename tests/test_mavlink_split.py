@@ -207,6 +207,22 @@ def test_fly_bad_input_and_no_aircraft():
     assert rc == 1 and "no telemetry from aircraft [1, 2, 3]" in out, (out, err)
 
 
+def test_fly_summary_never_replaces_the_scenario(tmp_path):
+    """``--summary`` naming the scenario flew (or waited for aircraft) and then replaced the
+    scenario file with the summary JSON."""
+    import shutil
+
+    scenario = tmp_path / "s.yaml"
+    shutil.copy(SCENARIOS / "sine_pid.yaml", scenario)
+    before = scenario.read_bytes()
+    rc, out, err = _wait(fly_popen([str(scenario), "--mavlink",
+                                    f"udpout:{LOOPBACK}:{free_udp_port()}", "--wait", "1",
+                                    "--summary", str(scenario)]), 60)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, (rc, out, err)
+    assert "--summary" in err and "refusing to overwrite" in err, err
+    assert scenario.read_bytes() == before
+
+
 def test_split_mode_on_the_companions_own_clock(tmp_path):
     """``--clock local`` (as against real aircraft): scenario time from fly's monotonic clock,
     the simulator paced at 1x, positions carried forward by their TIMESYNC-measured age (on

@@ -90,7 +90,7 @@ def execute(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
     summary_path = args.summary or (log_path.with_suffix(".json") if log_path else None)
-    _check_outputs(loaded, log_path, summary_path)
+    check_outputs(loaded, log_path, summary_path)
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     show = not args.no_progress and sys.stderr.isatty()
     progress = _Progress() if show else None
@@ -120,8 +120,9 @@ def execute(args: argparse.Namespace) -> int:
     s = summary
     print(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
           f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
-          f"min separation {_fmt(s['min_separation_m'])} m, join {_fmt(s['join_time_s'])} s, "
-          f"steady-state error {_fmt(s['steady_state_error_m'])} m")
+          f"min separation {_fmt(s['min_separation_m'], 'm')}, "
+          f"join {_fmt(s['join_time_s'], 's')}, "
+          f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}")
     if log_path:
         print(f"log: {log_path}")
     if summary_path:
@@ -153,7 +154,7 @@ def _same_file(a: Path, b: Path) -> bool:
     return os.path.abspath(a) == os.path.abspath(b)
 
 
-def _check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> None:
+def check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> None:
     """Before flying: every output can be written where asked and replaces no input.
 
     ``--out`` naming the scenario file used to overwrite it with the MCAP log, ``--summary``
@@ -199,5 +200,5 @@ def _prepare_outputs(log_path: Path | None, summary_path: Path | None) -> None:
                               field=option) from None
 
 
-def _fmt(v) -> str:
-    return "n/a" if v is None else f"{v:.2f}"
+def _fmt(v, unit: str) -> str:
+    return "n/a" if v is None else f"{v:.2f} {unit}"

@@ -156,7 +156,7 @@ class _Companion:
 
 class _Flight:
     def __init__(self, args: argparse.Namespace) -> None:
-        from formation.commands.run import apply_overrides
+        from formation.commands.run import apply_overrides, check_outputs
         from formation.interfaces import GeodeticOrigin
         from formation.mavlink.transport import Transport, parse_endpoint
         from formation.orchestrator import build_agent_controller
@@ -179,8 +179,8 @@ class _Flight:
         if not 1 <= args.source_system <= 255 or args.source_system in self.ids:
             raise ConfigError(f"{args.source_system} must be 1..255 and not an "
                               f"aircraft's id {self.ids}", field="--source-system")
-        if args.summary is not None and args.summary.is_dir():
-            raise ConfigError("is a directory", source=str(args.summary), field="--summary")
+        # a directory, a path under a file, or the scenario or a policy file it would replace
+        check_outputs(loaded, None, args.summary)
         self.controlled = sorted(set(args.agent)) if args.agent else list(self.ids)
         for aid in self.controlled:
             if aid not in self.ids:
