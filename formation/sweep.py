@@ -24,7 +24,8 @@ run that never joined) is counted as ``missing``.
 Outputs are written to ``*.partial`` files and renamed at the end, so a failed start (bad
 input, unreachable Ray) leaves an earlier sweep's files untouched.
 
-Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
+A sweep has at most ``MAX_RUNS`` (100 000) runs; more is bad input, refused before anything is
+built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
 ended and left out. If any run had finished, the table holds those runs and sweep.json's
 ``sweep`` block says ``"interrupted": true`` with ``runs_done`` of ``runs_planned``.
 
@@ -60,6 +61,9 @@ EXCLUDED_KEYS = ("wall_time_s", "realtime_factor", "events", "scenario", "seed",
 # Figures where a lower value is the worse one (substring match on the dotted name).
 LOWER_IS_WORSE = ("separation_m", "separations_deg", "packets_received", "sim_time_s",
                   "agents_alive")
+# Larger sweeps are split by the caller: the job list, the table and sweep.json are held in
+# memory (100 000 runs of a 3-aircraft scenario make a sweep.json of some hundreds of MB)
+MAX_RUNS = 100_000
 # Figures that identify rather than measure, or that no value makes worse (packets sent
 # follow from the radio rate and the time flown): no median or worst.
 NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.sent")
@@ -98,12 +102,19 @@ def execute(args: argparse.Namespace) -> int:
     backend = spec_from_args(args)
     if args.seeds < 1:
         raise ConfigError("--seeds must be at least 1", field="seeds")
+    if args.seeds > MAX_RUNS:   # before a list of that many seeds is made
+        raise ConfigError(f"--seeds {args.seeds} is more than the {MAX_RUNS} runs a sweep may "
+                          "have", field="seeds")
     loaded = load_scenario(args.scenario)
     overrides = [parse_override(text) for text in args.overrides]
     start = args.seed_start if args.seed_start is not None else loaded.scenario.seed
     seeds = list(range(start, start + args.seeds))
     if not (0 <= seeds[0] and seeds[-1] < 2**31):
         raise ConfigError("seeds must lie in [0, 2^31)", field="seed-start")
+    n_sets = math.prod(len(o.values) for o in overrides)
+    if n_sets * len(seeds) > MAX_RUNS:            # before the grid is built and validated
+        raise ConfigError(f"{n_sets} parameter sets x {len(seeds)} seeds is more than the "
+                          f"{MAX_RUNS} runs a sweep may have", field="set")
     grid = build_grid(loaded, overrides)          # validates every combination: may raise
     check_backend(backend)                        # Ray missing or unreachable: raises here
     name = loaded.scenario.name

@@ -323,3 +323,18 @@ def test_a_figure_that_is_nan_in_every_run_is_a_missing_measure_not_text() -> No
     assert stats["min_separation_m"] == {"median": None, "worst": None, "worst_run": None,
                                          "worse_is": "lower", "missing": 2}
     assert "cause" not in stats
+
+
+@pytest.mark.parametrize("args", [["--seeds", "1000000000"],
+                                  ["--seeds", "400", "--set", "duration_s=" + ",".join(
+                                      str(i) for i in range(1, 301))]],
+                         ids=["seeds", "grid x seeds"])
+def test_a_sweep_too_large_to_hold_is_refused_at_once(tmp_path, args) -> None:
+    """--seeds 1000000000 built a billion jobs before the first run (memory growing, no
+    output): more runs than a sweep may have is bad input, before anything is built."""
+    t0 = time.monotonic()
+    proc = run_job_cli("sweep", [str(SCENARIO), *args, "--out", str(tmp_path / "out")])
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "100000 runs a sweep may have" in err[0], err
+    assert time.monotonic() - t0 < 60 and not (tmp_path / "out").exists()
