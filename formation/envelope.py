@@ -27,9 +27,10 @@ import math
 from dataclasses import dataclass
 
 from formation.airframe import Airframe
-from formation.errors import TrimError
+from formation.errors import ConfigError, TrimError
 from formation.interfaces import Commands, GeodeticOrigin, InitialState
 
+ALTITUDE_MIN_M, ALTITUDE_MAX_M = 5.0, 10000.0  # --altitude, above the origin
 ORIGIN = GeodeticOrigin(latitude_deg=47.0, longitude_deg=8.0, altitude_msl_m=400.0)
 SPEED_RESOLUTION_MPS = 0.05
 SWEEP_STEP_MPS = 0.5
@@ -225,6 +226,11 @@ def execute(args: argparse.Namespace) -> int:
     from formation.stepresponse import check_rate
 
     check_rate(args.rate)
+    # Below a few metres the aircraft is in ground contact; far above, nothing here trims.
+    # Either would be reported as the airframe not trimming at all, naming the wrong cause.
+    if not ALTITUDE_MIN_M <= args.altitude <= ALTITUDE_MAX_M:   # (NaN fails too)
+        raise ConfigError(f"{args.altitude:g} m: must be {ALTITUDE_MIN_M:g}..{ALTITUDE_MAX_M:g} m "
+                          "above the origin", field="--altitude")
     names = args.airframes or list_airframes()
     for i, name in enumerate(names):
         env = compute_envelope(load_airframe(name), altitude_m=args.altitude,

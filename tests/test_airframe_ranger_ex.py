@@ -96,6 +96,17 @@ def test_step_table_command_refuses_a_bad_rate_in_one_line(command, rate, capsys
     assert captured.out == ""
 
 
+@pytest.mark.parametrize("altitude", ["nan", "-100", "1e308", "2"])
+def test_envelope_refuses_a_bad_altitude_naming_it(altitude, capsys):
+    """An altitude nothing can trim at was reported as "does not trim at its own cruise
+    airspeed", blaming the airframe, not --altitude."""
+    from formation.cli import main
+
+    assert main(["envelope", "ranger_ex", f"--altitude={altitude}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("formation envelope: --altitude: "), err
+
+
 # ------------------------------------------------------------------ trim
 
 @pytest.mark.parametrize("airspeed_mps", [13.5, 16.0, 20.0, 26.0, 28.0])
