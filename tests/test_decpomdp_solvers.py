@@ -419,3 +419,11 @@ def test_exact_on_grid3x3corners_h4_stops_at_the_children_limit():
     m = load("Grid3x3corners")
     with pytest.raises(SolverLimitError, match="children a search node may keep"):
         exact(m, 4)
+
+
+def test_exact_box_pushing_h4_keeps_its_million_children():
+    """boxPushingUAI07 h = 4 expands a node with 4^10 = 1,048,576 children: the children cap
+    must not cut it off (literature optimum 98.59). Held as arrays: ~0.2 GB instead of ~0.8 GB."""
+    res = exact(load("boxPushingUAI07"), 4, restarts=2)
+    assert res.value == pytest.approx(98.5936132, abs=1e-6)
+    assert res.extras["optimal"] is True

@@ -47,10 +47,10 @@ from formation.decpomdp.solvers.jesp import dp_jesp
 
 MAX_COMBOS = 2_000_000       # decision rules of agents 0..n-2 enumerated per CBG
 BATCH_ELEMENTS = 4_000_000   # doubles per numpy batch while enumerating
-# Children (decision rules above the incumbent) one search node keeps: ~0.5 kB each, so ~100 MB.
-# The benchmarks need at most 146 (dectiger h = 5); Grid3x3corners h = 4 listed them without
-# bound and passed 9 GB.
-MAX_CHILDREN = 200_000
+# Children (decision rules above the incumbent) one search node keeps, ~100 bytes each. The
+# benchmarks need up to 1,048,576 (boxPushingUAI07 h = 4: 98.5936 in ~40 s, ~0.8 GB);
+# Grid3x3corners h = 4 listed them without bound and passed 9 GB.
+MAX_CHILDREN = 2_000_000
 CLUSTER_DECIMALS = 10        # conditional distributions equal to 1e-10 are merged
 PAYOFF_LIMIT = 60_000_000    # doubles in one CBG payoff table (~480 MB)
 QMDP_CHUNK = 65_536          # joint actions per chunk when a heuristic sweeps all of them
@@ -164,22 +164,50 @@ class _CBG:
                 best_v, best_rule = float(tot[b]), self._rules(int(combos[b]), c[b].argmax(axis=1))
         return best_v, best_rule
 
-    def above(self, threshold: float,
-              limit: int = MAX_CHILDREN) -> list[tuple[float, list[np.ndarray]]]:
+    def above(self, threshold: float, limit: int = MAX_CHILDREN) -> "_Children":
         """Every decision rule worth more than ``threshold``, best first; SolverLimitError
         when there are more than ``limit`` (each is a child the search keeps in memory)."""
-        out = []
+        values, combos_kept, lasts, count = [], [], [], 0
         for combos in self._batches():
             c = self._last_table(combos)
             tot = c.max(axis=2).sum(axis=1)
             for b in np.nonzero(tot > threshold)[0]:
-                found = _assignments_above(c[b], threshold, limit - len(out))
+                found = _assignments_above(c[b], threshold, limit - count)
                 if found is None:
                     raise _too_many_children(limit)
-                for v, last in found:
-                    out.append((v, self._rules(int(combos[b]), last)))
-        out.sort(key=lambda x: -x[0])
-        return out
+                v, last = found
+                values.append(v)
+                lasts.append(last)
+                combos_kept.append(np.full(len(v), combos[b], dtype=np.int64))
+                count += len(v)
+        return _Children(self, values, combos_kept, lasts, self.n_types[self.L])
+
+
+class _Children:
+    """The children of a search node as arrays (value, first agents' combo, last agent's
+    choices), best first; ``children[k]`` is ``(value, rules)``, the rules built on access.
+    ~100 bytes a child instead of ~700 for a list of tuples of rule arrays."""
+
+    def __init__(self, cbg: _CBG, values, combos, lasts, n_last: int):
+        v = np.concatenate(values) if values else np.zeros(0)
+        order = np.argsort(-v, kind="stable")        # ties keep the enumeration order
+        self.cbg = cbg
+        self.values = v[order]
+        self.combos = (np.concatenate(combos) if combos else np.zeros(0, dtype=np.int64))[order]
+        self.lasts = (np.concatenate(lasts) if lasts else
+                      np.zeros((0, n_last), dtype=np.int64))[order]
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def __getitem__(self, k: int) -> tuple[float, list[np.ndarray]]:
+        if not -len(self) <= k < len(self):
+            raise IndexError(k)
+        return float(self.values[k]), self.cbg._rules(int(self.combos[k]), self.lasts[k])
+
+    def __iter__(self):
+        for k in range(len(self)):
+            yield self[k]
 
 
 BNB_TABLE_LIMIT = 40_000_000   # doubles in the per-row max tables of the branch and bound
@@ -305,7 +333,8 @@ def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
 
 
 def _assignments_above(c: np.ndarray, threshold: float, limit: int | None = None):
-    """All rows-of-choices a (one per type) with sum_t c[t, a_t] > threshold (c: (T, A)).
+    """All rows-of-choices a (one per type) with sum_t c[t, a_t] > threshold (c: (T, A)), as
+    (values (m,), choices (m, T)).
 
     Every prefix kept has a completion above the threshold (the rest at its maximum), so the
     prefixes never outnumber the answers: None as soon as there are more than ``limit``."""
@@ -321,7 +350,7 @@ def _assignments_above(c: np.ndarray, threshold: float, limit: int | None = None
         partial = cand[keep]
         if limit is not None and len(partial) > limit:
             return None
-    return list(zip(partial.tolist(), choice))
+    return partial, choice
 
 
 def _too_many_children(limit: int) -> SolverLimitError:
