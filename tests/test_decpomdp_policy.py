@@ -259,15 +259,35 @@ def test_brute_force_count_beyond_4300_digits_is_a_limit_error(tiger):
 
 
 def test_exact_evaluation_refuses_a_horizon_whose_histories_do_not_fit(tiger):
-    """dectiger has 4^t reachable joint observation histories: at h = 13 the forward pass
-    needed ~1.5 GB (h = 22 took more than 11 GB, unbounded); now a limit error naming the
-    horizon. Shorter horizons still evaluate."""
-    from formation.decpomdp.evaluate import EvaluationLimitError, evaluate_tree
+    """dectiger has 4^t reachable joint observation histories: the forward pass had no bound
+    (dp-jesp at h = 22 passed 11 GB); now a limit error naming the stage and the horizon.
+    Shorter horizons still evaluate."""
+    from formation.decpomdp.evaluate import EvaluationLimitError, evaluate_tree, forward_stages
     zeros = lambda h: TreePolicy(h, tuple(np.zeros(2 ** h - 1, dtype=np.int64) for _ in range(2)))
     assert evaluate_tree(tiger, zeros(6)).value == pytest.approx(-12.0)   # listen six times
-    with pytest.raises(EvaluationLimitError, match="horizon 13") as info:
-        evaluate_tree(tiger, zeros(13))
+    # 4^3 histories x (2 states + 2 indices) = 256 numbers fit in 600, 4^4 x 4 do not
+    assert len(list(forward_stages(tiger, zeros(4), max_elements=600))) == 4
+    with pytest.raises(EvaluationLimitError, match="stage 4 .* horizon 8") as info:
+        list(forward_stages(tiger, zeros(8), max_elements=600))
     assert isinstance(info.value, ConfigError) and info.value.field == "horizon"
+
+
+def test_exact_evaluation_in_chunks_gives_the_same_numbers(tiger):
+    """The forward pass runs in chunks of histories (hybrid N = 4 at h = 3: 1.08 GB -> 0.49 GB
+    peak); chunked and unchunked stages are identical."""
+    import formation.decpomdp.evaluate as ev
+    from formation.decpomdp.solvers.jesp import random_tree_policy
+    pol = random_tree_policy(tiger, 7, np.random.default_rng(4))
+    whole = [(a.copy(), [i.copy() for i in ind]) for _, a, ind, _ in ev.forward_stages(tiger, pol)]
+    saved = ev.FORWARD_CHUNK_ELEMENTS
+    try:
+        ev.FORWARD_CHUNK_ELEMENTS = 8 * 3          # three histories per chunk
+        chunked = [(a, ind) for _, a, ind, _ in ev.forward_stages(tiger, pol)]
+    finally:
+        ev.FORWARD_CHUNK_ELEMENTS = saved
+    assert len(whole) == len(chunked) == 7
+    for (a1, i1), (a2, i2) in zip(whole, chunked):
+        assert np.array_equal(a1, a2) and all(np.array_equal(x, y) for x, y in zip(i1, i2))
 
 
 @pytest.mark.parametrize("out", [".", "sub", "sub/", "missing/p.json"])
@@ -293,3 +313,18 @@ def test_save_policy_into_a_directory_leaves_no_temp_file(tiger, tmp_path):
     assert list(tmp_path.iterdir()) == []
     save_result(tmp_path / "p.json", tiger, result)     # a file path still works
     assert [p.name for p in tmp_path.iterdir()] == ["p.json"]
+
+
+def test_exact_evaluation_of_hybrid_four_agents_h3_fits_the_limit():
+    """1.4 M reachable histories at stage 2 (4,096 joint observations): within the forward
+    pass's limit, so dp-jesp still plans hybrid N = 4 at h = 3 (63.8982 with 2 restarts)."""
+    from formation.decpomdp.builders import hybrid_factored
+    from formation.decpomdp.evaluate import evaluate_tree, forward_stages
+    from formation.decpomdp.ondemand import from_factored
+    from formation.decpomdp.solvers.jesp import random_tree_policy
+    m = from_factored(hybrid_factored(4))
+    pol = random_tree_policy(m, 3, np.random.default_rng(0))
+    sizes = [len(a) for _, a, _, _ in forward_stages(m, pol)]
+    assert sizes == [1, 2416, 1436794]
+    ev = evaluate_tree(m, pol, 0.9)
+    assert ev.stage_rewards[0] == pytest.approx(16.25) and np.isfinite(ev.value)

@@ -31,10 +31,14 @@ import numpy as np
 from formation.decpomdp.model import DecPOMDP
 from formation.errors import ConfigError, ModelError
 
-# Doubles in one stage of the forward pass over joint observation histories (K x S x JO, ~160
-# MB): the number of reachable histories grows as JO^t, so a long horizon is refused here
-# rather than exhausting the machine (dectiger at h = 22 took > 11 GB before this check).
-MAX_FORWARD_ELEMENTS = 20_000_000
+# Numbers held for one stage's reachable joint observation histories in the forward pass: per
+# history its S state probabilities and n agent history indices (~480 MB; hybrid N = 4 at
+# h = 3 needs 17 M). Their number grows as JO^t, so a long horizon is refused here rather
+# than exhausting the machine (dectiger at h = 22 took more than 11 GB before this check).
+# The stage is computed in chunks of histories of at most FORWARD_CHUNK_ELEMENTS doubles, so
+# K x S x JO is never held at once.
+MAX_FORWARD_ELEMENTS = 60_000_000
+FORWARD_CHUNK_ELEMENTS = 4_000_000
 
 
 class EvaluationLimitError(ConfigError):
@@ -199,19 +203,31 @@ def forward_stages(model: DecPOMDP, policy: TreePolicy,
         yield t, alpha, ind, ja
         if t == policy.horizon - 1:
             return
-        size = len(alpha) * model.n_states * model.n_joint_observations
-        if size > max_elements:
-            raise EvaluationLimitError(
-                f"evaluating the policy at stage {t + 1} needs {size:,} doubles (limit "
-                f"{max_elements:,}): {len(alpha):,} reachable joint observation histories; "
-                f"horizon {policy.horizon} is too long for exact evaluation on {model.name}",
-                field="horizon")
-        nxt = np.einsum("ks,ksz->kz", alpha, _gather(model.transition, ja))
-        joint = nxt[:, :, None] * _gather(model.observation, ja)          # (K, S', JO)
-        alpha = joint.transpose(0, 2, 1).reshape(-1, model.n_states)
-        keep = alpha.sum(axis=1) > 0.0
-        alpha = alpha[keep]
-        ind = [(ind[i][:, None] * osz[i] + comps[None, :, i]).reshape(-1)[keep] for i in range(n)]
+        # in chunks of histories, dropping the unreachable ones per chunk: the peak is the
+        # reachable histories of the next stage, not K x S x JO at once
+        S, JO = model.n_states, model.n_joint_observations
+        step = max(1, FORWARD_CHUNK_ELEMENTS // (S * JO))
+        parts, parts_ind, kept = [], [[] for _ in range(n)], 0
+        for lo in range(0, len(alpha), step):
+            sl = slice(lo, lo + step)
+            nxt = np.einsum("ks,ksz->kz", alpha[sl], _gather(model.transition, ja[sl]))
+            joint = nxt[:, :, None] * _gather(model.observation, ja[sl])   # (k, S', JO)
+            part = joint.transpose(0, 2, 1).reshape(-1, S)
+            keep = part.sum(axis=1) > 0.0
+            part = part[keep]
+            kept += len(part)
+            if kept * (S + n) > max_elements:
+                raise EvaluationLimitError(
+                    f"evaluating the policy at stage {t + 1} needs more than {max_elements:,} "
+                    f"numbers (the limit): more than {kept:,} reachable joint observation "
+                    f"histories; horizon {policy.horizon} is too long for exact evaluation on "
+                    f"{model.name}", field="horizon")
+            parts.append(part)
+            for i in range(n):
+                parts_ind[i].append((ind[i][sl][:, None] * osz[i]
+                                     + comps[None, :, i]).reshape(-1)[keep])
+        alpha = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        ind = [np.concatenate(p) if len(p) > 1 else p[0] for p in parts_ind]
 
 
 def evaluate_tree(model: DecPOMDP, policy: TreePolicy, discount: float | None = None) -> Evaluation:
