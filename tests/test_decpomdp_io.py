@@ -385,6 +385,36 @@ def test_writer_refuses_rows_madp_would_reject():
         format_dpomdp(m)
 
 
+def test_writer_refuses_what_its_reader_would_reject(tmp_path):
+    """An initial belief off by 1e-10 and a T entry of -1e-12 pass DecPOMDP.validate (1e-9),
+    were written, and the file then failed to read back ('start distribution sums to
+    1.0000000001, not 1', 'has a negative entry'). The writer now refuses them."""
+    m = builders.detached(2)
+    m.initial_belief = np.array([0.25 + 1e-10, 0.25, 0.25, 0.25])
+    m.validate()
+    with pytest.raises(ModelError, match="initial belief sums to 1.0000000001"):
+        write_dpomdp(m, tmp_path / "b0.dpomdp")
+    assert not (tmp_path / "b0.dpomdp").exists()
+    m = builders.detached(2)
+    m.transition = m.transition.copy()
+    row = m.transition[0, 0]
+    j = int(np.flatnonzero(row == 0)[0]) if (row == 0).any() else None
+    k = int(row.argmax())
+    row[k] += 1e-12
+    if j is None:
+        j = (k + 1) % len(row)
+        row[j] -= 1e-12
+    else:
+        row[j] = -1e-12
+    m.validate()
+    assert (m.transition < 0).any()
+    with pytest.raises(ModelError, match="negative entry"):
+        format_dpomdp(m)
+    m = builders.detached(2)                         # a valid model still round-trips
+    text = format_dpomdp(m)
+    assert np.array_equal(parse_dpomdp(text).initial_belief, m.initial_belief)
+
+
 def test_writer_refuses_unwritable_names():
     m = builders.detached(2)
     m.state_names = ("0danger", "b", "c", "d")

@@ -692,12 +692,21 @@ def format_dpomdp(model: DecPOMDP, *, comments: Sequence[str] = (),
     model.validate()
     for label, tensor in (("T", model.transition), ("O", model.observation)):
         sums = tensor.sum(axis=2)
-        bad = np.argwhere(np.abs(sums - 1.0) > row_tol)
+        negative = (tensor < 0).any(axis=2)      # validate() lets -1e-9 through; the reader not
+        bad = np.argwhere((np.abs(sums - 1.0) > row_tol) | negative)
         if bad.size:
             ja, s = (int(x) for x in bad[0])
+            problem = "has a negative entry" if negative[ja, s] else f"sums to {sums[ja, s]!r}"
             raise ModelError(f"{label} row (joint action {ja}, state {model.state_names[s]!r}) "
-                             f"sums to {sums[ja, s]!r}: MADP would reject it (tolerance "
+                             f"{problem}: MADP would reject it (tolerance "
                              f"{row_tol:g}); renormalise before writing", source=source)
+    b0 = model.initial_belief
+    if (b0 < 0).any() or abs(float(b0.sum()) - 1.0) > row_tol:
+        # the reader (like MADP) checks the start distribution at the same tolerance
+        raise ModelError(f"initial belief sums to {float(b0.sum())!r}"
+                         + (" and has a negative entry" if (b0 < 0).any() else "")
+                         + f": the file would be rejected (tolerance {row_tol:g}); renormalise "
+                         f"before writing", source=source)
     n = model.n_agents
     S = model.n_states
     out = io.StringIO()
@@ -712,7 +721,6 @@ def format_dpomdp(model: DecPOMDP, *, comments: Sequence[str] = (),
     w(f"discount: {float(model.discount)!r}\n")
     w("values: reward\n")
     w(f"states: {_names_field(model.state_names, STATE_PREFIX, 'state', source)}\n")
-    b0 = model.initial_belief
     if np.all(b0 == np.full(S, 1.0 / S)):
         w("start:\nuniform\n")
     else:
