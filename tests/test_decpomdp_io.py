@@ -540,3 +540,30 @@ def test_fuzzed_input_raises_only_model_error(text):
         assert "cannot interpret statement" not in err.message, err.message
         return
     m.validate()   # whatever parses is a valid model
+
+
+@pytest.mark.parametrize("old,new,expected", [
+    ("R: listen listen: * : * : * : -2", "R: listen listn: * : * : * : -2",
+     ":106: R: unknown action name 'listn'"),
+    ("start: \nuniform", "start: tiger-middle", ":29: start: unknown state name 'tiger-middle'"),
+    ("discount: 1", "discount: one", ":14: discount: discount must be a number"),
+    ("O: listen listen : tiger-left : hear-left hear-left : 0.7225",
+     "O: listen listen : tiger-left : hear-left hear-left : 0.7225 0.1",
+     ":85: O: expected a number after the last ':'"),
+])
+def test_cli_parse_error_names_file_line_and_field(tmp_path, old, new, expected):
+    """One line naming file, line and field (the header entry or statement kind); the field
+    was missing, so 'unknown action name' did not say it was in an R statement."""
+    from conftest import run_cli
+    text = (DPOMDP_DIR / "dectiger.dpomdp").read_text()
+    assert old in text
+    bad = tmp_path / "bad.dpomdp"
+    bad.write_text(text.replace(old, new, 1))
+    out = tmp_path / "p.json"
+    proc = run_cli(["solve", str(bad), "--horizon", "2", "--solver", "exact", "--out", str(out)],
+                   timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert lines[0].startswith(f"formation solve: {bad}{expected}"), lines[0]
+    assert not out.exists()

@@ -112,14 +112,18 @@ class _Parser:
         self.max_bytes = max_bytes
         self.lines = _Lines(text)
         self.line = None
+        self.field: str | None = None
         self._joint_cache: dict[tuple[str, str], object] = {}
 
     # ---------------------------------------------------------------- errors
     def error(self, message: str, line: int | None = None) -> ModelError:
-        return ModelError(message, source=self.source, line=self.line if line is None else line)
+        # field: the header entry or the statement kind (T, O, R) being read
+        return ModelError(message, source=self.source, line=self.line if line is None else line,
+                          field=self.field)
 
     # ---------------------------------------------------------------- header
     def _header_line(self, key: str) -> str:
+        self.field = key
         number, text = self.lines.next()
         if number is None:
             raise self.error(f"file ends before the '{key}:' header entry", line=None)
@@ -433,6 +437,7 @@ class _Parser:
         return out
 
     def parse_body(self) -> None:
+        self.field = None
         S, JO = self.S, self.JO
         self.T = np.zeros((1, S, S))
         self.O = np.zeros((1, S, JO))
@@ -445,11 +450,13 @@ class _Parser:
             if number is None:
                 break
             self.line = number
+            self.field = None
             m = _STMT_RE.match(text)
             if not m:
                 raise self.error(f"syntax error: expected a 'T:', 'O:' or 'R:' statement, "
                                  f"got {text[:60]!r}")
             kind, rest = m.group(1), m.group(2)
+            self.field = kind
             fields = rest.split(":")
             if kind == "T":
                 self._statement_T(fields)
@@ -607,7 +614,7 @@ class _Parser:
         if not np.isfinite(self.R).all():
             s, ja = (int(x) for x in np.argwhere(~np.isfinite(self.R))[0])
             raise ModelError(f"reward for state {self.state_names[s]!r} (joint action {ja}) "
-                             f"overflows", source=self.source)
+                             f"overflows", source=self.source, field="R")
         self._check_rows(self.T, self.T_line, "T")
         self._check_rows(self.O, self.O_line, "O")
         model = DecPOMDP(
