@@ -98,6 +98,10 @@ def _write(tmp_path, doc):
     (lambda d: d["agents"][0]["tree"].update({"0,0,0": 1}), "agents[0].tree['0,0,0']"),
     (lambda d: d["agents"][0]["tree"].update({"x": 1}), "agents[0].tree['x']"),
     (lambda d: d["agents"][0]["tree"].pop(""), "agents[0].tree"),
+    # int() accepts these, the executor's lookup ("1") would not find them in flight
+    (lambda d: d["agents"][0]["tree"].update({"01": 1}), "agents[0].tree['01']"),
+    (lambda d: d["agents"][0]["tree"].update({" 1": 1}), "agents[0].tree[' 1']"),
+    (lambda d: d["agents"][1]["tree"].update({"+0": 1}), "agents[1].tree['+0']"),
     (lambda d: d["agents"].pop(), "agents"),
 ])
 def test_malformed_files_name_the_field(tiger, tmp_path, mutate, field):
@@ -107,6 +111,14 @@ def test_malformed_files_name_the_field(tiger, tmp_path, mutate, field):
     with pytest.raises(ModelError) as err:
         load_policy(p)
     assert err.value.field == field and err.value.source == str(p)
+
+
+def test_non_canonical_tree_key_was_accepted_then_failed_in_flight(tiger, tmp_path):
+    doc = policy_document(tiger, TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))), solver="x")
+    tree = doc["agents"][0]["tree"]
+    tree["01"] = tree.pop("1")          # same history, written with a leading zero
+    with pytest.raises(ModelError, match="no spaces or leading zeros"):
+        load_policy(_write(tmp_path, doc))
 
 
 def test_expectations_are_checked(tiger, tmp_path):

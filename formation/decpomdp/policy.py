@@ -216,7 +216,12 @@ def load_policy(path, expect_agents: int | None = None,
                 try:
                     obs = [int(x) for x in key.split(",")] if key else []
                 except ValueError:
-                    _fail(path_s, f"{where}.tree[{key!r}]", "key is not comma-joined observation indices")
+                    obs = None
+                # canonical keys only: the executor looks histories up as "0,1", so "01",
+                # " 1" or "1_0" (all accepted by int()) would pass here and fail in flight
+                if obs is None or key != ",".join(str(o) for o in obs):
+                    _fail(path_s, f"{where}.tree[{key!r}]", "key is not comma-joined observation "
+                          "indices (e.g. \"0,3\", no spaces or leading zeros)")
                 if len(obs) >= h or any(not 0 <= o < n_obs for o in obs):
                     _fail(path_s, f"{where}.tree[{key!r}]",
                           f"history must have length < {h} and observations in 0..{n_obs - 1}")
