@@ -288,3 +288,26 @@ def test_accuracy_left_over_goes_to_three_or_more_wrong():
     assert O.sum() == pytest.approx(1)
     with pytest.raises(ModelError, match="impossible with 2 agents"):
         B.hybrid_observation(2, accuracy=acc)
+
+
+@pytest.mark.parametrize("make,n", [
+    (B.detached, 12), (B.detached, 30), (B.detached, 10**6),
+    (B.hybrid_factored, 9), (B.hybrid_observation, 100),
+])
+def test_builders_refuse_too_many_agents_before_allocating(make, n):
+    """detached(12) was a MemoryError traceback (4^12 x 12 components), 30+ agents a numpy
+    '64 dimensions' ValueError, 10^6 agents a 4,300-digit formatting ValueError."""
+    with pytest.raises(ModelError, match=f"^.*{n} agents: the .* joint .* would need") as info:
+        make(n)
+    assert info.value.field == "n_agents"
+
+
+def test_cli_too_many_agents_is_one_line_exit_2(tmp_path):
+    from conftest import run_cli
+    out = tmp_path / "p.json"
+    proc = run_cli(["solve", "detached", "--agents", "12", "--horizon", "2", "--solver",
+                    "dp-jesp", "--out", str(out)], timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "n_agents: 12 agents: the 16,777,216 joint observations" in proc.stderr
+    assert not out.exists()

@@ -64,6 +64,7 @@ report undiscounted sums).
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from math import comb
 from typing import Callable
@@ -110,14 +111,38 @@ def _check_agents(n_agents) -> int:
     return int(n_agents)
 
 
+def _check_joint_size(sizes: tuple[int, ...], per_element: int, what: str,
+                      max_bytes: int = DEFAULT_MAX_BYTES) -> None:
+    """Refuse (with the size) before building an array over every joint element: ``--agents
+    12`` made ``detached`` allocate 4^12 x 12 components (a MemoryError traceback), and 30 or
+    more agents asked numpy for more than 64 dimensions."""
+    log_count = sum(math.log10(k) for k in sizes)
+    log_bytes = log_count + math.log10(per_element * 8)
+    if log_bytes > math.log10(max_bytes) + 1:   # far too big: no exact (possibly huge) product
+        raise ModelError(f"{len(sizes)} agents: the about 10^{log_count:.0f} joint {what} would "
+                         f"need about 10^{log_bytes - 30 * math.log10(2):.0f} GiB (limit "
+                         f"{max_bytes / 2**30:.3g} GiB)", source=SOURCE, field="n_agents")
+    count = math.prod(sizes)
+    need = count * per_element * 8
+    if need > max_bytes:
+        raise ModelError(f"{len(sizes)} agents: the {count:,} joint {what} would need "
+                         f"{need / 2**30:.3g} GiB (limit {max_bytes / 2**30:.3g} GiB)",
+                         source=SOURCE, field="n_agents")
+
+
 def _joint_components(sizes: tuple[int, ...]) -> np.ndarray:
     """(prod(sizes), n) array of components of every joint index, agent 0 most significant."""
+    _check_joint_size(sizes, len(sizes), "elements")
     return np.indices(sizes).reshape(len(sizes), -1).T
 
 
 def detached(n_agents: int = 3) -> DecPOMDP:
     n = _check_agents(n_agents)
     S = len(DETACHED_STATES)
+    # per joint action: n components + an S x S matrix; per joint observation: n components,
+    # S probabilities and a few masks
+    _check_joint_size((2,) * n, n + S * S, "actions")
+    _check_joint_size((S,) * n, n + 2 * S, "observations")
     actions = _joint_components((2,) * n)                      # (JA, n)
     k = actions.sum(axis=1)
     classes = np.array([detached_class(int(c), n) for c in range(n + 1)])
@@ -430,6 +455,7 @@ def hybrid_observation(n_agents: int, wrong_observation="uniform",
     if acc.shape != (S, 3) or (acc < 0).any():
         raise ModelError(f"accuracy must be a non-negative ({S}, 3) array", source=SOURCE)
     q, _ = _wrong_matrix(wrong_observation, S)
+    _check_joint_size((S,) * n, 2 * n + S + 2, "observations")   # components, O, temporaries
     obs = _joint_components((S,) * n)                       # (JO, n)
     O = np.zeros((1, S, obs.shape[0]))
     for s in range(S):
