@@ -427,3 +427,11 @@ def test_exact_box_pushing_h4_keeps_its_million_children():
     res = exact(load("boxPushingUAI07"), 4, restarts=2)
     assert res.value == pytest.approx(98.5936132, abs=1e-6)
     assert res.extras["optimal"] is True
+
+
+def test_exact_time_limit_before_any_policy_is_a_limit_error():
+    """boxPushingUAI07 h = 4: DP-JESP is beyond its limits (no incumbent), and a time limit
+    that runs out before the first leaf left best_policy None: a TypeError traceback."""
+    with pytest.raises(SolverLimitError, match="before the exact search found any policy") as info:
+        exact(load("boxPushingUAI07"), 4, restarts=1, time_limit=0.01)
+    assert info.value.field == "time-limit"

@@ -713,6 +713,15 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
                                f"(DP-JESP incumbent {lb}, heuristic upper bound "
                                f"{bound if bound is not None else 'n/a'} with {search.heur.kind})",
                                field=exc.field) from None
+    if search.best_policy is None:
+        # only when the time limit stopped the search before its first leaf and DP-JESP gave
+        # no incumbent (it was a TypeError traceback from finish(None))
+        bound = search.root_bound if math.isfinite(search.root_bound) else None
+        raise SolverLimitError(f"the time limit ran out before the exact search found any policy "
+                               f"({search.nodes} nodes; DP-JESP gave no incumbent: beyond its "
+                               f"limits; heuristic upper bound "
+                               f"{bound if bound is not None else 'n/a'}); allow more time",
+                               field="time-limit")
     return finish(model, search.best_policy, "exact", started, g, settle=True,
                   heuristic=search.heur.kind,
                   nodes=search.nodes, game_nodes=search.game_nodes,
