@@ -435,3 +435,26 @@ def test_exact_time_limit_before_any_policy_is_a_limit_error():
     with pytest.raises(SolverLimitError, match="before the exact search found any policy") as info:
         exact(load("boxPushingUAI07"), 4, restarts=1, time_limit=0.01)
     assert info.value.field == "time-limit"
+
+
+def test_horizon_check_counts_tree_nodes_also_for_one_observation():
+    """An agent with one observation has h tree nodes, not o^(h-1): h = 20 must pass (the
+    first version of the check compared h with log(limit) and refused it)."""
+    from formation.decpomdp.solvers.base import check_horizon
+    m = dectiger()
+    one = DecPOMDP("one-obs", m.agent_names, m.state_names, m.action_names,
+                   (("o",), ("o",)), 0.9, m.initial_belief, m.transition,
+                   np.ones((1, 2, 1)), m.reward).validate()
+    assert check_horizon(one, 20, "x") == 20
+    assert check_horizon(one, 10_000_000, "x") == 10_000_000
+    with pytest.raises(SolverLimitError, match="more than 10,000,000 nodes"):
+        check_horizon(one, 10_000_001, "x")
+    assert check_horizon(m, 23, "x") == 23                   # 2^23 - 1 nodes
+    for h in (24, 10**20):
+        with pytest.raises(SolverLimitError, match=f"horizon {h} is too long"):
+            check_horizon(m, h, "x")
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(SolverLimitError):
+            check_horizon(m, bad, "x")
+    # without information listening (-2) is best: opening a door alone costs -46, together -15
+    assert exact(one, 20, restarts=1).value == pytest.approx(sum(-2 * 0.9 ** t for t in range(20)))

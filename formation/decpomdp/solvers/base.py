@@ -36,10 +36,10 @@ def check_horizon(model: DecPOMDP, horizon, solver: str,
     if h < 1:
         raise SolverLimitError(f"horizon must be at least 1, not {h}", field="horizon")
     for i, o in enumerate(model.observation_sizes):
-        # n_histories(o, h) = 1 + o + ... + o^(h-1) >= o^(h-1) (= h when o = 1): compare in
-        # logarithms first so the power is only computed when it is small
-        if (h if o == 1 else (h - 1) * math.log(o)) > math.log(max_nodes) + 1 \
-                or n_histories(o, h) > max_nodes:
+        # n_histories(o, h) = 1 + o + ... + o^(h-1): h when o = 1, else >= o^(h-1), compared
+        # in logarithms first so the power is only computed when it is small
+        if (h > max_nodes if o == 1 else
+                (h - 1) * math.log(o) > math.log(max_nodes) + 1 or n_histories(o, h) > max_nodes):
             raise SolverLimitError(f"horizon {h} is too long for {solver} on {model.name}: "
                                    f"agent {i}'s policy tree would have more than "
                                    f"{max_nodes:,} nodes ({o} observations)", field="horizon")
