@@ -148,6 +148,12 @@ class Attacker(threading.Thread):
             self.drain()
             time.sleep(0.005)
 
+    def pause_until(self, done, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not done() and time.monotonic() < end:
+            self.drain()
+            time.sleep(0.005)
+
     def run(self) -> None:
         try:
             self._attack()
@@ -206,6 +212,9 @@ class Attacker(threading.Thread):
         self.command_int(1, S, 0, 22.0)
         self.command_int(1, H, 1, 180.0, 1e9)
         self.command_int(1, A, z=30.0)
+        # every one of the 23 guided commands answered (a loaded machine answers late; a fixed
+        # pause then snapshotted too few), and a moment for any answer that should not come
+        self.pause_until(lambda: sum(len(self.acks[(1, c)]) for c in (S, H, A)) >= 23, 20.0)
         self.pause(0.3)
         self.phase3_acks = {k: list(v) for k, v in self.acks.items()}
         # 4. flood: requests that each produce replies, and guided commands, from many ports
@@ -236,7 +245,9 @@ class Attacker(threading.Thread):
             self.send(self.pack(mav.MAVLink_command_long_message(
                 target, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, mav.PLANE_MODE_GUIDED, 0, 0, 0, 0, 0)))
             self.command_int(target, S, 0, 15.0)
-        self.pause(1.0)
+        self.pause_until(lambda: all(self.acks[(t, c)] for t in (1, 2, 3)
+                                     for c in (mav.MAV_CMD_DO_SET_MODE, S)), 20.0)
+        self.pause(0.3)
         self.stop.wait(30)
 
 
