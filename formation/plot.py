@@ -80,7 +80,8 @@ def read_flight(path: Path) -> FlightData:
     from formation.foxglove_pb import DoubleRecordDecoder
 
     if not path.is_file():
-        raise ConfigError("no such file", source=str(path))
+        raise ConfigError("is a directory, not a log" if path.is_dir() else "no such file",
+                          source=str(path))
     with open(path, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise ConfigError("not an MCAP file", source=str(path))

@@ -144,3 +144,8 @@ def test_without_svg_an_svg_name_taken_by_a_directory_does_not_matter(log_path, 
     code, err = _plot_cli([str(log_path), "--out", str(out)], capsys)
     assert code == 0, err
     assert {p.name for p in out.iterdir()} == {"decision.svg", *(f"{s}.png" for s in plot.FIGURES)}
+
+
+def test_a_directory_given_as_the_log_is_named_so(tmp_path, capsys):
+    code, err = _plot_cli([str(tmp_path), "--out", str(tmp_path / "figs")], capsys)
+    assert code == 2 and err == [f"formation plot: {tmp_path}: is a directory, not a log"], err
