@@ -121,6 +121,31 @@ def test_non_canonical_tree_key_was_accepted_then_failed_in_flight(tiger, tmp_pa
         load_policy(_write(tmp_path, doc))
 
 
+def test_tree_policy_with_an_absurd_horizon_is_refused_on_load(tiger, tmp_path):
+    """A file with 'horizon': 10**30 and just the root validated; joint_policy() then
+    computed 2 ** (10**30 - 1) as a Python integer, for ever."""
+    import signal
+    doc = policy_document(tiger, TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))), solver="x")
+    doc["horizon"] = 10 ** 30
+    for a in doc["agents"]:
+        a["tree"] = {"": 0}
+    path = _write(tmp_path, doc)
+
+    def hung(*_):
+        raise TimeoutError("load_policy / joint_policy did not return")
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)
+    try:
+        with pytest.raises(ModelError, match="more than 10,000,000 nodes") as err:
+            load_policy(path).joint_policy()
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert err.value.field == "horizon"
+    doc["horizon"] = 23                                  # 2^23 - 1 nodes: still accepted
+    assert load_policy(_write(tmp_path, doc)).horizon == 23
+
+
 def test_expectations_are_checked(tiger, tmp_path):
     p = save_policy(tmp_path / "p.json", tiger, TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))))
     with pytest.raises(ModelError) as err:

@@ -23,6 +23,7 @@ sum of expected rewards (what MADP's JESP and brute-force planners report).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -56,6 +57,21 @@ def history_offset(n_obs: int, length: int) -> int:
 def n_histories(n_obs: int, horizon: int) -> int:
     """Number of observation histories of length 0 .. horizon-1 (the nodes of a policy tree)."""
     return history_offset(n_obs, horizon)
+
+
+# Nodes of one agent's policy tree (observation histories of length 0..h-1) the solvers agree
+# to allocate and policy files may describe: 10^7 int64 entries are 80 MB per agent.
+MAX_TREE_NODES = 10_000_000
+
+
+def tree_too_large(n_obs: int, horizon: int, max_nodes: int = MAX_TREE_NODES) -> bool:
+    """Whether n_histories(n_obs, horizon) > max_nodes, without computing n_obs ** (h - 1)
+    when it is huge (h nodes when n_obs = 1, else at least n_obs^(h-1): logarithms first)."""
+    if n_obs == 1:
+        return horizon > max_nodes
+    if (horizon - 1) * math.log(n_obs) > math.log(max_nodes) + 1:
+        return True
+    return n_histories(n_obs, horizon) > max_nodes
 
 
 def history_index(observations: Sequence[int], n_obs: int) -> int:

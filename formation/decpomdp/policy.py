@@ -25,7 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from formation.decpomdp.evaluate import (StationaryPolicy, TreePolicy, history_of_index, n_histories)
+from formation.decpomdp.evaluate import (MAX_TREE_NODES, StationaryPolicy, TreePolicy, history_of_index,
+                                         n_histories, tree_too_large)
 from formation.errors import ModelError
 
 FORMAT = "formation-policy/1"
@@ -191,6 +192,13 @@ def load_policy(path, expect_agents: int | None = None,
     h = doc["horizon"]
     if kind == "tree" and (not _is_int(h) or h < 1):
         _fail(path_s, "horizon", f"a tree policy needs a positive integer horizon, not {h!r}")
+    if kind == "tree":
+        # no more than the solvers can write (check_horizon): a larger horizon made
+        # joint_policy() compute o ** (h - 1) as a Python integer, for ever when h is 10^30
+        for i, obs in enumerate(doc["observations"]):
+            if tree_too_large(len(obs), h, MAX_TREE_NODES):
+                _fail(path_s, "horizon", f"horizon {h}: agent {i}'s tree would have more than "
+                      f"{MAX_TREE_NODES:,} nodes ({len(obs)} observations)")
     if kind == "stationary" and h is not None:
         _fail(path_s, "horizon", "a stationary policy has horizon null")
     g = doc["discount"]

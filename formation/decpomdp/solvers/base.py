@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from formation.decpomdp.evaluate import StationaryPolicy, TreePolicy, evaluate, n_histories
+from formation.decpomdp.evaluate import (MAX_TREE_NODES, StationaryPolicy, TreePolicy, evaluate,
+                                         tree_too_large)
 from formation.decpomdp.model import DecPOMDP
 from formation.errors import ConfigError
 
@@ -18,11 +18,9 @@ class SolverLimitError(ConfigError):
     """The requested problem is beyond what this solver can do within its stated limits."""
 
 
-# Nodes of one agent's policy tree (observation histories of length 0..h-1) a finite-horizon
-# solver agrees to allocate: 10^7 int64 entries are 80 MB per agent. Checked before anything
+# MAX_TREE_NODES (evaluate.py): nodes per agent's policy tree. Checked before anything
 # horizon-sized is built (or a power like O**(h-1) is even computed), so a huge --horizon is a
 # one-line refusal instead of hours of big-integer arithmetic or an exhausted machine.
-MAX_TREE_NODES = 10_000_000
 
 
 def check_horizon(model: DecPOMDP, horizon, solver: str,
@@ -36,10 +34,7 @@ def check_horizon(model: DecPOMDP, horizon, solver: str,
     if h < 1:
         raise SolverLimitError(f"horizon must be at least 1, not {h}", field="horizon")
     for i, o in enumerate(model.observation_sizes):
-        # n_histories(o, h) = 1 + o + ... + o^(h-1): h when o = 1, else >= o^(h-1), compared
-        # in logarithms first so the power is only computed when it is small
-        if (h > max_nodes if o == 1 else
-                (h - 1) * math.log(o) > math.log(max_nodes) + 1 or n_histories(o, h) > max_nodes):
+        if tree_too_large(o, h, max_nodes):
             raise SolverLimitError(f"horizon {h} is too long for {solver} on {model.name}: "
                                    f"agent {i}'s policy tree would have more than "
                                    f"{max_nodes:,} nodes ({o} observations)", field="horizon")
