@@ -647,25 +647,23 @@ def test_fly_and_a_simulator_holding_t0_do_not_wait_for_each_other(tmp_path):
     assert 76 <= f["control_steps"] + f["skipped_steps"] <= 81, f
 
 
-def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
-    """The three SET_MESSAGE_INTERVAL requests go one at a time, each resent until answered:
-    a COMMAND_ACK does not say which message it answers. Over a radio that loses aircraft
-    1's ATTITUDE request, that request is sent again; before, the first answer (to another
-    request) counted for all three, and the lost one was never resent."""
+def _interval_request(m, target=None) -> bool:
+    return (m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+            and (target is None or m.target_system == target))
+
+
+def _flight_over_relay(tmp_path, **relay) -> "_LossyRadio":
+    """sine_pid's simulator for 8 s and one fly over a relay that loses aircraft 1's first
+    ATTITUDE interval request (and, with ``relay``'s options, delays a reply); both must
+    exit 0. Returns the relay, which has seen everything fly sent."""
     scenario = str(SCENARIOS / "sine_pid.yaml")
     port = free_udp_port()
     sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
                            "--no-progress"])
-    attitude = mav.MAVLINK_MSG_ID_ATTITUDE
-
-    def interval_request(m, target=None):
-        return (m.get_type() == "COMMAND_LONG"
-                and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
-                and (target is None or m.target_system == target))
-
     time.sleep(0.5)
-    radio = _LossyRadio(port, lambda m: interval_request(m, 1) and int(m.param1) == attitude)
+    radio = _LossyRadio(port, lambda m: _interval_request(m, 1)
+                        and int(m.param1) == mav.MAVLINK_MSG_ID_ATTITUDE, **relay)
     fly = None
     try:
         fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
@@ -678,10 +676,20 @@ def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
                 p.kill()
         radio.close()
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    return radio
+
+
+def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
+    """The three SET_MESSAGE_INTERVAL requests go one at a time, each resent until answered:
+    a COMMAND_ACK does not say which message it answers. Over a radio that loses aircraft
+    1's ATTITUDE request, that request is sent again; before, the first answer (to another
+    request) counted for all three, and the lost one was never resent."""
+    attitude = mav.MAVLINK_MSG_ID_ATTITUDE
+    radio = _flight_over_relay(tmp_path)
     assert radio.lost == 1
     asked = defaultdict(list)
     for m in radio.sent:
-        if interval_request(m):
+        if _interval_request(m):
             asked[m.target_system].append(int(m.param1))
     telemetry = [mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, attitude, mav.MAVLINK_MSG_ID_VFR_HUD]
     assert asked[1] == [telemetry[0], attitude, attitude, telemetry[2]], asked
@@ -695,39 +703,15 @@ def test_a_late_answer_to_a_resent_stream_request_is_not_taken_for_the_next(tmp_
     fly resent it and had the resend answered, and the ATTITUDE request that followed is
     lost: the late answer was credited to ATTITUDE, which was then never sent again (its
     stream left at the autopilot's default rate)."""
-    scenario = str(SCENARIOS / "sine_pid.yaml")
-    port = free_udp_port()
-    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
-                           "--no-progress"])
     gpi, attitude = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_ATTITUDE
-
-    def interval_request(m, target=None):
-        return (m.get_type() == "COMMAND_LONG"
-                and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
-                and (target is None or m.target_system == target))
 
     def interval_ack(m):
         return (m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 1
                 and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL)
 
-    time.sleep(0.5)
-    radio = _LossyRadio(port, lambda m: interval_request(m, 1) and int(m.param1) == attitude,
-                        delay_reply=interval_ack, delay_s=1.5)
-    fly = None
-    try:
-        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
-                         "--duration", "8", "--summary", str(tmp_path / "fly.json")])
-        rc_fly, out_fly, err_fly = _wait(fly, 60)
-        rc_sim, _, err_sim = _wait(sim, 60)
-    finally:
-        for p in (fly, sim):
-            if p is not None and p.poll() is None:
-                p.kill()
-        radio.close()
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    radio = _flight_over_relay(tmp_path, delay_reply=interval_ack, delay_s=1.5)
     assert (radio.delayed, radio.lost) == (1, 1)
-    asked = [int(m.param1) for m in radio.sent if interval_request(m, 1)]
+    asked = [int(m.param1) for m in radio.sent if _interval_request(m, 1)]
     assert asked[:2] == [gpi, gpi], asked          # the first answer came too late
     assert asked.count(attitude) >= 2, asked       # the lost ATTITUDE request went again
     assert asked[-1] == mav.MAVLINK_MSG_ID_VFR_HUD, asked

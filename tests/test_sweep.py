@@ -205,19 +205,24 @@ def _live_in_group(pgid: int) -> list[int]:
     return live
 
 
+def _sweep_popen(out: Path, *args: str) -> subprocess.Popen:
+    """A sweep of SCENARIO keeping its logs in ``out``, in a session of its own (so a test
+    can signal its whole group), with pipes for its output."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen(
+        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), *args, "--keep-logs",
+         "--no-progress", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
 @pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
                          ids=["SIGTERM to the sweep", "Ctrl-C to its group"])
 def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig,
                                                                    to_group) -> None:
     out = tmp_path / "out"
     logs = out / "logs"
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     # 4 runs of 3000 s on 2 workers: runs 0 and 1 fly for a minute or more; 2 and 3 wait
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), "--seeds", "4",
-         "--set", "duration_s=3000", "--workers", "2", "--keep-logs", "--no-progress",
-         "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = _sweep_popen(out, "--seeds", "4", "--set", "duration_s=3000", "--workers", "2")
     try:
         # Signal once both runs are in their loop (their logs grow a chunk per simulated
         # second), where the orchestrator turns the signal into a clean end of the run.
@@ -259,13 +264,8 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
     marked as a partial sweep, and the command still ends as interrupted (130)."""
     out = tmp_path / "out"
     logs = out / "logs"
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     # one worker: a 2 s run finishes, then a 3000 s run flies until the signal
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), "--seeds", "1",
-         "--set", "duration_s=2,3000", "--workers", "1", "--keep-logs", "--no-progress",
-         "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
     try:
         first = None
         deadline = time.monotonic() + 90
