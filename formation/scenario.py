@@ -40,6 +40,14 @@ class ConstantProfile(Strict):
     value: float
 
 
+def _times_not_decreasing(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """A profile's [time_s, value] points, checked to be in time order."""
+    for (t0, _), (t1, _) in zip(points, points[1:]):
+        if t1 < t0:
+            raise ValueError("times must not decrease")
+    return points
+
+
 class PiecewiseLinearProfile(Strict):
     """Linear between ``points`` ([time_s, value] pairs), held before the first and after the last."""
 
@@ -49,10 +57,7 @@ class PiecewiseLinearProfile(Strict):
     @field_validator("points")
     @classmethod
     def _increasing(cls, v):
-        for (t0, _), (t1, _) in zip(v, v[1:]):
-            if t1 < t0:
-                raise ValueError("times must not decrease")
-        return v
+        return _times_not_decreasing(v)
 
 
 class SineProfile(Strict):
@@ -80,10 +85,7 @@ class StepsProfile(Strict):
     def _increasing(cls, v):
         # formation.reference looks the time up by bisection: out of order, a step was
         # silently never taken (the schema checked this for piecewise_linear only)
-        for (t0, _), (t1, _) in zip(v, v[1:]):
-            if t1 < t0:
-                raise ValueError("times must not decrease")
-        return v
+        return _times_not_decreasing(v)
 
 
 Profile = Union[float, Annotated[Union[ConstantProfile, PiecewiseLinearProfile, SineProfile,
