@@ -567,3 +567,15 @@ def test_cli_parse_error_names_file_line_and_field(tmp_path, old, new, expected)
     assert len(lines) == 1 and "Traceback" not in proc.stderr
     assert lines[0].startswith(f"formation solve: {bad}{expected}"), lines[0]
     assert not out.exists()
+
+
+def test_cli_builder_with_options_points_to_agents():
+    """``hybrid:n_agents=2`` (the spec load_model takes) is not a CLI model: the error now
+    says how the CLI sizes a builder instead of only listing the builders."""
+    from conftest import run_cli
+    proc = run_cli(["solve", "hybrid:n_agents=2", "--horizon", "2", "--solver", "jesp"],
+                   timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "formation solve: hybrid:n_agents=2: no such model file or builder (builders: "
+        "detached, hybrid; a builder's size is --agents N)"]

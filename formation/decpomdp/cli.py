@@ -64,7 +64,9 @@ def load_model_spec(spec: str, agents: int | None):
         raise ConfigError("--agents applies to builder models only", field="agents")
     path = Path(spec)
     if not path.exists():
-        raise ModelError(f"no such model file or builder (builders: {', '.join(BUILDERS)})",
+        hint = ("; a builder's size is --agents N" if spec.partition(":")[0] in BUILDERS
+                else "")
+        raise ModelError(f"no such model file or builder (builders: {', '.join(BUILDERS)}{hint})",
                          source=spec)
     from formation.decpomdp import dpomdp_io
     loader = getattr(dpomdp_io, "load_model", None)
