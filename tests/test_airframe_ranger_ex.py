@@ -216,3 +216,59 @@ def test_step_table_reports_a_lost_aircraft(tmp_path, monkeypatch, capsys):
     assert main(["steps", "ranger_ex"]) == 1
     out = capsys.readouterr().out
     assert "FAIL: aircraft lost (stall)" in out, out
+
+
+# ------------------------------------------------------------------ health
+# No scenario produces a stall or a NaN (the autopilot keeps alpha well below the deep-stall
+# threshold): the health checks are shown on the model with its autopilot disengaged.
+
+def _hand_flown(ranger):
+    from formation.interfaces import Commands
+
+    ac = _aircraft(ranger)
+    ac.initialise(InitialState(0.0, 0.0, 300.0, 0.0, 16.0))
+    ac.set_commands(Commands(16.0, 0.0, 300.0))
+    ac.property_node("autopilot/engaged").set_double_value(0.0)
+    return ac
+
+
+def _first_failure(ac, seconds: float) -> tuple[str | None, float]:
+    for k in range(int(seconds * 100)):
+        ac.step(2)   # 200 Hz, ticks of 0.01 s
+        cause = ac.health()
+        if cause is not None:
+            return cause, (k + 1) * 0.01
+    return None, seconds
+
+
+def test_full_up_elevator_held_is_a_deep_stall_after_two_seconds(ranger):
+    ac = _hand_flown(ranger)
+    ac.property_node("fcs/elevator-cmd-norm").set_double_value(-1.0)
+    ac.property_node("fcs/throttle-cmd-norm").set_double_value(0.0)
+    alpha = ac.property_node("aero/alpha-rad")
+    cause, t = _first_failure(ac, 20.0)
+    assert cause == "stall", (cause, t)
+    assert 2.0 < t < 6.0 and alpha.get_double_value() > math.radians(25.0)
+
+
+def test_a_short_excursion_beyond_the_stall_alpha_is_not_a_stall(ranger):
+    """Alpha beyond 25 deg for under 2 s (a pull, then the stick released) recovers."""
+    ac = _hand_flown(ranger)
+    elevator = ac.property_node("fcs/elevator-cmd-norm")
+    alpha = ac.property_node("aero/alpha-rad")
+    elevator.set_double_value(-1.0)
+    peak = 0.0
+    for _ in range(100):                         # 1 s of full up elevator
+        ac.step(2)
+        peak = max(peak, alpha.get_double_value())
+        assert ac.health() is None
+    assert peak > math.radians(25.0)
+    elevator.set_double_value(0.0)
+    cause, _ = _first_failure(ac, 10.0)
+    assert cause is None
+
+
+def test_a_nan_control_input_is_reported_as_nan(ranger):
+    ac = _hand_flown(ranger)
+    ac.property_node("fcs/elevator-cmd-norm").set_double_value(math.nan)
+    assert _first_failure(ac, 1.0)[0] == "nan"
