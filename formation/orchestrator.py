@@ -216,8 +216,11 @@ class Simulation:
 
                 self.log = FlightLog(self.log_path, flush_interval_s=None, **common)
         tick = 0
-        try:
-            with _signals_to_flag(flag):
+        # The handlers stay until the log is closed: a second signal (a sweep's parent
+        # SIGTERMs its workers right after the Ctrl-C that ended their runs) must not kill
+        # the process while it writes the log's end, which left a .partial file.
+        with _signals_to_flag(flag):
+            try:
                 self._event(0.0, "info", "start", f"scenario {sc.name!r}, seed {sc.seed}, "
                                                   f"{len(self.agents)} aircraft")
                 for tick in range(self.n_ticks):
@@ -234,26 +237,26 @@ class Simulation:
                         self.progress(tick * self.outer_dt_s, sc.duration_s)
                 else:
                     tick = self.n_ticks
-        except KeyboardInterrupt:
-            status = RunStatus.INTERRUPTED
-        except BaseException:
-            # A bug must not also cost the record of the flight: close what is open.
-            for obs in self.observers:
-                obs.close()
+            except KeyboardInterrupt:
+                status = RunStatus.INTERRUPTED
+            except BaseException:
+                # A bug must not also cost the record of the flight: close what is open.
+                for obs in self.observers:
+                    obs.close()
+                if self.log is not None:
+                    self.log.close(status="crashed", summary={"status": "crashed"})
+                raise
+            sim_time_s = tick * self.outer_dt_s
+            try:
+                self._event(sim_time_s, "info" if status == RunStatus.COMPLETED else "error",
+                            "end", f"status {status.value} at {sim_time_s:.2f} s")
+            finally:
+                for obs in self.observers:  # after the end event, so live clients hear it
+                    obs.close()
+            wall_s = time.perf_counter() - wall0
+            summary = self._summary(status, sim_time_s, wall_s)
             if self.log is not None:
-                self.log.close(status="crashed", summary={"status": "crashed"})
-            raise
-        sim_time_s = tick * self.outer_dt_s
-        try:
-            self._event(sim_time_s, "info" if status == RunStatus.COMPLETED else "error", "end",
-                        f"status {status.value} at {sim_time_s:.2f} s")
-        finally:
-            for obs in self.observers:  # after the end event, so live clients hear it
-                obs.close()
-        wall_s = time.perf_counter() - wall0
-        summary = self._summary(status, sim_time_s, wall_s)
-        if self.log is not None:
-            self.log.close(status=status.value, summary=_deterministic_part(summary))
+                self.log.close(status=status.value, summary=_deterministic_part(summary))
         return RunResult(status, summary, self.log_path)
 
     def post_event(self, time_s: float, level: str, name: str, message: str) -> None:

@@ -113,6 +113,40 @@ def test_signal_ends_run_with_complete_indexed_log(sig, tmp_path: Path) -> None:
         assert s is not None and s.statistics.message_count > 100  # indexed, with a summary
 
 
+@pytest.mark.parametrize("writer", ["inline", "process"])
+def test_a_second_signal_while_the_run_closes_its_log_is_absorbed(writer, tmp_path: Path) -> None:
+    """A sweep's Ctrl-C ends its workers' runs, and its parent then SIGTERMs them: a SIGTERM
+    landing while a run closed its log killed the process (the handlers were already back to
+    the defaults), leaving a .partial log (a sweep test flaked on it under load). Here the
+    second signal comes from an observer closed at the end of the run, just before the log."""
+    out = tmp_path / "late.mcap"
+    code = f"""
+import os, signal, sys
+from pathlib import Path
+from formation.commands.run import apply_overrides
+from formation.orchestrator import Simulation
+from formation.scenario import load_scenario
+
+class LateSignal:
+    def on_tick(self, snap): pass
+    def on_event(self, *a): pass
+    def close(self): os.kill(os.getpid(), signal.SIGTERM)
+
+loaded = apply_overrides(load_scenario({str(SCENARIO)!r}), seed=None, duration_s=2.0)
+r = Simulation(loaded, log_path=Path({str(out)!r}), observers=[LateSignal()],
+               log_writer={writer!r}).run()
+print(r.status.value)
+"""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env=env)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    assert proc.stdout.strip() == "completed"
+    with open(out, "rb") as f:
+        s = make_reader(f).get_summary()
+        assert s is not None and s.statistics.message_count > 100  # closed and indexed
+
+
 def test_sigkill_leaves_a_recoverable_log(tmp_path: Path) -> None:
     out = tmp_path / "kill.mcap"
     partial = out.with_name(out.name + ".partial")
