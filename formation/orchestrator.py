@@ -187,8 +187,6 @@ class Simulation:
         self.metrics = RunMetrics(agent_ids, m.eps_d_m)
         self.events: list[dict] = []
         self._faults = FaultSchedule(sc)
-        self._open_faults: dict[tuple[int, str], dict] = {}  # (agent, type) -> index -> fault
-        self._removed_in_tick = False
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
@@ -267,8 +265,7 @@ class Simulation:
     def _tick(self, k: int) -> bool:
         t = k * self.outer_dt_s
         # 0. events
-        if t + 1e-9 >= self._faults.next_time_s:
-            self._apply_faults(t)
+        removed = t + 1e-9 >= self._faults.next_time_s and self._apply_faults(t)
         geometry = self.geometry
         if geometry.has_changes_due(t):
             for text in geometry.apply_changes(t):
@@ -350,8 +347,7 @@ class Simulation:
         for obs in self.observers:
             obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets))
         # health after the flight phase
-        lost = self._removed_in_tick
-        self._removed_in_tick = False
+        lost = removed
         for a in alive:
             cause = a.aircraft.health()
             if cause is not None:
@@ -385,22 +381,16 @@ class Simulation:
         self.link.remove(a.agent_id)
         self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}")
 
-    def _apply_faults(self, t: float) -> None:
+    def _apply_faults(self, t: float) -> bool:
+        """The fault events due by ``t``; True if one of them removed an aircraft."""
+        removed = False
         for phase, index, f in self._faults.due(t):
             a = self.agents[f.agent]
-            starting = phase == "start"
             kind = f.type
-            # Windows of one kind on one agent may overlap: the effect lasts while any of
-            # them is open, at the strongest open one (one window ending must not end another;
-            # the radio link keeps its own windows the same way, for fly too).
-            windows = self._open_faults.setdefault((f.agent, kind), {})
-            if starting:
-                windows[index] = f
-            else:
-                windows.pop(index, None)
+            # overlapping windows: what is in force is what is open (see FaultSchedule)
+            windows = self._faults.open_windows(f.agent, kind)
             if kind == "gps_degraded":
-                a.sensor.sigma_m = max((w.sigma_m for w in windows.values()),
-                                       default=a.base_sigma_m)
+                a.sensor.sigma_m = max((w.sigma_m for w in windows), default=a.base_sigma_m)
             elif kind == "gps_dropout":
                 a.sensor.dropout = bool(windows)
             elif kind == "engine_failure":
@@ -409,11 +399,12 @@ class Simulation:
             elif kind == "agent_removed":
                 if a.alive:
                     self._lose(a, t, "removed by scenario")
-                    self._removed_in_tick = True  # a loss like any: termination rules apply
+                    removed = True  # a loss like any: the termination rules apply
             else:
-                self.link.apply_fault(f, starting)  # radio_silent, radio_lossy
+                self.link.apply_fault(f.agent, kind, windows)  # radio_silent, radio_lossy
             self._event(t, "warning", f"fault_{kind}_{phase}",
                         f"fault {index} ({kind}) {phase}s for agent {f.agent}")
+        return removed
 
     def _event(self, t: float, level: str, name: str, message: str) -> None:
         self.events.append({"time_s": round(t, 6), "level": level, "name": name,

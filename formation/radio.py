@@ -12,7 +12,7 @@ from __future__ import annotations
 import heapq
 import math
 import struct
-from typing import Any, Protocol
+from typing import Any, Protocol, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -197,38 +197,27 @@ class RadioLink:
         self.sent = 0
         self.dropped = 0
         self._gone: set[int] = set()
-        # (agent, fault type) -> the windows of that kind open on that agent, by identity
-        self._open: dict[tuple[int, str], dict[int, Any]] = {}
 
     def remove(self, agent_id: int) -> None:
         """The agent is gone for good (lost, removed): silent whatever a fault says later."""
         self._gone.add(agent_id)
         self.silent.add(agent_id)
 
-    def apply_fault(self, fault, starting: bool) -> None:
-        """The start or end of a scenario fault on the link (``radio_silent``: the agent
-        neither sends nor receives; ``radio_lossy``: its links lose at least the fault's
-        probability). Faults of other kinds are not the link's: nothing is done.
-
-        Windows of one kind on one agent may overlap: the effect lasts while any is open, at
-        the strongest open one (the first window to end must not end another)."""
-        if fault.type not in ("radio_silent", "radio_lossy"):
-            return
-        agent = fault.agent
-        windows = self._open.setdefault((agent, fault.type), {})
-        if starting:
-            windows[id(fault)] = fault
-        else:
-            windows.pop(id(fault), None)
-        if fault.type == "radio_silent":
-            if windows or agent in self._gone:
+    def apply_fault(self, agent: int, kind: str, open_windows: Sequence[Any]) -> None:
+        """A scenario fault on the link: ``agent``'s faults of ``kind`` now open (see
+        ``scenario.FaultSchedule.open_windows``). ``radio_silent``: the agent neither sends
+        nor receives while any is open; ``radio_lossy``: its links lose at least the highest
+        open probability. Faults of other kinds are not the link's: nothing is done."""
+        if kind == "radio_silent":
+            if open_windows or agent in self._gone:
                 self.silent.add(agent)
             else:
                 self.silent.discard(agent)
-        elif windows:
-            self.extra_loss[agent] = max(w.loss_probability for w in windows.values())
-        else:
-            self.extra_loss.pop(agent, None)
+        elif kind == "radio_lossy":
+            if open_windows:
+                self.extra_loss[agent] = max(w.loss_probability for w in open_windows)
+            else:
+                self.extra_loss.pop(agent, None)
 
     def broadcast(self, time_s: float, sender: int, data: Any,
                   true_positions: dict[int, Vec3]) -> None:

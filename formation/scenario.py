@@ -331,22 +331,37 @@ class Scenario(Strict):
 
 class FaultSchedule:
     """A scenario's fault timeline taken in order as simulated time passes: the simulator
-    and ``formation fly`` each keep one, so both apply the same events at the same times."""
+    and ``formation fly`` each keep one, so both apply the same events at the same times.
+
+    Windows of one kind on one agent may overlap: what is in force is what
+    :meth:`open_windows` gives (the effect lasts while any is open, at the strongest one),
+    never the event alone (the first window to end must not end another)."""
 
     def __init__(self, scenario: Scenario) -> None:
         self._events = scenario.fault_timeline()
         self._next = 0
         # checked every tick, so a plain number: the time of the next event, inf when none
         self.next_time_s = self._events[0][0] if self._events else math.inf
+        self._open: dict[tuple[int, str], dict[int, Any]] = {}  # (agent, type) -> index -> fault
 
     def due(self, time_s: float) -> Iterator[tuple[str, int, Any]]:
-        """``(phase, index, fault)`` of every event due by ``time_s`` not taken yet."""
+        """``(phase, index, fault)`` of every event due by ``time_s`` not taken yet; the open
+        windows already include (or no longer include) the event's own."""
         events = self._events
         while self._next < len(events) and events[self._next][0] <= time_s + 1e-9:
             _, phase, index, fault = events[self._next]
             self._next += 1
             self.next_time_s = events[self._next][0] if self._next < len(events) else math.inf
+            windows = self._open.setdefault((fault.agent, fault.type), {})
+            if phase == "start":
+                windows[index] = fault
+            else:
+                windows.pop(index, None)
             yield phase, index, fault
+
+    def open_windows(self, agent: int, kind: str) -> list[Any]:
+        """The faults of ``kind`` on ``agent`` open now, in scenario order."""
+        return list(self._open.get((agent, kind), {}).values())
 
 
 # ---------------------------------------------------------------- loading

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import SCENARIOS
 from formation.frames import wrap_pi
 from formation.interfaces import (AgentState, Estimate, GeodeticOrigin, RadioMessage,
                                   ReferenceState)
@@ -193,33 +194,46 @@ def test_radio_latency_loss_and_silence() -> None:
 
 def test_radio_fault_windows_that_overlap_and_a_loss_during_one() -> None:
     """Overlapping windows of one kind on one agent: the first to end ended the effect for
-    both (in fly too, which shares the link); the end of a silence un-silenced a lost agent."""
-    from formation.scenario import RadioLossyFault as RadioLossy, RadioSilentFault as RadioSilent
+    both (in fly too, which shares the schedule and the link); the end of a silence
+    un-silenced a lost agent."""
+    from formation.scenario import (FaultSchedule, RadioLossyFault as RadioLossy,
+                                    RadioSilentFault as RadioSilent, load_scenario)
+
+    base = load_scenario(SCENARIOS / "sine_pid.yaml").scenario
+
+    def flown(faults, link):
+        """Step a schedule of ``faults`` as the orchestrator does; the link's state after
+        each time asked for."""
+        schedule = FaultSchedule(base.model_copy(update={"faults": faults}))
+
+        def at(t: float) -> None:
+            for _, _, f in schedule.due(t):
+                link.apply_fault(f.agent, f.type, schedule.open_windows(f.agent, f.type))
+        return at
 
     link, _ = _link()
     long_s = RadioSilent(type="radio_silent", agent=2, start_s=5.0, end_s=25.0)
     short_s = RadioSilent(type="radio_silent", agent=2, start_s=10.0, end_s=15.0)
-    link.apply_fault(long_s, True)
-    link.apply_fault(short_s, True)
-    link.apply_fault(short_s, False)
-    assert 2 in link.silent                  # the 5-25 s window is still open
-    link.apply_fault(long_s, False)
-    assert 2 not in link.silent
-
     weak = RadioLossy(type="radio_lossy", agent=3, start_s=0.0, end_s=20.0, loss_probability=0.2)
     strong = RadioLossy(type="radio_lossy", agent=3, start_s=5.0, end_s=10.0,
                         loss_probability=0.9)
-    link.apply_fault(weak, True)
-    link.apply_fault(strong, True)
-    assert link.extra_loss[3] == 0.9         # the strongest open window
-    link.apply_fault(strong, False)
+    at = flown([long_s, short_s, weak, strong], link)
+    at(5.0)
+    assert 2 in link.silent and link.extra_loss[3] == 0.9   # the strongest open window
+    at(10.0)
     assert link.extra_loss[3] == 0.2         # back to the one still open
-    link.apply_fault(weak, False)
+    at(15.0)
+    assert 2 in link.silent                  # the 5-25 s window is still open
+    at(20.0)
     assert 3 not in link.extra_loss
+    at(25.0)
+    assert 2 not in link.silent
 
-    link.apply_fault(short_s, True)
+    link, _ = _link()
+    at = flown([short_s], link)
+    at(10.0)
     link.remove(2)                           # lost during its silence
-    link.apply_fault(short_s, False)
+    at(15.0)
     assert 2 in link.silent
 
 

@@ -413,12 +413,12 @@ class _Flight:
             self.leader_steps += 1
 
     def _apply_radio_faults(self, time_s: float) -> None:
-        for phase, _, f in self._faults.due(time_s):
+        for _, _, f in self._faults.due(time_s):
             if f.type == "agent_removed":
                 self.link.remove(f.agent)  # as the simulator's radio after a loss
             else:
                 # radio_silent and radio_lossy; the GPS and engine faults happen aboard
-                self.link.apply_fault(f, phase == "start")
+                self.link.apply_fault(f.agent, f.type, self._faults.open_windows(f.agent, f.type))
 
     def step(self, time_s: float, live: list[_Vehicle]) -> None:
         from formation.frames import geodetic_to_ned, wrap_2pi
