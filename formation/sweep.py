@@ -102,19 +102,16 @@ def execute(args: argparse.Namespace) -> int:
     backend = spec_from_args(args)
     if args.seeds < 1:
         raise ConfigError("--seeds must be at least 1", field="seeds")
-    if args.seeds > MAX_RUNS:   # before a list of that many seeds is made
-        raise ConfigError(f"--seeds {args.seeds} is more than the {MAX_RUNS} runs a sweep may "
-                          "have", field="seeds")
     loaded = load_scenario(args.scenario)
     overrides = [parse_override(text) for text in args.overrides]
+    n_sets = math.prod(len(o.values) for o in overrides)
+    if n_sets * args.seeds > MAX_RUNS:   # before the seeds, the grid or a job is made
+        raise ConfigError(f"{n_sets} parameter sets x {args.seeds} seeds is more than the "
+                          f"{MAX_RUNS} runs a sweep may have", field="seeds")
     start = args.seed_start if args.seed_start is not None else loaded.scenario.seed
     seeds = list(range(start, start + args.seeds))
     if not (0 <= seeds[0] and seeds[-1] < 2**31):
         raise ConfigError("seeds must lie in [0, 2^31)", field="seed-start")
-    n_sets = math.prod(len(o.values) for o in overrides)
-    if n_sets * len(seeds) > MAX_RUNS:            # before the grid is built and validated
-        raise ConfigError(f"{n_sets} parameter sets x {len(seeds)} seeds is more than the "
-                          f"{MAX_RUNS} runs a sweep may have", field="set")
     grid = build_grid(loaded, overrides)          # validates every combination: may raise
     check_backend(backend)                        # Ray missing or unreachable: raises here
     name = loaded.scenario.name
@@ -445,15 +442,11 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     n = len(table.rows)
     planned = meta.get("runs_planned", n)
     sets = planned // max(1, len(meta['seeds']))
-    lines = [f"sweep {name}: {n} runs ({sets} parameter sets x "
+    runs = f"INTERRUPTED, {n} of {planned} runs done" if meta.get("interrupted") else f"{n} runs"
+    lines = [f"sweep {name}: {runs} ({sets} parameter sets x "
              f"{len(meta['seeds'])} seeds) on {meta['backend']} with {meta['workers']} "
              f"workers in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed, "
              f"{len(failed)} failed"]
-    if meta.get("interrupted"):
-        lines[0] = (f"sweep {name}: INTERRUPTED, {n} of {planned} runs done ({sets} parameter "
-                    f"sets x {len(meta['seeds'])} seeds) on {meta['backend']} with "
-                    f"{meta['workers']} workers in {meta['wall_time_s']:.1f} s; "
-                    f"{n - len(failed)} completed, {len(failed)} failed")
     for r in failed:
         lines.append(f"  run {r['run']} seed {r['seed']}: {r['status']}"
                      f"{': ' + r['error'] if r.get('error') else ''}")
