@@ -136,12 +136,14 @@ def execute(args: argparse.Namespace) -> int:
 
 def _inputs(loaded) -> list[tuple[Path, str]]:
     """The files a run reads: never to be overwritten by one of its outputs."""
+    from formation.control.config import resolve_policy_path
+
     files = [(Path(loaded.path), "the scenario file")]
     for i, agent in enumerate(loaded.scenario.agents):
         policy = getattr(agent.controller, "policy", None)
         if policy is not None:
-            full = policy if Path(policy).is_absolute() else loaded.base_dir / policy
-            files.append((Path(full), f"agents[{i}]'s policy file"))
+            files.append((resolve_policy_path(Path(policy), loaded.base_dir),
+                          f"agents[{i}]'s policy file"))
     return files
 
 

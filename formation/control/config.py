@@ -195,6 +195,11 @@ ControllerConfig = Annotated[
 ]
 
 
+def resolve_policy_path(path: Path, base_dir: Path) -> Path:
+    """A scenario's policy path: relative paths resolve against the scenario's folder."""
+    return path if path.is_absolute() else Path(base_dir) / path
+
+
 def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Sequence[int],
                     gains_speed: PIDGains, gains_turn: PIDGains, limits: FlightLimits,
                     base_dir: Path, field_prefix: str | None = None) -> "Controller":
@@ -218,8 +223,7 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
     prefix = field_prefix + "." if field_prefix else ""
 
     def policy_for(path: Path, n_actions: int, n_observations: int):
-        full = path if path.is_absolute() else Path(base_dir) / path
-        return load_agent_policy(full, index, n_agents=len(ids), n_actions=n_actions,
+        return load_agent_policy(resolve_policy_path(path, base_dir), index, n_agents=len(ids), n_actions=n_actions,
                                  n_observations=n_observations, field=f"{prefix}policy")
 
     if isinstance(config, DecPomdpControllerConfig):
