@@ -554,6 +554,26 @@ class _LossyRadio:
         self.sim_side.close()
 
 
+def _engage_losing_aircraft_2(scenario: str, duration: str, port: int, sim, tmp_path):
+    """``fly --engage`` for ``duration`` s against the simulator on ``port``, over a relay
+    that loses the first DO_SET_MODE to aircraft 2; waits for fly, then for the simulator.
+    Returns the relay and the two processes' (returncode, stdout, stderr)."""
+    radio = _LossyRadio(port, lambda m: m.get_type() == "COMMAND_LONG" and
+                        m.command == mav.MAV_CMD_DO_SET_MODE and m.target_system == 2)
+    fly = None
+    try:
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
+                         "--duration", duration, "--engage", "--summary",
+                         str(tmp_path / "fly.json")])
+        flown = _wait(fly, 60)
+        simulated = _wait(sim, 60)
+    finally:
+        if fly is not None and fly.poll() is None:
+            fly.kill()
+        radio.close()
+    return radio, flown, simulated
+
+
 def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
     """--engage against aircraft in a failsafe LOITER, over a radio that loses the DO_SET_MODE
     to aircraft 2: fly sends it again a second later, all three fly in GUIDED and the mode
@@ -563,7 +583,6 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
     sim, port, gcs = _simulator_with_ground_station(scenario, "24")
     # a first companion flies 3 s and stops: 3 s later the aircraft are in LOITER
     first = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "3"])
-    radio = fly = None
     try:
         loiter: set = set()
         deadline = time.monotonic() + 60.0
@@ -573,18 +592,12 @@ def test_fly_engage_is_resent_until_the_aircraft_answers(tmp_path):
                 loiter.add(m.get_srcSystem())
         assert loiter == {1, 2, 3}, loiter
         assert _wait(first, 30)[0] == 0
-        radio = _LossyRadio(port, lambda m: m.get_type() == "COMMAND_LONG" and
-                            m.command == mav.MAV_CMD_DO_SET_MODE and m.target_system == 2)
-        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
-                         "--duration", "24", "--engage", "--summary", str(tmp_path / "fly.json")])
-        rc_fly, out_fly, err_fly = _wait(fly, 60)
-        rc_sim, _, err_sim = _wait(sim, 60)
+        radio, (rc_fly, out_fly, err_fly), (rc_sim, _, err_sim) = _engage_losing_aircraft_2(
+            scenario, "24", port, sim, tmp_path)
     finally:
-        for p in (first, fly, sim):
-            if p is not None and p.poll() is None:
+        for p in (first, sim):
+            if p.poll() is None:
                 p.kill()
-        if radio is not None:
-            radio.close()
         gcs.close()
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
     assert radio.lost == 1
@@ -610,7 +623,6 @@ def test_fly_and_a_simulator_holding_t0_do_not_wait_for_each_other(tmp_path):
     sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
                            "--no-progress"])
-    radio = fly = None
     try:
         gcs = mavutil.mavlink_connection(f"udpout:{LOOPBACK}:{port}", source_system=251)
         loiter: set = set()
@@ -626,18 +638,11 @@ def test_fly_and_a_simulator_holding_t0_do_not_wait_for_each_other(tmp_path):
                 loiter.add(m.get_srcSystem())
         gcs.close()
         assert loiter == {1, 2, 3}, loiter
-        radio = _LossyRadio(port, lambda m: m.get_type() == "COMMAND_LONG" and
-                            m.command == mav.MAV_CMD_DO_SET_MODE and m.target_system == 2)
-        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
-                         "--duration", "8", "--engage", "--summary", str(tmp_path / "fly.json")])
-        rc_fly, out_fly, err_fly = _wait(fly, 60)
-        rc_sim, _, err_sim = _wait(sim, 60)
+        _, (rc_fly, out_fly, err_fly), (rc_sim, _, err_sim) = _engage_losing_aircraft_2(
+            scenario, "8", port, sim, tmp_path)
     finally:
-        for p in (fly, sim):
-            if p is not None and p.poll() is None:
-                p.kill()
-        if radio is not None:
-            radio.close()
+        if sim.poll() is None:
+            sim.kill()
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, out_fly, err_fly)
     f = json.loads((tmp_path / "fly.json").read_text())
     assert f["engage_requests"]["2"] == 2 and f["targets_resent"] > 0, f
