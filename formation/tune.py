@@ -959,6 +959,25 @@ def check_png(png: Path) -> None:
             return
 
 
+def check_trims(airframe, rate_hz: float) -> None:
+    """Refuse, before any flight, an airframe that does not trim at its cruise airspeed: every
+    manoeuvre starts from that trim, so each job would fail alone (the table a column of
+    errors, the figure empty, a search minutes of candidates that all cost LOST_COST)."""
+    from formation.errors import TrimError
+    from formation.fdm import Aircraft
+    from formation.interfaces import InitialState
+    from formation.stepresponse import ORIGIN, START_ALTITUDE_M
+
+    cruise = airframe.gains.limits.cruise_airspeed_mps
+    ac = Aircraft(airframe, agent_id=0, origin=ORIGIN, integration_rate_hz=rate_hz, seed=1)
+    try:
+        ac.initialise(InitialState(0.0, 0.0, START_ALTITUDE_M, 0.0, cruise))
+    except TrimError as exc:
+        raise TrimError(f"{exc}; every manoeuvre starts from trim at "
+                        f"limits.cruise_airspeed_mps ({airframe.directory / 'gains.yaml'})"
+                        ) from None
+
+
 def execute(args: argparse.Namespace) -> int:
     from formation.airframe import load_airframe
     from formation.stepresponse import check_rate
@@ -977,6 +996,7 @@ def execute(args: argparse.Namespace) -> int:
     chosen = choose_gains(airframe, args.gains, args.loop) if args.auto else {}
     png = args.png or Path("logs") / f"tune-{airframe.name}.png"
     check_png(png)
+    check_trims(airframe, args.rate)
     if args.write and not os.access(airframe.directory, os.W_OK | os.X_OK):
         # write_gains puts the new file, its backup and a temporary next to the old one
         raise ConfigError("--write: the airframe directory is not writable",

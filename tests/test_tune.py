@@ -184,3 +184,26 @@ def test_auto_outer_loop_writes_the_flow_style_pid_line(tmp_path, monkeypatch, c
     assert new["kp"] != 0.01 and new["kd"] == yaml.safe_load(text)["outer_loop"]["speed"]["kd"]
     assert "-  speed: {kp: 0.01," in out
     assert len(list(gains_file.parent.glob("gains.yaml.bak-*"))) == 1
+
+
+def test_an_airframe_that_cannot_trim_at_cruise_is_refused_in_one_line(tmp_path) -> None:
+    """Every manoeuvre starts from trim at the cruise airspeed: below the stall, each job
+    failed on its own and the command ended in a matplotlib traceback (no panel to draw);
+    with --auto a search of candidates that all cost LOST_COST ran first."""
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    text = gains_file.read_text().replace("airspeed_min_mps: 13.5", "airspeed_min_mps: 5.0")
+    text = text.replace("cruise_airspeed_mps: 16.0", "cruise_airspeed_mps: 7.0")
+    gains_file.write_text(text)
+    png = tmp_path / "t.png"
+    proc = run_job_cli("tune", ["ranger_ex", "--auto", "--write", "--no-progress",
+                                "--png", str(png)], cwd=tmp_path, timeout=120,
+                       env={"FORMATION_AIRCRAFT_PATH": str(root)})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot trim level flight at 7.00 m/s" in lines[0], proc.stderr
+    assert "cruise_airspeed_mps" in lines[0]
+    assert not png.exists() and gains_file.read_text() == text
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
