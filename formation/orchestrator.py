@@ -66,6 +66,10 @@ class TickSnapshot:
     outputs: dict
     reference: object
     targets: dict
+    # True once SIGINT/SIGTERM asked the run to stop: an observer that waits on the wall
+    # clock (the split-mode start gate, real-time pacing) must return instead of waiting on
+    # (the run ends at the next tick's check).
+    stop_requested: Callable[[], bool] = lambda: False
 
 
 class TickObserver(Protocol):
@@ -98,6 +102,9 @@ class _StopFlag:
 
     def __call__(self, signum, _frame) -> None:
         self.signal_name = signal.Signals(signum).name
+
+    def is_set(self) -> bool:
+        return self.signal_name is not None
 
 
 @contextmanager
@@ -191,10 +198,11 @@ class Simulation:
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
         self.log = None
+        self._stop_flag = _StopFlag()
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
-        flag = _StopFlag()
+        flag = self._stop_flag = _StopFlag()
         wall0 = time.perf_counter()
         status = RunStatus.COMPLETED
         sc = self.scenario
@@ -345,7 +353,8 @@ class Simulation:
                               {aid: out.internals for aid, out in outputs.items()}, ref,
                               fleet, scene, heard)
         for obs in self.observers:
-            obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets))
+            obs.on_tick(TickSnapshot(t, k, states, estimates, outputs, ref, targets,
+                                     self._stop_flag.is_set))
         # health after the flight phase
         lost = removed
         for a in alive:

@@ -3,13 +3,16 @@
 * MAVProxy itself (headless), judged from its own telemetry log;
 * a ground station written with pymavlink that asks what ground stations ask on connect and
   checks each answer, the message rates in simulated time, and STATUSTEXT for events;
-* bad endpoints on the command line.
+* bad endpoints on the command line;
+* Ctrl-C while the run waits on the wall clock (split-mode start gate, slow pacing).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -18,6 +21,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from conftest import SCENARIOS, run_cli
@@ -239,3 +243,63 @@ def test_vehicles_without_realtime_and_bad_factor_are_refused():
         r = run_cli(base + extra, timeout=60)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert expect in r.stderr
+
+
+def test_wait_option_without_vehicles_and_absurd_factors_are_refused():
+    # --vehicles-wait was accepted and ignored without --vehicles, even when negative;
+    # --realtime 1e-300 passed "> 0" and then overflowed time.sleep with a traceback.
+    base = ["run", str(SCENARIOS / "sine_pid.yaml"), "--no-log", "--no-progress",
+            "--duration", "1"]
+    for extra, expect in ((["--vehicles-wait", "-1"], "--vehicles-wait: only with --vehicles"),
+                          (["--vehicles-wait", "5", "--realtime"], "only with --vehicles"),
+                          (["--realtime", "1e-300"], "--realtime: factor must be in"),
+                          (["--realtime", "1e6"], "--realtime: factor must be in")):
+        r = run_cli(base + extra, timeout=60)
+        assert r.returncode == 2, (extra, r.stdout, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and expect in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr and r.stdout == ""
+
+
+def _interrupt_while_waiting(args: list[str], out: Path, sig: signal.Signals) -> dict:
+    """Start a run that spends its time waiting on the wall clock, signal it once it is
+    waiting, and give it 10 s to end as interrupted with a closed log."""
+    proc = formation_popen(["run", str(SCENARIOS / "sine_pid.yaml"), "--out", str(out),
+                            "--no-progress", *args])
+    try:
+        partial = out.with_name(out.name + ".partial")
+        deadline = time.monotonic() + 60
+        while not partial.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert partial.exists(), proc.stderr.read() if proc.poll() is not None else "no log"
+        time.sleep(1.5)  # into the wait
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=10)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["status"] == "interrupted"
+    with open(out, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # closed and indexed
+    return summary
+
+
+def test_ctrl_c_during_the_split_mode_start_gate_ends_the_run(tmp_path):
+    # The gate (waiting for every aircraft's first guided target) did not look at the stop
+    # flag: a Ctrl-C was ignored until --vehicles-wait ran out (30 s by default).
+    s = _interrupt_while_waiting(["--realtime", "--vehicles", f"udpin:{LOOPBACK}:{free_udp_port()}",
+                                  "--vehicles-wait", "600"], tmp_path / "gate.mcap",
+                                 signal.SIGINT)
+    assert s["sim_time_s"] < 0.1  # nobody flew it: still at the gate
+
+
+def test_sigterm_at_a_slow_realtime_factor_ends_the_run(tmp_path):
+    # At --realtime 0.001 a tick's sleep is 10 s of wall time, and a signal handler that only
+    # sets a flag does not cut time.sleep short: the run ended a tick's sleep later.
+    _interrupt_while_waiting(["--realtime", "0.001", "--duration", "5"], tmp_path / "slow.mcap",
+                             signal.SIGTERM)

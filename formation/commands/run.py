@@ -38,8 +38,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="split mode: expose the aircraft as GUIDED MAVLink vehicles on "
                              "ENDPOINT (e.g. udpin:127.0.0.1:14560) for `formation fly`; "
                              "once for the fleet, or once per agent in scenario order")
-    parser.add_argument("--vehicles-wait", type=float, default=30.0, metavar="S",
-                        help="split mode: wait up to S wall seconds at t=0 for guided targets")
+    parser.add_argument("--vehicles-wait", type=float, metavar="S",
+                        help="split mode: wait up to S wall seconds at t=0 for guided targets "
+                             "(default 30)")
     parser.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
                         help="pace simulated time to wall time (x FACTOR, default 1)")
 
@@ -95,7 +96,8 @@ def execute(args: argparse.Namespace) -> int:
     show = not args.no_progress and sys.stderr.isatty()
     progress = _Progress() if show else None
     observers, factory = [], None
-    if args.mavlink or args.vehicles or args.realtime is not None:
+    if (args.mavlink or args.vehicles or args.realtime is not None
+            or args.vehicles_wait is not None):
         from formation.mavlink.telemetry import build_live  # only then: pymavlink's big dialect
 
         observers, factory = build_live(loaded, mavlink_endpoints=args.mavlink,

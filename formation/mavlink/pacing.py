@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 MAX_LAG_S = 0.5
+_SLEEP_SLICE_S = 0.1  # longest a Ctrl-C waits on the pacer
 
 
 class RealtimePacer:
@@ -34,8 +35,13 @@ class RealtimePacer:
         due = self._anchor_wall_s + (sim_s - self._anchor_sim_s) / self.factor
         wait = due - now
         if wait > 0.0:
-            time.sleep(wait)
-            self.slept_s += wait
+            # in slices: a signal handler that only sets a flag does not cut a sleep short
+            # (PEP 475), and at slow factors one tick's wait would hold up a Ctrl-C
+            t0 = now
+            while wait > 0.0 and not snap.stop_requested():
+                time.sleep(min(wait, _SLEEP_SLICE_S))
+                wait = due - time.monotonic()
+            self.slept_s += time.monotonic() - t0
         elif -wait > MAX_LAG_S:
             self._anchor_wall_s, self._anchor_sim_s = now, sim_s
             self.reanchors += 1

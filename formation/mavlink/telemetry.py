@@ -39,6 +39,8 @@ DATAGRAM_MAX_BYTES = 1400  # under a 1500-byte Ethernet MTU: real links fragment
 TX_MAX_BYTES_PER_TICK = 32 * 1024
 MAX_PEERS = 32
 START_GATE_POLL_S = 0.05
+DEFAULT_VEHICLES_WAIT_S = 30.0  # wall seconds for the first guided targets at t = 0
+REALTIME_FACTOR_MIN, REALTIME_FACTOR_MAX = 0.001, 1000.0
 # Events carry no agent field; the orchestrator's messages name it as "agent N".
 _AGENT_IN_TEXT = re.compile(r"\bagent (\d+)\b")
 
@@ -220,6 +222,8 @@ class MavlinkTelemetry:
         while time.monotonic() < deadline:
             if all(g.ever_targeted for aid, g in self.guided.items() if aid in snap.states):
                 break
+            if snap.stop_requested():  # Ctrl-C while waiting: the run ends, not the wait
+                break
             time.sleep(START_GATE_POLL_S)
             for link in self.links:
                 link.poll(snap.time_s)
@@ -239,7 +243,8 @@ def guided_factory(guided: dict[int, GuidedTargets]):
 
 def build_live(loaded, *, mavlink_endpoints: list[str] | None,
                vehicles_endpoint: str | list[str] | None,
-               realtime_factor: float | None, vehicles_wait_s: float):
+               realtime_factor: float | None,
+               vehicles_wait_s: float | None = None):
     """What ``formation run``'s --mavlink/--vehicles/--realtime ask for:
     (observers, controller_factory or None). Bad input raises ConfigError before any socket
     is opened.
@@ -265,10 +270,19 @@ def build_live(loaded, *, mavlink_endpoints: list[str] | None,
         raise ConfigError(f"give one endpoint for the whole fleet or one per agent "
                           f"({len(ids)}), not {len(vehs)}", field="--vehicles")
     veh = vehs[0] if vehs else None
+    # 1e-300 passed "> 0" and overflowed time.sleep with a traceback
     if realtime_factor is not None and not (math.isfinite(realtime_factor) and
-                                            0.0 < realtime_factor <= 1000.0):
-        raise ConfigError(f"factor must be in (0, 1000], got {realtime_factor}",
+                                            REALTIME_FACTOR_MIN <= realtime_factor
+                                            <= REALTIME_FACTOR_MAX):
+        raise ConfigError(f"factor must be in [{REALTIME_FACTOR_MIN:g}, "
+                          f"{REALTIME_FACTOR_MAX:g}], got {realtime_factor}",
                           field="--realtime")
+    if vehicles_wait_s is not None and not veh:
+        # it was accepted, and ignored, without --vehicles (even when negative)
+        raise ConfigError("only with --vehicles (the wait is for their first targets)",
+                          field="--vehicles-wait")
+    if vehicles_wait_s is None:
+        vehicles_wait_s = DEFAULT_VEHICLES_WAIT_S
     if not (math.isfinite(vehicles_wait_s) and vehicles_wait_s >= 0.0):
         raise ConfigError(f"must be >= 0 s, got {vehicles_wait_s}",
                           field="--vehicles-wait")
