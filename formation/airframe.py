@@ -15,11 +15,11 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-import yaml
 from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt, ValidationError
 
-from formation.errors import AirframeError
+from formation.errors import AirframeError, ConfigError
 from formation.interfaces import FlightLimits, PIDGains
+from formation.yamlsrc import load_yaml
 
 ENV_AIRCRAFT_PATH = "FORMATION_AIRCRAFT_PATH"
 SYSTEMS_DIRNAME = "systems"
@@ -218,17 +218,6 @@ def _declared_gains(airframe: str, model: ET.Element, systems_dir: pathlib.Path)
     return names
 
 
-def _yaml_lines(node: yaml.Node, path: tuple[str, ...] = ()) -> dict[tuple[str, ...], int]:
-    """Map each dotted path of a YAML document to its 1-based line, for error messages."""
-    lines = {path: node.start_mark.line + 1}
-    if isinstance(node, yaml.MappingNode):
-        for key, value in node.value:
-            sub = path + (str(key.value),)
-            lines[sub] = key.start_mark.line + 1
-            lines.update({k: v for k, v in _yaml_lines(value, sub).items() if k != sub})
-    return lines
-
-
 def _line_for(lines: dict[tuple[str, ...], int], loc: tuple[Any, ...]) -> int | None:
     loc = tuple(str(x) for x in loc)
     while loc:
@@ -258,21 +247,20 @@ def _apply_overrides(airframe: str, raw: dict[str, Any], overrides: Mapping[str,
 def _load_gains(airframe: str, path: pathlib.Path, declared: list[str],
                 overrides: Mapping[str, Any]) -> AirframeGains:
     source = str(path)
+    # The scenario loader's reader: a duplicate key is an error (PyYAML keeps the last one
+    # silently, so the line the user edited could be the one ignored, and `tune --write`
+    # edited the first), and aliases, size and depth are bounded.
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise AirframeError(f"airframe {airframe!r}: cannot read gains file: {exc}",
-                            source=source) from None
-    try:
-        node = yaml.compose(text)
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        raise AirframeError(f"airframe {airframe!r}: malformed YAML: {exc}", source=source,
-                            line=mark.line + 1 if mark else None) from None
+        doc = load_yaml(path)
+    except AirframeError:
+        raise
+    except ConfigError as exc:
+        raise AirframeError(f"airframe {airframe!r}: gains file: {exc.message}", source=source,
+                            line=exc.line, field=exc.field) from None
+    raw = doc.data
     if not isinstance(raw, dict):
         raise AirframeError(f"airframe {airframe!r}: gains file must be a mapping", source=source)
-    lines = _yaml_lines(node) if node is not None else {}
+    lines = {tuple(str(p) for p in k): v for k, v in doc.lines.items()}
     _apply_overrides(airframe, raw, overrides, declared, source)
     try:
         model = _GainsModel.model_validate(raw)
@@ -309,6 +297,25 @@ def _load_gains(airframe: str, path: pathlib.Path, declared: list[str],
             raise AirframeError(f"airframe {airframe!r}: not a finite number ({value})",
                                 source=source, line=_line_for(lines, tuple(dotted.split("."))),
                                 field=dotted)
+    # A negative or zero limit is a typo, not a setting: the autopilot and the controllers
+    # clip against it (a negative turn-rate limit inverts every turn command) and no check
+    # downstream names the file.
+    positive = [(f"inner_loop.{g}", v) for g, v in inner.items()
+                if "_max_" in g or g.endswith("_filter_rps")]
+    positive += [(f"outer_loop.{ch}.n_f", getattr(model.outer_loop, ch).n_f)
+                 for ch in ("speed", "turn")]
+    positive += [(f"limits.{k}", getattr(model.limits, k))
+                 for k in ("airspeed_min_mps", "turn_rate_max_rps", "climb_rate_max_mps")]
+    for dotted, value in positive:
+        if not value > 0:
+            raise AirframeError(f"airframe {airframe!r}: must be positive, got {value}",
+                                source=source, line=_line_for(lines, tuple(dotted.split("."))),
+                                field=dotted)
+    if not model.limits.altitude_min_m >= 0:
+        raise AirframeError(f"airframe {airframe!r}: must not be negative (height above the "
+                            f"origin), got {model.limits.altitude_min_m}", source=source,
+                            line=_line_for(lines, ("limits", "altitude_min_m")),
+                            field="limits.altitude_min_m")
     lim = model.limits
     if not lim.airspeed_min_mps < lim.cruise_airspeed_mps < lim.airspeed_max_mps:
         raise AirframeError(f"airframe {airframe!r}: need airspeed_min < cruise < airspeed_max",

@@ -134,6 +134,48 @@ def test_gains_nan_rejected(tree):
     assert e.field == "limits.altitude_min_m"
 
 
+@pytest.mark.parametrize("old, new, field", [
+    ("turn_rate_max_rps: 0.5", "turn_rate_max_rps: -0.5", "limits.turn_rate_max_rps"),
+    ("airspeed_min_mps: 13.5", "airspeed_min_mps: -13.5", "limits.airspeed_min_mps"),
+    ("  climb_rate_max_mps: 3.0\n  altitude_min_m", "  climb_rate_max_mps: 0\n  altitude_min_m",
+     "limits.climb_rate_max_mps"),
+    ("altitude_min_m: 30.0", "altitude_min_m: -30.0", "limits.altitude_min_m"),
+    ("bank_max_rad: 0.6", "bank_max_rad: -0.6", "inner_loop.bank_max_rad"),
+    ("  climb_rate_max_mps: 3.0\n  climb_kp", "  climb_rate_max_mps: -3.0\n  climb_kp",
+     "inner_loop.climb_rate_max_mps"),
+    ("turn_rate_filter_rps: 4.0", "turn_rate_filter_rps: 0.0", "inner_loop.turn_rate_filter_rps"),
+    ("kd: 0.5, n_f: 100.0", "kd: 0.5, n_f: -100.0", "outer_loop.speed.n_f"),
+])
+def test_gains_negative_limit_rejected(tree, old, new, field):
+    """A sign typo in a limit loaded silently: a negative turn-rate limit flew, and a negative
+    inner-loop climb-rate limit failed the steps as if the gains were poor."""
+    e = _gains_error(tree, old, new)
+    assert e.field == field and "must" in str(e) and e.source.endswith("gains.yaml")
+    lines = (tree / "ranger_ex" / "gains.yaml").read_text().splitlines()
+    assert lines[e.line - 1] == new.split("\n")[0] or new in lines[e.line - 1]
+
+
+def test_gains_duplicate_key_rejected(tree):
+    """PyYAML keeps the last of two equal keys: the line the user edited could be the one
+    ignored (and `tune --write` edited the first of them)."""
+    e = _gains_error(tree, "  speed_ki: ", "  speed_kp: 0.9\n  speed_ki: ")
+    assert e.field == "inner_loop.speed_kp" and "duplicate key" in str(e)
+    assert e.line == _line_of(tree, "speed_ki") - 1
+
+
+def test_bad_gains_file_is_one_line_exit_2_from_the_commands(tree):
+    from conftest import run_cli
+
+    _edit(tree / "ranger_ex" / "gains.yaml", "turn_rate_max_rps: 0.5", "turn_rate_max_rps: -0.5")
+    for command in ("steps", "tune", "envelope"):
+        proc = run_cli([command, "ranger_ex"], env={"FORMATION_AIRCRAFT_PATH": str(tree)},
+                       timeout=60)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "gains.yaml:" in lines[0], proc.stderr
+        assert "limits.turn_rate_max_rps" in lines[0]
+
+
 def test_gain_overrides_reach_jsbsim():
     af = load_airframe("ranger_ex", gain_overrides={"roll_kp": 1.25, "outer_loop.turn.kp": 2.0})
     assert af.gains.inner_loop["roll_kp"] == 1.25 and af.gains.turn.kp == 2.0
