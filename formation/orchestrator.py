@@ -396,6 +396,7 @@ class Simulation:
         for phase, index, f in self._faults.due(t):
             a = self.agents[f.agent]
             kind = f.type
+            removed_now = False
             # overlapping windows: what is in force is what is open (see FaultSchedule)
             windows = self._faults.open_windows(f.agent, kind)
             if kind == "gps_degraded":
@@ -408,11 +409,16 @@ class Simulation:
             elif kind == "agent_removed":
                 if a.alive:
                     self._lose(a, t, "removed by scenario")
-                    removed = True  # a loss like any: the termination rules apply
+                    removed = removed_now = True  # a loss like any: the termination rules apply
             else:
                 self.link.apply_fault(f.agent, kind, windows)  # radio_silent, radio_lossy
-            self._event(t, "warning", f"fault_{kind}_{phase}",
-                        f"fault {index} ({kind}) {phase}s for agent {f.agent}")
+            if a.alive or removed_now:
+                self._event(t, "warning", f"fault_{kind}_{phase}",
+                            f"fault {index} ({kind}) {phase}s for agent {f.agent}")
+            else:  # a fault on an aircraft already gone changes nothing: say so
+                self._event(t, "info", f"fault_{kind}_{phase}",
+                            f"fault {index} ({kind}) {phase}s for agent {f.agent}, "
+                            f"already lost: no effect")
         return removed
 
     def _event(self, t: float, level: str, name: str, message: str) -> None:

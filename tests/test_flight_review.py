@@ -180,3 +180,25 @@ def test_a_removal_is_a_loss_under_the_termination_rules(tmp_path: Path) -> None
         "faults:\n  - {type: agent_removed, agent: 3, start_s: 5.0}\n"
         "termination: {continue_on_aircraft_loss: true}\n")))
     assert on["status"] == "completed" and on["per_agent"]["3"]["lost"]["time_s"] == 5.0
+
+
+def test_a_fault_on_an_aircraft_already_gone_says_it_has_no_effect(tmp_path: Path) -> None:
+    """The events of a fault due after its aircraft was lost read as if it struck (a
+    warning, "starts for agent 3"); they are now information that it changed nothing. A
+    fault on an aircraft still flying keeps its warning."""
+    s = _fly(_variant(tmp_path, "sine_pid", "late_faults", replace=(SHORT,), append=(
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 2.0}\n"
+        "  - {type: radio_silent, agent: 3, start_s: 4.0, end_s: 6.0}\n"
+        "  - {type: gps_degraded, agent: 2, start_s: 4.0, end_s: 6.0, sigma_m: 3.0}\n"
+        "  - {type: agent_removed, agent: 3, start_s: 7.0}\n"
+        "termination: {continue_on_aircraft_loss: true}\n")))
+    events = {(e["name"], e["time_s"]): e for e in s["events"]}
+    assert events[("fault_agent_removed_start", 2.0)]["level"] == "warning"
+    for name, t in (("fault_radio_silent_start", 4.0), ("fault_radio_silent_end", 6.0),
+                    ("fault_agent_removed_start", 7.0)):
+        e = events[(name, t)]
+        assert e["level"] == "info" and e["message"].endswith("already lost: no effect"), e
+    for name, t in (("fault_gps_degraded_start", 4.0), ("fault_gps_degraded_end", 6.0)):
+        e = events[(name, t)]
+        assert e["level"] == "warning" and "no effect" not in e["message"], e
+    assert sum(e["name"] == "aircraft_lost" for e in s["events"]) == 1
