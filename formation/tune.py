@@ -736,14 +736,16 @@ def _yaml_number(v: float) -> str:
     return text
 
 
-def edit_gains_text(text: str, new_values: dict[str, float]) -> str:
+def edit_gains_text(text: str, new_values: dict[str, float], source: str | None = None) -> str:
     """Replace values in the gains file's text, keeping layout and comments: inner_loop
-    keys (block style, one per line) and ``outer_loop.<channel>.<field>`` (the flow-style
-    ``  speed: {kp: ..., kd: ...}`` lines of the shipped files)."""
+    keys (block style, one per line) and ``outer_loop.<channel>.<field>``, either on the
+    flow-style ``  speed: {kp: ..., kd: ...}`` lines of the shipped files or one per line
+    under a block-style ``  speed:``."""
     import yaml
 
     lines = text.splitlines(keepends=True)
     section = None
+    channel, channel_indent = None, 0      # a block-style outer_loop channel being read
     inner = {k: v for k, v in new_values.items() if "." not in k}
     outer = {k: v for k, v in new_values.items() if k.startswith("outer_loop.")}
     pattern = re.compile(r"^(\s+)([A-Za-z0-9_]+)(\s*:\s*)([^\s#]+)(.*)$", re.S)
@@ -751,6 +753,7 @@ def edit_gains_text(text: str, new_values: dict[str, float]) -> str:
         top = re.match(r"^([A-Za-z_]+)\s*:", line)
         if top:
             section = top.group(1)
+            channel = None
             continue
         if section == "inner_loop":
             m = pattern.match(line)
@@ -758,6 +761,20 @@ def edit_gains_text(text: str, new_values: dict[str, float]) -> str:
                 lines[i] = (m.group(1) + m.group(2) + m.group(3) +
                             _yaml_number(inner.pop(m.group(2))) + m.group(5))
         elif section == "outer_loop":
+            header = re.match(r"^(\s+)(speed|turn)\s*:\s*(#.*)?$", line)
+            if header:
+                channel, channel_indent = header.group(2), len(header.group(1))
+                continue
+            m = pattern.match(line)
+            if channel is not None and m:
+                if len(m.group(1)) <= channel_indent:
+                    channel = None
+                else:
+                    key = f"outer_loop.{channel}.{m.group(2)}"
+                    if key in outer:
+                        lines[i] = (m.group(1) + m.group(2) + m.group(3) +
+                                    _yaml_number(outer.pop(key)) + m.group(5))
+                    continue
             m = re.match(r"^(\s+)(speed|turn)(\s*:\s*\{)(.*)$", line, re.S)
             if not m:
                 continue
@@ -773,7 +790,8 @@ def edit_gains_text(text: str, new_values: dict[str, float]) -> str:
     remaining = sorted([*inner, *outer])
     if remaining:
         raise ConfigError(f"gains file: cannot find the lines of {', '.join(remaining)} "
-                          "(inner_loop one key per line, outer_loop channels as {kp: ...})")
+                          "to edit (inner_loop one key per line, outer_loop channels as "
+                          "{kp: ...} or one key per line)", source=source)
     out = "".join(lines)
     check = yaml.safe_load(out)
     for k, v in new_values.items():
@@ -781,7 +799,7 @@ def edit_gains_text(text: str, new_values: dict[str, float]) -> str:
         for part in ([k] if "." not in k else k.split(".")):
             node = node[part]
         if not math.isclose(float(node), _round_gain(v), rel_tol=1e-12):
-            raise ConfigError(f"gains file: editing {k} did not give {v}")
+            raise ConfigError(f"gains file: editing {k} did not give {v}", source=source)
     return out
 
 
@@ -791,7 +809,7 @@ def write_gains(airframe, new_values: dict[str, float]) -> tuple[Path, Path, str
 
     path = airframe.directory / GAINS_FILENAME
     old = path.read_text()
-    new = edit_gains_text(old, new_values)
+    new = edit_gains_text(old, new_values, str(path))
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     backup = path.with_name(f"{GAINS_FILENAME}.bak-{stamp}")
     n = 1
@@ -1001,6 +1019,13 @@ def execute(args: argparse.Namespace) -> int:
         # write_gains puts the new file, its backup and a temporary next to the old one
         raise ConfigError("--write: the airframe directory is not writable",
                           source=str(airframe.directory), field="write")
+    if args.write:
+        # a layout the editor cannot change was found only after the whole search
+        gains_path = airframe.directory / "gains.yaml"
+        values = file_values(airframe)
+        edit_gains_text(gains_path.read_text(),
+                        {g: values[g] for group in chosen.values() for g in group},
+                        str(gains_path))
     show = not args.no_progress
     report: dict[str, Any] = {"airframe": airframe.name, "gains_file":
                               str(airframe.directory / "gains.yaml")}

@@ -207,3 +207,54 @@ def test_an_airframe_that_cannot_trim_at_cruise_is_refused_in_one_line(tmp_path)
     assert "cruise_airspeed_mps" in lines[0]
     assert not png.exists() and gains_file.read_text() == text
     assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+
+
+def test_write_edits_a_block_style_outer_loop(tmp_path) -> None:
+    """The outer-loop PIDs written one key per line (as YAML is usually written) could not be
+    edited: `--loop outer --write` searched, then failed with nothing written."""
+    from formation.airframe import load_airframe
+    from formation.tune import write_gains
+
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    flow = "  speed: {kp: 0.2, ki: 0.0, kd: 0.5, n_f: 100.0, output_min: -4.0, output_max: 4.0}\n"
+    block = ("  speed:            # along-track\n    kp: 0.2   # per m\n    ki: 0.0\n"
+             "    kd: 0.5\n    n_f: 100.0\n    output_min: -4.0\n    output_max: 4.0\n")
+    text = gains_file.read_text()
+    assert flow in text
+    gains_file.write_text(text.replace(flow, block))
+    path, backup, diff = write_gains(load_airframe("ranger_ex", root=root),
+                                     {"outer_loop.speed.kp": 0.35, "outer_loop.turn.kd": 0.25,
+                                      "roll_kp": 2.5})
+    new = path.read_text()
+    assert "    kp: 0.35   # per m\n" in new and "  speed:            # along-track\n" in new
+    assert "turn: {kp: 1.0, ki: 0.0, kd: 0.25," in new and "  roll_kp: 2.5\n" in new
+    assert "    kd: 0.5\n" in new          # the speed channel's kd is not the turn's
+    af = load_airframe("ranger_ex", root=root)
+    assert (af.gains.speed.kp, af.gains.speed.kd, af.gains.turn.kd) == (0.35, 0.5, 0.25)
+    assert backup.read_text() == text.replace(flow, block)
+
+
+def test_write_refuses_a_layout_it_cannot_edit_before_the_search(tmp_path) -> None:
+    """An inner_loop written as one flow mapping was found uneditable only after the whole
+    search (minutes with the default budget), in a message naming no file."""
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    doc = yaml.safe_load(gains_file.read_text())
+    text = ("inner_loop: " + json.dumps(doc["inner_loop"]) + "\n"
+            + yaml.safe_dump({k: doc[k] for k in ("outer_loop", "limits")}))
+    gains_file.write_text(text)
+    png = tmp_path / "t.png"
+    proc = run_job_cli("tune", ["ranger_ex", "--auto", "--write", "--no-outer", "--workers", "1",
+                                "--no-progress", "--png", str(png)], cwd=tmp_path, timeout=60,
+                       env={"FORMATION_AIRCRAFT_PATH": str(root)})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{gains_file.resolve()}: " in lines[0], proc.stderr
+    assert "cannot find the lines of" in lines[0] and "speed_kp" in lines[0]
+    assert gains_file.read_text() == text and not png.exists()
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
