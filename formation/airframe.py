@@ -116,12 +116,15 @@ class Airframe:
 # ----------------------------------------------------------------------------- loading
 
 def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
-                  root: pathlib.Path | None = None) -> Airframe:
+                  root: pathlib.Path | None = None,
+                  gains_file: pathlib.Path | None = None) -> Airframe:
     """Find, check and load an airframe. Raises AirframeError naming the airframe and problem.
 
     ``gain_overrides`` maps an inner-loop gain name (``"roll_kp"``) or a dotted path into the
     gains file (``"outer_loop.speed.kp"``, ``"limits.airspeed_max_mps"``) to a value; a tuning
     tool uses it to try gains without writing files. Unknown names are errors, as in the file.
+    ``gains_file`` is read instead of ``<directory>/gains.yaml``: a tool checks a file it is
+    about to put in place.
     """
     base = (root if root is not None else aircraft_root()).resolve()
     directory = base / name
@@ -134,7 +137,8 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
     model = _parse_xml(name, model_file)
     _check_model(name, model, model_file, directory, systems_dir)
     declared = _declared_gains(name, model, systems_dir)
-    gains = _load_gains(name, directory / GAINS_FILENAME, declared, gain_overrides or {})
+    gains = _load_gains(name, gains_file or directory / GAINS_FILENAME, declared,
+                        gain_overrides or {})
     return Airframe(name=name, directory=directory, gains=gains, root=base,
                     model_file=model_file, systems_directory=systems_dir)
 

@@ -72,13 +72,14 @@ import json
 import math
 import os
 import re
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from formation.backends import (BackendSpec, JobFailure, Runner, StderrProgress, add_arguments,
                                 spec_from_args)
-from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
+from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, AirframeError, ConfigError
 
 TABLE_ORDER = ("airspeed", "turn_rate", "altitude")        # the order `formation steps` prints
 # --auto searches two groups of gains, each on the steps its gains act on: longitudinal
@@ -817,10 +818,25 @@ def write_gains(airframe, new_values: dict[str, float]) -> tuple[Path, Path, str
         backup = path.with_name(f"{GAINS_FILENAME}.bak-{stamp}-{n}")
         n += 1
     tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(new)
-    backup.write_text(old)
-    os.replace(tmp, path)
-    load_airframe(airframe.name, root=airframe.root)   # the written file must load
+    try:
+        with open(tmp, "w") as f:
+            f.write(new)
+            f.flush()
+            os.fsync(f.fileno())     # a crash after the rename must not leave an empty file
+        shutil.copymode(path, tmp)
+        # checked before it replaces anything: a file that does not load was put in place,
+        # and the error reported, leaving the airframe unusable until the backup was restored
+        try:
+            load_airframe(airframe.name, root=airframe.root, gains_file=tmp)
+        except AirframeError as exc:
+            raise AirframeError(f"--write: the edited file would not load, left unchanged "
+                                f"({exc.message})", source=str(path), line=exc.line,
+                                field=exc.field) from None
+        backup.write_text(old)
+        shutil.copymode(path, backup)
+        os.replace(tmp, path)
+    finally:   # an error or Ctrl-C above leaves the old file and no temporary
+        tmp.unlink(missing_ok=True)
     diff = "".join(difflib.unified_diff(old.splitlines(keepends=True),
                                         new.splitlines(keepends=True),
                                         fromfile=str(backup), tofile=str(path)))

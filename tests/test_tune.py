@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -258,3 +259,47 @@ def test_write_refuses_a_layout_it_cannot_edit_before_the_search(tmp_path) -> No
     assert "cannot find the lines of" in lines[0] and "speed_kp" in lines[0]
     assert gains_file.read_text() == text and not png.exists()
     assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+
+
+def _airframe_copy(tmp_path) -> Path:
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    return root
+
+
+def test_write_that_would_not_load_leaves_the_gains_file_alone(tmp_path) -> None:
+    """The edited file was checked only after it had replaced gains.yaml: a value it refuses
+    left the airframe unloadable (and a backup to restore by hand)."""
+    from formation.airframe import load_airframe
+    from formation.errors import AirframeError
+    from formation.tune import write_gains
+
+    root = _airframe_copy(tmp_path)
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    text = gains_file.read_text()
+    with pytest.raises(AirframeError) as err:
+        write_gains(load_airframe("ranger_ex", root=root), {"bank_max_rad": -0.5})
+    assert "would not load" in str(err.value) and err.value.field == "inner_loop.bank_max_rad"
+    assert str(gains_file) in str(err.value) and ".partial" not in str(err.value)
+    assert gains_file.read_text() == text
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+    load_airframe("ranger_ex", root=root)
+
+
+def test_write_keeps_the_gains_file_mode(tmp_path) -> None:
+    """The new file was created with the default mode: a group-writable gains.yaml shared in
+    a lab's airframe folder stopped being writable by the group after one --write."""
+    from formation.airframe import load_airframe
+    from formation.tune import write_gains
+
+    root = _airframe_copy(tmp_path)
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    gains_file.chmod(0o664)
+    old_umask = os.umask(0o022)
+    try:
+        path, backup, _ = write_gains(load_airframe("ranger_ex", root=root), {"roll_kp": 2.5})
+    finally:
+        os.umask(old_umask)
+    assert path.stat().st_mode & 0o777 == 0o664 and backup.stat().st_mode & 0o777 == 0o664
+    assert load_airframe("ranger_ex", root=root).gains.inner_loop["roll_kp"] == 2.5
