@@ -335,9 +335,21 @@ def check_out_dir(out: Path, *, svg: bool = False) -> None:
                                   source=str(target), field="out")
 
 
+def require_matplotlib() -> None:
+    """matplotlib is the optional ``[plot]`` extra (``pip install .`` leaves it out): say so in
+    one line before anything is read or made, instead of a traceback from the first figure."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError("needs matplotlib, the optional [plot] extra: "
+                          "pip install 'formation[plot]' (from a clone: pip install '.[plot]')"
+                          ) from exc
+
+
 def execute(args: argparse.Namespace) -> int:
     path: Path = args.log
     out = args.out if args.out is not None else path.with_name(path.stem + "_plots")
+    require_matplotlib()
     check_out_dir(out, svg=args.svg)
     data = read_flight(path)
     written = make_figures(data, out, svg=args.svg)

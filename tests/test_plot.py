@@ -149,3 +149,21 @@ def test_without_svg_an_svg_name_taken_by_a_directory_does_not_matter(log_path, 
 def test_a_directory_given_as_the_log_is_named_so(tmp_path, capsys):
     code, err = _plot_cli([str(tmp_path), "--out", str(tmp_path / "figs")], capsys)
     assert code == 2 and err == [f"formation plot: {tmp_path}: is a directory, not a log"], err
+
+
+def test_without_matplotlib_it_is_one_line_exit_2_and_nothing_made(log_path, tmp_path):
+    """``pip install .`` leaves out matplotlib (the [plot] extra), and `formation plot` was a
+    ModuleNotFoundError traceback (exit 1). The import is blocked the way Python reports an
+    absent package (``sys.modules[name] = None`` makes ``import`` raise ImportError); the
+    real command line, log and output folder are used."""
+    out = tmp_path / "figs"
+    code = ("import sys; sys.modules['matplotlib'] = None; from formation.cli import main; "
+            f"sys.exit(main(['plot', {str(log_path)!r}, '--out', {str(out)!r}]))")
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300,
+                          env={"PYTHONPATH": str(repo), "PATH": "/usr/bin:/bin"})
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr[-2000:]
+    assert err[0].startswith("formation plot: needs matplotlib") and "formation[plot]" in err[0]
+    assert not out.exists()
