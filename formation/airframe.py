@@ -49,6 +49,20 @@ def aircraft_root() -> pathlib.Path:
                             "formation_aircraft package") from exc
 
 
+def is_installed_copy(root: pathlib.Path) -> bool:
+    """Whether ``root`` is the installed ``formation_aircraft`` package (site-packages), not
+    the repository's aircraft/ (which an editable install also lists) nor a folder of the
+    user's own: a tool must not write there, as the next install replaces it."""
+    try:
+        import formation_aircraft
+    except ModuleNotFoundError:
+        return False
+    repo = (pathlib.Path(__file__).resolve().parents[1] / "aircraft").resolve()
+    installed = {pathlib.Path(p).resolve() for p in formation_aircraft.__path__
+                 if pathlib.Path(p).is_dir()} - {repo}
+    return root.resolve() in installed
+
+
 def list_airframes(root: pathlib.Path | None = None) -> list[str]:
     """Names of the folders under the root that hold a ``<name>.xml``."""
     base = root if root is not None else aircraft_root()

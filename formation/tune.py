@@ -1013,7 +1013,7 @@ def check_trims(airframe, rate_hz: float) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.airframe import load_airframe
+    from formation.airframe import ENV_AIRCRAFT_PATH, is_installed_copy, load_airframe
     from formation.stepresponse import check_rate
 
     backend: BackendSpec = spec_from_args(args)
@@ -1031,6 +1031,11 @@ def execute(args: argparse.Namespace) -> int:
     png = args.png or Path("logs") / f"tune-{airframe.name}.png"
     check_png(png)
     check_trims(airframe, args.rate)
+    if args.write and is_installed_copy(airframe.root):
+        raise ConfigError("--write: this is the installed package's copy of the airframe, "
+                          "which the next install replaces; copy the airframe folder and "
+                          f"systems/ to a folder of your own and set {ENV_AIRCRAFT_PATH} to it",
+                          source=str(airframe.directory), field="write")
     if args.write and not os.access(airframe.directory, os.W_OK | os.X_OK):
         # write_gains puts the new file, its backup and a temporary next to the old one
         raise ConfigError("--write: the airframe directory is not writable",

@@ -303,3 +303,32 @@ def test_write_keeps_the_gains_file_mode(tmp_path) -> None:
         os.umask(old_umask)
     assert path.stat().st_mode & 0o777 == 0o664 and backup.stat().st_mode & 0o777 == 0o664
     assert load_airframe("ranger_ex", root=root).gains.inner_loop["roll_kp"] == 2.5
+
+
+def test_write_refuses_the_installed_package_copy(tmp_path) -> None:
+    """After `pip install .` the airframes are found in site-packages when
+    FORMATION_AIRCRAFT_PATH is unset: --write tuned and rewrote that copy, which the next
+    install replaces (and which other users of the environment share)."""
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"      # the layout pip installs: formation/ and formation_aircraft/
+    for folder, target in (("formation", "formation"), ("aircraft", "formation_aircraft")):
+        shutil.copytree(REPO / folder, site / target,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    gains_file = site / "formation_aircraft" / "ranger_ex" / "gains.yaml"
+    text = gains_file.read_text()
+    env = {k: v for k, v in os.environ.items() if k != "FORMATION_AIRCRAFT_PATH"}
+    env["PYTHONPATH"] = str(site)
+    png = tmp_path / "t.png"
+    proc = subprocess.run([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
+                           "--write", "--gains", "speed_kp", "--budget", "2", "--wind-seeds",
+                           "0", "--no-outer", "--workers", "1", "--no-progress",
+                           "--png", str(png)], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "installed package's copy" in lines[0], proc.stderr
+    assert "FORMATION_AIRCRAFT_PATH" in lines[0] and str(gains_file.parent) in lines[0]
+    assert gains_file.read_text() == text and not png.exists()
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
