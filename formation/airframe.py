@@ -311,8 +311,12 @@ def _load_gains(airframe: str, path: pathlib.Path, declared: list[str],
                                 source=source, line=_line_for(lines, ("inner_loop",)),
                                 field=f"inner_loop.{gain}")
     for dotted, value in _all_numbers(raw):
-        if not math.isfinite(float(value)):
-            raise AirframeError(f"airframe {airframe!r}: not a finite number ({value})",
+        try:
+            finite, shown = math.isfinite(float(value)), value
+        except OverflowError:   # an integer beyond any float: float() raises, not inf
+            finite, shown = False, "an integer too large for a float"
+        if not finite:
+            raise AirframeError(f"airframe {airframe!r}: not a finite number ({shown})",
                                 source=source, line=_line_for(lines, tuple(dotted.split("."))),
                                 field=dotted)
     # A negative or zero limit is a typo, not a setting: the autopilot and the controllers

@@ -85,7 +85,11 @@ class _Builder:
                 return self._build_collection(node, path)
             finally:
                 self._open.discard(id(node))
-        return self._constructor.construct_object(node)
+        try:
+            return self._constructor.construct_object(node)
+        except ValueError as exc:   # int() of more than 4300 digits (CPython's limit)
+            raise ConfigError(f"cannot read value: {str(exc).split(':')[0]}", source=self.source,
+                              line=line, field=dotted(path) or None) from None
 
     def _build_collection(self, node: yaml.Node, path: PathKey) -> Any:
         if isinstance(node, yaml.MappingNode):

@@ -134,6 +134,20 @@ def test_gains_nan_rejected(tree):
     assert e.field == "limits.altitude_min_m"
 
 
+def test_gains_integer_too_large_for_a_float_rejected(tree):
+    """float() of a 400-digit integer raises OverflowError: it came out as a traceback."""
+    e = _gains_error(tree, "altitude_min_m: 30.0", "altitude_min_m: 1" + "0" * 400)
+    assert e.field == "limits.altitude_min_m" and "not a finite number" in str(e)
+    assert e.line == _line_of(tree, "altitude_min_m") and len(str(e)) < 200
+
+
+def test_gains_integer_beyond_the_int_parsing_limit_rejected(tree):
+    """YAML's int() of more than 4300 digits raises ValueError: a traceback from the loader."""
+    e = _gains_error(tree, "altitude_min_m: 30.0", "altitude_min_m: 1" + "0" * 5000)
+    assert e.field == "limits.altitude_min_m" and e.line == _line_of(tree, "altitude_min_m")
+    assert len(str(e)) < 300
+
+
 @pytest.mark.parametrize("old, new, field", [
     ("turn_rate_max_rps: 0.5", "turn_rate_max_rps: -0.5", "limits.turn_rate_max_rps"),
     ("airspeed_min_mps: 13.5", "airspeed_min_mps: -13.5", "limits.airspeed_min_mps"),
