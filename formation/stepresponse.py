@@ -7,10 +7,12 @@ command. Turbulence is off and the seed fixed, so the numbers are deterministic.
 
 Definitions (classical, Ogata):
   settling time: from the step until the response stays inside the band for the rest of the run
-                 (band: 2 % of the step for airspeed, 1 m for altitude);
-  overshoot:     peak beyond the new set-point, in % of the step (airspeed) or metres (altitude);
+                 (band: 2 % of the step for airspeed, 5 % for turn rate, 1 m for altitude);
+  overshoot:     peak beyond the new set-point, in % of the step (airspeed, turn rate) or
+                 metres (altitude);
   rise to 90 %:  first time the response reaches 90 % of the step (turn rate);
-  steady-state error: mean of the last 2 s against the command, % of the command.
+  steady-state error: |mean of the last 2 s - command|, in % of the step (not of the
+                 command: 1 m/s off a 3 m/s step at 19 m/s is 33 %, not 5 %).
 """
 
 from __future__ import annotations

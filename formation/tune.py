@@ -43,10 +43,10 @@ where m_k are the channel's spec figures (a response that never settles or never
 window. Each wind seed adds a flight in a 3 m/s wind from a seed-dependent direction with
 light (severity 1) turbulence. A candidate that loses the aircraft costs 1000. ``--budget``
 evaluations are shared among the groups by their number of gains (at least 5 per group,
-DE's smallest population, plus two: the start and the result evaluated exactly); a group's
-population is a Latin hypercube of a third of its share (5 to 10 per gain) holding the
-current gains, so
-the result is never worse than the start: the start is kept unless a candidate beat it.
+DE's smallest population, plus one: the start, evaluated exactly when clipping to the search
+range or rounding moved it); a group's population is a Latin hypercube of a third of its
+share (at least 5, at most 10 per gain) holding the current gains, so the result is never
+worse than the start: the start is kept unless a candidate beat it.
 
 ``--auto --loop outer`` searches the formation PIDs instead (default: outer_loop.speed.kp/kd,
 outer_loop.turn.kp/kd; the inner loop flies the file's gains) on both outer-loop manoeuvres,
