@@ -12,12 +12,13 @@
 # sine-airframe gains give 8 m steady-state error with this inner loop): speed kp 0.2, kd 0.5;
 # turn kp 1.0, kd 0 (1.4 m); with feed_forward of the point's velocity 0.18 m.
 # Policy: policies/hybrid_jesp_h2.json, planned for the seed's hybrid model (builders.hybrid(3))
-# by `formation solve hybrid --horizon 2 --solver dp-jesp --out scenarios/policies/hybrid_jesp_h2.json`
-# (value 33.66; the seed reports 0 for its model). reference_is_obstacle: false, because the
-# agents start behind their points and some pass the virtual leader on the way: Algorithm 2's
-# catch-all would call that a collision and hand agent 2 to the Dec-POMDP for nothing (measured
-# on sine_hybrid.yaml: with this policy agent 2 then slowed down next to the reference and came
-# within 0.4 m of agent 1).
+# by `formation solve hybrid --horizon 2 --solver dp-jesp` (value 33.66; the seed reports 0 for its
+# model), before the solvers settled the free last stage: the command now gives the same value and
+# first actions but other second-step actions, so its output is not this file (docs/controllers.md).
+# reference_is_obstacle: false, because the agents start behind their points and some pass the
+# virtual leader on the way: Algorithm 2's catch-all would call that a collision and hand agent 2
+# to the Dec-POMDP for nothing (measured on sine_hybrid.yaml: with this policy agent 2 then slowed
+# down next to the reference and came within 0.4 m of agent 1).
 name: sine_hybrid
 description: Seed sine reference (§4.2.2), hybrid controller, three ranger_ex
 duration_s: 100
