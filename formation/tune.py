@@ -804,12 +804,21 @@ def edit_gains_text(text: str, new_values: dict[str, float], source: str | None 
     return out
 
 
-def write_gains(airframe, new_values: dict[str, float]) -> tuple[Path, Path, str]:
-    """Write the new inner-loop values; keep the old file as gains.yaml.bak-<UTC time>."""
+def write_gains(airframe, new_values: dict[str, float], *,
+                expected_text: str | None = None) -> tuple[Path, Path, str]:
+    """Write the new inner-loop values; keep the old file as gains.yaml.bak-<UTC time>.
+    ``expected_text``: the file as the search read it; if it changed since, nothing is
+    written (the search flew the old values: merged into the edit, the file would hold a
+    combination never flown, or undo a value edited by hand)."""
     from formation.airframe import GAINS_FILENAME, load_airframe
 
     path = airframe.directory / GAINS_FILENAME
     old = path.read_text()
+    if expected_text is not None and old != expected_text:
+        found = ", ".join(f"{k} {_yaml_number(v)}" for k, v in sorted(new_values.items()))
+        raise ConfigError(f"--write: the file changed while tune ran, not written (the search "
+                          f"flew it as it was; run again). The search found: {found}",
+                          source=str(path), field="write")
     new = edit_gains_text(old, new_values, str(path))
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     backup = path.with_name(f"{GAINS_FILENAME}.bak-{stamp}")
@@ -1040,12 +1049,13 @@ def execute(args: argparse.Namespace) -> int:
         # write_gains puts the new file, its backup and a temporary next to the old one
         raise ConfigError("--write: the airframe directory is not writable",
                           source=str(airframe.directory), field="write")
+    gains_text = None
     if args.write:
         # a layout the editor cannot change was found only after the whole search
         gains_path = airframe.directory / "gains.yaml"
         values = file_values(airframe)
-        edit_gains_text(gains_path.read_text(),
-                        {g: values[g] for group in chosen.values() for g in group},
+        gains_text = gains_path.read_text()
+        edit_gains_text(gains_text, {g: values[g] for group in chosen.values() for g in group},
                         str(gains_path))
     show = not args.no_progress
     report: dict[str, Any] = {"airframe": airframe.name, "gains_file":
@@ -1083,7 +1093,7 @@ def execute(args: argparse.Namespace) -> int:
                 outer_pid=pid_overrides({k: v for k, v in new_values.items() if "." in k}))
             report["after"] = after_rows
             if args.write and new_values:
-                path, backup, diff = write_gains(airframe, new_values)
+                path, backup, diff = write_gains(airframe, new_values, expected_text=gains_text)
                 report["written"] = {"path": str(path), "backup": str(backup), "diff": diff}
                 if outer and args.loop == "inner":   # the file now holds the new inner gains
                     rows, plots = measure_all(runner, load_airframe(airframe.name), {},

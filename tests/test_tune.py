@@ -332,3 +332,34 @@ def test_write_refuses_the_installed_package_copy(tmp_path) -> None:
     assert "FORMATION_AIRCRAFT_PATH" in lines[0] and str(gains_file.parent) in lines[0]
     assert gains_file.read_text() == text and not png.exists()
     assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+
+
+def test_write_refuses_a_gains_file_edited_while_tune_ran(poor_ranger, tmp_path) -> None:
+    """The file was read again at the end and the tuned values merged into it: a value the
+    user had edited by hand meanwhile was undone, or the file held a combination the search
+    never flew, under an "after" table measured on the old one."""
+    import subprocess
+    import sys
+
+    gains_file = poor_ranger / "ranger_ex" / "gains.yaml"
+    env = dict(os.environ, PYTHONPATH=str(REPO), FORMATION_AIRCRAFT_PATH=str(poor_ranger))
+    proc = subprocess.Popen([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
+                             "--write", "--gains", "speed_kp", "--budget", "15",
+                             "--wind-seeds", "0", "--no-outer", "--workers", "1",
+                             "--png", str(tmp_path / "t.png")], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stderr.readline()          # the first generation has been flown
+        assert "longitudinal: 5/" in first, first
+        edited = gains_file.read_text().replace("  roll_kp: 0.1", "  roll_kp: 0.15")
+        assert edited != gains_file.read_text()
+        gains_file.write_text(edited)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 2, first + err
+    lines = [ln for ln in err.strip().splitlines() if "done" not in ln]
+    assert len(lines) == 1 and "changed while tune ran, not written" in lines[0], err
+    assert "The search found: speed_kp " in lines[0]
+    assert gains_file.read_text() == edited
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
