@@ -12,8 +12,10 @@ trim) or from closed-loop flight with the inner-loop autopilot.
   cruise speed         the best-range speed, but not below 1.3 x stall (the usual margin; on
                        a light polar the best-range speed sits close to the stall)
   best endurance       the level-flight speed of least electrical power
-  best climb rate      steady climb at full throttle (trim with the flight-path angle free),
-                       maximised over airspeed
+  best climb rate      steady climb at full throttle (trim with the flight-path angle free,
+                       up to 0.6 rad), maximised over airspeed; printed as a lower bound when
+                       it does not trim at speeds where level flight needs less than full
+                       throttle (a steeper climb)
   max turn rate        at cruise speed, the largest commanded turn rate the aircraft sustains
                        for 10 s holding speed (0.5 m/s) and height (2 m) with throttle < 1, the
                        autopilot's bank limit lifted to 75 deg so the airframe, not the gains,
@@ -63,6 +65,10 @@ class Envelope:
     best_endurance_power_w: float
     best_climb_rate_mps: float
     best_climb_speed_mps: float
+    # swept speeds that trim level below full throttle but give no full-throttle climb trim
+    # (the trim's flight-path angle stops at 0.6 rad): best_climb_rate_mps is then only the
+    # best of the other speeds, a lower bound
+    climb_untrimmed_speeds_mps: tuple[float, ...]
     max_turn_rate_rps: float
     max_turn_bank_deg: float
     turn_test_airspeed_mps: float
@@ -139,6 +145,7 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
 
     sweep: list[LevelPoint] = []
     best_climb, best_climb_v = -math.inf, stall
+    climb_untrimmed: list[float] = []
     v = stall
     speeds = []
     while v < vmax:
@@ -153,6 +160,8 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
         c = _trims(ac, v, altitude_m, throttle=1.0)
         if c is not None and v * math.sin(c.gamma_rad) > best_climb:
             best_climb, best_climb_v = v * math.sin(c.gamma_rad), v
+        elif c is None and t is not None:
+            climb_untrimmed.append(v)
     best_range = max(sweep, key=lambda p: p.airspeed_mps / p.power_w)
     cruise_v = max(best_range.airspeed_mps, 1.3 * stall)
     endurance = min(sweep, key=lambda p: p.power_w)
@@ -179,7 +188,8 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
         best_range_power_w=best_range.power_w, best_endurance_power_w=endurance.power_w,
         configured_cruise_mps=cruise_guess, best_endurance_speed_mps=endurance.airspeed_mps,
         best_endurance_throttle=endurance.throttle, best_climb_rate_mps=best_climb,
-        best_climb_speed_mps=best_climb_v, max_turn_rate_rps=lo, max_turn_bank_deg=bank_lo,
+        best_climb_speed_mps=best_climb_v, climb_untrimmed_speeds_mps=tuple(climb_untrimmed),
+        max_turn_rate_rps=lo, max_turn_bank_deg=bank_lo,
         turn_test_airspeed_mps=v_turn, level_sweep=tuple(sweep))
 
 
@@ -201,13 +211,26 @@ def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str
         f"{'configured formation cruise':36s} {env.configured_cruise_mps:8.2f} m/s  gains.yaml "
         "limits.cruise_airspeed_mps (input, not computed)",
         f"{'maximum level speed':36s} {env.max_level_speed_mps:8.2f} m/s  full throttle",
-        f"{'best climb rate':36s} {env.best_climb_rate_mps:8.2f} m/s  full throttle, at "
-        f"{env.best_climb_speed_mps:.1f} m/s",
+        _climb_row(env),
         f"{'max sustained turn rate':36s} {env.max_turn_rate_rps:8.3f} rad/s at "
         f"{env.turn_test_airspeed_mps:.1f} m/s (configured cruise), bank "
         f"{env.max_turn_bank_deg:.0f} deg ({math.degrees(env.max_turn_rate_rps):.1f} deg/s)",
     ]
     return "\n".join(rows)
+
+
+def _climb_row(env: Envelope) -> str:
+    missed = env.climb_untrimmed_speeds_mps
+    where = (f"no full-throttle climb trims at {len(missed)} speeds of "
+             f"{min(missed, default=0):.1f}-{max(missed, default=0):.1f} m/s that trim level "
+             "below full throttle (steeper than the trim's 0.6 rad?)")
+    if not math.isfinite(env.best_climb_rate_mps):
+        return f"{'best climb rate':36s} {'n/a':>12s}  {where}"
+    row = (f"{'best climb rate':36s} {env.best_climb_rate_mps:8.2f} m/s  full throttle, at "
+           f"{env.best_climb_speed_mps:.1f} m/s")
+    if missed:
+        row += f"; a lower bound: {where}"
+    return row
 
 
 # ----------------------------------------------------------------------------- command

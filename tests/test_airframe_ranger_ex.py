@@ -196,6 +196,28 @@ def test_envelope_is_computed_and_contains_the_configured_limits(ranger):
         assert row in table
 
 
+def test_envelope_says_when_its_climb_rate_is_only_a_lower_bound(tmp_path):
+    """With three times the motor power the full-throttle climb is steeper than the trim's
+    0.6 rad below 25 m/s: those speeds were skipped and the best of the rest printed as the
+    best climb rate, with nothing to say it was not."""
+    import shutil
+
+    from formation.envelope import compute_envelope, format_envelope
+
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    motor = root / "ranger_ex" / "motor_ranger_ex.xml"
+    text = motor.read_text()
+    assert "<power unit=\"WATTS\"> 300.0 </power>" in text
+    motor.write_text(text.replace("300.0", "900.0"))
+    env = compute_envelope(load_airframe("ranger_ex", root=root))
+    missed = env.climb_untrimmed_speeds_mps
+    assert missed and max(missed) < env.best_climb_speed_mps
+    row = next(r for r in format_envelope(env).splitlines() if r.startswith("best climb rate"))
+    assert "a lower bound" in row and f"{min(missed):.1f}-{max(missed):.1f} m/s" in row
+
+
 def test_step_table_reports_a_lost_aircraft(tmp_path, monkeypatch, capsys):
     """Gains that stall the aircraft: `steps` says it was lost, as `tune` does, instead of
     reporting a stalled trace's figures as a slow response."""
