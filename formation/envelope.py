@@ -245,7 +245,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.airframe import list_airframes, load_airframe
+    from formation.airframe import aircraft_root, list_airframes, load_airframe
     from formation.stepresponse import check_rate
 
     check_rate(args.rate)
@@ -255,6 +255,10 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.altitude:g} m: must be {ALTITUDE_MIN_M:g}..{ALTITUDE_MAX_M:g} m "
                           "above the origin", field="--altitude")
     names = args.airframes or list_airframes()
+    if not names:   # printed nothing and exited 0, as if every envelope had been computed
+        root = aircraft_root()
+        raise ConfigError(f"no airframes under {root} (a folder NAME holding NAME.xml)",
+                          source=str(root))
     for i, name in enumerate(names):
         env = compute_envelope(load_airframe(name), altitude_m=args.altitude,
                                integration_rate_hz=args.rate)

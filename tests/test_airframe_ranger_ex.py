@@ -196,6 +196,18 @@ def test_envelope_is_computed_and_contains_the_configured_limits(ranger):
         assert row in table
 
 
+def test_envelope_of_every_airframe_under_an_empty_root_is_an_error(tmp_path, monkeypatch,
+                                                                    capsys):
+    """`formation envelope` with no names and no airframe found printed nothing, exit 0."""
+    from formation.cli import main
+
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    assert main(["envelope"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "no airframes under" in captured.err
+    assert len(captured.err.strip().splitlines()) == 1
+
+
 def test_envelope_says_when_its_climb_rate_is_only_a_lower_bound(tmp_path):
     """With three times the motor power the full-throttle climb is steeper than the trim's
     0.6 rad below 25 m/s: those speeds were skipped and the best of the rest printed as the
