@@ -1032,6 +1032,8 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--budget must be at least 1", field="budget")
     if args.wind_seeds < 0:
         raise ConfigError("--wind-seeds must not be negative", field="wind-seeds")
+    if args.seed < 0:   # numpy's seeding refuses it, after the first table had been flown
+        raise ConfigError("--seed must not be negative", field="seed")
     check_rate(args.rate)
     airframe = load_airframe(args.airframe)           # unknown airframe: ConfigError here
     if args.loop == "outer" and args.no_outer:

@@ -119,6 +119,7 @@ def test_auto_runs_on_ray(poor_ranger, tmp_path, capsys) -> None:
     (["no_such_plane"], "unknown airframe 'no_such_plane'"),
     (["ranger_ex", "--write"], "--write needs --auto"),
     (["ranger_ex", "--auto", "--gains", "bank_max_rad"], "is a limit, not a gain"),
+    (["ranger_ex", "--auto", "--seed", "-1"], "--seed must not be negative"),
     (["ranger_ex", "--auto", "--backend", "ray", "--address", "127.0.0.1:1"], "unreachable"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, expected) -> None:
