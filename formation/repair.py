@@ -4,8 +4,8 @@ A writer killed mid-flight leaves a data section that ends inside a record and n
 (indexes, statistics): indexed readers such as Foxglove's refuse or mis-read it. A streaming
 reader still recovers every complete record up to the cut; this command copies those
 (schemas, channels, messages of every complete chunk, metadata, attachments) into a new file
-with a fresh summary section. The incomplete chunk at the end — at most the last flush interval
-of the run — is lost. The input is never modified unless ``--in-place`` is given.
+with a fresh summary section, then salvages the whole records of the chunk the writer was
+filling or finishing when it died. The input is never modified unless ``--in-place`` is given.
 """
 
 from __future__ import annotations
@@ -206,10 +206,13 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                 for record in reader.records:
                     if not copy(record):
                         break
-            except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
+            except (McapError, ValueError, EOFError, OSError, OverflowError, MemoryError,
+                    struct.error) as exc:
                 # The cut (or damage): everything before it has been copied. A killed writer
                 # can stop at any byte; a record cut inside a fixed-size field (a MessageIndex,
-                # say) leaves a short read that mcap unpacks as it is: struct.error.
+                # say) leaves a short read that mcap unpacks as it is: struct.error. A chunk
+                # whose length was patched but not yet its header has a placeholder records
+                # length, which mcap tries to read: OverflowError.
                 report.stop_reason = _reason(exc)
         if not report.complete:
             try:
@@ -242,6 +245,8 @@ def _reason(exc: Exception) -> str:
     text = f"{type(exc).__name__}: {exc}".rstrip(": ")
     if str(_PLACEHOLDER) in text:
         return "unfinished chunk at the end (writer stopped while filling it)"
+    if isinstance(exc, OverflowError):  # the placeholder records length of a whole chunk
+        return "unfinished chunk at the end (writer stopped while finishing it)"
     return text
 
 
@@ -255,15 +260,26 @@ def _unfinished_chunk_records(path: Path):
     from mcap.opcode import Opcode
     from mcap.records import Channel, Message, Schema
 
+    # Chunk: message_start_time, message_end_time, uncompressed_size, uncompressed_crc,
+    # compression (string), records (u64 length + bytes).
+    fixed = struct.calcsize("<QQQI")
     with open(path, "rb") as f:
         size = f.seek(0, io.SEEK_END)
         offset = len(MCAP_MAGIC)
         header = b""
-        # Walk the top-level record headers (9 bytes each) to the first one that does not fit.
+        # Walk the top-level record headers (9 bytes each) to the first one that does not fit,
+        # or to a chunk that fits but whose header is not finished.
         while offset + 9 <= size:
             f.seek(offset)
             opcode, length = struct.unpack("<BQ", f.read(9))
             if offset + 9 + length <= size:
+                if opcode == Opcode.CHUNK and _header_unfinished(f, length, fixed):
+                    # The writer ends a chunk by patching its length, then (a second write)
+                    # the header's sizes; killed between the two, every compressed byte of
+                    # the chunk is on disk, and only this salvage can read them.
+                    f.seek(offset + 9)
+                    header = f.read(length)
+                    break
                 offset += 9 + length
                 continue
             if opcode == Opcode.CHUNK:  # being written (placeholder length) or cut short
@@ -271,9 +287,6 @@ def _unfinished_chunk_records(path: Path):
             break
     if not header:
         return
-    # Chunk: message_start_time, message_end_time, uncompressed_size, uncompressed_crc,
-    # compression (string), records (u64 length + bytes).
-    fixed = struct.calcsize("<QQQI")
     (clen,) = struct.unpack_from("<I", header, fixed)
     compression = header[fixed + 4:fixed + 4 + clen].decode()
     data = header[fixed + 4 + clen + 8:]
@@ -301,6 +314,22 @@ def _unfinished_chunk_records(path: Path):
         elif opcode in readers:
             yield readers[opcode](body)
         pos += 9 + length
+
+
+def _header_unfinished(f, length: int, fixed: int) -> bool:
+    """Whether the whole Chunk record of ``length`` bytes at ``f``'s position still has the
+    placeholder records length the writer puts there first (mcap's reader cannot skip such a
+    chunk: it would read 2^64 bytes)."""
+    head = f.read(min(length, fixed + 4))
+    if len(head) < fixed + 4:
+        return True
+    (clen,) = struct.unpack_from("<I", head, fixed)
+    end = fixed + 4 + clen
+    if length < end + 8:
+        return True
+    f.seek(clen, 1)
+    (records_len,) = struct.unpack("<Q", f.read(8))
+    return records_len > length - end - 8
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

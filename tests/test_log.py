@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -557,6 +558,150 @@ def test_repair_handles_a_cut_at_any_byte(tmp_path, capsys):
     for chunk_end, index_end in ends[:2]:  # a cut index loses nothing of its chunk
         in_index = {recovered[n] for n in recovered if chunk_end <= n <= index_end}
         assert len(in_index) == 1 and in_index.pop() > 0
+
+
+def _unfinished_header(data: bytes, chunk) -> bytes:
+    """``data`` cut at the end of ``chunk``, the chunk's header as the SDK left it between the
+    two writes that end a chunk (seen with strace): the chunk starts with a placeholder length
+    and a header of placeholders (times 0, uncompressed size, CRC and records length all
+    ones); at its end the length is patched first, the header in a second write."""
+    import struct
+
+    start = chunk.chunk_start_offset
+    body = start + 9
+    clen = struct.unpack_from("<I", data, body + 28)[0]
+    records = body + 32 + clen
+    return (data[:body] + bytes(16) + b"\xff" * 12 + data[body + 28:records]
+            + b"\xff" * 8 + data[records + 8:start + chunk.chunk_length])
+
+
+def test_repair_recovers_a_chunk_killed_between_its_two_header_writes(tmp_path, capsys):
+    """Killed between patching a chunk's length and its header, the file holds a whole chunk
+    with a placeholder records length: repair crashed (mcap's reader tried to read 2^64 bytes:
+    OverflowError, a traceback), and catching that alone lost the chunk whose bytes are all on
+    disk, the last one before close included."""
+    from mcap.reader import make_reader
+
+    whole = tmp_path / "whole.mcap"
+    fly(whole, duration_s=3.0, chunk_size_bytes=32 * 1024)
+    data = whole.read_bytes()
+    with open(whole, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    out = tmp_path / "out.mcap"
+    for chunk in (chunks[0], chunks[len(chunks) // 2], chunks[-1]):
+        finished = tmp_path / "finished.mcap"  # the same cut, the header already patched
+        finished.write_bytes(data[:chunk.chunk_start_offset + chunk.chunk_length])
+        expected = mcap_check.check_with_python_reader(
+            repair_cmd.repair(finished, tmp_path / "finished.repaired.mcap", in_place=False)
+            .path_out)
+        (tmp_path / "finished.repaired.mcap").unlink()
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(_unfinished_header(data, chunk))
+        out.unlink(missing_ok=True)
+        code, err = _repair_cli([str(cut), "--out", str(out)], capsys)
+        assert code == 0, err
+        py = mcap_check.check_all(out)
+        assert py.messages == expected.messages, chunk.chunk_start_offset
+        assert py.metadata["repair"]["stop_reason"].startswith("unfinished chunk at the end")
+
+
+def _file_states(trace_prefix: Path, name: str) -> list[bytes]:
+    """The bytes of the file ``name`` after each write a traced run made to it, rebuilt from
+    ``strace -ff -xx`` output: what a SIGKILL after that syscall would leave (the writer's
+    buffers die with it, the kernel's page cache does not)."""
+    import re
+
+    call = re.compile(r"^(\w+)\((.*)\)\s+= (-?\d+)")
+    text = re.compile(r'"((?:\\x[0-9a-f]{2})*)"')
+
+    def unescape(arg: str) -> bytes:
+        return bytes.fromhex(text.search(arg).group(1).replace("\\x", ""))
+
+    sessions: list[list[tuple]] = []
+    for trace in sorted(trace_prefix.parent.glob(trace_prefix.name + ".*")):
+        fd, ops = None, None
+        for line in trace.read_text().splitlines():
+            m = call.match(line)
+            if m is None:
+                continue
+            fn, args, ret = m.group(1), m.group(2), int(m.group(3))
+            if fn == "openat" and ret >= 0 and unescape(args).decode().endswith(name):
+                fd, ops = ret, [("open", "O_TRUNC" in args)]
+                sessions.append(ops)
+                continue
+            if fd is None or not args.startswith(f"{fd}, ") and args != str(fd):
+                continue
+            if fn == "close":
+                fd = None
+            elif fn == "write":
+                ops.append(("write", unescape(args)))
+            elif fn == "pwrite64":
+                ops.append(("pwrite", unescape(args), int(args.rsplit(", ", 1)[1])))
+            elif fn == "lseek":
+                ops.append(("seek", ret))
+            else:  # a syscall this replay does not model: the test would prove nothing
+                raise AssertionError(f"unmodelled {fn} on the log file: {line[:200]}")
+    written = [ops for ops in sessions if any(op[0] != "seek" for op in ops[1:])]
+    assert len(written) == 1, f"{len(written)} writers of {name}"
+    buf, pos, states = bytearray(), 0, [b""]
+    for op in written[0][1:]:
+        if op[0] == "seek":
+            pos = op[1]
+            continue
+        at = pos if op[0] == "write" else op[2]
+        buf[len(buf):at] = bytes(max(0, at - len(buf)))
+        buf[at:at + len(op[1])] = op[1]
+        if op[0] == "write":
+            pos = at + len(op[1])
+        states.append(bytes(buf))
+    return states
+
+
+@pytest.mark.skipif(not shutil.which("strace"), reason="needs strace to record the writes")
+@pytest.mark.parametrize("writer", ["inline", "process"])
+def test_repair_after_a_kill_at_every_write_of_a_real_run(tmp_path, capsys, writer):
+    """A real 3 s run, its log writes recorded with strace; the file as a SIGKILL after each
+    of them would leave it (the first second, every chunk's end, close) is repaired: exit 0
+    with a prefix of every topic of the finished log (nothing duplicated or reordered), never
+    fewer messages than an earlier kill gave, all of them once the log was closed; an empty or
+    header-less file is refused in one line."""
+    from conftest import REPO, SCENARIOS
+
+    out = tmp_path / "run.mcap"
+    prefix = tmp_path / "trace"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(
+        ["strace", "-ff", "-xx", "-s", "100000000", "-o", str(prefix),
+         "-e", "trace=openat,write,pwrite64,writev,pwritev,lseek,close,ftruncate,dup,dup2,dup3",
+         sys.executable, "-m", "formation", "run", str(SCENARIOS / "sine_pid.yaml"),
+         "--duration", "3", "--out", str(out), "--no-progress", "--log-writer", writer],
+        capture_output=True, text=True, timeout=300, env=env)
+    if proc.returncode != 0 and "ptrace" in proc.stderr:
+        pytest.skip(f"strace cannot trace here: {proc.stderr.strip()[:200]}")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    states = _file_states(prefix, out.name + ".partial")
+    assert states[-1] == out.read_bytes()
+    final = mcap_check.check_with_python_reader(out)
+    header_end = 8 + 9 + int.from_bytes(states[-1][9:17], "little")
+    cut, fixed = tmp_path / "cut.mcap", tmp_path / "fixed.mcap"
+    counts = []
+    for i, state in enumerate(states):
+        cut.write_bytes(state)
+        fixed.unlink(missing_ok=True)
+        code, err = _repair_cli([str(cut), "--out", str(fixed)], capsys)
+        if len(state) < header_end:  # no whole Header record: nothing to recover
+            assert code == 2 and len(err) == 1 and err[0].startswith(
+                f"formation repair: {cut}: "), (i, err)
+            continue
+        assert code == 0, (i, len(state), err)
+        py = mcap_check.check_with_python_reader(fixed)
+        for topic, msgs in py.messages.items():
+            assert msgs == final.messages[topic][:len(msgs)], (i, topic)
+        counts.append(py.message_count)
+    assert counts == sorted(counts), counts
+    assert counts[-1] == final.message_count
+    assert len(counts) > 50  # chunks, their indexes, the summary: many states were tried
 
 
 def test_repair_of_a_file_cut_in_its_header_is_one_line_exit_2(tmp_path):
