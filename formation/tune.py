@@ -1113,10 +1113,22 @@ def execute(args: argparse.Namespace) -> int:
                     ) and not any(r.get("lost") for r in final_rows)
     report["specs_met"] = specs_met
     if args.json:
-        print(json.dumps(report, indent=1, default=str, allow_nan=True))
+        # NaN (a lost aircraft's figures) is not JSON: jq, JavaScript and strict parsers
+        # refuse the whole report; null says "no figure"
+        print(json.dumps(_json_safe(report), indent=1, default=str, allow_nan=False))
     else:
         print(_text_report(airframe, report, args))
     return EXIT_OK if specs_met else EXIT_FLIGHT_FAILED
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _changed(airframe, current: dict[str, float]) -> dict[str, float]:

@@ -364,3 +364,24 @@ def test_write_refuses_a_gains_file_edited_while_tune_ran(poor_ranger, tmp_path)
     assert "The search found: speed_kp " in lines[0]
     assert gains_file.read_text() == edited
     assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
+
+
+def test_json_report_of_a_lost_aircraft_is_strict_json(tmp_path, monkeypatch, capsys) -> None:
+    """A lost aircraft's figures are NaN, printed as the bare word NaN: not JSON, so jq or
+    JavaScript refused the whole report."""
+    root = _airframe_copy(tmp_path)
+    gains = root / "ranger_ex" / "gains.yaml"
+    text, n = re.subn(r"^(  pitch_kp:\s*)[^\s#]+", r"\g<1>-8.0", gains.read_text(), flags=re.M)
+    assert n == 1
+    gains.write_text(text)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(root))
+    code, out = _tune(["ranger_ex", "--json", "--no-outer", "--workers", "2", "--no-progress",
+                       "--png", str(tmp_path / "l.png")], capsys)
+    assert code == 1
+
+    def refuse(constant):
+        raise AssertionError(f"{constant} in the JSON report")
+
+    report = json.loads(out, parse_constant=refuse)
+    lost = [r for r in report["before"] if r["lost"]]
+    assert lost and all(r["iae"] is None for r in lost)
