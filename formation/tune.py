@@ -812,7 +812,9 @@ def write_gains(airframe, new_values: dict[str, float], *,
     combination never flown, or undo a value edited by hand)."""
     from formation.airframe import GAINS_FILENAME, load_airframe
 
-    path = airframe.directory / GAINS_FILENAME
+    # through a symbolic link to the file it names: replacing the link itself would leave
+    # the linked file (a lab's shared copy, say) unchanged and the airframe on a private copy
+    path = (airframe.directory / GAINS_FILENAME).resolve()
     old = path.read_text()
     if expected_text is not None and old != expected_text:
         found = ", ".join(f"{k} {_yaml_number(v)}" for k, v in sorted(new_values.items()))
@@ -1047,10 +1049,11 @@ def execute(args: argparse.Namespace) -> int:
                           "which the next install replaces; copy the airframe folder and "
                           f"systems/ to a folder of your own and set {ENV_AIRCRAFT_PATH} to it",
                           source=str(airframe.directory), field="write")
-    if args.write and not os.access(airframe.directory, os.W_OK | os.X_OK):
+    gains_dir = (airframe.directory / "gains.yaml").resolve().parent
+    if args.write and not os.access(gains_dir, os.W_OK | os.X_OK):
         # write_gains puts the new file, its backup and a temporary next to the old one
-        raise ConfigError("--write: the airframe directory is not writable",
-                          source=str(airframe.directory), field="write")
+        raise ConfigError("--write: the gains file's directory is not writable",
+                          source=str(gains_dir), field="write")
     gains_text = None
     if args.write:
         # a layout the editor cannot change was found only after the whole search

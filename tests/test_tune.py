@@ -385,3 +385,22 @@ def test_json_report_of_a_lost_aircraft_is_strict_json(tmp_path, monkeypatch, ca
     report = json.loads(out, parse_constant=refuse)
     lost = [r for r in report["before"] if r["lost"]]
     assert lost and all(r["iae"] is None for r in lost)
+
+
+def test_write_through_a_symlinked_gains_file_updates_the_linked_file(tmp_path) -> None:
+    """os.replace on the link replaced the link: the linked file (a shared copy) kept the
+    old gains and the airframe went on with a private copy."""
+    from formation.airframe import load_airframe
+    from formation.tune import write_gains
+
+    root = _airframe_copy(tmp_path)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    link = root / "ranger_ex" / "gains.yaml"
+    target = shared / "ranger_ex-gains.yaml"
+    link.rename(target)
+    link.symlink_to(target)
+    path, backup, _ = write_gains(load_airframe("ranger_ex", root=root), {"roll_kp": 2.5})
+    assert link.is_symlink() and link.resolve() == target.resolve()
+    assert "  roll_kp: 2.5\n" in target.read_text() and backup.parent == shared.resolve()
+    assert load_airframe("ranger_ex", root=root).gains.inner_loop["roll_kp"] == 2.5
