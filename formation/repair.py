@@ -62,10 +62,18 @@ def check_input(path_in: Path) -> None:
     from mcap.opcode import Opcode
 
     if not path_in.is_file():
-        raise ConfigError("no such file", source=str(path_in))
+        raise ConfigError("is a directory, not a log" if path_in.is_dir() else "no such file",
+                          source=str(path_in))
     with open(path_in, "rb") as f:
         magic = f.read(len(MCAP_MAGIC))
         head = f.read(9)
+        # A run killed before its log writer wrote anything leaves an empty file (the process
+        # writer's parent creates it): say so rather than call it something else than MCAP.
+        if not magic:
+            raise ConfigError("empty file: nothing to recover", source=str(path_in))
+        if len(magic) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(magic):
+            raise ConfigError(f"cut inside the MCAP magic ({len(magic)} bytes): nothing to "
+                              "recover", source=str(path_in))
         if magic != MCAP_MAGIC:
             raise ConfigError("not an MCAP file (bad magic bytes)", source=str(path_in))
         # The Header comes first; a file cut inside it holds nothing to copy.
@@ -85,8 +93,8 @@ def check_output(path_out: Path) -> None:
     if path_out.is_dir():
         raise ConfigError("output is a directory", source=str(path_out))
     if not path_out.parent.is_dir():
-        raise ConfigError(f"output directory {path_out.parent} does not exist",
-                          source=str(path_out))
+        problem = "is not a directory" if path_out.parent.exists() else "does not exist"
+        raise ConfigError(f"output directory {path_out.parent} {problem}", source=str(path_out))
 
 
 def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False

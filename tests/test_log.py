@@ -718,6 +718,33 @@ def test_repair_of_a_file_cut_in_its_header_is_one_line_exit_2(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap", "whole.mcap"]
 
 
+def test_repair_says_what_is_wrong_with_an_input_it_cannot_use(tmp_path, capsys):
+    """A directory was reported as "no such file", and the empty file a run killed before its
+    log writer started leaves (the process writer's parent creates it), or one cut inside the
+    magic, as "not an MCAP file"."""
+    log = tmp_path / "good.mcap"
+    fly(log, duration_s=1.0)
+    empty = tmp_path / "run.mcap.partial"
+    empty.write_bytes(b"")
+    short = tmp_path / "short.mcap"
+    short.write_bytes(log.read_bytes()[:5])
+    folder = tmp_path / "folder.mcap"
+    folder.mkdir()
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    before = sorted(tmp_path.iterdir())
+    for argv, line in (
+            ([str(folder)], f"{folder}: is a directory, not a log"),
+            ([str(empty)], f"{empty}: empty file: nothing to recover"),
+            ([str(short)], f"{short}: cut inside the MCAP magic (5 bytes): nothing to recover"),
+            ([str(log), "--out", str(afile / "x.mcap")],
+             f"{afile / 'x.mcap'}: output directory {afile} is not a directory")):
+        code, err = _repair_cli(argv, capsys)
+        assert (code, err) == (2, [f"formation repair: {line}"]), argv
+    assert sorted(tmp_path.iterdir()) == before and afile.read_text() == "keep"
+    assert not any(folder.iterdir())
+
+
 def test_repair_output_in_a_missing_directory_is_one_line_exit_2(tmp_path, capsys):
     log = tmp_path / "good.mcap"
     fly(log, duration_s=1.0)
