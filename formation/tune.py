@@ -73,6 +73,7 @@ import math
 import os
 import re
 import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -828,9 +829,12 @@ def write_gains(airframe, new_values: dict[str, float], *,
     while backup.exists():   # two writes in one second must not overwrite a backup
         backup = path.with_name(f"{GAINS_FILENAME}.bak-{stamp}-{n}")
         n += 1
-    tmp = path.with_name(path.name + ".partial")
+    # a name of its own: a fixed one was shared with another tune --write on the same file,
+    # which truncated or removed this one's temporary under it
+    fd, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".partial", dir=path.parent)
+    tmp = Path(tmp_name)
     try:
-        with open(tmp, "w") as f:
+        with os.fdopen(fd, "w") as f:
             f.write(new)
             f.flush()
             os.fsync(f.fileno())     # a crash after the rename must not leave an empty file

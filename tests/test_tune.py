@@ -404,3 +404,18 @@ def test_write_through_a_symlinked_gains_file_updates_the_linked_file(tmp_path) 
     assert link.is_symlink() and link.resolve() == target.resolve()
     assert "  roll_kp: 2.5\n" in target.read_text() and backup.parent == shared.resolve()
     assert load_airframe("ranger_ex", root=root).gains.inner_loop["roll_kp"] == 2.5
+
+
+def test_write_leaves_another_writers_temporary_alone(tmp_path) -> None:
+    """The temporary was always gains.yaml.partial: a second tune --write on the same file
+    truncated, replaced or removed the first one's while it was being checked."""
+    from formation.airframe import load_airframe
+    from formation.tune import write_gains
+
+    root = _airframe_copy(tmp_path)
+    other = root / "ranger_ex" / "gains.yaml.partial"
+    other.write_text("another writer's file\n")
+    path, _, _ = write_gains(load_airframe("ranger_ex", root=root), {"roll_kp": 2.5})
+    assert other.read_text() == "another writer's file\n"
+    assert "  roll_kp: 2.5\n" in path.read_text()
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".partial") and p != other]
