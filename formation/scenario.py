@@ -329,6 +329,30 @@ class Scenario(Strict):
             key=lambda e: (e[0], 0 if e[1] == "end" else 1, e[2]))
 
 
+def random_sources(sc: Scenario) -> list[str]:
+    """The scenario's fields through which its seed can matter (each makes draws from a
+    generator seeded from it). Empty: every seed flies the same run (the log's messages are
+    the same bytes, bar the start event naming the seed), so a sweep over seeds says so up
+    front instead of flying N copies of one run without a word. Not empty: seeds may still
+    fly alike where the draws change nothing (a lossy link between aircraft out of range)."""
+    found = []
+    gps = sc.sensors.gps
+    if gps.sigma_m > 0.0:
+        found.append("sensors.gps.sigma_m")
+    if gps.velocity_sigma_mps > 0.0:
+        found.append("sensors.gps.velocity_sigma_mps")
+    # 0 and 1 lose no packet or every one, whatever is drawn
+    if 0.0 < sc.radio.loss_probability < 1.0:
+        found.append("radio.loss_probability")
+    if sc.environment.turbulence.severity > 0:
+        found.append("environment.turbulence.severity")
+    for i, f in enumerate(sc.faults):
+        if (f.type == "gps_degraded" and f.sigma_m > 0.0) or (
+                f.type == "radio_lossy" and 0.0 < f.loss_probability < 1.0):
+            found.append(f"faults[{i}] ({f.type})")
+    return found
+
+
 class FaultSchedule:
     """A scenario's fault timeline taken in order as simulated time passes: the simulator
     and ``formation fly`` each keep one, so both apply the same events at the same times.

@@ -46,6 +46,7 @@ import json
 import math
 import os
 import statistics
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -114,6 +115,9 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("seeds must lie in [0, 2^31)", field="seed-start")
     grid = build_grid(loaded, overrides)          # validates every combination: may raise
     check_backend(backend)                        # Ray missing or unreachable: raises here
+    note = _same_run_note(loaded.scenario.name, grid, len(seeds))
+    if note:  # before the runs: a long sweep of identical runs can still be stopped
+        print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
     name = loaded.scenario.name
     out_dir = args.out or Path("logs") / f"sweep-{name}"
     if out_dir.exists() and not out_dir.is_dir():
@@ -143,10 +147,13 @@ def execute(args: argparse.Namespace) -> int:
                            for o in overrides],
             "backend": backend.name, "workers": workers, "wall_time_s": wall_s,
             "runs_planned": len(jobs), "runs_done": len(rows),
-            "interrupted": interrupted is not None}
+            "interrupted": interrupted is not None,
+            "random_sources": [list(point.random_sources) for point in grid]}
     write_outputs(out_dir, table, stats, meta)
     failed = [r for r in rows if r["status"] != "completed"]
     print(format_report(name, table, stats, meta, failed))
+    if note:
+        print(f"note: {note}")
     print(f"table: {out_dir / 'sweep.csv'}  (and sweep.json)")
     if interrupted is not None:
         raise interrupted
@@ -236,10 +243,13 @@ def set_path(data: Any, override: Override, value: Any) -> tuple:
 class GridPoint:
     params: tuple[tuple[str, Any], ...]   # (dotted key, value) in --set order
     data: dict                            # the overridden document
+    random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
 
 
 def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
     """Every combination of override values, each document validated like ``formation run``."""
+    from formation.scenario import random_sources
+
     points = []
     for combo in itertools.product(*(o.values for o in overrides)):
         data = copy.deepcopy(loaded.doc.data)
@@ -247,12 +257,26 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
             set_path(data, o, value)
         params = tuple((".".join(o.path), v) for o, v in zip(overrides, combo))
         try:
-            validate_document(loaded, data)
+            new = validate_document(loaded, data)
         except ConfigError as exc:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
-        points.append(GridPoint(params, data))
+        points.append(GridPoint(params, data, tuple(random_sources(new.scenario))))
     return points
+
+
+def _same_run_note(name: str, grid: list[GridPoint], n_seeds: int) -> str | None:
+    """What to tell a user whose seeds cannot differ (no random source in effect)."""
+    fixed = [point for point in grid if not point.random_sources]
+    if n_seeds < 2 or not fixed:
+        return None
+    what = "no random source in effect (GPS noise, radio loss, turbulence, noisy faults)"
+    if len(fixed) == len(grid):
+        return f"{name} has {what}: its {n_seeds} seeds fly the same run"
+    sets = "; ".join(", ".join(f"{k}={_short(v)}" for k, v in point.params) for point in fixed)
+    verb = "has" if len(fixed) == 1 else "have"
+    return (f"{len(fixed)} of {len(grid)} parameter sets ({sets}) {verb} {what}: "
+            f"their seeds fly the same run")
 
 
 def _short(v: Any) -> str:

@@ -243,7 +243,10 @@ def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
         assert time.monotonic() - t0 < 15
-        assert err.strip().splitlines() == ["formation sweep: interrupted"], err
+        # sine_pid is noise-free: the warning that its seeds fly one run comes first
+        assert [line for line in err.strip().splitlines()
+                if not line.startswith("formation sweep: warning: sine_pid has no random")
+                ] == ["formation sweep: interrupted"], err
         # the resource tracker spawn starts ends when its last holder does: allow a moment
         deadline = time.monotonic() + 5
         while _live_in_group(proc.pid) and time.monotonic() < deadline:
@@ -338,3 +341,89 @@ def test_a_sweep_too_large_to_hold_is_refused_at_once(tmp_path, args) -> None:
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1 and "100000 runs a sweep may have" in err[0], err
     assert time.monotonic() - t0 < 60 and not (tmp_path / "out").exists()
+
+
+def _payloads(path: Path) -> list[tuple[str, int, bytes]]:
+    """Every message but the start event, which names the seed."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        out = [(channel.topic, message.log_time, message.data)
+               for _, channel, message in make_reader(f).iter_messages()]
+    start = next(i for i, (topic, _, data) in enumerate(out)
+                 if topic == "/events" and b"seed" in data)
+    return out[:start] + out[start + 1:]
+
+
+def _two_seeds(tmp_path: Path, name: str, change) -> tuple[list[str], bool]:
+    """scenario.random_sources of crossing_hybrid (noise-free) with ``change`` applied to its
+    document, and whether seeds 1 and 2 log the same messages, byte for byte (the metadata
+    and the start event, which name the seed, aside)."""
+    from formation.orchestrator import Simulation
+    from formation.scenario import Scenario, load_scenario, random_sources
+
+    loaded = load_scenario(SCENARIOS / "crossing_hybrid.yaml")
+    doc = loaded.scenario.model_dump()
+    doc["duration_s"] = 3.0
+    change(doc)
+    logs = []
+    for seed in (1, 2):
+        loaded.scenario = Scenario.model_validate({**doc, "seed": seed})
+        logs.append(tmp_path / f"{name}-{seed}.mcap")
+        Simulation(loaded, log_path=logs[-1], log_writer="inline").run()
+    return random_sources(loaded.scenario), _payloads(logs[0]) == _payloads(logs[1])
+
+
+def _set(path: str, value):
+    def change(doc):
+        *head, last = path.split(".")
+        for key in head:
+            doc = doc[key]
+        doc[last] = value
+    return change
+
+
+def _fault(fault: dict):
+    return lambda doc: doc["faults"].append(fault)
+
+
+@pytest.mark.parametrize("name, change, expected", [
+    ("noise_free", lambda doc: None, []),
+    ("every_packet_lost", _set("radio.loss_probability", 1.0), []),
+    ("gps_noise", _set("sensors.gps.sigma_m", 1.0), ["sensors.gps.sigma_m"]),
+    ("velocity_noise", _set("sensors.gps.velocity_sigma_mps", 0.5),
+     ["sensors.gps.velocity_sigma_mps"]),
+    ("radio_loss", _set("radio.loss_probability", 0.3), ["radio.loss_probability"]),
+    ("turbulence", _set("environment.turbulence.severity", 3),
+     ["environment.turbulence.severity"]),
+    ("gps_degraded", _fault({"type": "gps_degraded", "agent": 2, "start_s": 1.0, "end_s": 2.0,
+                             "sigma_m": 2.0}), ["faults[0] (gps_degraded)"]),
+    # on aircraft 3, the one whose flight these 3 s depend on what it hears (a lost packet
+    # need not change what a controller does: its observation of the others is discrete)
+    ("radio_lossy", _fault({"type": "radio_lossy", "agent": 3, "start_s": 1.0, "end_s": 2.0,
+                            "loss_probability": 0.5}), ["faults[0] (radio_lossy)"]),
+])
+def test_random_sources_are_exactly_what_makes_seeds_differ(tmp_path, name, change,
+                                                            expected) -> None:
+    sources, same = _two_seeds(tmp_path, name, change)
+    assert sources == expected
+    assert same == (not expected), "the seed changed the log" if same is False else \
+        "the seed changed nothing"
+
+
+def test_a_sweep_of_seeds_that_cannot_differ_says_so(tmp_path) -> None:
+    # 40 seeds of the noise-free crossing_hybrid flew 40 copies of one run without a word
+    out = tmp_path / "same"
+    proc = run_job_cli("sweep", [str(SCENARIOS / "crossing_hybrid.yaml"), "--seeds", "2",
+                                 "--set", "duration_s=2", "--set", "sensors.gps.sigma_m=0,1",
+                                 "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    assert ("warning: 1 of 2 parameter sets (duration_s=2, sensors.gps.sigma_m=0) has no "
+            "random source in effect") in proc.stderr
+    assert "note: 1 of 2 parameter sets" in proc.stdout
+    rows, doc = _read(out)
+    assert doc["sweep"]["random_sources"] == [[], ["sensors.gps.sigma_m"]]
+    by_set = {}
+    for r in rows:
+        by_set.setdefault(r["set.sensors.gps.sigma_m"], set()).add(r["steady_state_error_m"])
+    assert len(by_set["0"]) == 1 and len(by_set["1"]) == 2  # as the note said
