@@ -105,6 +105,9 @@ class FormationGeometry:
         self.margins = spec.margins
         self._main: dict[int, Vec3] = {o.agent: tuple(o.main_m) for o in spec.offsets}
         self._alt: dict[int, Vec3] = {o.agent: tuple(o.alt_m or o.main_m) for o in spec.offsets}
+        # An agent given no alternative has none: its alternative is its main point, through
+        # changes too (it stayed at the first main point, drawn and measured against there)
+        self._alt_given = {o.agent for o in spec.offsets if o.alt_m is not None}
         self._changes = sorted(spec.changes, key=lambda c: c.at_s)
         self._next_change = 0
 
@@ -117,6 +120,9 @@ class FormationGeometry:
             self._main[ch.agent] = tuple(ch.main_m)
             if ch.alt_m is not None:
                 self._alt[ch.agent] = tuple(ch.alt_m)
+                self._alt_given.add(ch.agent)
+            elif ch.agent not in self._alt_given:
+                self._alt[ch.agent] = self._main[ch.agent]
             applied.append(f"agent {ch.agent} formation point -> {list(ch.main_m)} m")
             self._next_change += 1
         return applied

@@ -159,7 +159,9 @@ class AgentOffsets(Strict):
 
 
 class FormationChange(Strict):
-    """At ``at_s`` an agent's main (and optionally alternative) offset changes."""
+    """At ``at_s`` an agent's main (and optionally alternative) offset changes. Without
+    ``alt_m`` the alternative stays as it was: the point last given, or, for an agent never
+    given one, the main point (the new one)."""
 
     at_s: NonNegFloat
     agent: int

@@ -74,6 +74,31 @@ def test_formation_offsets_turn_with_the_reference() -> None:
     assert main[2] == pytest.approx((85.0, 50.0, -100.0))  # "right" of an eastbound leader
 
 
+def test_an_agent_given_no_alternative_point_keeps_none_through_a_change() -> None:
+    # time_varying_detached's alternative points stayed at the first formation's, drawn there
+    # in Foxglove and measured against (true_alt_target_distance_m) after the change
+    geo = FormationGeometry(Formation.model_validate({
+        "margins": {"eps_d_m": 1, "eps_p_m": 2, "eps_r_m": 3, "eps_c_m": 4},
+        "offsets": [{"agent": 1, "main_m": [15, 0, 0]},
+                    {"agent": 2, "main_m": [0, 15, 0], "alt_m": [0, -15, 0]},
+                    {"agent": 3, "main_m": [-15, 0, 0]}],
+        "changes": [{"at_s": 10, "agent": 1, "main_m": [10, 0, 0]},
+                    {"at_s": 10, "agent": 2, "main_m": [0, 10, 0]},
+                    {"at_s": 10, "agent": 3, "main_m": [-15, 5, 0], "alt_m": [-15, -5, 0]},
+                    {"at_s": 20, "agent": 3, "main_m": [-10, 0, 0]}]}))
+    ref = ReferenceState(0.0, (0.0, 0.0, -100.0), 0.0, 17.0, 0.0, 100.0)
+    geo.apply_changes(10.0)
+    main, alt = geo.points(ref)
+    assert alt[1] == main[1] == pytest.approx((10.0, 0.0, -100.0))   # none given: follows
+    assert main[2] == pytest.approx((0.0, 10.0, -100.0))
+    assert alt[2] == pytest.approx((0.0, -15.0, -100.0))             # its own: kept
+    assert alt[3] == pytest.approx((-15.0, -5.0, -100.0))
+    geo.apply_changes(20.0)
+    main, alt = geo.points(ref)
+    assert main[3] == pytest.approx((-10.0, 0.0, -100.0))
+    assert alt[3] == pytest.approx((-15.0, -5.0, -100.0))            # given by a change: kept
+
+
 def _truth(n: float, e: float) -> AgentState:
     return AgentState(0.0, (n, e, -100.0), (17.0, 0.0, 0.0), 0.0, 0.0, 0.0, 17.0, 0.0, 0.0,
                       100.0, 0.0, 0.0, 0.5)
