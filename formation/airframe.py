@@ -230,6 +230,9 @@ def _declared_gains(airframe: str, model: ET.Element, systems_dir: pathlib.Path)
             text = (prop.text or "").strip()
             if text.startswith(AUTOPILOT_GAIN_PREFIX):
                 names.append(text[len(AUTOPILOT_GAIN_PREFIX):])
+    # a gain is declared once and read again wherever the autopilot uses it: one name each,
+    # or the "known:" list of an error repeats half of them
+    names = list(dict.fromkeys(names))
     if not names:
         raise AirframeError(f"airframe {airframe!r}: no autopilot gains declared; include "
                             '<system file="formation_autopilot"/>')

@@ -1,0 +1,45 @@
+"""README "Adding an airframe", followed as a user does it: a copy of ranger_ex made heavier in
+a folder of one's own named by FORMATION_AIRCRAFT_PATH, with the gains.yaml it was copied with.
+Real JSBSim and the real airframe files, through the command line."""
+
+from __future__ import annotations
+
+import pathlib
+import re
+import shutil
+
+import pytest
+
+from formation.airframe import load_airframe
+from formation.cli import main
+from formation.errors import AirframeError
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _new_airframe(root: pathlib.Path, name: str, mass_kg: float) -> pathlib.Path:
+    """The README's steps: systems/ copied, ranger_ex copied and renamed, mass edited."""
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    folder = root / name
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", folder)
+    (folder / "ranger_ex.xml").rename(folder / f"{name}.xml")
+    model = folder / f"{name}.xml"
+    text = model.read_text()
+    for old, new in (('<fdm_config name="ranger_ex"', f'<fdm_config name="{name}"'),
+                     ('<emptywt unit="KG"> 2.8 </emptywt>',
+                      f'<emptywt unit="KG"> {mass_kg} </emptywt>')):
+        assert old in text, old
+        text = text.replace(old, new)
+    model.write_text(text)
+    return folder
+
+
+def test_unknown_gain_error_lists_each_known_gain_once(tmp_path):
+    folder = _new_airframe(tmp_path, "my_uav", 2.8)
+    gains = folder / "gains.yaml"
+    gains.write_text(gains.read_text().replace("  speed_kp:", "  sped_kp:", 1))
+    with pytest.raises(AirframeError) as info:
+        load_airframe("my_uav", root=tmp_path)
+    known = re.search(r"known: ([^)]*)\)", str(info.value)).group(1).split(", ")
+    assert "speed_kp" in known
+    assert len(known) == len(set(known)), known
