@@ -128,9 +128,14 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
                      integration_rate_hz: float = 200.0) -> Envelope:
     ac = _aircraft(airframe, integration_rate_hz)
     cruise_guess = airframe.gains.limits.cruise_airspeed_mps
-    if _trims(ac, cruise_guess, altitude_m) is None:
-        raise TrimError(f"airframe {airframe.name!r}: does not trim at its own cruise airspeed "
-                        f"{cruise_guess} m/s (gains.yaml limits.cruise_airspeed_mps)")
+    try:
+        ac.trim_steady(InitialState(0.0, 0.0, altitude_m, 0.0, cruise_guess))
+    except TrimError as exc:
+        # the trim's own message says on which side of the envelope the speed lies (below the
+        # stall, above the maximum): without it a user whose new airframe stalls above the
+        # cruise copied from another could not tell which way to move it
+        raise TrimError(f"{exc}; the envelope starts from trim at limits.cruise_airspeed_mps "
+                        f"({airframe.directory / 'gains.yaml'})") from None
     # bracket the low and high ends by halving/doubling from cruise
     low_bad = cruise_guess
     while _trims(ac, low_bad, altitude_m) is not None and low_bad > 1.0:

@@ -43,3 +43,22 @@ def test_unknown_gain_error_lists_each_known_gain_once(tmp_path):
     known = re.search(r"known: ([^)]*)\)", str(info.value)).group(1).split(", ")
     assert "speed_kp" in known
     assert len(known) == len(set(known)), known
+
+
+@pytest.fixture()
+def heavy_root(tmp_path, monkeypatch) -> pathlib.Path:
+    # 7 kg on the 2.8 kg airframe's wing: the stall (~16.4 m/s) is above the 16 m/s cruise
+    # of the gains.yaml copied with it
+    _new_airframe(tmp_path, "heavy", 7.0)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    return tmp_path
+
+
+@pytest.mark.parametrize("command", ["steps", "envelope"])
+def test_a_cruise_below_the_new_stall_is_one_line_naming_the_cause_and_the_gains_file(
+        heavy_root, command, capsys):
+    assert main([command, "heavy"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "below the stall speed" in err, err
+    assert "limits.cruise_airspeed_mps" in err and str(heavy_root / "heavy" / "gains.yaml") in err
