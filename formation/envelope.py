@@ -200,8 +200,12 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
 
 def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str:
     rows = [
-        f"Envelope of {env.airframe} at {env.altitude_m:g} m (computed from the JSBSim model: "
-        f"trims and closed-loop turns, {integration_rate_hz:g} Hz)",
+        # True airspeeds scale with 1/sqrt(density): "at 100 m" alone hid that the origin is
+        # at 400 m MSL, and the shipped scenarios fly 700 m higher, where the stall is ~3 % faster
+        f"Envelope of {env.airframe} at {env.altitude_m:g} m above an origin at "
+        f"{ORIGIN.altitude_msl_m:g} m MSL ({ORIGIN.altitude_msl_m + env.altitude_m:g} m MSL, "
+        f"standard atmosphere; computed from the JSBSim model: trims and closed-loop turns, "
+        f"{integration_rate_hz:g} Hz)",
         f"{'quantity':36s} {'value':>12s}  condition",
         f"{'stall speed (1 g, level)':36s} {env.stall_speed_mps:8.2f} m/s  lowest speed that "
         f"trims level, alpha {env.stall_alpha_deg:.1f} deg",
@@ -244,7 +248,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("airframes", nargs="*", metavar="AIRFRAME",
                         help="airframe names (default: every airframe under aircraft/)")
     parser.add_argument("--altitude", type=float, default=100.0, metavar="M",
-                        help="height above the origin (default 100)")
+                        help=f"height above the origin, which is at "
+                             f"{ORIGIN.altitude_msl_m:g} m MSL (default 100)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ",
                         help="JSBSim integration rate (default 200)")
 

@@ -62,3 +62,14 @@ def test_a_cruise_below_the_new_stall_is_one_line_naming_the_cause_and_the_gains
     assert err.count("\n") == 1 and "Traceback" not in err
     assert "below the stall speed" in err, err
     assert "limits.cruise_airspeed_mps" in err and str(heavy_root / "heavy" / "gains.yaml") in err
+
+
+def test_envelope_says_how_high_above_sea_level_it_was_computed(tmp_path, monkeypatch, capsys):
+    # true airspeeds depend on the density: "at 100 m" is not enough to compare its stall
+    # speed with a scenario's start (the shipped ones have their origin at 1100 m MSL)
+    _new_airframe(tmp_path, "my_uav", 3.9)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    assert main(["envelope", "my_uav", "--altitude", "800", "--rate", "100"]) == 0
+    out = capsys.readouterr().out
+    header = out.splitlines()[0]
+    assert "at 800 m above an origin at 400 m MSL (1200 m MSL" in header, header
