@@ -16,7 +16,9 @@ import json
 import sys
 from typing import Any, Sequence
 
+from formation.errors import EXIT_BAD_INPUT, ConfigError
 from formation.log import AGENT_COLOURS_RGBA, REFERENCE_FRAME, WORLD_FRAME, frame_id
+from formation.scenario import MAX_AGENT_ID
 
 
 def _hex(rgba: Sequence[float]) -> str:
@@ -132,9 +134,35 @@ def panels_in_tree(node: Any) -> list[str]:
     return panels_in_tree(node["first"]) + panels_in_tree(node["second"])
 
 
+def parse_agent_ids(args: Sequence[str]) -> list[int]:
+    """The agent ids a layout is for; ConfigError (one line) for what no scenario can hold.
+
+    Checked like a scenario's ``agents[].id`` (1..250, each once): ``abc`` was a ValueError
+    traceback, and ``0`` or a repeated id gave, without a word, a layout of panels for an
+    aircraft no log has, or of every series twice."""
+    ids: list[int] = []
+    for a in args:
+        try:
+            aid = int(a)
+        except ValueError:
+            raise ConfigError(f"{a!r} is not an agent id (the scenario's agents[].id, "
+                              f"1..{MAX_AGENT_ID})") from None
+        if not 1 <= aid <= MAX_AGENT_ID:
+            raise ConfigError(f"agent id {aid} is out of range (1..{MAX_AGENT_ID}, "
+                              "the MAVLink system ids a scenario allows)")
+        if aid in ids:
+            raise ConfigError(f"agent id {aid} is given twice")
+        ids.append(aid)
+    return ids or [1, 2, 3]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    ids = [int(a) for a in args] or [1, 2, 3]
+    try:
+        ids = parse_agent_ids(args)
+    except ConfigError as exc:
+        print(f"formation.layout: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     json.dump(build_layout(ids), sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0

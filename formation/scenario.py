@@ -184,8 +184,11 @@ class AgentInitial(Strict):
     airspeed_mps: PositiveFloat
 
 
+MAX_AGENT_ID = 250  # MAVLink system ids go to 255: the last few are left to ground stations
+
+
 class Agent(Strict):
-    id: Annotated[int, Field(ge=1, le=250)]  # doubles as the MAVLink system id
+    id: Annotated[int, Field(ge=1, le=MAX_AGENT_ID)]  # doubles as the MAVLink system id
     airframe: Annotated[str, Field(min_length=1)]
     initial: AgentInitial
     controller: ControllerConfig

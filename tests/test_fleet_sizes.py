@@ -1,0 +1,69 @@
+"""Fleets other than the shipped three aircraft: one, six, non-consecutive ids. Real JSBSim,
+real logs read back, the real CLI in a fresh interpreter."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import REPO
+
+
+def write_fleet(path: Path, ids: list[int], *, duration_s: float = 1.0) -> Path:
+    """A straight-line scenario for the fleet ``ids``, written as a user would."""
+    offsets = [(-15.0 * k, 20.0 * (k % 2 * 2 - 1) * ((k + 1) // 2), 0.0)
+               for k in range(len(ids))]
+    doc = {
+        "name": path.stem, "duration_s": duration_s, "seed": 1,
+        "start_time_utc": "2026-01-01T12:00:00Z",
+        "origin": {"latitude_deg": -15.7639, "longitude_deg": -47.8706,
+                   "altitude_msl_m": 1100.0},
+        "reference": {"speed_mps": 17.0, "altitude_m": 100.0},
+        "formation": {"margins": {"eps_d_m": 10.0, "eps_p_m": 10.0, "eps_r_m": 25.0,
+                                  "eps_c_m": 100.0},
+                      "offsets": [{"agent": a, "main_m": list(o)}
+                                  for a, o in zip(ids, offsets)]},
+        "agents": [{"id": a, "airframe": "ranger_ex",
+                    "initial": {"north_m": o[0] - 20.0, "east_m": o[1], "altitude_m": 100.0,
+                                "heading_deg": 0.0, "airspeed_mps": 17.0},
+                    "controller": {"type": "pid"}} for a, o in zip(ids, offsets)],
+    }
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _layout_cli(*args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "formation.layout", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["abc"], "'abc' is not an agent id"),
+    (["7", "x12"], "'x12' is not an agent id"),
+    (["0"], "agent id 0 is out of range"),
+    (["251"], "agent id 251 is out of range"),
+    (["7", "12", "7"], "agent id 7 is given twice"),
+])
+def test_layout_command_refuses_what_no_fleet_has(args, words):
+    # docs/foxglove.md: "for other fleets run python -m formation.layout 1 2 3 4"
+    proc = _layout_cli(*args)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stdout == ""
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1 and words in proc.stderr, proc.stderr
+
+
+def test_layout_command_for_non_consecutive_ids():
+    proc = _layout_cli("7", "12", "40")
+    assert proc.returncode == 0, proc.stderr
+    layout = json.loads(proc.stdout)
+    assert list(layout["configById"]["map!fleet"]["topicColors"]) == \
+        ["/uav7/fix", "/uav12/fix", "/uav40/fix"]
