@@ -7,6 +7,8 @@ from __future__ import annotations
 import pathlib
 import re
 import shutil
+import subprocess
+import sys
 
 import pytest
 
@@ -73,3 +75,21 @@ def test_envelope_says_how_high_above_sea_level_it_was_computed(tmp_path, monkey
     out = capsys.readouterr().out
     header = out.splitlines()[0]
     assert "at 800 m above an origin at 400 m MSL (1200 m MSL" in header, header
+
+
+def test_derive_py_in_a_copy_rewrites_the_new_airframes_model_file(tmp_path):
+    # the copied model's header says to edit derive.py and rerun it: in the copy that wrote a
+    # ranger_ex.xml nothing reads, and my_uav.xml kept flying the old mass
+    folder = _new_airframe(tmp_path, "my_uav", 2.8)
+    derive = folder / "derive.py"
+    text = derive.read_text()
+    assert '"mass_kg": 2.8,' in text
+    derive.write_text(text.replace('"mass_kg": 2.8,', '"mass_kg": 3.92,', 1))
+    out = subprocess.run([sys.executable, str(derive)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert not (folder / "ranger_ex.xml").exists()
+    model = (folder / "my_uav.xml").read_text()
+    assert "<emptywt unit=\"KG\"> 3.92 </emptywt>" in model
+    assert '<fdm_config name="my_uav"' in model
+    assert load_airframe("my_uav", root=tmp_path).model_file == folder / "my_uav.xml"

@@ -1,6 +1,8 @@
 """Derive every coefficient of the Ranger-EX JSBSim model from its geometry, and write ranger_ex.xml.
 
-Run:  python aircraft/ranger_ex/derive.py            (rewrites ranger_ex.xml beside this file)
+Run:  python aircraft/ranger_ex/derive.py            (rewrites ranger_ex.xml beside this file;
+                                                       in a copy renamed NAME/ holding NAME.xml,
+                                                       that file)
       python aircraft/ranger_ex/derive.py --print    (prints the derivation table only)
 
 DERIVATION.md explains each input and formula; this script is the arithmetic, so the model
@@ -239,8 +241,19 @@ def main() -> int:
     for key, val in {**INPUTS, **d}.items():
         print(f"{key:34s} {val:12.5g}")
     if not args.print:
-        out = pathlib.Path(__file__).with_name("ranger_ex.xml")
-        out.write_text(render_xml(INPUTS, d))
+        here = pathlib.Path(__file__).resolve().parent
+        own = here / f"{here.name}.xml"
+        text = render_xml(INPUTS, d)
+        if here.name != "ranger_ex" and own.is_file():
+            # a copy of this folder made into a new airframe (README "Adding an airframe":
+            # NAME/NAME.xml) is read as NAME.xml: writing ranger_ex.xml beside it left the
+            # model the simulator flies unchanged, without a word
+            out = own
+            text = text.replace('<fdm_config name="ranger_ex"',
+                                f'<fdm_config name="{here.name}"', 1)
+        else:
+            out = here / "ranger_ex.xml"
+        out.write_text(text)
         print(f"wrote {out}")
     return 0
 
