@@ -50,13 +50,20 @@ TRAIL_HISTORY_POINTS = 300
 REFERENCE_FRAME = "reference"
 STATE_PACKAGE = "formation"
 
-# Colours per agent (RGBA 0..1), cycled; chosen to stay distinct on the light Map tiles.
+# Colours per agent (RGBA 0..1), in scenario order, cycled; chosen to stay distinct on the
+# light Map tiles and away from the reference's greys. Ten, so a fleet of up to ten has a
+# colour per aircraft: with five, the sixth aircraft's track, model and trail were the first's.
 AGENT_COLOURS_RGBA: tuple[tuple[float, float, float, float], ...] = (
     (0.90, 0.20, 0.20, 1.0),
     (0.15, 0.45, 0.90, 1.0),
     (0.10, 0.70, 0.30, 1.0),
     (0.95, 0.60, 0.10, 1.0),
     (0.60, 0.30, 0.80, 1.0),
+    (0.00, 0.70, 0.75, 1.0),
+    (0.90, 0.30, 0.65, 1.0),
+    (0.55, 0.35, 0.15, 1.0),
+    (0.55, 0.65, 0.05, 1.0),
+    (0.10, 0.20, 0.55, 1.0),
 )
 
 # foxglove.Log levels by name (LogLevel members are looked up lazily: the SDK is imported late).

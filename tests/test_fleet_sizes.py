@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import REPO
+from conftest import REPO, run_cli
+from mcap_check import check_with_python_reader
 
 
 def write_fleet(path: Path, ids: list[int], *, duration_s: float = 1.0) -> Path:
@@ -67,3 +68,42 @@ def test_layout_command_for_non_consecutive_ids():
     layout = json.loads(proc.stdout)
     assert list(layout["configById"]["map!fleet"]["topicColors"]) == \
         ["/uav7/fix", "/uav12/fix", "/uav40/fix"]
+
+
+@pytest.fixture(scope="module")
+def six_aircraft_log(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("six")
+    scenario = write_fleet(tmp / "six.yaml", [1, 2, 3, 4, 5, 6])
+    out = tmp / "six.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(out), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_six_aircraft_have_six_colours(six_aircraft_log):
+    # The Map panel draws each /uavN/fix track in the fix's colour, the 3D panel each model
+    # and trail in it: with a palette of five, uav6 was drawn in uav1's red.
+    py = check_with_python_reader(six_aircraft_log)
+    colours = {}
+    for aid in range(1, 7):
+        c = py.messages[f"/uav{aid}/fix"][0][1]["color"]
+        colours[aid] = (c["r"], c["g"], c["b"])
+    assert len(set(colours.values())) == 6, colours
+    scene = py.messages["/scene"][0][1]
+    models = {}
+    for entity in scene["entities"]:
+        if entity["id"].startswith("aircraft/"):
+            c = entity["cubes"][0]["color"]
+            models[entity["id"]] = (c["r"], c["g"], c["b"])
+    assert len(set(models.values())) == 6, models
+
+
+def test_six_aircraft_layout_matches_the_log(six_aircraft_log):
+    proc = _layout_cli("1", "2", "3", "4", "5", "6")
+    assert proc.returncode == 0, proc.stderr
+    topic_colours = json.loads(proc.stdout)["configById"]["map!fleet"]["topicColors"]
+    assert len(set(topic_colours.values())) == 6
+    py = check_with_python_reader(six_aircraft_log)
+    for topic, hex_colour in topic_colours.items():
+        c = py.messages[topic][0][1]["color"]
+        assert hex_colour == "#" + "".join(f"{round(c[k] * 255):02x}" for k in "rgb")
