@@ -497,8 +497,8 @@ def _ray_runtime_env() -> dict:
         env_vars["PYTHONPATH"] = os.pathsep.join(
             [package_parent] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
     aircraft = os.environ.get("FORMATION_AIRCRAFT_PATH")
-    if aircraft:
-        env_vars["FORMATION_AIRCRAFT_PATH"] = aircraft
+    if aircraft:   # absolute: a cluster's workers do not run in this working directory
+        env_vars["FORMATION_AIRCRAFT_PATH"] = str(Path(aircraft).expanduser().resolve())
     return {"env_vars": env_vars} if env_vars else {}
 
 

@@ -302,6 +302,10 @@ def validate_document(loaded, data: dict):
 def make_jobs(loaded, grid: list[GridPoint], seeds: list[int],
               log_dir: Path | None) -> list[dict]:
     jobs = []
+    # A worker need not share this process's working directory (a Ray cluster's workers run
+    # in the cluster's): relative paths (the scenario, hence its policy files, and the logs)
+    # are resolved here, or they would name other files there, or none.
+    cwd = os.getcwd()
     for g_index, point in enumerate(grid):
         for seed in seeds:
             run = len(jobs)
@@ -310,8 +314,9 @@ def make_jobs(loaded, grid: list[GridPoint], seeds: list[int],
             jobs.append({
                 "run": run, "grid_index": g_index, "seed": seed, "params": point.params,
                 "data": data, "lines": loaded.doc.lines, "source": loaded.doc.source,
-                "path": str(loaded.path),
+                "path": os.path.join(cwd, loaded.path),
                 "log_path": str(log_dir / f"run{run:04d}-seed{seed}.mcap") if log_dir else None,
+                "cwd": cwd,
             })
     return jobs
 
@@ -325,7 +330,7 @@ def run_one(job: dict) -> dict:
 
     doc = SourcedDocument(data=job["data"], lines=job["lines"], source=job["source"])
     loaded = LoadedScenario(Scenario.model_validate(job["data"]), doc, Path(job["path"]))
-    log_path = Path(job["log_path"]) if job["log_path"] else None
+    log_path = Path(job["cwd"], job["log_path"]) if job["log_path"] else None
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     # Inline writer: a sweep already keeps every core busy with runs, and a writer process
     # per run would only add its packing and unpacking to the total.

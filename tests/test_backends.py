@@ -64,3 +64,14 @@ def test_ray_loses_the_same_job_with_the_same_kind(monkeypatch) -> None:
     assert local_results[VICTIM].kind == ray_results[VICTIM].kind
     assert local_results[:VICTIM] + local_results[VICTIM + 1:] == \
         ray_results[:VICTIM] + ray_results[VICTIM + 1:]
+
+
+def test_ray_workers_get_an_absolute_aircraft_path(tmp_path, monkeypatch) -> None:
+    """FORMATION_AIRCRAFT_PATH=aircraft went to a cluster's workers as is, where it names a
+    folder under the cluster's working directory, not the user's."""
+    from formation.backends import _ray_runtime_env
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", "aircraft")
+    assert _ray_runtime_env()["env_vars"]["FORMATION_AIRCRAFT_PATH"] == str(
+        tmp_path.resolve() / "aircraft")

@@ -427,3 +427,28 @@ def test_a_sweep_of_seeds_that_cannot_differ_says_so(tmp_path) -> None:
     for r in rows:
         by_set.setdefault(r["set.sensors.gps.sigma_m"], set()).add(r["steady_state_error_m"])
     assert len(by_set["0"]) == 1 and len(by_set["1"]) == 2  # as the note said
+
+
+def test_a_run_does_not_depend_on_the_working_directory_of_its_worker(tmp_path,
+                                                                       monkeypatch) -> None:
+    """A Ray cluster's workers run in the cluster's directory, not the user's: every run of
+    `--address` sweep of a scenario named relatively failed ("cannot read policy"), and with
+    --keep-logs the logs went to a folder of that name under the cluster's directory."""
+    from formation.scenario import load_scenario
+    from formation.sweep import build_grid, make_jobs, parse_override, run_one
+
+    # not at the same depth, or a relative path would still reach the same files
+    user, worker = tmp_path / "user", tmp_path / "cluster" / "session" / "worker"
+    user.mkdir()
+    worker.mkdir(parents=True)
+    monkeypatch.chdir(user)
+    # relative path; its hybrid policy is a path relative to the scenario's folder
+    loaded = load_scenario(os.path.relpath(SCENARIOS / "fault_gps_degraded.yaml"))
+    grid = build_grid(loaded, [parse_override("duration_s=1")])
+    (user / "out" / "logs").mkdir(parents=True)
+    jobs = make_jobs(loaded, grid, [1], Path("out") / "logs")
+    monkeypatch.chdir(worker)
+    summary = run_one(jobs[0])
+    assert summary["status"] == "completed" and summary["sim_time_s"] == 1.0
+    assert (user / "out" / "logs" / "run0000-seed1.mcap").stat().st_size > 0
+    assert not any(worker.iterdir())
