@@ -49,6 +49,15 @@ def aircraft_root() -> pathlib.Path:
                             "formation_aircraft package") from exc
 
 
+def root_hint() -> str:
+    """Where aircraft_root() came from, for an "unknown airframe" message: the usual cause is a
+    shell in which the README's ``export FORMATION_AIRCRAFT_PATH`` was not run."""
+    env = os.environ.get(ENV_AIRCRAFT_PATH)
+    if env:
+        return f"{ENV_AIRCRAFT_PATH}={env}"
+    return f"{ENV_AIRCRAFT_PATH} is not set"
+
+
 def is_installed_copy(root: pathlib.Path) -> bool:
     """Whether ``root`` is the installed ``formation_aircraft`` package (site-packages), not
     the repository's aircraft/ (which an editable install also lists) nor a folder of the
@@ -145,8 +154,9 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
     model_file = directory / f"{name}.xml"
     if not name or "/" in name or not model_file.is_file():
         known = ", ".join(list_airframes(base)) or "none"
-        raise AirframeError(f"unknown airframe {name!r} (no {model_file}); known airframes: {known}",
-                            source=str(directory))
+        hint = f"; {root_hint()}" if root is None else ""
+        raise AirframeError(f"unknown airframe {name!r} (no {model_file}{hint}); known airframes: "
+                            f"{known}", source=str(directory))
     systems_dir = base / SYSTEMS_DIRNAME
     model = _parse_xml(name, model_file)
     _check_model(name, model, model_file, directory, systems_dir)

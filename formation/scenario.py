@@ -556,10 +556,13 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
         if end is not None and end <= fault.start_s:
             raise doc.error("end_s must be after start_s", ("faults", i, "end_s"))
     if check_airframes:
-        from formation.airframe import list_airframes  # deferred: touches the filesystem
+        from formation.airframe import aircraft_root, list_airframes, root_hint  # deferred
 
         known = list_airframes()
         for i, agent in enumerate(sc.agents):
             if agent.airframe not in known:
-                raise doc.error(f"unknown airframe {agent.airframe!r} (known: "
+                # where it looked: a new airframe is "unknown" in a shell without the
+                # README's export FORMATION_AIRCRAFT_PATH, and the list alone did not say so
+                raise doc.error(f"unknown airframe {agent.airframe!r} (not under "
+                                f"{aircraft_root()}, {root_hint()}; known: "
                                 f"{', '.join(known) or 'none'})", ("agents", i, "airframe"))

@@ -93,3 +93,27 @@ def test_derive_py_in_a_copy_rewrites_the_new_airframes_model_file(tmp_path):
     assert "<emptywt unit=\"KG\"> 3.92 </emptywt>" in model
     assert '<fdm_config name="my_uav"' in model
     assert load_airframe("my_uav", root=tmp_path).model_file == folder / "my_uav.xml"
+
+
+def test_a_scenario_naming_the_new_airframe_in_a_shell_without_the_export_says_so(
+        tmp_path, monkeypatch, capsys):
+    # README: export FORMATION_AIRCRAFT_PATH=~/airframes, then name the airframe in a
+    # scenario; in a new terminal the export is gone and validate only said "unknown airframe"
+    _new_airframe(tmp_path / "airframes", "my_uav", 3.9)
+    scenario = tmp_path / "my_sine.yaml"
+    scenario.write_text((REPO / "scenarios" / "sine_pid.yaml").read_text()
+                        .replace("airframe: ranger_ex", "airframe: my_uav"))
+    monkeypatch.delenv("FORMATION_AIRCRAFT_PATH", raising=False)
+    assert main(["validate", str(scenario)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown airframe 'my_uav'" in err
+    assert "FORMATION_AIRCRAFT_PATH is not set" in err, err
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path / "airframes"))
+    assert main(["validate", str(scenario)]) == 0
+
+
+def test_steps_of_the_new_airframe_without_the_export_says_so(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("FORMATION_AIRCRAFT_PATH", raising=False)
+    assert main(["steps", "my_uav_not_shipped"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "FORMATION_AIRCRAFT_PATH is not set" in err, err
