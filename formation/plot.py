@@ -204,6 +204,15 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
             t, d = _pair_distance(data.agents[a], data.agents[b])
             if d:
                 ax.plot(t, d, lw=1.0, label=f"uav{a}-uav{b}")
+    if not ax.lines:
+        # Said on the figure, over the flight's own time span: a one-aircraft fleet gave
+        # bare axes from 0 to 1 s, as if the log were empty or cut after a second.
+        ax.text(0.5, 0.5, "one aircraft: no pair to separate" if len(ids) < 2
+                else "no positions in this log", transform=ax.transAxes,
+                ha="center", va="center", color="0.5")
+        end_s = max((s.time_s[-1] for s in data.agents.values() if s.time_s), default=0.0)
+        if end_s > 0.0:
+            ax.set_xlim(0.0, end_s)
     eps_p = data.eps("eps_p_m")
     if eps_p is not None:
         ax.axhline(eps_p, color="r", ls="--", lw=1.2, label=f"eps_p = {eps_p:g} m")

@@ -107,3 +107,22 @@ def test_six_aircraft_layout_matches_the_log(six_aircraft_log):
     for topic, hex_colour in topic_colours.items():
         c = py.messages[topic][0][1]["color"]
         assert hex_colour == "#" + "".join(f"{round(c[k] * 255):02x}" for k in "rgb")
+
+
+def test_one_aircraft_separation_figure_says_there_is_no_pair(tmp_path):
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    from formation.plot import make_figures, read_flight
+
+    scenario = write_fleet(tmp_path / "solo.yaml", [7], duration_s=2.0)
+    log = tmp_path / "solo.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    # SVG text kept as text, so the figure's words can be read back
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        make_figures(read_flight(log), tmp_path / "plots", svg=True)
+    svg = (tmp_path / "plots" / "separation.svg").read_text()
+    assert "one aircraft: no pair to separate" in svg
+    # the axis spans the flight (2 s), not matplotlib's empty-axes 0..1
+    assert ">1.5<" in svg or ">1.50<" in svg
