@@ -22,7 +22,10 @@ times to join, drop counts); a figure that is missing in a run (e.g. ``join_time
 run that never joined) is counted as ``missing``.
 
 Outputs are written to ``*.partial`` files and renamed at the end, so a failed start (bad
-input, unreachable Ray) leaves an earlier sweep's files untouched.
+input, unreachable Ray) leaves an earlier sweep's files untouched. A sweep that ends replaces
+an earlier one in its folder: with ``--keep-logs`` the earlier sweep's run logs
+(``logs/runNNNN-seedS.mcap``) are removed, so the folder holds this table's runs only;
+without, they are left and the report says they are not this table's.
 
 A sweep has at most ``MAX_RUNS`` (100 000) runs; more is bad input, refused before anything is
 built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
@@ -45,6 +48,7 @@ import itertools
 import json
 import math
 import os
+import re
 import statistics
 import sys
 import time
@@ -140,6 +144,14 @@ def execute(args: argparse.Namespace) -> int:
     rows = [result_row(job, res) for job, res in zip(jobs, results) if res is not None]
     if interrupted is not None and not rows:
         raise interrupted
+    # The table is replaced, so the logs of an earlier sweep into this folder would sit beside
+    # this one's with nothing to tell them apart: removed when this sweep keeps its own logs
+    # (a folder of mixed runs), named otherwise (not deleted unasked: they may be all that
+    # is left of a long sweep).
+    earlier = _earlier_logs(out_dir / "logs", jobs)
+    if args.keep_logs:
+        for path in earlier:
+            path.unlink(missing_ok=True)
     table = Table.from_rows(rows)
     stats = table.statistics()
     meta = {"scenario": name, "source": str(loaded.path), "seeds": seeds,
@@ -154,6 +166,10 @@ def execute(args: argparse.Namespace) -> int:
     print(format_report(name, table, stats, meta, failed))
     if note:
         print(f"note: {note}")
+    if earlier:
+        print(f"note: {out_dir / 'logs'}: " + (
+            f"removed {len(earlier)} logs of an earlier sweep into this folder" if args.keep_logs
+            else f"{len(earlier)} logs of an earlier sweep, not runs of this table"))
     print(f"table: {out_dir / 'sweep.csv'}  (and sweep.json)")
     if interrupted is not None:
         raise interrupted
@@ -319,6 +335,19 @@ def make_jobs(loaded, grid: list[GridPoint], seeds: list[int],
                 "cwd": cwd,
             })
     return jobs
+
+
+_RUN_LOG = re.compile(r"run\d{4,}-seed\d+\.mcap(\.partial)?")
+
+
+def _earlier_logs(log_dir: Path, jobs: list[dict]) -> list[Path]:
+    """Run logs in ``log_dir`` (by their name) that no job of this sweep writes."""
+    if not log_dir.is_dir():
+        return []
+    ours = {Path(j["log_path"]).name for j in jobs if j["log_path"]}
+    ours |= {name + ".partial" for name in ours}
+    return sorted(p for p in log_dir.iterdir()
+                  if _RUN_LOG.fullmatch(p.name) and p.name not in ours and p.is_file())
 
 
 def run_one(job: dict) -> dict:

@@ -452,3 +452,23 @@ def test_a_run_does_not_depend_on_the_working_directory_of_its_worker(tmp_path,
     assert summary["status"] == "completed" and summary["sim_time_s"] == 1.0
     assert (user / "out" / "logs" / "run0000-seed1.mcap").stat().st_size > 0
     assert not any(worker.iterdir())
+
+
+def test_a_sweep_into_the_folder_of_an_earlier_one_leaves_no_mix_of_logs(tmp_path) -> None:
+    """--keep-logs into a folder that held an earlier sweep left that sweep's run logs
+    beside the new ones (the new table naming only its own), without a word."""
+    out = tmp_path / "again"
+    base = [str(SCENARIO), "--set", "duration_s=1", "--no-progress", "--out", str(out)]
+    first = run_job_cli("sweep", [*base, "--seeds", "2", "--keep-logs"])
+    assert first.returncode == 0, first.stderr
+    # no logs kept this time: the earlier ones are not deleted unasked, but named
+    second = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5"])
+    assert second.returncode == 0, second.stderr
+    assert "2 logs of an earlier sweep, not runs of this table" in second.stdout
+    assert len(list((out / "logs").iterdir())) == 2
+    third = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5", "--keep-logs"])
+    assert third.returncode == 0, third.stderr
+    assert "removed 2 logs of an earlier sweep" in third.stdout
+    rows, _ = _read(out)
+    assert [Path(r["log"]).name for r in rows] == ["run0000-seed5.mcap"]
+    assert sorted(p.name for p in (out / "logs").iterdir()) == ["run0000-seed5.mcap"]
