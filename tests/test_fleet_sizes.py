@@ -126,3 +126,55 @@ def test_one_aircraft_separation_figure_says_there_is_no_pair(tmp_path):
     assert "one aircraft: no pair to separate" in svg
     # the axis spans the flight (2 s), not matplotlib's empty-axes 0..1
     assert ">1.5<" in svg or ">1.50<" in svg
+
+
+SHIPPED_HYBRID = REPO / "scenarios" / "policies" / "hybrid_jesp_h2.json"
+SHIPPED_DETACHED = REPO / "scenarios" / "policies" / "detached_jesp_h2.json"
+
+
+def _with_controller(path: Path, ids: list[int], controller: dict) -> Path:
+    write_fleet(path, ids)
+    doc = yaml.safe_load(path.read_text())
+    for agent in doc["agents"]:
+        agent["controller"] = controller
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize("controller", [
+    {"type": "hybrid", "policy": str(SHIPPED_HYBRID)},
+    {"type": "decpomdp", "policy": str(SHIPPED_DETACHED)},
+])
+def test_a_lone_aircraft_with_a_policy_controller_is_told_to_fly_pid(tmp_path, controller):
+    # The error was "policy is for 3 agents, expected 1", yet no one-agent policy can be made
+    # (`formation solve --agents 1` is refused): the user was sent after nothing.
+    scenario = _with_controller(tmp_path / "solo.yaml", [7], controller)
+    proc = run_cli(["validate", str(scenario)])
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert "agents[0].controller.policy" in proc.stderr
+    assert "two or more aircraft" in proc.stderr and "{type: pid}" in proc.stderr, proc.stderr
+
+
+def test_a_policy_for_another_fleet_size_says_how_to_plan_one(tmp_path):
+    scenario = _with_controller(tmp_path / "four.yaml", [7, 12, 40, 41],
+                                {"type": "hybrid", "policy": str(SHIPPED_HYBRID)})
+    proc = run_cli(["validate", str(scenario)])
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert "policy is for 3 agents, expected 4" in proc.stderr
+    hint = "formation solve hybrid --agents 4 --horizon 2 --solver dp-jesp --out POLICY.json"
+    assert hint in proc.stderr, proc.stderr
+    # ... and the command it gives makes a policy this fleet validates and flies with
+    policy = tmp_path / "POLICY.json"
+    proc = run_cli(["solve", "hybrid", "--agents", "4", "--horizon", "2", "--solver", "dp-jesp",
+                    "--out", str(policy)])
+    assert proc.returncode == 0, proc.stderr
+    scenario = _with_controller(tmp_path / "four.yaml", [7, 12, 40, 41],
+                                {"type": "hybrid", "policy": str(policy)})
+    out = tmp_path / "four.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(out), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["status"] == "completed"
+    assert set(summary["per_agent"]) == {"7", "12", "40", "41"}

@@ -222,12 +222,21 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
     index = ids.index(agent_id)
     prefix = field_prefix + "." if field_prefix else ""
 
-    def policy_for(path: Path, n_actions: int, n_observations: int):
+    def policy_for(path: Path, n_actions: int, n_observations: int, builder: str):
+        if len(ids) < 2:
+            # No policy can fit: the models are about pairs of agents (the builders and
+            # `formation solve` refuse one agent), yet the error was "policy is for 3 agents,
+            # expected 1", sending the user after a one-agent policy.
+            raise ConfigError(f"a {config.type} controller needs a fleet of two or more "
+                              "aircraft (its Dec-POMDP is about pairs of agents); a lone "
+                              "aircraft flies {type: pid}", field=f"{prefix}policy")
         return load_agent_policy(resolve_policy_path(path, base_dir), index, n_agents=len(ids), n_actions=n_actions,
-                                 n_observations=n_observations, field=f"{prefix}policy")
+                                 n_observations=n_observations, field=f"{prefix}policy",
+                                 builder=builder)
 
     if isinstance(config, DecPomdpControllerConfig):
-        policy = policy_for(config.policy, DETACHED_N_ACTIONS, DETACHED_N_OBSERVATIONS)
+        policy = policy_for(config.policy, DETACHED_N_ACTIONS, DETACHED_N_OBSERVATIONS,
+                            "detached")
         return DetachedController(config, policy=policy, limits=limits)
 
     speed = config.speed.apply(gains_speed) if config.speed else gains_speed
@@ -239,7 +248,7 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
         if g.kd != 0.0 and not g.n_f > 0.0:
             raise ConfigError("n_f must be > 0 when kd != 0", field=f"{prefix}{name}.n_f")
     if isinstance(config, HybridControllerConfig):
-        policy = policy_for(config.policy, HYBRID_N_ACTIONS, HYBRID_N_OBSERVATIONS)
+        policy = policy_for(config.policy, HYBRID_N_ACTIONS, HYBRID_N_OBSERVATIONS, "hybrid")
         return HybridController(config, gains_speed=speed, gains_turn=turn, limits=limits,
                                 policy=policy)
     if isinstance(config, PidControllerConfig):

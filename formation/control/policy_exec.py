@@ -33,19 +33,25 @@ class AgentPolicyLike(Protocol):
 
 
 def load_agent_policy(path: Path, agent_index: int, *, n_agents: int, n_actions: int,
-                      n_observations: int, field: str) -> AgentPolicy:
+                      n_observations: int, field: str, builder: str | None = None) -> AgentPolicy:
     """Load ``path`` and return the executor of agent ``agent_index`` (0-based fleet position).
 
     A policy for a different number of agents, actions or observations raises ConfigError
-    naming ``field``.
+    naming ``field``; with ``builder`` (the model's builder name), one for another fleet size
+    says how to plan one for this fleet.
     """
     src = str(path)
     try:
         pf = load_policy(path, expect_agents=n_agents)
     except ModelError as exc:
         inner = f"{exc.field}: " if exc.field else ""
-        raise ConfigError(f"{inner}{exc.message}", source=exc.source or src, line=exc.line,
-                          field=field) from None
+        # The shipped policies are all for three agents; the way to one for this fleet is not
+        # in the README's table of commands (--agents), so the error gives it.
+        hint = (f"; plan one for this fleet: formation solve {builder} --agents {n_agents} "
+                "--horizon 2 --solver dp-jesp --out POLICY.json"
+                if builder and exc.field == "n_agents" and n_agents >= 2 else "")
+        raise ConfigError(f"{inner}{exc.message}{hint}", source=exc.source or src,
+                          line=exc.line, field=field) from None
     got_a = len(pf.actions[agent_index])
     if got_a != n_actions:
         raise ConfigError(f"policy has {got_a} actions for agent index {agent_index}, the "
