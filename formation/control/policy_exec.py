@@ -45,8 +45,7 @@ def load_agent_policy(path: Path, agent_index: int, *, n_agents: int, n_actions:
         pf = load_policy(path, expect_agents=n_agents)
     except ModelError as exc:
         inner = f"{exc.field}: " if exc.field else ""
-        # The shipped policies are all for three agents; the way to one for this fleet is not
-        # in the README's table of commands (--agents), so the error gives it.
+        # The shipped policies are all for three agents: say how to get one for this fleet.
         hint = (f"; plan one for this fleet: formation solve {builder} --agents {n_agents} "
                 "--horizon 2 --solver dp-jesp --out POLICY.json"
                 if builder and exc.field == "n_agents" and n_agents >= 2 else "")
