@@ -121,13 +121,40 @@ def check_backend(spec: BackendSpec) -> None:
         raise ConfigError("--backend ray needs Ray: pip install 'formation[ray]'",
                           field="backend") from None
     if spec.address and spec.address != "auto":
+        if "://" in spec.address and not spec.address.startswith("ray://"):
+            # `ray start` prints http://HOST:8265 for job submission: not what ray.init joins
+            raise ConfigError(f"Ray address {spec.address}: give the cluster's address "
+                              "(HOST:6379, or ray://HOST:10001 for Ray Client), not a "
+                              "dashboard URL", field="address")
         host, port = _split_address(spec.address)
         try:
-            with socket.create_connection((host, port), timeout=RAY_PROBE_TIMEOUT_S):
-                pass
+            with socket.create_connection((host, port), timeout=RAY_PROBE_TIMEOUT_S) as sock:
+                grpc = _speaks_http2(sock)
         except OSError as exc:
             raise ConfigError(f"Ray address {spec.address} is unreachable "
                               f"({exc.strerror or exc})", field="address") from None
+        # Something else on that port (the dashboard, a web server, Redis): Ray's connect
+        # then retries for minutes, printing warnings, instead of failing.
+        if not grpc and os.environ.get("RAY_USE_TLS", "0").lower() not in ("1", "true"):
+            raise ConfigError(f"Ray address {spec.address} answers, but not as a Ray cluster "
+                              "(no gRPC there: the head's port is the one `ray start --head` "
+                              "prints, 6379 by default)", field="address")
+
+
+def _speaks_http2(sock: socket.socket) -> bool:
+    """Whether the server answers an HTTP/2 client preface with a SETTINGS frame, as Ray's
+    gRPC servers (the GCS, the Ray Client server) do."""
+    try:
+        sock.sendall(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes(3) + b"\x04" + bytes(5))
+        head = b""
+        while len(head) < 9:
+            chunk = sock.recv(9 - len(head))
+            if not chunk:
+                break
+            head += chunk
+    except OSError:   # a timeout included: a server that says nothing is not one of Ray's
+        return False
+    return len(head) == 9 and head[3] == 0x04
 
 
 def _split_address(address: str) -> tuple[str, int]:

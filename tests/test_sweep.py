@@ -103,6 +103,9 @@ def test_failed_runs_are_rows_not_a_crashed_sweep(tmp_path) -> None:
     (["--set", "agents.7.id=1"], "index 7 out of range"),
     (["--set", "rates.outer_loop_hz=3"], "does not divide"),
     (["--backend", "ray", "--address", "127.0.0.1:1"], "127.0.0.1:1 is unreachable"),
+    # the address `ray start` prints for job submission: was "unreachable (Name or service
+    # not known)", of a cluster that is up
+    (["--backend", "ray", "--address", "http://127.0.0.1:8265"], "not a dashboard URL"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, extra, expected) -> None:
     if "ray" in extra:
@@ -472,3 +475,37 @@ def test_a_sweep_into_the_folder_of_an_earlier_one_leaves_no_mix_of_logs(tmp_pat
     rows, _ = _read(out)
     assert [Path(r["log"]).name for r in rows] == ["run0000-seed5.mcap"]
     assert sorted(p.name for p in (out / "logs").iterdir()) == ["run0000-seed5.mcap"]
+
+
+def test_a_ray_address_where_something_else_answers_is_refused_at_once(tmp_path) -> None:
+    """--address at a port where a web server (the dashboard, say) listens: Ray's connect
+    retried for minutes, printing warnings, instead of failing."""
+    import socket
+    import threading
+
+    pytest.importorskip("ray", reason="Ray is not installed: the missing-Ray error applies")
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def answer() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            with conn:
+                conn.recv(1024)
+                conn.sendall(b"HTTP/1.0 400 Bad Request\r\n\r\n")
+
+    threading.Thread(target=answer, daemon=True).start()
+    out = tmp_path / "out"
+    try:
+        proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--backend", "ray",
+                                     "--address", f"127.0.0.1:{port}", "--out", str(out)],
+                           timeout=60)
+    finally:
+        server.close()
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "answers, but not as a Ray cluster" in lines[0], proc.stderr
+    assert not out.exists()
