@@ -72,6 +72,9 @@ MAX_RUNS = 100_000
 # Figures that identify rather than measure, or that no value makes worse (packets sent
 # follow from the radio rate and the time flown): no median or worst.
 NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.sent")
+# A fault's own description in the summary (which fault, on whom, when): the scenario's
+# input, not a result; a grid over faults.0.start_s reported the latest start as "worst".
+FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")
 
 
 @dataclass(frozen=True)
@@ -431,7 +434,7 @@ class Table:
         stats = {}
         for col in self.columns:
             if col in ("run", "seed", "log", "error", "status") or col.startswith("set.") or \
-                    any(n in col for n in NOT_MEASURES):
+                    any(n in col for n in NOT_MEASURES) or FAULT_FIELDS.fullmatch(col):
                 continue
             values = [r.get(col) for r in self.rows]
             numbers = [v for v in values if isinstance(v, (int, float)) and

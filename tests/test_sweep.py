@@ -509,3 +509,21 @@ def test_a_ray_address_where_something_else_answers_is_refused_at_once(tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "answers, but not as a Ray cluster" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_a_fault_s_description_is_not_a_figure_with_a_worst_value(tmp_path) -> None:
+    """A fault's index, agent, start and end are in every summary: the report gave them a
+    median and a "worst" (a grid over faults.0.start_s: the latest start, "higher is worse")."""
+    from formation.scenario import load_scenario
+    from formation.sweep import Table, build_grid, make_jobs, parse_override, result_row, run_one
+
+    loaded = load_scenario(SCENARIOS / "fault_gps_degraded.yaml")
+    grid = build_grid(loaded, [parse_override("duration_s=1"),
+                               parse_override("faults.0.start_s=0.5,0.6")])
+    jobs = make_jobs(loaded, grid, [1], None)
+    table = Table.from_rows([result_row(job, run_one(job)) for job in jobs])
+    assert [r["faults.0.start_s"] for r in table.rows] == [0.5, 0.6]   # still tabled
+    stats = table.statistics()
+    for key in ("faults.0.index", "faults.0.agent", "faults.0.start_s", "faults.0.end_s"):
+        assert key not in stats, key
+    assert stats["faults.0.agents.1.mean_error_during_m"]["missing"] == 0   # a result
