@@ -7,7 +7,8 @@ Reads only the log (never imports the simulator): the numeric channels ``/uavN/s
 * ``trajectories.png`` – top view (east/north, m) of every aircraft and the reference, with a
   mark every 10 s of flight;
 * ``formation_error.png`` – distance of each aircraft to its formation point (m), with eps_d;
-* ``separation.png`` – pairwise distances between aircraft (m), with the eps_p line;
+* ``separation.png`` – pairwise distances between aircraft (m), with the eps_p line (beyond
+  ``MAX_NAMED_PAIRS`` pairs the closest are named, the others grey);
 * ``decision.png`` – observation, action and selector of each aircraft, and the global state;
 * ``reference.png`` – reference speed (m/s) and heading (deg).
 
@@ -26,6 +27,7 @@ from pathlib import Path
 from formation.errors import EXIT_OK, ConfigError
 
 MARK_EVERY_S = 10.0
+MAX_NAMED_PAIRS = 10  # separation.png names (colours) at most this many pairs: the closest
 FIGURES = ("trajectories", "formation_error", "separation", "decision", "reference")
 _AGENT_TOPIC = re.compile(r"^/uav(\d+)/state$")
 
@@ -199,12 +201,28 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     # 3. pairwise separation (rows of different agents share log times: same ticks)
     fig, ax = plt.subplots(figsize=(9, 4.5))
     ids = list(data.agents)
+    pairs = []
     for i, a in enumerate(ids):
         for b in ids[i + 1:]:
             t, d = _pair_distance(data.agents[a], data.agents[b])
             if d:
-                ax.plot(t, d, lw=1.0, label=f"uav{a}-uav{b}")
-    if not ax.lines:
+                pairs.append((a, b, t, d))
+    # A fleet of n has n(n-1)/2 pairs: from six aircraft on, a line and a legend entry each
+    # hid the end of the flight under the legend and repeated colours (which pair came close
+    # could not be read), and from about ten the legend ran off the figure. Then only the
+    # pairs that came closest are named, the others drawn in grey.
+    named = {(a, b) for a, b, _, _ in pairs}
+    if len(pairs) > MAX_NAMED_PAIRS:
+        named = {(a, b) for a, b, _, d in sorted(pairs, key=lambda p: min(p[3]))[
+            :MAX_NAMED_PAIRS]}
+        for a, b, t, d in pairs:
+            if (a, b) not in named:
+                ax.plot(t, d, lw=0.6, color="0.78")
+        ax.plot([], [], lw=0.6, color="0.78", label=f"the other {len(pairs) - len(named)} pairs")
+    for a, b, t, d in pairs:  # in pair order, so a pair keeps its colour
+        if (a, b) in named:
+            ax.plot(t, d, lw=1.0, label=f"uav{a}-uav{b}")
+    if not pairs:
         # Said on the figure, over the flight's own time span: a one-aircraft fleet gave
         # bare axes from 0 to 1 s, as if the log were empty or cut after a second.
         ax.text(0.5, 0.5, "one aircraft: no pair to separate" if len(ids) < 2
@@ -218,10 +236,15 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
         ax.axhline(eps_p, color="r", ls="--", lw=1.2, label=f"eps_p = {eps_p:g} m")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("distance between aircraft [m]")
-    ax.set_title(f"{name}: pairwise separation")
+    ax.set_title(f"{name}: pairwise separation" + (
+        f" ({len(pairs)} pairs, the {len(named)} closest in colour)"
+        if len(named) < len(pairs) else ""))
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    if len(named) > 6:  # beside the axes, not over the lines
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    else:
+        ax.legend(loc="best")
     save(fig, "separation")
 
     # 4. decision: observation, action, selector (+ global state)

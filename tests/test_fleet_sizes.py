@@ -178,3 +178,44 @@ def test_a_policy_for_another_fleet_size_says_how_to_plan_one(tmp_path):
     summary = json.loads(out.with_suffix(".json").read_text())
     assert summary["status"] == "completed"
     assert set(summary["per_agent"]) == {"7", "12", "40", "41"}
+
+
+def _figure_texts(log: Path, out: Path) -> dict[str, str]:
+    """SVG of each figure, its words kept as text; warnings raised as errors."""
+    import warnings
+
+    import matplotlib
+
+    from formation.plot import make_figures, read_flight
+
+    with matplotlib.rc_context({"svg.fonttype": "none"}), warnings.catch_warnings():
+        # e.g. "Tight layout not applied": a legend too tall for the figure
+        warnings.simplefilter("error")
+        make_figures(read_flight(log), out, svg=True)
+    return {p.stem: p.read_text() for p in out.glob("*.svg")}
+
+
+def test_six_aircraft_separation_names_the_ten_closest_pairs(six_aircraft_log, tmp_path):
+    # 15 pairs: a legend entry each covered the end of the flight and colours repeated
+    pytest.importorskip("matplotlib")
+    import re
+
+    svg = _figure_texts(six_aircraft_log, tmp_path / "plots")["separation"]
+    assert "15 pairs, the 10 closest in colour" in svg
+    assert len(set(re.findall(r">uav\d+-uav\d+<", svg))) == 10
+    assert "the other 5 pairs" in svg
+
+
+def test_twelve_aircraft_figures_draw_without_warnings(tmp_path):
+    # 66 pairs: the legend ran off the figure and matplotlib warned on the terminal
+    pytest.importorskip("matplotlib")
+    import re
+
+    scenario = write_fleet(tmp_path / "twelve.yaml", list(range(1, 13)), duration_s=1.0)
+    log = tmp_path / "twelve.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    svg = _figure_texts(log, tmp_path / "plots")["separation"]
+    assert len(set(re.findall(r">uav\d+-uav\d+<", svg))) == 10
+    # the two closest pairs of this fleet are named: its neighbours 25 m apart
+    assert ">uav1-uav2<" in svg and ">uav10-uav12<" in svg
