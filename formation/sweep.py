@@ -280,8 +280,18 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
         except ConfigError as exc:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
-        points.append(GridPoint(params, data, tuple(random_sources(new.scenario))))
+        points.append(GridPoint(params, data, _sources_in_flight(new.scenario,
+                                                                 random_sources(new.scenario))))
     return points
+
+
+def _sources_in_flight(sc, sources: list[str]) -> tuple[str, ...]:
+    """``sources`` without the faults that start when the flight is over (a sweep shortened
+    with duration_s=10 of a scenario whose only noise is a fault at 40 s flew its seeds
+    alike, without the warning)."""
+    late = {f"faults[{i}] ({f.type})" for i, f in enumerate(sc.faults)
+            if f.start_s >= sc.duration_s}
+    return tuple(s for s in sources if s not in late)
 
 
 def _same_run_note(name: str, grid: list[GridPoint], n_seeds: int) -> str | None:

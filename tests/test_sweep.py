@@ -527,3 +527,23 @@ def test_a_fault_s_description_is_not_a_figure_with_a_worst_value(tmp_path) -> N
     for key in ("faults.0.index", "faults.0.agent", "faults.0.start_s", "faults.0.end_s"):
         assert key not in stats, key
     assert stats["faults.0.agents.1.mean_error_during_m"]["missing"] == 0   # a result
+
+
+def test_a_noisy_fault_after_the_end_of_a_shortened_flight_is_no_random_source() -> None:
+    """fault_gps_degraded without its base noise, shortened to 2 s: its only random source,
+    the fault at 40 s, never starts, so every seed flew the same run, without the warning."""
+    from formation.scenario import load_scenario
+    from formation.sweep import (_same_run_note, build_grid, make_jobs, parse_override,
+                                 run_one)
+
+    loaded = load_scenario(SCENARIOS / "fault_gps_degraded.yaml")
+    grid = build_grid(loaded, [parse_override("sensors.gps.sigma_m=0"),
+                               parse_override("duration_s=2,41")])
+    assert [p.random_sources for p in grid] == [(), ("faults[0] (gps_degraded)",)]
+    note = _same_run_note("fault_gps_degraded", grid, 2)
+    assert note and "1 of 2 parameter sets (sensors.gps.sigma_m=0, duration_s=2)" in note
+    # what the warning says: the short flight's seeds do fly alike
+    summaries = [run_one(job) for job in make_jobs(loaded, grid[:1], [1, 2], None)]
+    for s in summaries:
+        s.pop("seed"), s.pop("wall_time_s"), s.pop("realtime_factor"), s.pop("events")
+    assert summaries[0] == summaries[1]
