@@ -358,6 +358,31 @@ def random_sources(sc: Scenario) -> list[str]:
     return found
 
 
+def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
+    """The faults and formation changes timed after the run's last tick, which the run never
+    applies: ``(field path, what)`` each. A ``--duration`` or a sweep's ``duration_s`` shorter
+    than the file's used to drop them without a word (a fault study of nothing)."""
+    hz = sc.rates.outer_loop_hz
+    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    late = []
+    for i, f in enumerate(sc.faults):
+        if f.start_s > last_tick_s + 1e-9:
+            late.append((("faults", i, "start_s"), f"{f.type} at {f.start_s:g} s"))
+    for i, ch in enumerate(sc.formation.changes):
+        if ch.at_s > last_tick_s + 1e-9:
+            late.append((("formation", "changes", i, "at_s"),
+                         f"formation change for agent {ch.agent} at {ch.at_s:g} s"))
+    return late
+
+
+def late_event_warnings(loaded) -> list[str]:
+    """One line per late event (see :func:`late_events`), naming file, line and field."""
+    sc = loaded.scenario
+    return [str(loaded.doc.error(f"warning: {what} comes after the run's end "
+                                 f"({sc.duration_s:g} s): it never happens", path))
+            for path, what in late_events(sc)]
+
+
 class FaultSchedule:
     """A scenario's fault timeline taken in order as simulated time passes: the simulator
     and ``formation fly`` each keep one, so both apply the same events at the same times.

@@ -202,3 +202,30 @@ def test_a_fault_on_an_aircraft_already_gone_says_it_has_no_effect(tmp_path: Pat
         e = events[(name, t)]
         assert e["level"] == "warning" and "no effect" not in e["message"], e
     assert sum(e["name"] == "aircraft_lost" for e in s["events"]) == 1
+
+
+def test_faults_and_changes_after_the_run_end_are_named_not_dropped(tmp_path: Path) -> None:
+    # `run --duration 5` of a fault scenario flew without its fault and without a word
+    proc = run_cli(["run", str(SCENARIOS / "fault_engine_failure.yaml"), "--duration", "5",
+                    "--no-log", "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    path = SCENARIOS / "fault_engine_failure.yaml"
+    line = next(i for i, text in enumerate(path.read_text().splitlines(), 1)
+                if "engine_failure, agent: 3" in text)
+    assert (f"{path}:{line}: faults[0].start_s: warning: engine_failure at 50 s comes after "
+            "the run's end (5 s): it never happens") in proc.stderr.splitlines()
+    # a fault on the last tick happens: no warning; one just past it, in the file itself, is
+    # named by validate (the run's last tick is at 9.99 s of a 10 s run)
+    scenario = _variant(tmp_path, "time_varying_detached", "late",
+                        replace=(("duration_s: 300", "duration_s: 10"),),
+                        append="faults:\n"
+                               "  - {type: gps_dropout, agent: 1, start_s: 9.99, end_s: 20}\n"
+                               "  - {type: gps_dropout, agent: 2, start_s: 9.995, end_s: 20}\n")
+    proc = run_cli(["validate", str(scenario)])
+    assert proc.returncode == 0, proc.stderr
+    warnings = proc.stderr.splitlines()
+    assert len(warnings) == 4, warnings   # the second fault and the three changes at 50 s
+    assert warnings[0].startswith(f"{scenario}:") and "faults[1].start_s: warning: " \
+        "gps_dropout at 9.995 s comes after the run's end (10 s)" in warnings[0]
+    assert all("formation.changes[" in w and "at 50 s" in w for w in warnings[1:])
+    assert "ok" in proc.stdout

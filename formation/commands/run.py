@@ -107,6 +107,10 @@ def execute(args: argparse.Namespace) -> int:
     sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
                      controller_factory=factory, log_writer=args.log_writer)  # bad input raises here
     _prepare_outputs(log_path, summary_path)
+    from formation.scenario import late_event_warnings
+
+    for line in late_event_warnings(loaded):
+        print(line, file=sys.stderr, flush=True)
     result = sim.run()
     if progress is not None:
         progress.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -19,5 +20,9 @@ def execute(args: argparse.Namespace) -> int:
     # that cannot start where the file puts it passed validate and failed run before).
     Simulation(loaded, log_path=None)
     sc = loaded.scenario
+    from formation.scenario import late_event_warnings
+
+    for line in late_event_warnings(loaded):
+        print(line, file=sys.stderr)
     print(f"{args.scenario}: ok ({sc.name}: {len(sc.agents)} agents, {sc.duration_s:g} s)")
     return 0
