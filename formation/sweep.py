@@ -132,8 +132,7 @@ def execute(args: argparse.Namespace) -> int:
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
     workers = min(backend.workers or default_workers(), len(jobs))
     progress = StderrProgress(f"sweep {name}", enabled=not args.no_progress)
-    if args.keep_logs:
-        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+    _prepare_out(out_dir, args.keep_logs)
     t0 = time.perf_counter()
     interrupted = None
     try:
@@ -177,6 +176,21 @@ def execute(args: argparse.Namespace) -> int:
     if interrupted is not None:
         raise interrupted
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
+
+
+def _prepare_out(out_dir: Path, keep_logs: bool) -> None:
+    """Create the output folder and check the table can be written there, before the runs:
+    an --out under a file or in a read-only place was a traceback after every run had
+    flown, and the runs lost."""
+    try:
+        (out_dir / "logs" if keep_logs else out_dir).mkdir(parents=True, exist_ok=True)
+        probe = out_dir / "sweep.csv.partial"
+        with open(probe, "w"):
+            pass
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(out_dir),
+                          field="--out") from None
 
 
 # ----------------------------------------------------------------------------- overrides

@@ -547,3 +547,16 @@ def test_a_noisy_fault_after_the_end_of_a_shortened_flight_is_no_random_source()
     for s in summaries:
         s.pop("seed"), s.pop("wall_time_s"), s.pop("realtime_factor"), s.pop("events")
     assert summaries[0] == summaries[1]
+
+
+def test_an_out_folder_that_cannot_be_made_is_bad_input_before_any_run(tmp_path) -> None:
+    """--out under a file: every run flew, then a NotADirectoryError traceback, and the
+    table was lost."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=1",
+                                 "--out", str(blocker / "out")])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--out: cannot write: Not a directory" in lines[0], proc.stderr
+    assert "1/1 done" not in proc.stderr and proc.stdout == ""   # nothing flown
