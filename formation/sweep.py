@@ -51,6 +51,7 @@ import os
 import re
 import statistics
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,10 +185,10 @@ def _prepare_out(out_dir: Path, keep_logs: bool) -> None:
     flown, and the runs lost."""
     try:
         (out_dir / "logs" if keep_logs else out_dir).mkdir(parents=True, exist_ok=True)
-        probe = out_dir / "sweep.csv.partial"
-        with open(probe, "w"):
-            pass
-        probe.unlink()
+        # a name of its own: another sweep may be writing its table there
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=out_dir)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(out_dir),
                           field="--out") from None
