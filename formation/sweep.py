@@ -211,11 +211,19 @@ def parse_override(text: str) -> Override:
     values = []
     for item in _split_values(rhs):
         try:
-            values.append(yaml.safe_load(item))
+            value = yaml.safe_load(item)
         except yaml.YAMLError as exc:
             problem = getattr(exc, "problem", None) or "not a YAML value"
             raise ConfigError(f"--set {text!r}: value {item!r}: {problem}") from None
+        # PyYAML (YAML 1.1) reads 1e-3 and 1.5e3 as text; the schema flies them as numbers,
+        # and sweep.json then held the text ("1e-3" sorts after "1e-2")
+        if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value):
+            value = float(value)
+        values.append(value)
     return Override(text, parts, tuple(values))
+
+
+_EXPONENT_FLOAT = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")
 
 
 def _split_values(text: str) -> list[str]:

@@ -560,3 +560,13 @@ def test_an_out_folder_that_cannot_be_made_is_bad_input_before_any_run(tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--out: cannot write: Not a directory" in lines[0], proc.stderr
     assert "1/1 done" not in proc.stderr and proc.stdout == ""   # nothing flown
+
+
+def test_numbers_in_exponent_form_are_numbers_in_the_table() -> None:
+    """--set kp=1e-3,1e-2: PyYAML reads both as text, which the schema flew as numbers but
+    sweep.json recorded as strings (a grid sorted as text, "1e-2" before "1e-3")."""
+    from formation.sweep import parse_override
+
+    values = parse_override("agents.0.controller.speed.kp=1e-3,2.5E+2,-1e2,0.5,1e-3x").values
+    assert values == (0.001, 250.0, -100.0, 0.5, "1e-3x")
+    assert all(isinstance(v, float) for v in values[:4])
