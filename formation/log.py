@@ -226,6 +226,8 @@ class FlightLog:
         self._fix_enc = {a: pb.LocationFixEncoder(frame_id(a), self._colour[a])
                          for a in self.agent_ids}
         self._agent_state: dict[int, _ValueChannel] = {}
+        # schema name -> its fields: one name, one definition in a file
+        self._schema_fields: dict[str, tuple[str, ...]] = {}
         self._ref_tf = self._channel("/reference/tf", m.FrameTransform.get_schema())
         self._ref_tf_enc = pb.FrameTransformEncoder(WORLD_FRAME, REFERENCE_FRAME)
         self._ref_record = DoubleRecord(f"{STATE_PACKAGE}.ReferenceState", _REFERENCE_FIELDS)
@@ -293,7 +295,15 @@ class FlightLog:
                 name = "value_" + name
             taken.add(name)
             names.append(name)
-        record = DoubleRecord(schema_name, tuple(fixed) + tuple(names))
+        fields = tuple(fixed) + tuple(names)
+        # Aircraft flying different controllers log different internals: Foxglove keys the
+        # message definitions it offers in Plot paths by schema name, so two definitions under
+        # one name hid one channel's fields there. The second gets a name of its own.
+        base, n = schema_name, 1
+        while self._schema_fields.setdefault(schema_name, fields) != fields:
+            n += 1
+            schema_name = f"{base}{n}"
+        record = DoubleRecord(schema_name, fields)
         return _ValueChannel(self._record_channel(topic, record), record, len(fixed), keys,
                              [math.nan] * len(keys))
 

@@ -229,3 +229,32 @@ def test_faults_and_changes_after_the_run_end_are_named_not_dropped(tmp_path: Pa
         "gps_dropout at 9.995 s comes after the run's end (10 s)" in warnings[0]
     assert all("formation.changes[" in w and "at 50 s" in w for w in warnings[1:])
     assert "ok" in proc.stdout
+
+
+def test_aircraft_with_different_controllers_get_state_schemas_of_their_own(tmp_path) -> None:
+    # Two definitions under one schema name (the detached controller's internals on uav1-2,
+    # PID's, which add orbit_weight, on uav3): Foxglove offers Plot paths by schema name, so
+    # one channel's fields were hidden there
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import mcap_check
+
+    scenario = _variant(tmp_path, "sine_detached", "mixed", replace=(
+        ("duration_s: 100", "duration_s: 2"),
+        ("    controller: *detached\nsensors", "    controller: {type: pid}\nsensors")))
+    _fly(scenario, log=True)
+    log = scenario.with_suffix(".mcap")
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    names = {t: by_topic[t].name for t in ("/uav1/state", "/uav2/state", "/uav3/state")}
+    assert names["/uav1/state"] == names["/uav2/state"] == "formation.AgentState"
+    assert names["/uav3/state"] == "formation.AgentState2"
+    definitions = {}
+    for schema in summary.schemas.values():
+        assert definitions.setdefault(schema.name, schema.data) == schema.data, schema.name
+    fields = {t: set(DoubleRecordDecoder(by_topic[t].name, by_topic[t].data).fields.values())
+              for t in names}
+    assert fields["/uav3/state"] - fields["/uav1/state"] == {"orbit_weight"}
+    mcap_check.check_with_node(log)   # what Foxglove reads it with decodes every message
