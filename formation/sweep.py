@@ -131,7 +131,9 @@ def execute(args: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
-    workers = min(backend.workers or default_workers(), len(jobs))
+    # A cluster at --address runs as many at once as it has CPUs, not this machine's count
+    # or --workers (which only sizes a Ray instance started here): not known here, so None.
+    workers = None if backend.address else min(backend.workers or default_workers(), len(jobs))
     progress = StderrProgress(f"sweep {name}", enabled=not args.no_progress)
     _prepare_out(out_dir, args.keep_logs)
     t0 = time.perf_counter()
@@ -160,7 +162,8 @@ def execute(args: argparse.Namespace) -> int:
     meta = {"scenario": name, "source": str(loaded.path), "seeds": seeds,
             "parameters": [{"path": ".".join(o.path), "values": list(o.values)}
                            for o in overrides],
-            "backend": backend.name, "workers": workers, "wall_time_s": wall_s,
+            "backend": backend.name, "address": backend.address, "workers": workers,
+            "wall_time_s": wall_s,
             "runs_planned": len(jobs), "runs_done": len(rows),
             "interrupted": interrupted is not None,
             "random_sources": [list(point.random_sources) for point in grid]}
@@ -538,8 +541,8 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     sets = planned // max(1, len(meta['seeds']))
     runs = f"INTERRUPTED, {n} of {planned} runs done" if meta.get("interrupted") else f"{n} runs"
     lines = [f"sweep {name}: {runs} ({sets} parameter sets x "
-             f"{len(meta['seeds'])} seeds) on {meta['backend']} with {meta['workers']} "
-             f"workers in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed, "
+             f"{len(meta['seeds'])} seeds) on {meta['backend']} "
+             f"{_where(meta)} in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed, "
              f"{len(failed)} failed"]
     for r in failed:
         lines.append(f"  run {r['run']} seed {r['seed']}: {r['status']}"
@@ -552,6 +555,13 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
     return "\n".join(lines)
+
+
+def _where(meta: dict) -> str:
+    address = meta.get("address")
+    if meta.get("workers") is None and address:
+        return "(the running cluster)" if address == "auto" else f"(the cluster at {address})"
+    return f"with {meta.get('workers')} workers"
 
 
 def _num(v: float | None) -> str:

@@ -570,3 +570,29 @@ def test_numbers_in_exponent_form_are_numbers_in_the_table() -> None:
     values = parse_override("agents.0.controller.speed.kp=1e-3,2.5E+2,-1e2,0.5,1e-3x").values
     assert values == (0.001, 250.0, -100.0, 0.5, "1e-3x")
     assert all(isinstance(v, float) for v in values[:4])
+
+
+def test_a_sweep_on_a_ray_cluster_does_not_report_this_machine_s_worker_count(
+        tmp_path, capsys) -> None:
+    """On a cluster at --address the report said "on ray with 1 workers" (--workers, or
+    this machine's cores), whatever the cluster ran at once, and sweep.json recorded it."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'formation[ray]')")
+    import argparse
+
+    from formation.sweep import configure, execute
+
+    out = tmp_path / "cluster"
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    args = parser.parse_args([str(SCENARIO), "--seeds", "1", "--set", "duration_s=1",
+                              "--backend", "ray", "--address", "auto", "--workers", "1",
+                              "--no-progress", "--out", str(out)])
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)   # the "cluster"
+    try:
+        assert execute(args) == 0
+    finally:
+        ray.shutdown()
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "on ray (the running cluster) in" in header and "workers" not in header, header
+    meta = json.loads((out / "sweep.json").read_text())["sweep"]
+    assert meta["workers"] is None and meta["address"] == "auto"
