@@ -392,7 +392,7 @@ def _earlier_logs(log_dir: Path, jobs: list[dict]) -> list[Path]:
 def run_one(job: dict) -> dict:
     """One run, in a worker: rebuild the scenario from the document, fly it, return its
     summary. JSBSim instances are created here, inside the worker."""
-    from formation.orchestrator import Simulation
+    from formation.orchestrator import Simulation, held_signals
     from formation.scenario import LoadedScenario, Scenario
     from formation.yamlsrc import SourcedDocument
 
@@ -402,9 +402,11 @@ def run_one(job: dict) -> dict:
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     # Inline writer: a sweep already keeps every core busy with runs, and a writer process
     # per run would only add its packing and unpacking to the total.
-    result = Simulation(loaded, log_path=partial, log_writer="inline").run()
-    if partial is not None:
-        os.replace(partial, log_path)
+    sim = Simulation(loaded, log_path=partial, log_writer="inline")
+    with held_signals():  # the parent's SIGTERM after a Ctrl-C must not cut off the rename
+        result = sim.run()
+        if partial is not None:
+            os.replace(partial, log_path)
     return result.summary
 
 

@@ -147,6 +147,70 @@ print(r.status.value)
         assert s is not None and s.statistics.message_count > 100  # closed and indexed
 
 
+_LATE_SIGNAL = """
+import os, signal, sys
+real_replace = os.replace
+
+def replace(src, dst):  # the signal lands after the run, just before the log's rename
+    if str(src).endswith(".mcap.partial"):
+        os.kill(os.getpid(), signal.SIGTERM)
+    real_replace(src, dst)
+
+os.replace = replace
+"""
+
+
+@pytest.mark.parametrize("where", ["formation run", "a sweep's run"])
+def test_a_signal_between_the_run_and_the_rename_of_its_log_waits_for_it(
+        where, tmp_path: Path) -> None:
+    """The run's handlers were gone by then: a SIGTERM (a sweep's parent sends one to each
+    worker right after a Ctrl-C) killed the process with its log still .partial (the sweep
+    Ctrl-C test failed on it under load) and, for formation run, no summary."""
+    out = tmp_path / "late.mcap"
+    if where == "formation run":
+        code = _LATE_SIGNAL + f"""
+from formation.cli import main
+main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out", {str(out)!r}, "--no-progress"])
+print("not reached: the signal ends the process once its outputs are in place")
+"""
+    else:
+        code = _LATE_SIGNAL + f"""
+from formation.scenario import load_scenario
+from formation.sweep import build_grid, make_jobs, run_one
+from pathlib import Path
+loaded = load_scenario({str(SCENARIO)!r})
+loaded.doc.data["duration_s"] = 2.0
+job = make_jobs(loaded, build_grid(loaded, []), [1], Path({str(tmp_path)!r}))[0]
+job["log_path"] = {str(out)!r}
+run_one(job)
+print("not reached")
+"""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env=env)
+    assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
+    assert "not reached" not in proc.stdout
+    assert not out.with_name(out.name + ".partial").exists()
+    with open(out, "rb") as f:
+        s = make_reader(f).get_summary()
+        assert s is not None and s.statistics.message_count > 100  # closed and indexed
+    if where == "formation run":
+        assert json.loads(out.with_suffix(".json").read_text())["status"] == "completed"
+
+
+def test_a_signal_held_before_the_run_began_stops_it_at_once() -> None:
+    from formation.commands.run import apply_overrides
+    from formation.orchestrator import RunStatus, Simulation, held_signals
+    from formation.scenario import load_scenario
+
+    sim = Simulation(apply_overrides(load_scenario(SCENARIO), seed=None, duration_s=30.0),
+                     log_path=None)
+    with held_signals():
+        os.kill(os.getpid(), signal.SIGINT)   # a Ctrl-C between the build and the run
+        result = sim.run()
+    assert result.status == RunStatus.INTERRUPTED and result.summary["sim_time_s"] == 0.0
+
+
 def test_sigkill_leaves_a_recoverable_log(tmp_path: Path) -> None:
     out = tmp_path / "kill.mcap"
     partial = out.with_name(out.name + ".partial")

@@ -82,7 +82,7 @@ class _Progress:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.orchestrator import RunStatus, Simulation
+    from formation.orchestrator import RunStatus, Simulation, held_signals
     from formation.scenario import load_scenario
 
     loaded = apply_overrides(load_scenario(args.scenario), seed=args.seed,
@@ -111,18 +111,21 @@ def execute(args: argparse.Namespace) -> int:
 
     for line in late_event_warnings(loaded):
         print(line, file=sys.stderr, flush=True)
-    result = sim.run()
-    if progress is not None:
-        progress.close()
-    if partial is not None:
-        os.replace(partial, log_path)
-    summary = dict(result.summary)
-    summary["log"] = str(log_path) if log_path else None
-    if summary_path is not None:
-        summary_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = summary_path.with_name(summary_path.name + ".partial")
-        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
-        os.replace(tmp, summary_path)
+    # A second Ctrl-C (or a SIGTERM) right after the run ended hit no handler of the run's:
+    # the log was left as .partial and the summary unwritten. Held, it acts once both are.
+    with held_signals():
+        result = sim.run()
+        if progress is not None:
+            progress.close()
+        if partial is not None:
+            os.replace(partial, log_path)
+        summary = dict(result.summary)
+        summary["log"] = str(log_path) if log_path else None
+        if summary_path is not None:
+            summary_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = summary_path.with_name(summary_path.name + ".partial")
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+            os.replace(tmp, summary_path)
     s = summary
     print(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
           f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
