@@ -351,7 +351,10 @@ def random_sources(sc: Scenario) -> list[str]:
         found.append("radio.loss_probability")
     if sc.environment.turbulence.severity > 0:
         found.append("environment.turbulence.severity")
+    late = {path for path, _ in late_events(sc)}
     for i, f in enumerate(sc.faults):
+        if ("faults", i, "start_s") in late:  # never happens in this run's time
+            continue
         if (f.type == "gps_degraded" and f.sigma_m > 0.0) or (
                 f.type == "radio_lossy" and 0.0 < f.loss_probability < 1.0):
             found.append(f"faults[{i}] ({f.type})")

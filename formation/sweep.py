@@ -123,6 +123,8 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("seeds must lie in [0, 2^31)", field="seed-start")
     grid = build_grid(loaded, overrides)          # validates every combination: may raise
     check_backend(backend)                        # Ray missing or unreachable: raises here
+    for line in dict.fromkeys(w for point in grid for w in point.late_events):
+        print(f"formation sweep: {line}", file=sys.stderr, flush=True)
     note = _same_run_note(loaded.scenario.name, grid, len(seeds))
     if note:  # before the runs: a long sweep of identical runs can still be stopped
         print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
@@ -289,11 +291,12 @@ class GridPoint:
     params: tuple[tuple[str, Any], ...]   # (dotted key, value) in --set order
     data: dict                            # the overridden document
     random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
+    late_events: tuple[str, ...] = ()     # warnings: faults and changes after the flight's end
 
 
 def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
     """Every combination of override values, each document validated like ``formation run``."""
-    from formation.scenario import random_sources
+    from formation.scenario import late_event_warnings, random_sources
 
     points = []
     for combo in itertools.product(*(o.values for o in overrides)):
@@ -306,18 +309,9 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
         except ConfigError as exc:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
-        points.append(GridPoint(params, data, _sources_in_flight(new.scenario,
-                                                                 random_sources(new.scenario))))
+        points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
+                                tuple(late_event_warnings(new))))
     return points
-
-
-def _sources_in_flight(sc, sources: list[str]) -> tuple[str, ...]:
-    """``sources`` without the faults that start when the flight is over (a sweep shortened
-    with duration_s=10 of a scenario whose only noise is a fault at 40 s flew its seeds
-    alike, without the warning)."""
-    late = {f"faults[{i}] ({f.type})" for i, f in enumerate(sc.faults)
-            if f.start_s >= sc.duration_s}
-    return tuple(s for s in sources if s not in late)
 
 
 def _same_run_note(name: str, grid: list[GridPoint], n_seeds: int) -> str | None:

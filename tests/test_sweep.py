@@ -596,3 +596,16 @@ def test_a_sweep_on_a_ray_cluster_does_not_report_this_machine_s_worker_count(
     assert "on ray (the running cluster) in" in header and "workers" not in header, header
     meta = json.loads((out / "sweep.json").read_text())["sweep"]
     assert meta["workers"] is None and meta["address"] == "auto"
+
+
+def test_a_sweep_shorter_than_its_faults_names_them_once(tmp_path) -> None:
+    # a grid over duration_s of a fault scenario flew its short runs without the fault, and
+    # without a word
+    proc = run_job_cli("sweep", [str(SCENARIOS / "fault_engine_failure.yaml"), "--seeds", "2",
+                                 "--set", "duration_s=1,2,60", "--out", str(tmp_path / "o")])
+    assert proc.returncode == 0, proc.stderr
+    late = [line for line in proc.stderr.splitlines() if "never happens" in line]
+    assert [line.split("the run's end ")[1] for line in late] == \
+        ["(1 s): it never happens", "(2 s): it never happens"], proc.stderr
+    assert all(line.startswith("formation sweep: ") and "faults[0].start_s: warning: "
+               "engine_failure at 50 s" in line for line in late)
