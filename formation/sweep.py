@@ -101,7 +101,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, metavar="DIR",
                         help="output folder (default logs/sweep-<scenario name>)")
     parser.add_argument("--keep-logs", action="store_true",
-                        help="keep each run's MCAP log in DIR/logs")
+                        help="keep each run's MCAP log in DIR/logs (about 55 kB per "
+                             "simulated second of a three-aircraft run: 200 runs of 800 s "
+                             "are ~9 GB)")
     parser.add_argument("--no-progress", action="store_true", help="no progress on stderr")
 
 
