@@ -61,15 +61,28 @@ class LocalFrame:
         self.cos_lat0 = math.cos(lat0)
 
     def to_geodetic(self, ned_m: Vec3) -> tuple[float, float, float]:
-        """NED metres -> (latitude_deg, longitude_deg, altitude_msl_m)."""
-        return (self.lat0_deg + _degrees(ned_m[0] / self.rm),
-                self.lon0_deg + _degrees(ned_m[1] / (self.rn * self.cos_lat0)),
-                self.alt0_m - ned_m[2])
+        """NED metres -> (latitude_deg, longitude_deg, altitude_msl_m), the longitude in
+        [-180, 180]."""
+        lon = self.lon0_deg + _degrees(ned_m[1] / (self.rn * self.cos_lat0))
+        # Across the antimeridian: 180.001 is no longitude (JSBSim and MAVLink readers take
+        # it as -179.999); the wrap changes no bit of a longitude already in range.
+        if lon > 180.0:
+            lon -= 360.0
+        elif lon < -180.0:
+            lon += 360.0
+        return (self.lat0_deg + _degrees(ned_m[0] / self.rm), lon, self.alt0_m - ned_m[2])
 
     def to_ned(self, latitude_deg: float, longitude_deg: float, altitude_msl_m: float) -> Vec3:
         """Inverse of :meth:`to_geodetic`."""
+        dlon = longitude_deg - self.lon0_deg
+        # the shorter way round: an aircraft 25 m east of an origin on the antimeridian, at
+        # longitude -179.9998, was 40,000 km west of it
+        if dlon > 180.0:
+            dlon -= 360.0
+        elif dlon < -180.0:
+            dlon += 360.0
         return (_radians(latitude_deg - self.lat0_deg) * self.rm,
-                _radians(longitude_deg - self.lon0_deg) * self.rn * self.cos_lat0,
+                _radians(dlon) * self.rn * self.cos_lat0,
                 self.alt0_m - altitude_msl_m)
 
 

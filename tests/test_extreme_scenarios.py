@@ -1,0 +1,57 @@
+"""Scenarios the schema accepts that are physically extreme or odd (the origin on the
+antimeridian, ...): each is either refused as bad input, or flies to a status whose figures
+make sense. Short real flights of the shipped sine_pid scenario, varied."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+
+from conftest import SCENARIOS, run_cli
+from formation.frames import LocalFrame
+from formation.interfaces import GeodeticOrigin
+
+
+def _variant(tmp_path: Path, name: str, change) -> Path:
+    doc = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    change(doc)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _fly(scenario: Path, *args: str, expect_rc: int = 0) -> dict:
+    summary = scenario.with_suffix(".json")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log", "--summary",
+                    str(summary), *args])
+    assert proc.returncode == expect_rc, proc.stderr
+    return json.loads(summary.read_text())
+
+
+def test_local_frame_across_the_antimeridian() -> None:
+    """25 m east of an origin at longitude 180 is longitude -179.9998, and back 25 m east."""
+    frame = LocalFrame(GeodeticOrigin(10.0, 180.0, 0.0))
+    lat, lon, _ = frame.to_geodetic((0.0, 25.0, 0.0))
+    assert -180.0 <= lon < -179.999
+    north, east, _ = frame.to_ned(lat, lon, 0.0)
+    assert abs(north) < 1e-6 and abs(east - 25.0) < 1e-6
+    west = LocalFrame(GeodeticOrigin(10.0, -180.0, 0.0))
+    lat, lon, _ = west.to_geodetic((0.0, -25.0, 0.0))
+    assert 179.999 < lon <= 180.0
+    assert abs(west.to_ned(lat, lon, 0.0)[1] + 25.0) < 1e-6
+
+
+def test_origin_on_the_antimeridian_flies_as_anywhere_else(tmp_path: Path) -> None:
+    """sine_pid with its origin moved to longitude 180 flies as it does at Brasilia's
+    longitude (its agents straddle the antimeridian): the steady-state error was 38,577 km,
+    the agents west of it taken for 40,000 km away."""
+    def at(lon):
+        return lambda d: d["origin"].update(longitude_deg=lon)
+
+    here = _fly(_variant(tmp_path, "here", at(-47.8706)), "--duration", "5")
+    there = _fly(_variant(tmp_path, "there", at(180.0)), "--duration", "5")
+    assert there["status"] == "completed"
+    assert abs(there["steady_state_error_m"] - here["steady_state_error_m"]) < 0.5
+    assert abs(there["min_separation_m"] - here["min_separation_m"]) < 0.5
