@@ -800,3 +800,37 @@ def test_one_radio_per_aircraft(tmp_path):
         for key in ("rms_error_m", "final_error_m"):
             assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < ERROR_TOL_M, \
                 (aid, key)
+
+
+@pytest.mark.parametrize("ending", ["completed", "aircraft_lost"])
+def test_fly_ends_with_the_simulator_that_ended_first(tmp_path, ending):
+    """run --duration 4 and fly of the whole 100 s: fly waited for the silence after the
+    simulator's end and reported 'every aircraft silent', exit 1, for a completed flight.
+    The simulator says how it ended; fly ends with it, with its status."""
+    import yaml
+
+    d = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    if ending == "aircraft_lost":
+        d["faults"] = [{"type": "agent_removed", "agent": 3, "start_s": 2.0}]
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    port = free_udp_port()
+    sim = formation_popen(["run", str(scenario), "--duration", "4", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress", "--summary", str(tmp_path / "split.json")])
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}",
+                     "--summary", str(tmp_path / "fly.json")])
+    rc_fly, out_fly, err_fly = _wait(fly, 60)
+    rc_sim, _, err_sim = _wait(sim, 60)
+    took_s = time.monotonic() - t0
+    f = json.loads((tmp_path / "fly.json").read_text())
+    if ending == "completed":
+        assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+        assert f["status"] == ("the simulator ended with status completed at 4.00 s, before "
+                               "this flight's 100 s (give run and fly the same --duration)")
+    else:
+        assert (rc_sim, rc_fly) == (1, 1), (err_sim, err_fly)
+        assert f["status"].startswith("the simulator ended with status aircraft_lost at 2.0")
+    assert "silent" not in f["status"] and took_s < 5.0, took_s  # not after a 5 s link timeout

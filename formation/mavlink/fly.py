@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import select
 import signal
 import sys
@@ -64,6 +65,10 @@ TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock o
 TIMESYNC_SLACK_NS = 5e6
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 EXIT_INTERRUPTED = 130
+# What formation run's vehicles say as the simulation ends (telemetry.py): a real aircraft
+# never does, so these only end a flight against the simulator.
+SIM_ENDED_TEXT = "simulation ended"
+_SIM_STATUS = re.compile(r"status (\w+) at (\d+(?:\.\d*)?) s")
 _TELEMETRY = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
               mavlink.MAVLINK_MSG_ID_VFR_HUD)
 
@@ -133,6 +138,8 @@ class _Vehicle:
     engage_requests: int = 0
     engage_settled: bool = False
     left_guided: int = 0
+    sim_status: tuple[str, float] | None = None  # the simulator's end: (status, time_s)
+    sim_ended: bool = False
 
     def ready(self) -> bool:
         return self.gpi is not None and self.yaw_rad is not None and self.airspeed_mps is not None
@@ -323,6 +330,10 @@ class _Flight:
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
             print(f"aircraft {sysid}: {m.text}", file=sys.stderr)
+            if m.text == SIM_ENDED_TEXT:
+                v.sim_ended = True
+            elif (end := _SIM_STATUS.fullmatch(m.text)) is not None:
+                v.sim_status = (end.group(1), float(end.group(2)))
 
     def heartbeat(self) -> None:
         """HEARTBEAT and a TIMESYNC request on every link, once a second."""
@@ -588,6 +599,11 @@ class _Flight:
                 self.request_streams(v, now)
             if args.engage:
                 self.engage(now)
+            flown = [self.vehicles[a] for a in self.controlled if a in self.vehicles]
+            if flown and all(v.sim_ended for v in flown):
+                # The simulator ended before this flight did (a --duration given to run
+                # only): say so, rather than wait for silence and call it a lost link.
+                return self._finish_with_simulator(flown, duration_s)
             if not live:
                 return self._finish(f"every aircraft silent for {args.link_timeout} s",
                                     EXIT_FLIGHT_FAILED)
@@ -637,6 +653,16 @@ class _Flight:
                     k = latest
                 continue
             self.poll(min(wait_s, max(0.0, next_hb - now)) if wait_s > 0 else 0.0)
+
+    def _finish_with_simulator(self, flown: list[_Vehicle], duration_s: float) -> int:
+        status, time_s = next((v.sim_status for v in flown if v.sim_status), ("unknown", 0.0))
+        code = EXIT_OK if status == "completed" else EXIT_FLIGHT_FAILED
+        if status == "completed" and time_s >= duration_s - 0.5 * self.dt_s:
+            return self._finish("completed", code)
+        return self._finish(f"the simulator ended with status {status} at {time_s:.2f} s, "
+                            f"before this flight's {duration_s:g} s (give run and fly the same "
+                            "--duration)" if status == "completed" else
+                            f"the simulator ended with status {status} at {time_s:.2f} s", code)
 
     def _finish(self, reason: str, code: int) -> int:
         self.stop_reason = reason
