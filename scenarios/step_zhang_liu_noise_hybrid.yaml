@@ -2,7 +2,9 @@
 #
 # As step_zhang_liu_hybrid.yaml (read its header), plus the seed's noise: band-limited white
 # noise of sigma = 4 m on every position an agent uses, its own and (through the radio) the
-# others' (the seed: a GPS without IMU fusion, so fusion stays off).
+# others'. The seed's GPS has no IMU fusion; this file fuses the fix with an inertial velocity
+# (complementary filter, 3 s, see sensors below); the seed's raw fix is
+# fusion_time_constant_s: 0, velocity_sigma_mps: 0 (docs/RESULTS.md: 2.15 m against 0.67 m).
 # Gains: speed kd = 0 here. With kd = 0.5 the derivative of e_d, whose noise is redrawn at 10 Hz
 # (~5 m jumps), saturates the speed correction: steady-state error 5.8 m against 2.2 m with
 # kd = 0 (measured with benchmarks/control_closed_loop.py; 0.03 m without noise).
