@@ -117,9 +117,24 @@ class Turbulence(Strict):
     severity: Annotated[int, Field(ge=0, le=7)] = 0
 
 
+# A steady wind at or beyond the speed of sound (sea level) is no wind on Earth (the strongest
+# gusts measured are ~113 m/s): an aircraft turning in it reaches Mach 1 airspeed, which the
+# health check takes for a numerical blow-up, so a 1000 m/s wind flew to "lost: diverged".
+MAX_WIND_MPS = 340.0
+
+
 class Environment(Strict):
     wind_ned_mps: Vec3Field = (0.0, 0.0, 0.0)
     turbulence: Turbulence = Turbulence()
+
+    @field_validator("wind_ned_mps")
+    @classmethod
+    def _subsonic(cls, v):
+        speed = math.hypot(*v)
+        if math.isfinite(speed) and speed >= MAX_WIND_MPS:  # NaN, inf: _check_finite's
+            raise ValueError(f"a wind of {speed:g} m/s is at or above the speed of sound "
+                             f"({MAX_WIND_MPS:g} m/s): no atmosphere has it")
+        return v
 
 
 class ReferenceInitial(Strict):

@@ -55,3 +55,22 @@ def test_origin_on_the_antimeridian_flies_as_anywhere_else(tmp_path: Path) -> No
     assert there["status"] == "completed"
     assert abs(there["steady_state_error_m"] - here["steady_state_error_m"]) < 0.5
     assert abs(there["min_separation_m"] - here["min_separation_m"]) < 0.5
+
+
+def test_a_wind_at_the_speed_of_sound_is_bad_input(tmp_path: Path) -> None:
+    """A 1000 m/s wind validated and flew to "agent 1 lost: diverged", the health check's
+    word for a numerical blow-up; it is now refused, one line naming file, line and field.
+    A 100 m/s wind (a strong jet stream) still validates."""
+    def wind(w):
+        return lambda d: d.setdefault("environment", {}).update(wind_ned_mps=w)
+
+    bad = _variant(tmp_path, "gale", wind([1000.0, 0.0, 0.0]))
+    proc = run_cli(["validate", str(bad)])
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert f"{bad}:" in line and "environment.wind_ned_mps" in line and "speed of sound" in line
+    proc = run_cli(["run", str(bad), "--no-progress", "--out", str(tmp_path / "gale.mcap")])
+    assert proc.returncode == 2 and not list(tmp_path.glob("gale.mcap*"))
+    ok = run_cli(["validate", str(_variant(tmp_path, "jet", wind([0.0, 100.0, 0.0])))])
+    assert ok.returncode == 0, ok.stderr
