@@ -569,13 +569,17 @@ class _Trimmer:
                   it: int) -> str:
         alpha, second, pitch_trim = (float(v) for v in x)
         h_m = self.ic["ic/h-agl-ft"].get_double_value() * M_PER_FT
+        # the air is the MSL altitude's: "100 m" alone hid an origin at 12 km (or in space)
+        # as the reason a scenario's agents could not start
+        at = (f"{airspeed_mps:.2f} m/s, {h_m:.0f} m above ground "
+              f"({h_m + self.ac._origin.altitude_msl_m:.0f} m MSL)")
         if self.fixed_throttle is not None:
-            return (f"airframe {name!r}: no steady climb at {airspeed_mps:.2f} m/s, {h_m:.0f} m, "
+            return (f"airframe {name!r}: no steady climb at {at}, "
                     f"throttle {self.fixed_throttle:.2f} (after {it} iterations: alpha "
                     f"{math.degrees(alpha):.1f} deg, gamma {math.degrees(second):.1f} deg; "
                     f"residual {r[0]:+.3f}, {r[1]:+.3f}, {r[2]:+.3f})")
         throttle = second
-        where = f"airframe {name!r}: cannot trim level flight at {airspeed_mps:.2f} m/s, {h_m:.0f} m"
+        where = f"airframe {name!r}: cannot trim level flight at {at}"
         state = (f"(after {it} iterations: alpha {math.degrees(alpha):.1f} deg, throttle "
                  f"{throttle:.2f}, pitch trim {pitch_trim:+.2f}; residual udot {r[0]:+.3f} m/s^2, "
                  f"wdot {r[1]:+.3f} m/s^2, qdot {r[2]:+.3f} rad/s^2)")

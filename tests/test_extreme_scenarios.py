@@ -74,3 +74,15 @@ def test_a_wind_at_the_speed_of_sound_is_bad_input(tmp_path: Path) -> None:
     assert proc.returncode == 2 and not list(tmp_path.glob("gale.mcap*"))
     ok = run_cli(["validate", str(_variant(tmp_path, "jet", wind([0.0, 100.0, 0.0])))])
     assert ok.returncode == 0, ok.stderr
+
+
+def test_a_start_too_high_to_trim_names_the_altitude_above_sea_level(tmp_path: Path) -> None:
+    """sine_pid over an origin at 12,000 m MSL cannot trim; the error said "at 17.00 m/s,
+    100 m", the agents' own altitude above ground, which flies anywhere lower: it now gives
+    the altitude above sea level the air is thin at."""
+    high = _variant(tmp_path, "high", lambda d: d["origin"].update(altitude_msl_m=12000.0))
+    proc = run_cli(["validate", str(high)])
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and f"{high}:" in line and "agents[0].initial" in line
+    assert "100 m above ground (12100 m MSL)" in line, line
