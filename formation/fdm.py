@@ -584,7 +584,10 @@ class _Trimmer:
                  f"{throttle:.2f}, pitch trim {pitch_trim:+.2f}; residual udot {r[0]:+.3f} m/s^2, "
                  f"wdot {r[1]:+.3f} m/s^2, qdot {r[2]:+.3f} rad/s^2)")
         if not np.all(np.isfinite(r)):
-            return f"{where}: the model produced NaN {state}"
+            # at 1-4 Hz it is the step, not the start: the error names agents[].initial, so
+            # say which step it was
+            return (f"{where}: the model produced NaN integrated at {1.0 / self.ac._dt_s:g} Hz "
+                    f"(too coarse a step, or air it cannot model) {state}")
         if throttle >= 1.0 - 1e-3 and r[0] < 0.0:
             return f"{where}: drag exceeds full-throttle thrust, above the maximum level speed {state}"
         if alpha >= self.ALPHA_MAX_RAD - 1e-3 or (r[1] > 0.0 and alpha > math.radians(8.0)):

@@ -86,3 +86,15 @@ def test_a_start_too_high_to_trim_names_the_altitude_above_sea_level(tmp_path: P
     line = proc.stderr.strip()
     assert "\n" not in line and f"{high}:" in line and "agents[0].initial" in line
     assert "100 m above ground (12100 m MSL)" in line, line
+
+
+def test_a_trim_blown_up_by_a_coarse_step_names_the_step(tmp_path: Path) -> None:
+    """At integration_hz 2 the trim's model produces NaN at once; the error, which names
+    agents[0].initial, gave no hint that the integration rate, not the start, was at fault."""
+    def coarse(d):
+        d["rates"] = dict(integration_hz=2, outer_loop_hz=1, radio_hz=1, log_hz=1, scene_hz=1)
+
+    proc = run_cli(["validate", str(_variant(tmp_path, "coarse", coarse))])
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and "produced NaN integrated at 2 Hz" in line, line
