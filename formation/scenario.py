@@ -579,6 +579,19 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
             raise doc.error(f"agent id {agent.id} is used twice (also agents[{ids[agent.id]}])",
                             ("agents", i, "id"))
         ids[agent.id] = i
+    from formation.frames import LocalFrame  # deferred, like the airframe check
+    from formation.interfaces import GeodeticOrigin
+
+    frame = LocalFrame(GeodeticOrigin(sc.origin.latitude_deg, sc.origin.longitude_deg,
+                                      sc.origin.altitude_msl_m))
+    for i, agent in enumerate(sc.agents):
+        # JSBSim folds a latitude past the pole back (90.8 -> 89.2) at the same longitude:
+        # an agent 200 km north of an origin at 89 deg was placed 23 km from it
+        lat, _, _ = frame.to_geodetic((agent.initial.north_m, agent.initial.east_m, 0.0))
+        if abs(lat) >= 90.0:
+            raise doc.error(f"{agent.initial.north_m:g} m from an origin at latitude "
+                            f"{sc.origin.latitude_deg:g} deg is past the pole (latitude "
+                            f"{lat:.2f} deg)", ("agents", i, "initial", "north_m"))
     seen_offsets: dict[int, int] = {}
     for i, off in enumerate(sc.formation.offsets):
         if off.agent not in ids:

@@ -98,3 +98,23 @@ def test_a_trim_blown_up_by_a_coarse_step_names_the_step(tmp_path: Path) -> None
     assert proc.returncode == 2, proc.stderr
     line = proc.stderr.strip()
     assert "\n" not in line and "produced NaN integrated at 2 Hz" in line, line
+
+
+def test_an_agent_placed_past_the_pole_is_bad_input(tmp_path: Path) -> None:
+    """200 km north of an origin at 89 deg N is latitude 90.8: JSBSim folded it back to 89.2
+    at the same longitude, and the run flew with agent 1 23 km from the origin instead of
+    200 km (its error 23 km). Refused now, naming the field; 100 km north still flies."""
+    def north(km):
+        def change(d):
+            d["origin"]["latitude_deg"] = 89.0
+            d["agents"][0]["initial"]["north_m"] = km * 1000.0
+        return change
+
+    bad = _variant(tmp_path, "past", north(200))
+    proc = run_cli(["validate", str(bad)])
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and f"{bad}:" in line and "agents[0].initial.north_m" in line
+    assert "past the pole" in line
+    ok = run_cli(["validate", str(_variant(tmp_path, "short", north(100)))])
+    assert ok.returncode == 0, ok.stderr
