@@ -118,3 +118,18 @@ def test_an_agent_placed_past_the_pole_is_bad_input(tmp_path: Path) -> None:
     assert "past the pole" in line
     ok = run_cli(["validate", str(_variant(tmp_path, "short", north(100)))])
     assert ok.returncode == 0, ok.stderr
+
+
+def test_an_estimate_dead_reckoned_far_away_is_sent_not_a_traceback(tmp_path: Path) -> None:
+    """Agent 1 without GPS from t = 0, dead-reckoning on an inertial velocity with 1e6 m/s of
+    noise at a 1 Hz outer loop: within a few seconds its estimate is thousands of km off, and
+    the radio's int32 altitude in millimetres overflowed (struct.error, a traceback). The
+    fields now saturate; the flight ends with a status and a valid summary."""
+    def drift(d):
+        d["rates"] = dict(integration_hz=500, outer_loop_hz=1, radio_hz=1, log_hz=1, scene_hz=1)
+        d["sensors"]["gps"] = dict(sigma_m=0.0, bandwidth_hz=5.0, velocity_sigma_mps=1e6)
+        d["faults"] = [dict(type="gps_dropout", agent=1, start_s=0.0, end_s=100.0)]
+
+    s = _fly(_variant(tmp_path, "drift", drift), "--duration", "20")
+    assert s["status"] == "completed" and s["sim_time_s"] == 20.0
+    assert s["per_agent"]["2"]["radio_packets_received"] > 0
