@@ -130,6 +130,10 @@ def test_an_estimate_dead_reckoned_far_away_is_sent_not_a_traceback(tmp_path: Pa
         d["sensors"]["gps"] = dict(sigma_m=0.0, bandwidth_hz=5.0, velocity_sigma_mps=1e6)
         d["faults"] = [dict(type="gps_dropout", agent=1, start_s=0.0, end_s=100.0)]
 
-    s = _fly(_variant(tmp_path, "drift", drift), "--duration", "20")
+    scenario = _variant(tmp_path, "drift", drift)
+    s = _fly(scenario, "--duration", "20")
     assert s["status"] == "completed" and s["sim_time_s"] == 20.0
     assert s["per_agent"]["2"]["radio_packets_received"] > 0
+    # the same estimate published to a ground station (GLOBAL_POSITION_INT, GPS_RAW_INT)
+    s = _fly(scenario, "--duration", "20", "--mavlink", "udpout:127.0.0.1:14597")
+    assert s["status"] == "completed" and s["sim_time_s"] == 20.0
