@@ -187,6 +187,12 @@ class Simulation:
         self.radio_div = r.outer_loop_hz // r.radio_hz
         self.log_div = r.outer_loop_hz // r.log_hz
         self.scene_div = r.outer_loop_hz // r.scene_hz
+        # The scene (and the fleet's values) goes with the first log tick of each scene
+        # period: "every scene_div-th tick that is also a log tick" drew scene_hz 4 at log_hz
+        # 10 at 2 Hz, and the log's own 10 Hz decimation capped scene_hz 50 at 10 Hz.
+        self._scene_hz = r.scene_hz
+        self._outer_hz = r.outer_loop_hz
+        self._scene_slot = -1
         self.n_ticks = int(round(sc.duration_s * r.outer_loop_hz))
         self.origin = GeodeticOrigin(sc.origin.latitude_deg, sc.origin.longitude_deg,
                                      sc.origin.altitude_msl_m)
@@ -247,7 +253,8 @@ class Simulation:
             # wall second.
             common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
                           origin=self.origin, metadata=self._log_metadata(), overwrite=True,
-                          flush_interval_sim_s=LOG_FLUSH_SIM_S)
+                          flush_interval_sim_s=LOG_FLUSH_SIM_S,
+                          scene_period_s=0.0)  # the scene rate is decided here (_tick)
             if self.log_writer == "process":
                 from formation.logproc import ProcessFlightLog
 
@@ -257,6 +264,7 @@ class Simulation:
 
                 self.log = FlightLog(self.log_path, flush_interval_s=None, **common)
         tick = 0
+        self._scene_slot = -1
         # The handlers stay until the log is closed: a second signal (a sweep's parent
         # SIGTERMs its workers right after the Ctrl-C that ended their runs) must not kill
         # the process while it writes the log's end, which left a .partial file.
@@ -374,7 +382,10 @@ class Simulation:
         min_sep_m = self.metrics.update(t, true_pos, main_pts, active, ref.position_ned_m)
         # 7. logging
         if self.log is not None and k % self.log_div == 0:
-            scene = k % self.scene_div == 0
+            slot = k * self._scene_hz // self._outer_hz
+            scene = slot > self._scene_slot
+            if scene:
+                self._scene_slot = slot
             # The fleet's values at the scene rate: the log adds the omniscient observer's
             # discrete state (plotted; 10 Hz resolves every change the 1 s Dec-POMDP decision
             # period can make), from who hears whom and what it logs anyway.

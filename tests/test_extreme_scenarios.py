@@ -137,3 +137,34 @@ def test_an_estimate_dead_reckoned_far_away_is_sent_not_a_traceback(tmp_path: Pa
     # the same estimate published to a ground station (GLOBAL_POSITION_INT, GPS_RAW_INT)
     s = _fly(scenario, "--duration", "20", "--mavlink", "udpout:127.0.0.1:14597")
     assert s["status"] == "completed" and s["sim_time_s"] == 20.0
+
+
+def _topic_counts(mcap: Path, topics: list[str]) -> dict[str, int]:
+    from mcap.reader import make_reader
+
+    counts = dict.fromkeys(topics, 0)
+    with open(mcap, "rb") as f:
+        for _, channel, _ in make_reader(f).iter_messages(topics=topics):
+            counts[channel.topic] += 1
+    return counts
+
+
+def test_the_scene_is_logged_at_scene_hz(tmp_path: Path) -> None:
+    """/scene and /fleet/state come at scene_hz: scene_hz 4 with log_hz 10 gave 2 Hz (only
+    ticks that were both every 25th and every 10th), and scene_hz 50 gave 10 Hz (the log's
+    own decimation). 5 s of each, with the first tick's."""
+    def rates(log_hz, scene_hz):
+        def change(d):
+            d["rates"] = dict(integration_hz=500, outer_loop_hz=100, radio_hz=10,
+                              log_hz=log_hz, scene_hz=scene_hz)
+        return change
+
+    for log_hz, scene_hz in ((10, 4), (50, 50)):
+        scenario = _variant(tmp_path, f"scene{scene_hz}", rates(log_hz, scene_hz))
+        mcap = tmp_path / f"scene{scene_hz}.mcap"
+        proc = run_cli(["run", str(scenario), "--no-progress", "--duration", "5",
+                        "--out", str(mcap)])
+        assert proc.returncode == 0, proc.stderr
+        want = 5 * scene_hz
+        assert _topic_counts(mcap, ["/scene", "/fleet/state"]) == {
+            "/scene": want, "/fleet/state": want}, (log_hz, scene_hz)
