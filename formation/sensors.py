@@ -68,7 +68,10 @@ class GpsSensor:
     def __init__(self, spec: "Gps", *, seed: int, agent_id: int, outer_dt_s: float) -> None:
         self._rng = agent_rng(seed, agent_id, NOISE_STREAM_GPS)
         self.sigma_m = spec.sigma_m
-        self._hold_ticks = max(1, round(1.0 / (2.0 * spec.bandwidth_hz) / outer_dt_s))
+        hold = 1.0 / (2.0 * spec.bandwidth_hz) / outer_dt_s
+        # a bandwidth so small its period overflows (1e-320 Hz: inf, an OverflowError, a
+        # traceback) holds the first draw for the whole run, as 1e-200 Hz does
+        self._hold_ticks = max(1, round(hold)) if hold < 2.0 ** 62 else 2 ** 62
         self._tick = 0
         self._noise: Vec3 = (0.0, 0.0, 0.0)
         self._dt = outer_dt_s

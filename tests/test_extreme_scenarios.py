@@ -168,3 +168,19 @@ def test_the_scene_is_logged_at_scene_hz(tmp_path: Path) -> None:
         want = 5 * scene_hz
         assert _topic_counts(mcap, ["/scene", "/fleet/state"]) == {
             "/scene": want, "/fleet/state": want}, (log_hz, scene_hz)
+
+
+def test_a_vanishing_gps_bandwidth_holds_one_draw(tmp_path: Path) -> None:
+    """bandwidth_hz 1e-320 (positive, so valid) made the noise's hold period infinite and
+    round() raised OverflowError: a traceback from validate and run. It now holds the first
+    draw for the whole run, exactly as 1e-200 Hz does."""
+    def bandwidth(hz):
+        return lambda d: d["sensors"].update(gps=dict(sigma_m=3.0, bandwidth_hz=hz))
+
+    tiny = _variant(tmp_path, "tiny", bandwidth(1e-320))
+    proc = run_cli(["validate", str(tiny)])
+    assert proc.returncode == 0, proc.stderr
+    a = _fly(tiny, "--duration", "2")
+    b = _fly(_variant(tmp_path, "small", bandwidth(1e-200)), "--duration", "2")
+    assert a["status"] == "completed"
+    assert a["steady_state_error_m"] == b["steady_state_error_m"]
