@@ -184,3 +184,25 @@ def test_a_vanishing_gps_bandwidth_holds_one_draw(tmp_path: Path) -> None:
     b = _fly(_variant(tmp_path, "small", bandwidth(1e-200)), "--duration", "2")
     assert a["status"] == "completed"
     assert a["steady_state_error_m"] == b["steady_state_error_m"]
+
+
+def test_an_orbit_too_wide_to_fly_is_bad_input(tmp_path: Path) -> None:
+    """orbit.turn_rate_fraction 1e-308 (valid: > 0) made the slow-reference orbit infinitely
+    wide: its guidance was NaN and all three aircraft were "lost: nan" at the first tick (a
+    ZeroDivisionError traceback at 5e-324). Refused now, naming the field; 1e-3 still flies."""
+    def fraction(f):
+        def change(d):
+            d["reference"]["speed_mps"] = 0.0  # the orbit flies
+            for a in d["agents"]:
+                a["controller"]["orbit"] = {"turn_rate_fraction": f}
+        return change
+
+    for f in (1e-308, 5e-324):
+        bad = _variant(tmp_path, "wide", fraction(f))
+        proc = run_cli(["validate", str(bad)])
+        assert proc.returncode == 2, proc.stderr
+        line = proc.stderr.strip()
+        assert "\n" not in line and f"{bad}:" in line
+        assert "agents[0].controller.orbit.turn_rate_fraction" in line and "1000 km" in line
+    s = _fly(_variant(tmp_path, "narrow", fraction(1e-3)), "--duration", "3")
+    assert s["status"] == "completed"

@@ -247,6 +247,18 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
                               field=f"{prefix}{name}")
         if g.kd != 0.0 and not g.n_f > 0.0:
             raise ConfigError("n_f must be > 0 when kd != 0", field=f"{prefix}{name}.n_f")
+    # The slow-reference orbit's radius, v / (turn_rate_fraction * turn_rate_max): a fraction
+    # of 1e-308 made it infinite, the orbit's guidance NaN and every aircraft "lost: nan" at
+    # the first tick (5e-324, a ZeroDivisionError). An orbit wider than the largest distance a
+    # scenario may give (1000 km) is no orbit about a formation point.
+    orbit_v = min(limits.airspeed_min_mps + config.orbit.airspeed_margin_mps,
+                  limits.airspeed_max_mps)
+    orbit_w = config.orbit.turn_rate_fraction * limits.turn_rate_max_rps
+    if not (orbit_w > 0.0 and orbit_v / orbit_w <= 1e6):
+        raise ConfigError(f"an orbit at {config.orbit.turn_rate_fraction:g} of the turn-rate "
+                          f"limit ({limits.turn_rate_max_rps:g} rad/s) at {orbit_v:g} m/s "
+                          "would be more than 1000 km wide",
+                          field=f"{prefix}orbit.turn_rate_fraction")
     if isinstance(config, HybridControllerConfig):
         policy = policy_for(config.policy, HYBRID_N_ACTIONS, HYBRID_N_OBSERVATIONS, "hybrid")
         return HybridController(config, gains_speed=speed, gains_turn=turn, limits=limits,
