@@ -189,7 +189,9 @@ class Simulation:
         self.scene_div = r.outer_loop_hz // r.scene_hz
         # The scene (and the fleet's values) goes with the first log tick of each scene
         # period: "every scene_div-th tick that is also a log tick" drew scene_hz 4 at log_hz
-        # 10 at 2 Hz, and the log's own 10 Hz decimation capped scene_hz 50 at 10 Hz.
+        # 10 at 2 Hz. (The log still draws /scene at most 10 Hz, FlightLog's scene_period_s:
+        # each update carries the trail since its last segment, so its size grows with the
+        # rate; at 10 kHz 12 s made a 13 GB log.)
         self._scene_hz = r.scene_hz
         self._outer_hz = r.outer_loop_hz
         self._scene_slot = -1
@@ -253,8 +255,7 @@ class Simulation:
             # wall second.
             common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
                           origin=self.origin, metadata=self._log_metadata(), overwrite=True,
-                          flush_interval_sim_s=LOG_FLUSH_SIM_S,
-                          scene_period_s=0.0)  # the scene rate is decided here (_tick)
+                          flush_interval_sim_s=LOG_FLUSH_SIM_S)
             if self.log_writer == "process":
                 from formation.logproc import ProcessFlightLog
 

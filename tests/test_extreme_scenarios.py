@@ -151,21 +151,21 @@ def _topic_counts(mcap: Path, topics: list[str]) -> dict[str, int]:
 
 def test_the_scene_is_logged_at_scene_hz(tmp_path: Path) -> None:
     """/scene and /fleet/state come at scene_hz: scene_hz 4 with log_hz 10 gave 2 Hz (only
-    ticks that were both every 25th and every 10th), and scene_hz 50 gave 10 Hz (the log's
-    own decimation). 5 s of each, with the first tick's."""
+    ticks that were both every 25th and every 10th), scene_hz 5 with log_hz 2 gave 1 Hz
+    (it is at most the log rate then: 2 Hz). 5 s of each."""
     def rates(log_hz, scene_hz):
         def change(d):
             d["rates"] = dict(integration_hz=500, outer_loop_hz=100, radio_hz=10,
                               log_hz=log_hz, scene_hz=scene_hz)
         return change
 
-    for log_hz, scene_hz in ((10, 4), (50, 50)):
+    for log_hz, scene_hz, want_hz in ((10, 4, 4), (2, 5, 2), (50, 10, 10)):
         scenario = _variant(tmp_path, f"scene{scene_hz}", rates(log_hz, scene_hz))
         mcap = tmp_path / f"scene{scene_hz}.mcap"
         proc = run_cli(["run", str(scenario), "--no-progress", "--duration", "5",
                         "--out", str(mcap)])
         assert proc.returncode == 0, proc.stderr
-        want = 5 * scene_hz
+        want = 5 * want_hz
         assert _topic_counts(mcap, ["/scene", "/fleet/state"]) == {
             "/scene": want, "/fleet/state": want}, (log_hz, scene_hz)
 
