@@ -186,9 +186,8 @@ class Simulation:
         self.steps_per_tick = r.integration_hz // r.outer_loop_hz
         self.radio_div = r.outer_loop_hz // r.radio_hz
         self.log_div = r.outer_loop_hz // r.log_hz
-        self.scene_div = r.outer_loop_hz // r.scene_hz
         # The scene (and the fleet's values) goes with the first log tick of each scene
-        # period: "every scene_div-th tick that is also a log tick" drew scene_hz 4 at log_hz
+        # period: "every (outer/scene)-th tick that is also a log tick" drew scene_hz 4 at log_hz
         # 10 at 2 Hz. (The log still draws /scene at most 10 Hz, FlightLog's scene_period_s:
         # each update carries the trail since its last segment, so its size grows with the
         # rate; at 10 kHz 12 s made a 13 GB log.)

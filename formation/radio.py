@@ -71,8 +71,9 @@ class AgentRadio:
         vn, ve, vd = velocity_ned_mps
         # round() of a float is already the nearest int (ties to even)
         payload = _GPI_PACK(round(time_s * 1000.0) & 0xFFFFFFFF,
-                            _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt_msl * 1000.0),
-                            _i32(est.altitude_m * 1000.0), _cm(vn), _cm(ve), _cm(vd),
+                            sat_int32(lat * 1e7), sat_int32(lon * 1e7),
+                            sat_int32(alt_msl * 1000.0), sat_int32(est.altitude_m * 1000.0),
+                            sat_cm_int16(vn), sat_cm_int16(ve), sat_cm_int16(vd),
                             round(math.degrees(wrap_2pi(est.heading_rad)) * 100.0) % 36000)
         # MAVLink 2 sends the payload without its trailing zero bytes (at least one byte)
         payload = payload.rstrip(b"\0") or b"\0"
@@ -163,15 +164,15 @@ class AgentRadio:
         return self._nb_cache
 
 
-def _i32(x: float) -> int:
-    """A position field (degE7, mm) as GLOBAL_POSITION_INT's int32, saturated: an estimate
+def sat_int32(x: float) -> int:
+    """A position field (degE7, mm) as MAVLink's int32, saturated: an estimate
     dead-reckoned on noisy velocity (gps_dropout, velocity_sigma_mps) can drift past 2,147 km
     of altitude, and struct.error ended the run with a traceback."""
     c = round(x)
     return 2147483647 if c > 2147483647 else (-2147483648 if c < -2147483648 else c)
 
 
-def _cm(v_mps: float) -> int:
+def sat_cm_int16(v_mps: float) -> int:
     """m/s -> the int16 cm/s of GLOBAL_POSITION_INT, saturated."""
     c = round(v_mps * 100.0)
     return 32767 if c > 32767 else (-32768 if c < -32768 else c)

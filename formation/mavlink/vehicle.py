@@ -59,6 +59,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from formation.frames import ned_to_geodetic, wrap_2pi, wrap_pi
 from formation.interfaces import (AgentState, Commands, ControllerInput, ControllerOutput,
                                   Estimate, FlightLimits, GeodeticOrigin)
+from formation.radio import sat_cm_int16, sat_int32
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 HEADING_TIME_CONSTANT_S = 1.0
@@ -387,10 +388,10 @@ class SimVehicle:
         lat, lon, alt_msl = ned_to_geodetic(self.origin, est.position_ned_m)
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             # the autopilot's estimate (GPS + fusion), as a Pixhawk's EKF would report it
-            mav.global_position_int_send(boot_ms, _i32(lat * 1e7), _i32(lon * 1e7),
-                                         _i32(alt_msl * 1000.0),
-                                         _i32(est.altitude_m * 1000.0),
-                                         _cm(evn), _cm(eve), _cm(evd),
+            mav.global_position_int_send(boot_ms, sat_int32(lat * 1e7), sat_int32(lon * 1e7),
+                                         sat_int32(alt_msl * 1000.0),
+                                         sat_int32(est.altitude_m * 1000.0),
+                                         sat_cm_int16(evn), sat_cm_int16(eve), sat_cm_int16(evd),
                                          int(round(heading_deg * 100.0)) % 36000)
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             # AgentState has no body rates; d(heading)/dt stands in for the yaw rate
@@ -402,8 +403,8 @@ class SimVehicle:
         elif mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.gps_ok else mavlink.GPS_FIX_TYPE_NO_FIX
             cog = int(round(math.degrees(wrap_2pi(math.atan2(ve, vn))) * 100.0)) % 36000
-            mav.gps_raw_int_send(int(round(self._time_s * 1e6)), fix, _i32(lat * 1e7),
-                                 _i32(lon * 1e7), _i32(alt_msl * 1000.0), 100, 150,
+            mav.gps_raw_int_send(int(round(self._time_s * 1e6)), fix, sat_int32(lat * 1e7),
+                                 sat_int32(lon * 1e7), sat_int32(alt_msl * 1000.0), 100, 150,
                                  max(0, min(65534, int(round(math.hypot(vn, ve) * 100.0)))), cog,
                                  12 if self.gps_ok else 0)
         else:
@@ -593,13 +594,3 @@ def _param_id(raw) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0].strip()
-
-
-def _i32(x: float) -> int:
-    """A position field (degE7, mm) as MAVLink's int32, saturated: an estimate dead-reckoned
-    on noisy velocity can drift past 2,147 km of altitude, and struct.error ended the run."""
-    return max(-2147483648, min(2147483647, int(round(x))))
-
-
-def _cm(v_mps: float) -> int:
-    return max(-32768, min(32767, int(round(v_mps * 100.0))))
