@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt, ValidationError
 
-from formation.errors import AirframeError, ConfigError
+from formation.errors import AirframeError, ConfigError, TrimError
 from formation.interfaces import FlightLimits, PIDGains
 from formation.yamlsrc import load_yaml
 
@@ -134,6 +134,13 @@ class Airframe:
 
     def gain_property(self, gain_name: str) -> str:
         return AUTOPILOT_GAIN_PREFIX + gain_name
+
+    def cruise_trim_error(self, exc: Exception, what: str) -> TrimError:
+        """``exc``, a failed trim at the gains file's cruise airspeed, naming that file: the
+        speed in the trim's message comes from it (an airframe made heavier than the one its
+        gains.yaml was copied from stalls above it). ``what`` starts from that trim."""
+        return TrimError(f"{exc}; {what} starts from trim at limits.cruise_airspeed_mps "
+                         f"({self.directory / 'gains.yaml'})")
 
 
 # ----------------------------------------------------------------------------- loading

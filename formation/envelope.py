@@ -134,8 +134,7 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
         # the trim's own message says on which side of the envelope the speed lies (below the
         # stall, above the maximum): without it a user whose new airframe stalls above the
         # cruise copied from another could not tell which way to move it
-        raise TrimError(f"{exc}; the envelope starts from trim at limits.cruise_airspeed_mps "
-                        f"({airframe.directory / 'gains.yaml'})") from None
+        raise airframe.cruise_trim_error(exc, "the envelope") from None
     # bracket the low and high ends by halving/doubling from cruise
     low_bad = cruise_guess
     while _trims(ac, low_bad, altitude_m) is not None and low_bad > 1.0:

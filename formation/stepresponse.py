@@ -273,10 +273,7 @@ def execute(args: argparse.Namespace) -> int:
     try:
         metrics = all_steps(airframe, integration_rate_hz=args.rate)
     except TrimError as exc:
-        # the speed in the trim's message comes from the gains file, which it did not name:
-        # an airframe made heavier than the one its gains.yaml was copied from lands here
-        raise TrimError(f"{exc}; every step starts from trim at limits.cruise_airspeed_mps "
-                        f"({airframe.directory / 'gains.yaml'})") from None
+        raise airframe.cruise_trim_error(exc, "every step") from None
     print(format_table(airframe.name, metrics))
     return 0 if all(m.passed for m in metrics) else 1
 

@@ -1022,9 +1022,7 @@ def check_trims(airframe, rate_hz: float) -> None:
     try:
         ac.initialise(InitialState(0.0, 0.0, START_ALTITUDE_M, 0.0, cruise))
     except TrimError as exc:
-        raise TrimError(f"{exc}; every manoeuvre starts from trim at "
-                        f"limits.cruise_airspeed_mps ({airframe.directory / 'gains.yaml'})"
-                        ) from None
+        raise airframe.cruise_trim_error(exc, "every manoeuvre") from None
 
 
 def execute(args: argparse.Namespace) -> int:
