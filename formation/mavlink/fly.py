@@ -65,8 +65,9 @@ TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock o
 TIMESYNC_SLACK_NS = 5e6
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 EXIT_INTERRUPTED = 130
-# What formation run's vehicles say as the simulation ends (telemetry.py): a real aircraft
-# never does, so these only end a flight against the simulator.
+# What formation run's vehicles say as the simulation ends (telemetry.py sends the first, the
+# second is the run's end event): a real aircraft never does, so these only end a flight
+# against the simulator.
 SIM_ENDED_TEXT = "simulation ended"
 _SIM_STATUS = re.compile(r"status (\w+) at (\d+(?:\.\d*)?) s")
 _TELEMETRY = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,

@@ -27,6 +27,7 @@ from typing import Iterable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from formation.mavlink.fly import SIM_ENDED_TEXT
 from formation.mavlink.transport import Transport
 from formation.mavlink.vehicle import MODE_NAMES, GuidedController, GuidedTargets, SimVehicle
 
@@ -191,7 +192,7 @@ class MavlinkTelemetry:
     def close(self) -> None:
         for link in self.links:
             for v in link.vehicles.values():
-                v.statustext("info", "simulation ended")
+                v.statustext("info", SIM_ENDED_TEXT)   # formation fly ends with it
             link.flush()
             link.transport.close()
 
