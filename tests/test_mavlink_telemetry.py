@@ -303,3 +303,43 @@ def test_sigterm_at_a_slow_realtime_factor_ends_the_run(tmp_path):
     # sets a flag does not cut time.sleep short: the run ended a tick's sleep later.
     _interrupt_while_waiting(["--realtime", "0.001", "--duration", "5"], tmp_path / "slow.mcap",
                              signal.SIGTERM)
+
+
+def test_telemetry_keeps_its_rates_after_the_split_mode_start_gate(tmp_path):
+    # While the gate held t = 0 it resent the t = 0 telemetry every 50 ms, and each resend
+    # pushed the message's next due time one interval further: after a 1 s wait (20 resends)
+    # a ground station heard nothing for 2 s of flight and no HEARTBEAT for 20 s, so it
+    # declared the link lost; fly, on the vehicles' link, missed the failsafe's mode change.
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=255)
+    sim = formation_popen(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "4",
+                           "--realtime", "4", "--vehicles", f"udpin:{LOOPBACK}:{free_udp_port()}",
+                           "--vehicles-wait", "1", "--mavlink", f"udpout:{LOOPBACK}:{port}",
+                           "--no-log", "--no-progress"])
+    boot_ms = 0  # the simulated time of system 1's latest stamped message
+    after_gate = defaultdict(list)  # type -> time_boot_ms of what came after t = 0
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                if sim.poll() is not None:
+                    break
+                continue
+            if m.get_type() == "BAD_DATA" or m.get_srcSystem() != 1:
+                continue
+            boot_ms = getattr(m, "time_boot_ms", boot_ms)
+            if boot_ms > 0:
+                after_gate[m.get_type()].append(boot_ms)
+        rc = sim.wait(timeout=30)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        gcs.close()
+    assert rc == 0, sim.stderr.read()
+    gpi = after_gate["GLOBAL_POSITION_INT"]
+    assert gpi and gpi[0] <= 200, gpi[:3]  # from the first tenth of a second of flight on
+    assert max(b - a for a, b in zip(gpi, gpi[1:])) <= 200
+    # once per simulated second (the time stamp is that of the last stamped message before)
+    assert len(after_gate["HEARTBEAT"]) >= 3, after_gate["HEARTBEAT"]
+    assert len(after_gate["SYSTEM_TIME"]) >= 3

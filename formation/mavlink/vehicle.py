@@ -347,9 +347,13 @@ class SimVehicle:
             if interval <= 0.0:
                 continue
             due = self._next_due_s[mid]
-            if force or time_s + eps >= due:
+            if time_s + eps >= due:
                 # catch up without a burst if we fell behind (e.g. after the start gate)
                 self._next_due_s[mid] = max(due + interval, time_s + interval - eps)
+                self.send_message(mid)
+            elif force:
+                # a resend while time stands still (the start gate): the schedule stays, or
+                # every resend would push the next message one interval later
                 self.send_message(mid)
 
     def send_message(self, mid: int) -> bool:
