@@ -14,6 +14,7 @@ to reproduce (a missing formation-point velocity cost 1.5 m of steady-state erro
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -834,3 +835,41 @@ def test_fly_ends_with_the_simulator_that_ended_first(tmp_path, ending):
         assert (rc_sim, rc_fly) == (1, 1), (err_sim, err_fly)
         assert f["status"].startswith("the simulator ended with status aircraft_lost at 2.0")
     assert "silent" not in f["status"] and took_s < 5.0, took_s  # not after a 5 s link timeout
+
+
+def test_fly_says_when_it_finds_its_aircraft_outside_guided(tmp_path):
+    """A fly started again after the failsafe, without --engage: every target was refused
+    (FAILED, the aircraft loitering) and fly said nothing about it until its final count;
+    the LOITER had been announced before it listened. Now it names the mode at once."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port, gcs_port = free_udp_port(), free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port}", source_system=255)
+    # nobody flies it: past the 3 s failsafe every aircraft loiters
+    sim = formation_popen(["run", scenario, "--duration", "12", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--vehicles-wait", "0",
+                           "--mavlink", f"udpout:{LOOPBACK}:{gcs_port}", "--realtime", "2",
+                           "--no-log", "--no-progress"])
+    fly = None
+    try:
+        deadline = time.monotonic() + 60.0
+        while fly is None and time.monotonic() < deadline and sim.poll() is None:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if m is not None and m.custom_mode == mav.PLANE_MODE_LOITER:
+                fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}",
+                                 "--agent", "2", "--duration", "12"])
+        assert fly is not None, "no LOITER seen"
+        rc_fly, out_fly, err_fly = _wait(fly, 30)
+        rc_sim, _, err_sim = _wait(sim, 30)
+    finally:
+        for p in (fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+        gcs.close()
+    assert rc_sim == 0, err_sim
+    assert rc_fly == 0, err_fly
+    sent, refused = re.search(r"(\d+) guided commands, \d+ accepted, (\d+) rejected",
+                              out_fly).groups()
+    # LOITER refuses every target (the last step's answers may come after fly has ended)
+    assert int(sent) > 0 and int(refused) >= int(sent) - 3, out_fly
+    assert "aircraft 2: in LOITER, not GUIDED" in err_fly, err_fly
+    assert "aircraft 1: in" not in err_fly  # a neighbour only: its mode is not ours

@@ -283,6 +283,13 @@ class _Flight:
                       f"{_mode_name(m.custom_mode)}"
                       + (": its guided targets are refused until it is back in GUIDED"
                          if left else ""), file=sys.stderr)
+            elif sysid in self.controllers and v.custom_mode is None \
+                    and m.custom_mode != mavlink.PLANE_MODE_GUIDED and not self.args.engage:
+                # found outside GUIDED (a failsafe LOITER announced before we listened, a
+                # pilot's mode): otherwise every target is refused with no word but the count
+                print(f"aircraft {sysid}: in {_mode_name(m.custom_mode)}, not GUIDED: its "
+                      "guided targets are refused until it is (select GUIDED, or fly "
+                      "--engage)", file=sys.stderr)
             v.custom_mode = m.custom_mode
             if m.custom_mode == mavlink.PLANE_MODE_GUIDED:
                 v.engage_settled = True
