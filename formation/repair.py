@@ -142,6 +142,7 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
     from mcap.exceptions import McapError
     from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
+    from zstandard import ZstdError
 
     report = RepairReport(path_in, path_out, path_in.stat().st_size, complete=False,
                           stop_reason="")
@@ -215,12 +216,14 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                     if not copy(record):
                         break
             except (McapError, ValueError, EOFError, OSError, OverflowError, MemoryError,
-                    struct.error) as exc:
+                    struct.error, ZstdError, RuntimeError) as exc:
                 # The cut (or damage): everything before it has been copied. A killed writer
                 # can stop at any byte; a record cut inside a fixed-size field (a MessageIndex,
                 # say) leaves a short read that mcap unpacks as it is: struct.error. A chunk
                 # whose length was patched but not yet its header has a placeholder records
-                # length, which mcap tries to read: OverflowError.
+                # length, which mcap tries to read: OverflowError. Damaged bytes inside a
+                # chunk fail its decompression (ZstdError; lz4 raises RuntimeError) before its
+                # CRC is checked.
                 report.stop_reason = _reason(exc)
         if not report.complete:
             try:

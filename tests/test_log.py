@@ -758,6 +758,35 @@ def test_repair_output_in_a_missing_directory_is_one_line_exit_2(tmp_path, capsy
     assert sorted(tmp_path.iterdir()) == before
 
 
+def test_repair_of_a_damaged_chunk_keeps_everything_before_it(tmp_path, capsys):
+    """A log damaged inside a chunk (a bad copy off the field laptop, a flaky card) made zstd
+    fail in mcap's reader: a ZstdError traceback, nothing written. Reading stops at the damage
+    like at a cut, and everything before that chunk is kept."""
+    from mcap.reader import make_reader
+
+    whole = tmp_path / "whole.mcap"
+    fly(whole, duration_s=3.0, chunk_size_bytes=32 * 1024)
+    data = bytearray(whole.read_bytes())
+    with open(whole, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    damaged = chunks[len(chunks) // 2]
+    middle = damaged.chunk_start_offset + damaged.chunk_length // 2
+    data[middle:middle + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    out = tmp_path / "fixed.mcap"
+    code, err = _repair_cli([str(bad), "--out", str(out)], capsys)
+    assert code == 0, err
+    py = mcap_check.check_all(out)
+    cut = tmp_path / "cut.mcap"  # what a cut where the damaged chunk starts gives
+    cut.write_bytes(bytes(data[:damaged.chunk_start_offset]))
+    expected = mcap_check.check_with_python_reader(
+        repair_cmd.repair(cut, tmp_path / "cut.repaired.mcap").path_out)
+    assert expected.message_count > 0
+    assert py.messages == expected.messages
+    assert py.metadata["repair"]["source_complete"] == "false"
+
+
 # ------------------------------------------------------------------------- hand encoders
 
 def _sdk_decoded(msg) -> dict:
