@@ -114,6 +114,10 @@ OUTPUTS = {
     "out_under_a_file": (["--out", "keep.mcap/a.mcap"], "keep.mcap is not a directory"),
     "summary_under_a_file": (["--out", "a.mcap", "--summary", "keep.mcap/s.json"],
                              "keep.mcap is not a directory"),
+    # a name no file system takes: the checks' own stat() raised a traceback
+    "out_name_too_long": (["--out", "x" * 300 + ".mcap"], "name too long"),
+    "summary_name_too_long": (["--out", "a.mcap", "--summary", "x" * 300 + ".json"],
+                              "name too long"),
 }
 
 

@@ -175,22 +175,30 @@ def check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> N
     outputs = [(p, opt) for p, opt in ((log_path, "--out"), (summary_path, "--summary"))
                if p is not None]
     for path, option in outputs:
-        if path.is_dir():
-            raise ConfigError("is a directory", source=str(path), field=option)
-        for parent in path.parents:
-            if parent.exists():
-                if not parent.is_dir():
-                    raise ConfigError(f"{parent} is not a directory", source=str(path),
-                                      field=option)
-                break
-        for source, what in _inputs(loaded):
-            if _same_file(path, source):
-                raise ConfigError(f"is {what}: refusing to overwrite it", source=str(path),
-                                  field=option)
+        try:
+            _check_output(loaded, path, option)
+        except OSError as exc:  # e.g. a name too long: stat() itself fails
+            raise ConfigError(f"cannot use: {exc.strerror or exc}", source=str(path),
+                              field=option) from None
     if len(outputs) == 2 and _same_file(outputs[0][0], outputs[1][0]):
         raise ConfigError("the summary and the log would be the same file (give --summary "
                           "another path)",
                           source=str(summary_path), field="--summary")
+
+
+def _check_output(loaded, path: Path, option: str) -> None:
+    if path.is_dir():
+        raise ConfigError("is a directory", source=str(path), field=option)
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"{parent} is not a directory", source=str(path),
+                                  field=option)
+            break
+    for source, what in _inputs(loaded):
+        if _same_file(path, source):
+            raise ConfigError(f"is {what}: refusing to overwrite it", source=str(path),
+                              field=option)
 
 
 def _prepare_outputs(log_path: Path | None, summary_path: Path | None) -> None:
