@@ -224,6 +224,19 @@ def test_fly_summary_never_replaces_the_scenario(tmp_path):
     assert scenario.read_bytes() == before
 
 
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_fly_unwritable_summary_is_refused_before_the_flight():
+    """An unwritable ``--summary`` (in /proc, where not even root creates files) was only
+    found when fly wrote it after the whole flight (or after --wait), losing the counters;
+    docs/mavlink.md promises it as bad input before the flight, as ``formation run`` does."""
+    summary = Path("/proc/formation-fly-summary.json")
+    rc, out, err = _wait(fly_popen([str(SCENARIOS / "sine_pid.yaml"), "--mavlink",
+                                    f"udpout:{LOOPBACK}:{free_udp_port()}", "--wait", "5",
+                                    "--summary", str(summary)]), 60)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, (rc, out, err)
+    assert "--summary" in err and "no telemetry" not in out, (out, err)
+
+
 def test_split_mode_on_the_companions_own_clock(tmp_path):
     """``--clock local`` (as against real aircraft): scenario time from fly's monotonic clock,
     the simulator paced at 1x, positions carried forward by their TIMESYNC-measured age (on

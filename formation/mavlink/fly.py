@@ -164,7 +164,7 @@ class _Companion:
 
 class _Flight:
     def __init__(self, args: argparse.Namespace) -> None:
-        from formation.commands.run import apply_overrides, check_outputs
+        from formation.commands.run import _prepare_outputs, apply_overrides, check_outputs
         from formation.interfaces import GeodeticOrigin
         from formation.mavlink.transport import Transport, parse_endpoint
         from formation.orchestrator import build_agent_controller
@@ -189,6 +189,8 @@ class _Flight:
                               f"aircraft's id {self.ids}", field="--source-system")
         # a directory, a path under a file, or the scenario or a policy file it would replace
         check_outputs(loaded, None, args.summary)
+        # and one it cannot write is found now, not after the whole flight
+        _prepare_outputs(None, args.summary)
         self.controlled = sorted(set(args.agent)) if args.agent else list(self.ids)
         for aid in self.controlled:
             if aid not in self.ids:
