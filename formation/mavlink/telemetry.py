@@ -22,6 +22,7 @@ second and not after its own start-up delay.
 from __future__ import annotations
 
 import re
+import sys
 import time
 from typing import Iterable
 
@@ -220,11 +221,18 @@ class MavlinkTelemetry:
     def _start_gate(self, snap) -> None:
         wall0 = time.monotonic()
         deadline = wall0 + self.start_wait_s
+        announced = False
         while time.monotonic() < deadline:
-            if all(g.ever_targeted for aid, g in self.guided.items() if aid in snap.states):
+            if not self._untargeted(snap):
                 break
             if snap.stop_requested():  # Ctrl-C while waiting: the run ends, not the wait
                 break
+            if not announced:
+                # else the run just stands still, for 30 s by default, with no word why
+                announced = True
+                print(f"formation run: waiting up to {self.start_wait_s:g} s for guided "
+                      f"targets from aircraft {self._untargeted(snap)} (formation fly)",
+                      file=sys.stderr, flush=True)
             time.sleep(START_GATE_POLL_S)
             for link in self.links:
                 link.poll(snap.time_s)
@@ -232,7 +240,16 @@ class MavlinkTelemetry:
                     v.tick(snap.time_s, snap.states.get(aid), snap.estimates.get(aid),
                            force=True)
                 link.flush()
+        else:
+            if self._untargeted(snap):
+                print(f"formation run: no guided target from aircraft {self._untargeted(snap)} "
+                      f"within --vehicles-wait {self.start_wait_s:g} s: flying on without "
+                      "them (they hold their course, then LOITER)", file=sys.stderr, flush=True)
         self.start_gate_s = time.monotonic() - wall0
+
+    def _untargeted(self, snap) -> list[int]:
+        return [aid for aid, g in self.guided.items()
+                if aid in snap.states and not g.ever_targeted]
 
 
 def guided_factory(guided: dict[int, GuidedTargets]):
