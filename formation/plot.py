@@ -78,6 +78,7 @@ def read_flight(path: Path) -> FlightData:
     """Numeric channels and metadata of a flight log (indexed or not)."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
+    from zstandard import ZstdError
 
     from formation.foxglove_pb import DoubleRecordDecoder
 
@@ -95,7 +96,9 @@ def read_flight(path: Path) -> FlightData:
     wanted = ("/reference/state", "/fleet/state")
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f)
+            # CRCs checked: a damaged chunk that still decompresses otherwise gave figures of
+            # wrong numbers without a word.
+            reader = make_reader(f, validate_crcs=True)
             for schema, channel, message in reader.iter_messages(log_time_order=True):
                 topic = channel.topic
                 m = _AGENT_TOPIC.match(topic)
@@ -120,11 +123,15 @@ def read_flight(path: Path) -> FlightData:
                 metadata = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
             except (McapError, ValueError):
                 metadata = {}  # a truncated file has no metadata index
-    except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
+    except (McapError, ValueError, EOFError, OSError, struct.error, OverflowError, ZstdError,
+            RuntimeError, KeyError, IndexError) as exc:
         # A cut file fails in the reader wherever the cut fell: a seek before the start when
         # it is shorter than a footer (OSError), a short field (struct.error), a short record.
-        raise ConfigError(f"cannot read log: {exc} (a killed run? try `formation repair`)",
-                          source=str(path)) from exc
+        # Damaged bytes fail a chunk's decompression (ZstdError; lz4: RuntimeError) or CRC, or
+        # give an index or message field that points nowhere (KeyError, IndexError,
+        # OverflowError).
+        raise ConfigError(f"cannot read log: {type(exc).__name__}: {exc} (a killed run or a "
+                          "damaged file? try `formation repair`)", source=str(path)) from exc
     if not agents:
         raise ConfigError("no /uavN/state channels in this log", source=str(path))
     return FlightData(dict(sorted(agents.items())), reference, fleet, metadata, start_ns or 0)

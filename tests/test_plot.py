@@ -109,6 +109,42 @@ def test_a_log_cut_anywhere_is_plotted_or_refused_in_one_line(log_path, tmp_path
             assert "\n" not in str(exc) and str(exc).startswith(f"{cut}: "), n
 
 
+def test_a_damaged_log_is_refused_in_one_line_not_plotted_wrong(log_path, tmp_path):
+    """Bytes damaged inside a chunk (a bad copy, a flaky card) gave a ZstdError traceback, or
+    decompressed to other numbers and figures of a flight that never happened: the chunks'
+    CRCs were not checked."""
+    from mcap.reader import make_reader
+
+    def numbers(d: plot.FlightData) -> str:
+        return repr([(a, s.time_s, sorted(s.values.items())) for a, s in d.agents.items()])
+
+    data = log_path.read_bytes()
+    with open(log_path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    original = numbers(plot.read_flight(log_path))
+    bad = tmp_path / "bad.mcap"
+    outcomes = set()
+    for c in chunks:
+        for frac, bit in ((0.3, 0), (0.5, 3), (0.8, 7), (0.5, None)):
+            b = bytearray(data)
+            pos = c.chunk_start_offset + int(c.chunk_length * frac)
+            if bit is None:
+                b[pos:pos + 64] = bytes(64)
+            else:
+                b[pos] ^= 1 << bit
+            bad.write_bytes(bytes(b))
+            try:
+                got = plot.read_flight(bad)
+            except ConfigError as exc:
+                assert "\n" not in str(exc) and str(exc).startswith(f"{bad}: cannot read log")
+                assert "repair" in str(exc)
+                outcomes.add("refused")
+            else:
+                assert numbers(got) == original, (c.chunk_start_offset, frac, bit)
+    assert outcomes == {"refused"}
+
+
 @pytest.mark.parametrize("under", ["", "sub"])
 def test_out_that_is_a_file_is_one_line_exit_2_before_reading(log_path, tmp_path, capsys,
                                                               under):
