@@ -70,6 +70,12 @@ class VirtualLeader:
         self._east = spec.initial.east_m
         self._heading = math.radians(spec.initial.heading_deg)
         self._time = 0.0
+        # The clock is n x dt since the last change of dt, as the orchestrator's k x dt: a
+        # running sum of dt drifts off it (300 x 0.01 s sums to 2.99999999999998), and a step
+        # or a sine start written at a tick's time came a tick late or early.
+        self._dt = math.nan
+        self._t0 = 0.0
+        self._steps = 0
         self._vw_at = (math.nan, 0.0, 0.0)
 
     def state(self) -> ReferenceState:
@@ -94,7 +100,10 @@ class VirtualLeader:
             self._north += r * (math.sin(psi + w * dt_s) - math.sin(psi))
             self._east += r * (math.cos(psi) - math.cos(psi + w * dt_s))
         self._heading = psi + w * dt_s
-        self._time = t + dt_s
+        if dt_s != self._dt:
+            self._dt, self._t0, self._steps = dt_s, t, 0
+        self._steps += 1
+        self._time = self._t0 + self._steps * dt_s
 
 
 class FormationGeometry:

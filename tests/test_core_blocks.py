@@ -59,6 +59,27 @@ def test_profiles() -> None:
     assert [steps(t) for t in (0, 5, 6, 7, 100)] == [1.0, 2.0, 2.0, 3.0, 3.0]
 
 
+def test_leader_takes_profile_times_at_the_tick_of_that_time() -> None:
+    """A step written at 3.0 s is in force from the 300th 0.01 s tick, and a sine starting
+    at 25.0 s is still 'before' there: the leader's clock summed its steps (300 x 0.01 =
+    2.99999999999998), so steps on a tick came a tick late and sine starts a tick early."""
+    leader = VirtualLeader(Reference.model_validate({
+        "speed_mps": {"type": "steps", "initial": 16.0, "steps": [[3.0, 18.0], [8.0, 17.0]]},
+        "turn_rate_rps": {"type": "sine", "amplitude": 0.05, "angular_frequency_rps": 0.23,
+                          "start_s": 25.0, "before": 0.0},
+        "altitude_m": {"type": "piecewise_linear", "points": [[0.0, 100.0], [8.0, 108.0]]}}))
+    seen = {}
+    for tick in range(2502):
+        if tick in (299, 300, 800, 2500, 2501):
+            s = leader.state()
+            seen[tick] = (s.time_s, s.speed_mps, s.turn_rate_rps, s.altitude_m)
+        leader.advance(0.01)
+    assert seen[299][1] == 16.0 and seen[300][1] == 18.0
+    assert seen[800][0] == 8.0 and seen[800][1] == 17.0 and seen[800][3] == 108.0
+    assert seen[2500][0] == 25.0 and seen[2500][2] == 0.0
+    assert seen[2501][2] == pytest.approx(0.05 * math.sin(0.23 * 25.01))
+
+
 def test_formation_offsets_turn_with_the_reference() -> None:
     geo = FormationGeometry(Formation.model_validate({
         "margins": {"eps_d_m": 1, "eps_p_m": 2, "eps_r_m": 3, "eps_c_m": 4},

@@ -248,3 +248,27 @@ def test_a_lone_aircraft_logs_no_separation(tmp_path) -> None:
     fleet = [m for _, m in check_with_python_reader(out).messages["/fleet/state"]]
     assert len(fleet) == 20
     assert all(math.isnan(m["min_separation_m"]) and m["agents_alive"] == 1.0 for m in fleet)
+
+
+def test_the_logged_reference_is_the_profile_written(tmp_path) -> None:
+    """/reference/state read back from the MCAP holds, at each logged time, the values the
+    scenario's profiles give then: a steps profile's step at 3.0 s is logged at 3.0 s (it
+    was logged 20 ms later), a piecewise_linear ramp at each time's value."""
+    import yaml
+
+    d = yaml.safe_load(SCENARIO.read_text())
+    d["reference"]["speed_mps"] = {"type": "piecewise_linear",
+                                   "points": [[0.0, 16.0], [1.0, 16.0], [3.0, 18.0]]}
+    d["reference"]["altitude_m"] = {"type": "steps", "initial": 100.0, "steps": [[3.0, 104.0]]}
+    scenario = tmp_path / "profiles.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    out = tmp_path / "profiles.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(out), "--duration", "4", "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    ref = [m for _, m in check_with_python_reader(out).messages["/reference/state"]]
+    assert len(ref) == 200
+    for m in ref:
+        t = m["time_s"]
+        speed = 16.0 + min(max(t - 1.0, 0.0), 2.0)
+        assert m["speed_mps"] == pytest.approx(speed, abs=1e-9), t
+        assert m["altitude_m"] == (104.0 if t >= 3.0 else 100.0), t
