@@ -40,11 +40,21 @@ class ConstantProfile(Strict):
     value: float
 
 
-def _times_not_decreasing(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """A profile's [time_s, value] points, checked to be in time order."""
+def _times_not_decreasing(points: list[tuple[float, float]], *,
+                          most_at_one_time: int) -> list[tuple[float, float]]:
+    """A profile's [time_s, value] points, checked to be in time order, with no more than
+    ``most_at_one_time`` at one time: any more are never used (a steps profile takes the
+    last step given for a time, a piecewise_linear one jumps between the first and last)."""
+    run = 1
     for (t0, _), (t1, _) in zip(points, points[1:]):
         if t1 < t0:
             raise ValueError("times must not decrease")
+        run = run + 1 if t1 == t0 else 1
+        if run > most_at_one_time:
+            raise ValueError(f"{run} steps at {t1:g} s: only the last would be taken"
+                             if most_at_one_time == 1 else
+                             f"{run} points at {t1:g} s: a jump takes two, the value before "
+                             "and after; the ones between would never be used")
     return points
 
 
@@ -57,7 +67,7 @@ class PiecewiseLinearProfile(Strict):
     @field_validator("points")
     @classmethod
     def _increasing(cls, v):
-        return _times_not_decreasing(v)
+        return _times_not_decreasing(v, most_at_one_time=2)
 
 
 class SineProfile(Strict):
@@ -84,8 +94,9 @@ class StepsProfile(Strict):
     @classmethod
     def _increasing(cls, v):
         # formation.reference looks the time up by bisection: out of order, a step was
-        # silently never taken (the schema checked this for piecewise_linear only)
-        return _times_not_decreasing(v)
+        # silently never taken (the schema checked this for piecewise_linear only); so was
+        # the first of two steps at one time
+        return _times_not_decreasing(v, most_at_one_time=1)
 
 
 Profile = Union[float, Annotated[Union[ConstantProfile, PiecewiseLinearProfile, SineProfile,

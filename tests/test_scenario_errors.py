@@ -31,6 +31,16 @@ CASES = {
                            "radio.loss_probabilty"),
     "unknown_profile_type": (_mutate("type: sine", "type: sawtooth"), 20,
                              "reference.turn_rate_rps"),
+    # two steps at one time: the first was silently never taken
+    "steps_at_one_time": (_mutate("turn_rate_rps: {type: sine, amplitude: 0.05, "
+                                  "angular_frequency_rps: 0.23, start_s: 25.0, before: 0.0}",
+                                  "turn_rate_rps: {type: steps, initial: 0.0, "
+                                  "steps: [[5.0, 0.05], [5.0, 0.02]]}"),
+                          20, "reference.turn_rate_rps.steps"),
+    # two points at one time are a jump; the middle one of three was never used
+    "points_three_at_one_time": (_mutate("speed_mps: 17.0", "speed_mps: {type: piecewise_linear,"
+                                         " points: [[0, 17.0], [5, 16.0], [5, 18.0], [5, 17.0]]}"),
+                                 19, "reference.speed_mps.points"),
 }
 
 
