@@ -350,10 +350,10 @@ def test_the_split_mode_start_gate_says_what_it_waits_for(tmp_path):
     # flew on, the aircraft holding and loitering: nothing said why it stood still, nor
     # that it went on without its outer loop.
     r = run_cli(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "1", "--realtime", "4",
-                 "--vehicles", f"udpin:{LOOPBACK}:{free_udp_port()}", "--vehicles-wait", "0.5",
+                 "--vehicles", f"udpin:{LOOPBACK}:{free_udp_port()}", "--vehicles-wait", "1.5",
                  "--no-log", "--no-progress"], timeout=60)
     assert r.returncode == 0, r.stderr
     lines = r.stderr.splitlines()
-    assert any("waiting up to 0.5 s" in line and "aircraft [1, 2, 3]" in line
+    assert any("waiting up to 1.5 s" in line and "aircraft [1, 2, 3]" in line
                for line in lines), r.stderr
     assert any("no guided target from aircraft [1, 2, 3]" in line for line in lines), r.stderr

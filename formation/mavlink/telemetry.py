@@ -41,6 +41,7 @@ DATAGRAM_MAX_BYTES = 1400  # under a 1500-byte Ethernet MTU: real links fragment
 TX_MAX_BYTES_PER_TICK = 32 * 1024
 MAX_PEERS = 32
 START_GATE_POLL_S = 0.05
+START_GATE_ANNOUNCE_S = 1.0  # wall seconds without targets before saying so
 DEFAULT_VEHICLES_WAIT_S = 30.0  # wall seconds for the first guided targets at t = 0
 REALTIME_FACTOR_MIN, REALTIME_FACTOR_MAX = 0.001, 1000.0
 # Events carry no agent field; the orchestrator's messages name it as "agent N".
@@ -227,8 +228,9 @@ class MavlinkTelemetry:
                 break
             if snap.stop_requested():  # Ctrl-C while waiting: the run ends, not the wait
                 break
-            if not announced:
-                # else the run just stands still, for 30 s by default, with no word why
+            if not announced and time.monotonic() - wall0 >= START_GATE_ANNOUNCE_S:
+                # else the run just stands still, for 30 s by default, with no word why (not
+                # at once: a companion already listening needs a few polls to answer)
                 announced = True
                 print(f"formation run: waiting up to {self.start_wait_s:g} s for guided "
                       f"targets from aircraft {self._untargeted(snap)} (formation fly)",
