@@ -327,7 +327,8 @@ def test_exact_evaluation_in_chunks_gives_the_same_numbers(tiger):
         assert np.array_equal(a1, a2) and all(np.array_equal(x, y) for x, y in zip(i1, i2))
 
 
-@pytest.mark.parametrize("out", [".", "sub", "sub/", "missing/p.json"])
+# "x" * 300: a name no file system takes made the check's own stat() a traceback
+@pytest.mark.parametrize("out", [".", "sub", "sub/", "missing/p.json", "x" * 300 + ".json"])
 def test_cli_unwritable_out_exit_2_and_nothing_left_behind(out, tmp_path):
     """--out . was a ValueError traceback (Path('.').with_name), --out DIR exited 2 but left
     DIR.tmp behind; both are now refused before the solve, with nothing written."""

@@ -97,11 +97,15 @@ def _parse_horizon(text: str, solver: str) -> int | None:
 
 def _check_out(out: Path) -> None:
     """Refuse an output path that cannot be written before spending time on the solve."""
-    if out.is_dir() or out.name in ("", ".", ".."):
-        raise ConfigError("cannot write policy: Is a directory", source=str(out))
-    if not out.parent.is_dir():
-        raise ConfigError(f"cannot write policy: no such directory {str(out.parent)!r}",
-                          source=str(out))
+    try:
+        if out.is_dir() or out.name in ("", ".", ".."):
+            raise ConfigError("cannot write policy: Is a directory", source=str(out))
+        if not out.parent.is_dir():
+            raise ConfigError(f"cannot write policy: no such directory {str(out.parent)!r}",
+                              source=str(out))
+    except OSError as exc:  # e.g. a name too long: stat() itself fails
+        raise ConfigError(f"cannot write policy: {exc.strerror or exc}",
+                          source=str(out)) from None
 
 
 def solve(model, solver: str, horizon: int | None, discount: float | None, restarts: int,
