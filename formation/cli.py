@@ -8,6 +8,7 @@ Each subcommand lives in its own module exposing ``configure(parser)`` and
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 
@@ -56,6 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"formation {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # A path argument no file system takes fails in whichever stat() meets it first
+        # (every command checks its paths differently); it is bad input, not a crash.
+        if exc.errno != errno.ENAMETOOLONG:
+            raise
+        print(f"formation {args.command}: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except BrokenPipeError:
         return 0
 

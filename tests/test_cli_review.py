@@ -279,3 +279,31 @@ def test_a_huge_bad_value_is_not_echoed_whole(tmp_path: Path) -> None:
     err = _assert_bad_input(run_cli(["validate", "bad.yaml"], cwd=tmp_path), "bad.yaml:12:",
                             "duration_s")
     assert len(err) < 400, len(err)
+
+
+
+LONG = "x" * 300  # longer than any file name a file system takes (255 bytes)
+
+
+@pytest.fixture(scope="module")
+def one_second_log(tmp_path_factory) -> Path:
+    work = tmp_path_factory.mktemp("log")
+    (work / "s.yaml").write_text(BASE)
+    proc = run_cli(["run", "s.yaml", "--duration", "1", "--no-progress", "--out", "x.mcap"],
+                   cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    return work / "x.mcap"
+
+
+@pytest.mark.parametrize("argv", [
+    ["plot", LONG + ".mcap"], ["repair", LONG + ".mcap"],
+    ["plot", "MCAP", "--out", LONG], ["repair", "MCAP", "--out", LONG + ".mcap"],
+    ["sweep", "SCENARIO", "--seeds", "1", "--set", "duration_s=1", "--no-progress",
+     "--out", LONG],
+    ["solve", LONG + ".dpomdp", "--horizon", "2", "--solver", "exact"],
+], ids=["plot", "repair", "plot_out", "repair_out", "sweep_out", "solve_model"])
+def test_a_file_name_too_long_is_one_line(argv, one_second_log: Path, tmp_path: Path) -> None:
+    """Each of these was an OSError traceback (exit 1) from a stat() of the name."""
+    (tmp_path / "s.yaml").write_text(BASE)
+    argv = [{"MCAP": str(one_second_log), "SCENARIO": "s.yaml"}.get(a, a) for a in argv]
+    _assert_bad_input(run_cli(argv, cwd=tmp_path), "name too long")
