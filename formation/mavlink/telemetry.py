@@ -150,7 +150,6 @@ class MavlinkTelemetry:
                       if ids is None or aid in set(ids)})
             for t, ids in zip(transports, carried)]
         self.start_wait_s = start_wait_s
-        self.start_gate_s: float | None = None  # wall time the gate took, for the report
         self._decpomdp_active: dict[int, bool] = {}
         self._mode_seen = {aid: 0 for aid in self.guided}
         self._last_time_s = 0.0
@@ -247,7 +246,6 @@ class MavlinkTelemetry:
                 print(f"formation run: no guided target from aircraft {self._untargeted(snap)} "
                       f"within --vehicles-wait {self.start_wait_s:g} s: flying on without "
                       "them (they hold their course, then LOITER)", file=sys.stderr, flush=True)
-        self.start_gate_s = time.monotonic() - wall0
 
     def _untargeted(self, snap) -> list[int]:
         return [aid for aid, g in self.guided.items()
