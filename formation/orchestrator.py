@@ -33,7 +33,7 @@ from formation.interfaces import (Commands, ControllerInput, FormationTargets, G
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
-from formation.scenario import FaultSchedule, LoadedScenario, Scenario
+from formation.scenario import FaultSchedule, LoadedScenario, Scenario, profile_bounds
 from formation.sensors import GpsSensor
 
 
@@ -517,6 +517,28 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
             raise
         raise loaded.doc.error(exc.message, ("agents", index, "airframe")) from None
     gains = airframe.gains
+    # A turn rate written in deg/s in the _rps field flew, the formation points whirling
+    # round a reference no agent could follow
+    low_rps, high_rps = profile_bounds(sc.reference.turn_rate_rps)
+    fastest_rps = max(abs(low_rps), abs(high_rps))
+    if fastest_rps > gains.limits.turn_rate_max_rps:
+        hint = (f"; {fastest_rps:g} deg/s would be {math.radians(fastest_rps):.3g} rad/s"
+                if math.radians(fastest_rps) <= gains.limits.turn_rate_max_rps else "")
+        raise loaded.doc.error(
+            f"the reference turns at up to {fastest_rps:g} rad/s, faster than agent "
+            f"{spec.id}'s {spec.airframe} can ({gains.limits.turn_rate_max_rps:g} rad/s, its "
+            f"limits.turn_rate_max_rps{hint})", ("reference", "turn_rate_rps"))
+    # ... and a speed in km/h: faster over the ground than the airframe flies, with the wind
+    _, top_mps = profile_bounds(sc.reference.speed_mps)
+    wind_mps = math.hypot(*sc.environment.wind_ned_mps)
+    if top_mps > gains.limits.airspeed_max_mps + wind_mps:
+        hint = (f"; {top_mps:g} km/h would be {top_mps / 3.6:.3g} m/s"
+                if top_mps / 3.6 <= gains.limits.airspeed_max_mps + wind_mps else "")
+        raise loaded.doc.error(
+            f"the reference flies at up to {top_mps:g} m/s, faster than agent {spec.id}'s "
+            f"{spec.airframe} can ({gains.limits.airspeed_max_mps:g} m/s, its "
+            f"limits.airspeed_max_mps, + {wind_mps:g} m/s of wind{hint})",
+            ("reference", "speed_mps"))
     try:
         controller = make_controller(
             spec.controller, agent_id=spec.id, agent_ids=[a.id for a in sc.agents],

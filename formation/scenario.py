@@ -103,6 +103,26 @@ Profile = Union[float, Annotated[Union[ConstantProfile, PiecewiseLinearProfile, 
                                        StepsProfile], Field(discriminator="type")]]
 
 
+def profile_bounds(spec: Profile) -> tuple[float, float]:
+    """The least and greatest value a profile takes from t = 0 on (a sine's: its offset +-
+    its amplitude, whether or not the run is long enough to reach them)."""
+    if isinstance(spec, (int, float)):
+        return float(spec), float(spec)
+    if isinstance(spec, ConstantProfile):
+        return spec.value, spec.value
+    if isinstance(spec, PiecewiseLinearProfile):
+        values = [v for _, v in spec.points]
+    elif isinstance(spec, SineProfile):
+        values = [spec.offset - abs(spec.amplitude), spec.offset + abs(spec.amplitude)]
+        if spec.start_s >= 0.0 and spec.before is not None:
+            values.append(spec.before)
+    else:
+        values = [v for _, v in spec.steps]
+        if not spec.steps or spec.steps[0][0] > 0.0:
+            values.append(spec.initial)
+    return min(values), max(values)
+
+
 # ---------------------------------------------------------------- sections
 class Rates(Strict):
     """Integer ratios of one clock: JSBSim's integration rate. Every other rate divides it."""
@@ -584,6 +604,15 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
     problem = check_duration(sc.duration_s, r)
     if problem:
         raise doc.error(problem, ("duration_s",))
+    # The virtual leader flew backwards and underground without a word
+    low_speed_mps, _ = profile_bounds(sc.reference.speed_mps)
+    if low_speed_mps < 0.0:
+        raise doc.error(f"the reference speed must not be negative (it reaches "
+                        f"{low_speed_mps:g} m/s)", ("reference", "speed_mps"))
+    low_alt_m, _ = profile_bounds(sc.reference.altitude_m)
+    if low_alt_m <= 0.0:
+        raise doc.error(f"the reference altitude must stay above the origin's ground (it "
+                        f"reaches {low_alt_m:g} m)", ("reference", "altitude_m"))
     ids: dict[int, int] = {}
     for i, agent in enumerate(sc.agents):
         if agent.id in ids:

@@ -41,6 +41,17 @@ CASES = {
     "points_three_at_one_time": (_mutate("speed_mps: 17.0", "speed_mps: {type: piecewise_linear,"
                                          " points: [[0, 17.0], [5, 16.0], [5, 18.0], [5, 17.0]]}"),
                                  19, "reference.speed_mps.points"),
+    # values no reference can have, which flew: backwards, underground, a rate in deg/s
+    "reference_speed_negative": (_mutate("speed_mps: 17.0", "speed_mps: -17.0"), 19,
+                                 "reference.speed_mps"),
+    "reference_altitude_underground": (_mutate("  altitude_m: 100.0\nformation",
+                                               "  altitude_m: {type: sine, amplitude: 150.0, "
+                                               "angular_frequency_rps: 0.1, offset: 100.0}\n"
+                                               "formation"), 21, "reference.altitude_m"),
+    "speed_in_kmh": (_mutate("speed_mps: 17.0", "speed_mps: 61.2"), 19, "reference.speed_mps"),
+    "turn_rate_in_degrees": (_mutate("amplitude: 0.05, angular_frequency_rps",
+                                     "amplitude: 3.0, angular_frequency_rps"), 20,
+                             "reference.turn_rate_rps"),
 }
 
 
