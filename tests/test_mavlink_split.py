@@ -76,6 +76,11 @@ def test_split_mode_flies_sine_pid_like_the_in_process_run(tmp_path):
     _flew_every_step(f, DURATION_S * 10)
     assert f["acks_rejected"] == 0
     assert f["acks_accepted"] >= f["commands_sent"] - 9  # the last step's acks may be in flight
+    # ... and counts the guided targets' answers only (SET_MESSAGE_INTERVAL's were in it)
+    assert f["acks_accepted"] <= f["commands_sent"] + f["targets_resent"]
+    m = re.search(r"(\d+) guided commands(?: \(and (\d+) resent\))?, (\d+) accepted", out_fly)
+    assert m, out_fly
+    assert int(m[3]) == f["acks_accepted"] <= int(m[1]) + int(m[2] or 0)
     assert b["status"] == "completed" and b["sim_time_s"] == pytest.approx(DURATION_S)
     assert abs(a["min_separation_m"] - b["min_separation_m"]) < SEPARATION_TOL_M
     assert a["join_time_s"] is not None and b["join_time_s"] is not None

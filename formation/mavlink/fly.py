@@ -69,6 +69,10 @@ EXIT_INTERRUPTED = 130
 # second is the run's end event): a real aircraft never does, so these only end a flight
 # against the simulator.
 SIM_ENDED_TEXT = "simulation ended"
+# what one step's targets are sent as (_send_targets)
+GUIDED_COMMANDS = frozenset((mavlink.MAV_CMD_GUIDED_CHANGE_SPEED,
+                             mavlink.MAV_CMD_GUIDED_CHANGE_HEADING,
+                             mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE))
 _SIM_STATUS = re.compile(r"status (\w+) at (\d+(?:\.\d*)?) s")
 _TELEMETRY = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
               mavlink.MAVLINK_MSG_ID_VFR_HUD)
@@ -678,8 +682,11 @@ class _Flight:
         self.stop_reason = reason
         # a last poll collects the acks of the final step
         self.poll(0.05)
-        accepted = sum(n for (c, r), n in self.acks.items() if r == mavlink.MAV_RESULT_ACCEPTED)
-        rejected = sum(n for (c, r), n in self.acks.items() if r != mavlink.MAV_RESULT_ACCEPTED)
+        # The guided targets' answers only: the acks of SET_MESSAGE_INTERVAL and DO_SET_MODE
+        # made "900 guided commands, 909 accepted" (they stay in "acks", by command).
+        guided = [(r, n) for (c, r), n in self.acks.items() if c in GUIDED_COMMANDS]
+        accepted = sum(n for r, n in guided if r == mavlink.MAV_RESULT_ACCEPTED)
+        rejected = sum(n for r, n in guided if r != mavlink.MAV_RESULT_ACCEPTED)
         rates = {}
         for aid, v in sorted(self.vehicles.items()):
             span = max(1e-9, v.heard_wall_s - (v.first_wall_s or v.heard_wall_s))
@@ -715,8 +722,10 @@ class _Flight:
                 self.args.summary.write_text(json.dumps(summary, indent=2) + "\n")
             except OSError as exc:
                 unwritable = exc
+        resent = f" (and {self.targets_resent} resent)" if self.targets_resent else ""
         print(f"{self.sc.name}: fly {reason}; {self.steps} control steps, "
-              f"{self.commands_sent} guided commands, {accepted} accepted, {rejected} rejected")
+              f"{self.commands_sent} guided commands{resent}, {accepted} accepted, "
+              f"{rejected} rejected")
         for t in self.transports:
             t.close()
         if unwritable is not None:
