@@ -28,6 +28,7 @@ from formation.errors import EXIT_OK, ConfigError
 
 MARK_EVERY_S = 10.0
 MAX_NAMED_PAIRS = 10  # separation.png names (colours) at most this many pairs: the closest
+MAX_LEGEND_INSIDE = 6  # legend entries drawn over the axes; beyond, the legend goes beside them
 FIGURES = ("trajectories", "formation_error", "separation", "decision", "reference")
 _AGENT_TOPIC = re.compile(r"^/uav(\d+)/state$")
 
@@ -154,8 +155,8 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     drawn: list[tuple[Path, bytes]] = []
     name = data.metadata.get("run", {}).get("scenario", "flight")
 
-    def save(fig, stem: str) -> None:
-        fig.tight_layout()
+    def save(fig, stem: str, rect: tuple[float, ...] | None = None) -> None:
+        fig.tight_layout(rect=rect)
         for ext in _extensions(svg):
             buf = io.BytesIO()
             fig.savefig(buf, format=ext, dpi=120)
@@ -185,7 +186,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     ax.set_ylabel("north [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    _legend(ax, len(data.agents))
     ax.set_title(f"{name}: trajectories (top view, marks every {MARK_EVERY_S:.0f} s)")
     save(fig, "trajectories")
 
@@ -202,7 +203,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     ax.set_ylabel("distance to formation point [m]")
     ax.set_title(f"{name}: formation error (true position)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    _legend(ax, len(data.agents))
     save(fig, "formation_error")
 
     # 3. pairwise separation (rows of different agents share log times: same ticks)
@@ -262,12 +263,19 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     fixed_range = {"observation": (-0.5, 7.5), "selector": (-1.3, 1.3)}
     has_global = _ok(data.fleet.get("global_state"))
     n_rows = len(keys) + (1 if has_global else 0)
-    fig, axes = plt.subplots(n_rows, 1, figsize=(9, 2.2 * n_rows), sharex=True)
+    # A legend of every aircraft in each row ran over the row below from about ten aircraft
+    # and hid the end of the flight: for a larger fleet one legend, in a margin of its own
+    # beside the rows, names them for all rows (an aircraft has its colour in every row).
+    beside = len(data.agents) > MAX_LEGEND_INSIDE
+    legend_cols = 1 + (len(data.agents) - 1) // 50 if beside else 0
+    width_in = 9 + 1.2 * legend_cols
+    fig, axes = plt.subplots(n_rows, 1, figsize=(width_in, 2.2 * n_rows), sharex=True)
     for ax, (k, label) in zip(axes, keys):
-        for aid, s in data.agents.items():
+        for i, (aid, s) in enumerate(data.agents.items()):
             v = s.get(k)
             if _ok(v):
-                ax.step(s.time_s, v, where="post", lw=1.0, label=f"uav{aid}")
+                ax.step(s.time_s, v, where="post", lw=1.0, label=f"uav{aid}",
+                        color=f"C{i % 10}")
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
         if k in fixed_range:
@@ -276,9 +284,9 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
             lo, hi = ax.get_ylim()
             if hi - lo < 2.0:
                 ax.set_ylim(min(lo, -1.5), max(hi, 1.5))
-        if ax.lines:
+        if ax.lines and not beside:
             ax.legend(loc="upper right", fontsize=7)
-        else:
+        elif not ax.lines:
             ax.text(0.5, 0.5, f"no '{k}' in this log", transform=ax.transAxes,
                     ha="center", va="center", color="0.5")
     if has_global:
@@ -289,7 +297,11 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(f"{name}: observations, actions, selector")
-    save(fig, "decision")
+    named = next((ax for ax in axes[:len(keys)] if ax.lines), None)
+    if beside and named is not None:
+        fig.legend(*named.get_legend_handles_labels(), loc="upper right", fontsize=8,
+                   ncol=legend_cols)
+    save(fig, "decision", rect=(0, 0, 9 / width_in, 1) if beside else None)
 
     # 5. reference
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
@@ -318,6 +330,15 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
                               field="out") from exc
         written.append(p)
     return written
+
+
+def _legend(ax, n_aircraft: int) -> None:
+    """Over the axes for a few aircraft; beside them, where it hides no line, for more (13
+    entries covered the outer tracks of trajectories.png)."""
+    if n_aircraft > MAX_LEGEND_INSIDE:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    else:
+        ax.legend(loc="best")
 
 
 def _marks(time_s: list[float]) -> list[int]:

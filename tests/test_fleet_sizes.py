@@ -206,16 +206,53 @@ def test_six_aircraft_separation_names_the_ten_closest_pairs(six_aircraft_log, t
     assert "the other 5 pairs" in svg
 
 
-def test_twelve_aircraft_figures_draw_without_warnings(tmp_path):
+@pytest.fixture(scope="module")
+def twelve_aircraft_log(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("twelve")
+    scenario = write_fleet(tmp / "twelve.yaml", list(range(1, 13)), duration_s=1.0)
+    log = tmp / "twelve.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    return log
+
+
+def test_twelve_aircraft_figures_draw_without_warnings(twelve_aircraft_log, tmp_path):
     # 66 pairs: the legend ran off the figure and matplotlib warned on the terminal
     pytest.importorskip("matplotlib")
     import re
 
-    scenario = write_fleet(tmp_path / "twelve.yaml", list(range(1, 13)), duration_s=1.0)
-    log = tmp_path / "twelve.mcap"
-    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
-    assert proc.returncode == 0, proc.stderr
-    svg = _figure_texts(log, tmp_path / "plots")["separation"]
+    svg = _figure_texts(twelve_aircraft_log, tmp_path / "plots")["separation"]
     assert len(set(re.findall(r">uav\d+-uav\d+<", svg))) == 10
     # the two closest pairs of this fleet are named: its neighbours 25 m apart
     assert ">uav1-uav2<" in svg and ">uav10-uav12<" in svg
+
+
+def test_twelve_aircraft_legends_cover_no_plot(twelve_aircraft_log, tmp_path, monkeypatch):
+    # decision.png had a legend of 12 in each of its three rows: each ran over the row below
+    # and hid the end of the flight; trajectories.png's covered the outer aircraft's tracks.
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from formation.plot import make_figures, read_flight
+
+    figures, close = [], plt.close
+    monkeypatch.setattr(plt, "close", figures.append)  # keep each drawn figure to measure it
+    make_figures(read_flight(twelve_aircraft_log), tmp_path / "plots")
+    try:
+        assert len(figures) == 5
+        for fig in figures:
+            renderer = fig.canvas.get_renderer()
+            whole = fig.bbox
+            plots = [ax.get_window_extent(renderer) for ax in fig.axes]
+            legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+            legends += fig.legends
+            title = fig.axes[0].get_title()
+            assert legends or "reference" in title, title
+            for legend in legends:
+                box = legend.get_window_extent(renderer)
+                assert whole.x0 <= box.x0 and box.x1 <= whole.x1 + 1, title
+                assert whole.y0 <= box.y0 and box.y1 <= whole.y1 + 1, title
+                assert not any(box.overlaps(p) for p in plots), title
+    finally:
+        for fig in figures:
+            close(fig)
