@@ -153,7 +153,9 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     # Every figure is drawn in memory first, so a figure that fails to draw leaves no
     # half-written set behind, and the files are written only once all of them exist.
     drawn: list[tuple[Path, bytes]] = []
-    name = data.metadata.get("run", {}).get("scenario", "flight")
+    # matplotlib reads $...$ in a text as mathtext: a scenario named "gains_$k_p$" was titled
+    # in math italics, and one such as "x_$^$" was a ValueError traceback.
+    name = data.metadata.get("run", {}).get("scenario", "flight").replace("$", r"\$")
 
     def save(fig, stem: str, rect: tuple[float, ...] | None = None) -> None:
         fig.tight_layout(rect=rect)

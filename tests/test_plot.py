@@ -145,6 +145,21 @@ def test_a_damaged_log_is_refused_in_one_line_not_plotted_wrong(log_path, tmp_pa
     assert outcomes == {"refused"}
 
 
+def test_a_scenario_name_with_dollar_signs_is_printed_as_written(log_path, tmp_path):
+    # matplotlib takes $...$ as mathtext: "x_$^$" was a ValueError traceback, "gains_$k_p$"
+    # a title in math italics.
+    import matplotlib
+
+    data = plot.read_flight(log_path)
+    for name in ("x_$^$", "gains_$k_p$"):
+        data.metadata["run"]["scenario"] = name
+        out = tmp_path / name
+        with matplotlib.rc_context({"svg.fonttype": "none"}):
+            plot.make_figures(data, out, svg=True)
+        svg = (out / "trajectories.svg").read_text()
+        assert f"{name}: trajectories" in svg, name
+
+
 @pytest.mark.parametrize("under", ["", "sub"])
 def test_out_that_is_a_file_is_one_line_exit_2_before_reading(log_path, tmp_path, capsys,
                                                               under):
