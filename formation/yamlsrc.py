@@ -179,8 +179,30 @@ def pydantic_error(doc: SourcedDocument, exc: Any) -> ConfigError:
                key=lambda i: (len(paths[i]), not _wrong_branch(errors[i]), -i))
     err, path = errors[best], paths[best]
     message = _message(err)
+    short = _short_list(doc, errors, path)
+    if short is not None:
+        message, path = short
     return ConfigError(message, source=doc.source, line=doc.line_of(path),
                        field=dotted(path) or None)
+
+
+def _short_list(doc: SourcedDocument, errors: list, path: PathKey):
+    """A fixed-length list (a vector) given too few values: pydantic reports each missing
+    index as a missing field ("wind_ned_mps[2]: required field is missing"); say it at the
+    list, with the count it needs: ``(message, path)``, or None for any other error."""
+    if not path or not isinstance(path[-1], int):
+        return None
+    parent = path[:-1]
+    node = doc.data
+    for part in parent:
+        node = node[part]
+    if not isinstance(node, list):
+        return None
+    missing = [err["loc"][-1] for err in errors if err["type"] == "missing"
+               and isinstance(err["loc"][-1], int) and _document_path(doc, err)[:-1] == parent]
+    if path[-1] not in missing:
+        return None
+    return f"needs {max(missing) + 1} values, got {len(node)}", parent
 
 
 def _wrong_branch(err: dict) -> bool:

@@ -94,3 +94,17 @@ def test_shipped_scenarios_validate() -> None:
         proc = run_cli(["validate", str(path)])
         assert proc.returncode == 0, (path, proc.stderr)
         assert ": ok (" in proc.stdout
+
+
+@pytest.mark.parametrize("given, got", [("[2.0, 0.0]", 2), ("[2.0]", 1), ("[]", 0)])
+def test_a_vector_of_the_wrong_length_says_how_many_values(given: str, got: int,
+                                                           tmp_path: Path) -> None:
+    """A wind of two components named a third 'field' that was 'missing'
+    (environment.wind_ned_mps[2]: required field is missing); it now says what the list
+    needs, at the list."""
+    bad = tmp_path / "wind.yaml"
+    bad.write_text(_mutate("sensors:", f"environment: {{wind_ned_mps: {given}}}\nsensors:"))
+    proc = run_cli(["validate", str(bad)], cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().endswith(
+        f"{bad}:42: environment.wind_ned_mps: needs 3 values, got {got}"), proc.stderr
