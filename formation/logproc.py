@@ -105,9 +105,12 @@ _SIDE_PACK = struct.Struct("<2d").pack
 
 
 class LogWriterError(FormationError, OSError):
-    """The log-writer process failed; the message is the child's."""
+    """The log-writer process failed; the message is the child's. ``result``: the run's
+    :class:`~formation.orchestrator.RunResult` when the failure came at its end (the flight
+    flew on unlogged, and its figures still hold)."""
 
     exit_code = 1
+    result = None
 
 
 class ProcessFlightLog:

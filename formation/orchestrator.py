@@ -304,9 +304,16 @@ class Simulation:
                     obs.close()
             wall_s = time.perf_counter() - wall0
             summary = self._summary(status, sim_time_s, wall_s)
+            result = RunResult(status, summary, self.log_path)
             if self.log is not None:
-                self.log.close(status=status.value, summary=_deterministic_part(summary))
-        return RunResult(status, summary, self.log_path)
+                from formation.logproc import LogWriterError
+
+                try:
+                    self.log.close(status=status.value, summary=_deterministic_part(summary))
+                except LogWriterError as exc:
+                    exc.result = result  # only the record failed: the caller keeps the figures
+                    raise
+        return result
 
     def post_event(self, time_s: float, level: str, name: str, message: str) -> None:
         """Record an event in the run's log, summary and observers (for observers and tools

@@ -105,6 +105,44 @@ def test_simulation_killed_leaves_a_complete_log(tmp_path: Path) -> None:
     check_with_node(partial)
 
 
+def test_writer_killed_mid_flight_keeps_the_summary_and_names_the_repair(tmp_path: Path) -> None:
+    """The writer child killed while the simulation flies on (OOM killer, a stray pkill):
+    the flight ends unlogged, exit 1. The summary was lost and the one line said only
+    "Broken pipe"; now the summary is written and the line names the partial log and the
+    command that recovers it, and that log does recover."""
+    import json
+
+    out = tmp_path / "w.mcap"
+    partial = out.with_name(out.name + ".partial")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen([sys.executable, "-m", "formation", "run",
+                             str(SCENARIOS / "sine_pid.yaml"), "--out", str(out),
+                             "--no-progress", "--duration", "90"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not (partial.exists() and partial.stat().st_size > 200_000):
+        assert proc.poll() is None and time.monotonic() - t0 < 120, "no log written"
+        time.sleep(0.05)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    assert len(children) == 1, children  # the log writer
+    os.kill(int(children[0]), signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1, (stdout, stderr)
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    assert "log writer failed" in lines[0] and f"formation repair {partial}" in lines[0], lines
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["status"] == "completed" and summary["sim_time_s"] == pytest.approx(90.0)
+    assert summary["log"] is None and "log writer failed" in summary["log_error"]
+    assert not out.exists()
+    from formation.repair import repair
+
+    fixed = tmp_path / "fixed.mcap"
+    repair(partial, fixed)
+    assert check_with_python_reader(fixed).message_count > 1000
+
+
 def test_stuck_writer_never_hangs_the_flight(tmp_path: Path) -> None:
     """A writer that stops taking data (here: stopped with SIGSTOP) is killed once the pipe
     is full for ``stall_timeout_s``; logging goes on as a no-op and close reports it."""

@@ -82,6 +82,7 @@ class _Progress:
 
 
 def execute(args: argparse.Namespace) -> int:
+    from formation.logproc import LogWriterError
     from formation.orchestrator import RunStatus, Simulation, held_signals
     from formation.scenario import load_scenario
 
@@ -114,18 +115,30 @@ def execute(args: argparse.Namespace) -> int:
     # A second Ctrl-C (or a SIGTERM) right after the run ended hit no handler of the run's:
     # the log was left as .partial and the summary unwritten. Held, it acts once both are.
     with held_signals():
-        result = sim.run()
+        try:
+            result = sim.run()
+        except LogWriterError as exc:
+            if progress is not None:
+                progress.close()
+            if exc.result is None:
+                raise
+            # The writer died (or stuck) mid-flight and the flight flew on unlogged: keep its
+            # figures, and say where the log written until then is and how to recover it.
+            summary = dict(exc.result.summary)
+            summary["log"] = None
+            summary["log_error"] = str(exc)
+            _write_summary(summary_path, summary)
+            raise LogWriterError(
+                f"{exc}; the flight went on unlogged to status {summary['status']}: the log "
+                f"up to the failure is {partial} (formation repair {partial})"
+                + (f", the summary {summary_path}" if summary_path else "")) from None
         if progress is not None:
             progress.close()
         if partial is not None:
             os.replace(partial, log_path)
         summary = dict(result.summary)
         summary["log"] = str(log_path) if log_path else None
-        if summary_path is not None:
-            summary_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = summary_path.with_name(summary_path.name + ".partial")
-            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
-            os.replace(tmp, summary_path)
+        _write_summary(summary_path, summary)
     s = summary
     print(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
           f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
@@ -141,6 +154,14 @@ def execute(args: argparse.Namespace) -> int:
     if result.status == RunStatus.INTERRUPTED:
         return EXIT_INTERRUPTED
     return EXIT_FLIGHT_FAILED
+
+
+def _write_summary(summary_path: Path | None, summary: dict) -> None:
+    if summary_path is not None:
+        summary_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = summary_path.with_name(summary_path.name + ".partial")
+        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+        os.replace(tmp, summary_path)
 
 
 def _inputs(loaded) -> list[tuple[Path, str]]:
