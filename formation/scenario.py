@@ -642,9 +642,16 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
     for agent_id, i in ids.items():
         if agent_id not in seen_offsets:
             raise doc.error(f"agent {agent_id} has no formation offset", ("formation", "offsets"))
+    change_at: dict[tuple[int, float], int] = {}
     for i, ch in enumerate(sc.formation.changes):
         if ch.agent not in ids:
             raise doc.error(f"no agent with id {ch.agent}", ("formation", "changes", i, "agent"))
+        # as two steps at one time in a profile: the first would never take effect
+        first = change_at.setdefault((ch.agent, ch.at_s), i)
+        if first != i:
+            raise doc.error(f"agent {ch.agent} already changes point at {ch.at_s:g} s (change "
+                            f"{first}): only the last would take effect",
+                            ("formation", "changes", i, "at_s"))
     for i, fault in enumerate(sc.faults):
         if fault.agent not in ids:
             raise doc.error(f"no agent with id {fault.agent}", ("faults", i, "agent"))

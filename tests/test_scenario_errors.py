@@ -41,6 +41,11 @@ CASES = {
     "points_three_at_one_time": (_mutate("speed_mps: 17.0", "speed_mps: {type: piecewise_linear,"
                                          " points: [[0, 17.0], [5, 16.0], [5, 18.0], [5, 17.0]]}"),
                                  19, "reference.speed_mps.points"),
+    # two changes of one agent's point at one time: the first never took effect
+    "changes_at_one_time": (_mutate("agents:\n", "  changes:\n"
+                                    "    - {at_s: 20.0, agent: 2, main_m: [20.0, 0.0, 0.0]}\n"
+                                    "    - {at_s: 20.0, agent: 2, main_m: [25.0, 0.0, 0.0]}\n"
+                                    "agents:\n"), 31, "formation.changes[1].at_s"),
     # values no reference can have, which flew: backwards, underground, a rate in deg/s
     "reference_speed_negative": (_mutate("speed_mps: 17.0", "speed_mps: -17.0"), 19,
                                  "reference.speed_mps"),
