@@ -107,6 +107,10 @@ def _fly(airframe: Airframe, *, rate_hz: float, before_s: float, after_s: float,
         trace.sideslip_rad.append(beta.get_double_value())
         if k % HEALTH_CHECK_EVERY == 0:
             lost = ac.health()
+    if lost is None:
+        # the last steps since a check: a window shorter than HEALTH_CHECK_EVERY steps (15 s
+        # at 1 Hz) was never checked, and its NaN trace failed with no cause given
+        lost = ac.health()
     if not trace.t_s:  # lost before the step: one sample, so every figure is defined
         trace.t_s.append(0.0)
         trace.airspeed_mps.append(vt.get_double_value() * 0.3048)
@@ -241,6 +245,10 @@ def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec 
             want = (f"<= {spec.altitude_settle_max_s:g} s, <= {spec.altitude_overshoot_max_m:g} m, "
                     f"<= {spec.altitude_airspeed_dev_max_mps:g} m/s")
             name = f"altitude +{m.step:g} m"
+        if m.lost:
+            # a lost aircraft's trace is cut short or blown up: its figures (an overshoot of
+            # 1e98 %, a "settling" at the last sample) would read as a response, as in `tune`
+            meas = "n/a"
         result = "PASS" if m.passed else (f"FAIL: aircraft lost ({m.lost})" if m.lost
                                            else "FAIL")
         rows.append(f"{name:26s} {meas:44s} {want:34s} {result}")

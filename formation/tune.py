@@ -239,6 +239,8 @@ def fly_inner(airframe, channel: str, *, rate_hz: float, air: AirCase = AirCase(
             lost = ac.health()
             if lost is not None:
                 break
+    if lost is None:   # the steps since the last check, as formation.stepresponse does
+        lost = ac.health()
     return {"channel": channel, "step": step, "command": {
         "airspeed_mps": cmd.airspeed_mps, "turn_rate_rps": cmd.turn_rate_rps,
         "altitude_m": cmd.altitude_m}, "cruise_mps": cruise, "window_s": after_s,

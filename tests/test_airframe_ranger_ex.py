@@ -252,6 +252,20 @@ def test_step_table_reports_a_lost_aircraft(tmp_path, monkeypatch, capsys):
     assert "FAIL: aircraft lost (stall)" in out, out
 
 
+def test_step_table_gives_no_figures_for_a_lost_aircraft(capsys):
+    """At 1 Hz the aerosonde trims but every step blows up: the table printed the wrecked
+    traces' figures (an overshoot of 1e98 %, a 'settling' at 7 s), and the 15-step turn window
+    was never health-checked, so that row failed with no cause."""
+    from formation.cli import main
+
+    assert main(["steps", "aerosonde", "--rate", "1"]) == 1
+    rows = capsys.readouterr().out.splitlines()[2:]
+    assert len(rows) == 3
+    for row in rows:
+        assert "FAIL: aircraft lost (" in row, row
+        assert "settle(" not in row and "90%" not in row and " n/a " in row, row
+
+
 # ------------------------------------------------------------------ health
 # No scenario produces a stall or a NaN (the autopilot keeps alpha well below the deep-stall
 # threshold): the health checks are shown on the model with its autopilot disengaged.
