@@ -268,8 +268,11 @@ def execute(args: argparse.Namespace) -> int:
         root = aircraft_root()
         raise ConfigError(f"no airframes under {root} (a folder NAME holding NAME.xml)",
                           source=str(root))
-    for i, name in enumerate(names):
-        env = compute_envelope(load_airframe(name), altitude_m=args.altitude,
+    # every name checked before any is flown: a typo in the last one was reported only after
+    # the others' envelopes (~10 s each) had been computed and printed, exit 2 after output
+    airframes = [load_airframe(name) for name in names]
+    for i, airframe in enumerate(airframes):
+        env = compute_envelope(airframe, altitude_m=args.altitude,
                                integration_rate_hz=args.rate)
         if i:
             print()

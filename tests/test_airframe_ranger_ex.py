@@ -208,6 +208,18 @@ def test_envelope_of_every_airframe_under_an_empty_root_is_an_error(tmp_path, mo
     assert len(captured.err.strip().splitlines()) == 1
 
 
+def test_envelope_checks_every_airframe_name_before_computing_any(capsys):
+    """`formation envelope ranger_ex typo` computed and printed ranger_ex's envelope, then
+    reported the unknown name: bad input must be refused before anything is flown or printed."""
+    from formation.cli import main
+
+    assert main(["envelope", "ranger_ex", "no_such_airframe"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "", captured.out
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "unknown airframe 'no_such_airframe'" in err[0], err
+
+
 def test_envelope_says_when_its_climb_rate_is_only_a_lower_bound(tmp_path):
     """With three times the motor power the full-throttle climb is steeper than the trim's
     0.6 rad below 25 m/s: those speeds were skipped and the best of the rest printed as the
