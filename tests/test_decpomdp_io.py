@@ -455,6 +455,22 @@ def test_native_factored_five_agents(tmp_path):
         load_native_factored(save_native(builders.detached(2), tmp_path / "d.npz"))
 
 
+def test_native_refusals_are_not_reported_as_broken_files(tmp_path):
+    # The size refusal and the wrong-kind refusal were caught by the broad "incomplete or
+    # inconsistent" handler and came out as that text around the repr of the real error
+    # (the file named twice, in quotes): `formation solve hybrid5.npz` printed it.
+    path = save_native(builders.hybrid_factored(5), tmp_path / "hybrid5.npz")
+    with pytest.raises(ModelError) as info:
+        load_native(path)
+    assert info.value.source == str(path)
+    assert info.value.message.startswith("dense T for 14,348,907 joint actions")
+    assert info.value.message.endswith("load_native_factored reads it without building T")
+    dense = save_native(builders.detached(2), tmp_path / "d.npz")
+    with pytest.raises(ModelError) as info:
+        load_native_factored(dense)
+    assert str(info.value) == f"{dense}: this native file holds a dense T; use load_native"
+
+
 def test_native_bad_files(tmp_path):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")

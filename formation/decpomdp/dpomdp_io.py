@@ -901,6 +901,8 @@ def load_native_factored(path):
                              source=source)
         model = FactoredModel(**_native_fields(header, arrays),
                               factored=_native_factored(header, arrays))
+    except ModelError:
+        raise   # a ValueError too: the broad handler below would bury it as "inconsistent"
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"native model file is incomplete or inconsistent: {exc!r}",
                          source=source) from None
@@ -928,6 +930,8 @@ def load_native(path, *, max_bytes: int = DEFAULT_MAX_BYTES) -> DecPOMDP:
         else:
             transition = arrays["transition"]
         model = DecPOMDP(**fields, transition=transition)
+    except ModelError:
+        raise   # a ValueError too: the broad handler below would bury it as "inconsistent"
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"native model file is incomplete or inconsistent: {exc!r}",
                          source=source) from None
