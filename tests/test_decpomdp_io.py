@@ -595,3 +595,17 @@ def test_cli_builder_with_options_points_to_agents():
     assert proc.stderr.strip().splitlines() == [
         "formation solve: hybrid:n_agents=2: no such model file or builder (builders: "
         "detached, hybrid; a builder's size is --agents N)"]
+
+
+def test_cli_model_file_of_unknown_type_does_not_suggest_a_builder_spec(tmp_path):
+    """An existing file that is neither .dpomdp nor .npz got load_model's text, whose example
+    'hybrid:n_agents=3' the CLI itself refuses (previous test): it now says how the CLI takes
+    a builder."""
+    from conftest import run_cli
+    model = tmp_path / "dectiger.txt"
+    model.write_text((DPOMDP_DIR / "dectiger.dpomdp").read_text())
+    proc = run_cli(["solve", str(model), "--horizon", "2", "--solver", "jesp"], timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"formation solve: {model}: unknown model file type (expected a .dpomdp or .npz "
+        "file, or a builder name: detached, hybrid, sized with --agents N)"]

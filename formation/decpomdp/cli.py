@@ -68,13 +68,13 @@ def load_model_spec(spec: str, agents: int | None):
                 else "")
         raise ModelError(f"no such model file or builder (builders: {', '.join(BUILDERS)}{hint})",
                          source=spec)
+    if path.suffix not in (".dpomdp", ".npz"):
+        # load_model's own text suggests 'hybrid:n_agents=3', which this CLI refuses
+        raise ModelError("unknown model file type (expected a .dpomdp or .npz file, or a "
+                         f"builder name: {', '.join(BUILDERS)}, sized with --agents N)",
+                         source=spec)
     from formation.decpomdp import dpomdp_io
-    loader = getattr(dpomdp_io, "load_model", None)
-    if loader is not None:
-        return loader(spec)
-    if path.suffix == ".dpomdp":
-        return dpomdp_io.read_dpomdp(path)
-    raise ModelError("unknown model file type (expected .dpomdp)", source=spec)
+    return dpomdp_io.load_model(spec)
 
 
 def _parse_horizon(text: str, solver: str) -> int | None:
