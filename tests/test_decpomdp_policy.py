@@ -236,6 +236,18 @@ def test_hybrid_policy_file_for_the_controller(tmp_path, capsys):
     assert evaluate(m, pf.joint_policy(), 0.9).value == pytest.approx(res["value"], abs=1e-9)
 
 
+def test_cli_exact_stopped_by_time_limit_says_so_in_plain_output(capsys):
+    """A search cut short by --time-limit printed the same line as a proven optimum; the
+    flag was only in --json."""
+    code, out = run_cli([TIGER, "--horizon", "6", "--solver", "exact", "--time-limit", "0.01",
+                         "--restarts", "1"], capsys)
+    assert code == 0
+    line, = out.strip().splitlines()
+    assert "not proven optimal (time limit; upper bound 19.1246)" in line, line
+    _, out = run_cli([TIGER, "--horizon", "3", "--solver", "exact"], capsys)
+    assert "proven" not in out
+
+
 def test_cli_builder_agents_option(capsys):
     _, out = run_cli(["detached", "--agents", "2", "--horizon", "2", "--solver", "dp-jesp",
                       "--json"], capsys)

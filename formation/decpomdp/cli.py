@@ -153,8 +153,14 @@ def execute(args: argparse.Namespace) -> int:
     else:
         h = "inf" if result.horizon is None else result.horizon
         und = "n/a" if result.value_undiscounted is None else f"{result.value_undiscounted:.6g}"
+        # a search cut short must not read like a proven optimum (--json has the flag)
+        proven = ""
+        if result.extras.get("optimal") is False:
+            ub = result.extras.get("upper_bound")
+            proven = (" not proven optimal (time limit; upper bound "
+                      f"{'n/a' if ub is None else format(ub, '.6g')})")
         print(f"{model.name}: {result.solver} h={h} discount={result.discount:g} "
-              f"value={result.value:.6g} undiscounted={und} time={result.time_s:.3f}s"
+              f"value={result.value:.6g} undiscounted={und} time={result.time_s:.3f}s{proven}"
               + (f" -> {args.out}" if args.out else ""))
     sys.stdout.flush()
     return 0
