@@ -687,7 +687,9 @@ def _never_called(x):  # differential_evolution wants a function; the mapper fli
 def choose_gains(airframe, text: str | None, loop: str = "inner") -> dict[str, tuple[str, ...]]:
     """The gains to search, grouped; ``loop`` "outer" searches the formation PIDs."""
     if loop == "outer":
-        names = [p.strip() for p in (text or ",".join(OUTER_GAINS)).split(",") if p.strip()]
+        # None: not given; "" (an unset shell variable) names no gain, not the defaults
+        names = [p.strip() for p in (",".join(OUTER_GAINS) if text is None else text).split(",")
+                 if p.strip()]
         for name in names:
             if name not in OUTER_SEARCHABLE:
                 raise ConfigError(f"--gains with --loop outer: {name!r} is not one of "
@@ -695,7 +697,7 @@ def choose_gains(airframe, text: str | None, loop: str = "inner") -> dict[str, t
         if not names:
             raise ConfigError("--gains names no gain")
         return {"outer": tuple(dict.fromkeys(names))}
-    if not text:
+    if text is None:
         return dict(DEFAULT_GAINS)
     declared = set(airframe.gains.inner_loop)
     chosen: dict[str, list[str]] = {group: [] for group in SEARCH_GROUPS}
@@ -1034,6 +1036,14 @@ def execute(args: argparse.Namespace) -> int:
     backend: BackendSpec = spec_from_args(args)
     if args.write and not args.auto:
         raise ConfigError("--write needs --auto (there is nothing new to write)")
+    # without --auto nothing is searched: these were ignored, and the tables of the file's
+    # gains read as the answer to the search asked for
+    if args.gains is not None and not args.auto:
+        raise ConfigError("--gains needs --auto (it chooses the gains to search)",
+                          field="gains")
+    if args.loop == "outer" and not args.auto:
+        raise ConfigError("--loop outer needs --auto (the tables always fly the outer-loop "
+                          "manoeuvres; --loop chooses what --auto searches)", field="loop")
     if args.budget < 1:
         raise ConfigError("--budget must be at least 1", field="budget")
     if args.wind_seeds < 0:

@@ -120,6 +120,12 @@ def test_auto_runs_on_ray(poor_ranger, tmp_path, capsys) -> None:
     (["ranger_ex", "--write"], "--write needs --auto"),
     (["ranger_ex", "--auto", "--gains", "bank_max_rad"], "is a limit, not a gain"),
     (["ranger_ex", "--auto", "--seed", "-1"], "--seed must not be negative"),
+    # an empty list (an unset shell variable) searched, and with --write changed, every default
+    (["ranger_ex", "--auto", "--gains", ""], "--gains names no gain"),
+    (["ranger_ex", "--auto", "--loop", "outer", "--gains", ""], "--gains names no gain"),
+    # without --auto these were ignored without a word
+    (["ranger_ex", "--gains", "speed_kp"], "--gains needs --auto"),
+    (["ranger_ex", "--loop", "outer"], "--loop outer needs --auto"),
     (["ranger_ex", "--auto", "--backend", "ray", "--address", "127.0.0.1:1"], "unreachable"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, expected) -> None:
