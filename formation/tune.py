@@ -894,7 +894,9 @@ def format_table(title: str, rows: list[dict]) -> str:
             spec = "-"
         else:
             spec = "PASS" if not r["failures"] else "FAIL: " + "; ".join(r["failures"])
-        out.append(f"{r['manoeuvre']:26s} {r['channel']:12s} {_fmt(r['rise_time_s']):>7s} "
+        # a disturbance (the reference turn) has no step to rise to: "never" read as a failure
+        rise = "-" if r["step"] is None else _fmt(r["rise_time_s"])
+        out.append(f"{r['manoeuvre']:26s} {r['channel']:12s} {rise:>7s} "
                    f"{over:>15s} {_fmt(r['settling_time_s']):>8s} {sse:>9s} {iae:>14s} "
                    f"{sat:>22s}  {spec}")
     return "\n".join(out)

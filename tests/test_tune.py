@@ -40,6 +40,9 @@ def test_tune_ranger_ex_prints_its_table(tmp_path, capsys) -> None:
     for col in ("rise s", "overshoot", "settle s", "ss error", "IAE", "saturated s"):
         assert col in out
     assert out.count("PASS") == 3 and "along_track" in out and "cross_track" in out
+    # the reference turn is a disturbance: no rise time, which is not "never"
+    turn_rows = [line.split() for line in out.splitlines() if line.startswith("turn   ")]
+    assert len(turn_rows) == 2 and all(row[2] == "-" for row in turn_rows), turn_rows
     assert png.stat().st_size > 10_000
 
 
