@@ -3,6 +3,7 @@ optima of /work/shared/dpomdp/README.md."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -435,6 +436,19 @@ def test_exact_time_limit_before_any_policy_is_a_limit_error():
     with pytest.raises(SolverLimitError, match="before the exact search found any policy") as info:
         exact(load("boxPushingUAI07"), 4, restarts=1, time_limit=0.01)
     assert info.value.field == "time-limit"
+
+
+def test_exact_time_limit_also_stops_inside_a_bayesian_game():
+    """dectiger h = 6: the deadline was checked only between a node's children, and one
+    last-stage game enumerates 2.1 million decision rules (~15 s), so --time-limit 2 ran 20 s.
+    It now also stops between the game's batches, keeping the incumbent and the root bound."""
+    started = time.perf_counter()
+    res = exact(load("dectiger"), 6, restarts=1, time_limit=2.0)
+    elapsed_s = time.perf_counter() - started
+    assert elapsed_s < 6.0, elapsed_s
+    assert res.extras["optimal"] is False
+    assert res.extras["upper_bound"] == pytest.approx(19.124571, abs=1e-5)
+    assert res.value <= 10.381625 + 1e-9
 
 
 def test_horizon_check_counts_tree_nodes_also_for_one_observation():

@@ -75,11 +75,17 @@ def _decode(combos: np.ndarray, radices: list[int]) -> np.ndarray:
     return out
 
 
+class _OutOfTime(Exception):
+    """The search's deadline passed inside a Bayesian game (one can enumerate for ~15 s)."""
+
+
 class _CBG:
     """payoff[row, ja] with row -> joint type; decision rule = action per (agent, type)."""
 
-    def __init__(self, payoff, types, n_types, action_sizes, max_combos=MAX_COMBOS):
+    def __init__(self, payoff, types, n_types, action_sizes, max_combos=MAX_COMBOS,
+                 deadline: float | None = None):
         self.U = payoff
+        self.deadline = deadline
         self.types = types
         self.n_types = list(n_types)
         self.asz = list(action_sizes)
@@ -120,6 +126,8 @@ class _CBG:
         self._check_enumerable()
         per = max(1, BATCH_ELEMENTS // max(1, len(self.U) * self.asz[self.L]))
         for start in range(0, self.n_combos, per):
+            if self.deadline is not None and time.perf_counter() > self.deadline:
+                raise _OutOfTime
             yield np.arange(start, min(self.n_combos, start + per), dtype=np.int64)
 
     def _rules(self, combo, last):
@@ -607,14 +615,18 @@ class _Search:
                                    f"{self.m.n_joint_actions:,} joint actions (payoff table limit "
                                    f"{PAYOFF_LIMIT:,} doubles)", field="horizon")
         U = self.heur.payoff(st.alpha, t) * self.g ** t
-        cbg = _CBG(U, st.types, st.n_types, self.m.action_sizes, self.max_combos)
+        cbg = _CBG(U, st.types, st.n_types, self.m.action_sizes, self.max_combos, self.deadline)
         state_only = self.m.reward.shape[1] == 1
         if t == self.h - 1 or (state_only and t == self.h - 2):
             # Last stage: the payoff is R itself. Penultimate stage with state-only rewards: the
             # heuristic is exact there (what follows is sum_s P(s_{h-1}) R(s) whatever is done,
             # and every heuristic here includes exactly that), so the best CBG solution is the
             # node's exact value and no other child needs expanding.
-            res = cbg.best_above(self.best_v + self.tol() - v_sofar, self.bnb_nodes)
+            try:
+                res = cbg.best_above(self.best_v + self.tol() - v_sofar, self.bnb_nodes)
+            except _OutOfTime:
+                self.timed_out = True
+                return
             self.game_nodes += cbg.bnb_nodes
             if res is not None:
                 val, rules = res
@@ -625,7 +637,11 @@ class _Search:
                     tail.append((nxt, [np.zeros(k, dtype=np.int64) for k in nxt.n_types]))
                 self.best_policy = self.build_policy(path + tail)
             return
-        children = cbg.above(self.best_v + self.tol() - v_sofar)
+        try:
+            children = cbg.above(self.best_v + self.tol() - v_sofar)
+        except _OutOfTime:
+            self.timed_out = True
+            return
         if t == 0:
             self.root_bound = max(v_sofar + children[0][0] if children else -math.inf, self.best_v)
         searched: dict[bytes, list] = {}
@@ -726,5 +742,7 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
                   heuristic=search.heur.kind,
                   nodes=search.nodes, game_nodes=search.game_nodes,
                   duplicate_children=search.duplicates, optimal=not search.timed_out,
-                  upper_bound=search.root_bound if search.timed_out else None,
+                  # no bound when the time ran out inside the root's own game
+                  upper_bound=(search.root_bound if search.timed_out
+                               and math.isfinite(search.root_bound) else None),
                   jesp_lower_bound=lb)
