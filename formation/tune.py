@@ -976,7 +976,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
     parser.add_argument("--budget", type=int, default=60, metavar="N",
                         help="candidate evaluations in all (default 60), split over groups "
-                             "(longitudinal, lateral) by their number of gains")
+                             "(longitudinal, lateral) by their number of gains; at least 5 per "
+                             "group (differential evolution's smallest population), plus the "
+                             "start when clipping to the search range or rounding moved it")
     parser.add_argument("--loop", choices=("inner", "outer"), default="inner",
                         help="with --auto: search the inner-loop autopilot gains (default) or "
                              "the outer-loop formation PIDs on the join and turn manoeuvres")
