@@ -73,6 +73,9 @@ class Envelope:
     max_turn_bank_deg: float
     turn_test_airspeed_mps: float
     level_sweep: tuple[LevelPoint, ...]
+    # every turn test lost the aircraft (e.g. "nan" at too coarse a rate): max_turn_rate_rps
+    # 0 is then no turn limit of the airframe
+    turn_test_lost: str | None = None
 
 
 def _aircraft(airframe: Airframe, rate_hz: float):
@@ -100,7 +103,8 @@ def _boundary(ac, altitude_m: float, ok_v: float, bad_v: float) -> float:
 
 
 def _sustains_turn(airframe: Airframe, rate_hz: float, airspeed_mps: float, altitude_m: float,
-                   turn_rps: float) -> tuple[bool, float]:
+                   turn_rps: float) -> tuple[bool, float, str | None]:
+    """(sustained, bank [deg], why the aircraft was lost or None)."""
     ac = _aircraft(airframe, rate_hz)
     ac.initialise(InitialState(0.0, 0.0, altitude_m, 0.0, airspeed_mps))
     ac.set_commands(Commands(airspeed_mps, turn_rps, altitude_m))
@@ -111,8 +115,9 @@ def _sustains_turn(airframe: Airframe, rate_hz: float, airspeed_mps: float, alti
     n = int(10.0 * rate_hz / 10)
     for _ in range(10 * 10):        # 10 s checked at 10 Hz
         ac.step(max(1, n // 10))
-        if ac.health() is not None:
-            return False, 0.0
+        lost = ac.health()
+        if lost is not None:
+            return False, 0.0, lost
         s = ac.state()
         worst_v = max(worst_v, abs(s.airspeed_mps - airspeed_mps))
         worst_h = max(worst_h, abs(s.altitude_m - altitude_m))
@@ -121,7 +126,7 @@ def _sustains_turn(airframe: Airframe, rate_hz: float, airspeed_mps: float, alti
         bank = abs(s.roll_rad)
     ok = (worst_v <= 0.5 and worst_h <= 2.0 and worst_r <= 0.05 * turn_rps
           and max_throttle < 0.999)
-    return ok, math.degrees(bank)
+    return ok, math.degrees(bank), None
 
 
 def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
@@ -177,13 +182,15 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
         **airframe.gains.inner_loop, "bank_max_rad": TURN_TEST_BANK_LIMIT_RAD})
     v_turn = cruise_guess
     lo, hi, bank_lo = 0.0, 2.0 * 9.80665 / v_turn, 0.0
+    lost_hi = None      # why the aircraft was lost at the smallest failing command, if it was
     while hi - lo > TURN_RESOLUTION_RPS:
         mid = 0.5 * (lo + hi)
-        ok, bank = _sustains_turn(turn_airframe, integration_rate_hz, v_turn, altitude_m, mid)
+        ok, bank, lost = _sustains_turn(turn_airframe, integration_rate_hz, v_turn, altitude_m,
+                                        mid)
         if ok:
             lo, bank_lo = mid, bank
         else:
-            hi = mid
+            hi, lost_hi = mid, lost
     return Envelope(
         airframe=airframe.name, altitude_m=altitude_m, stall_speed_mps=stall,
         stall_alpha_deg=math.degrees(stall_trim.alpha_rad) if stall_trim else float("nan"),
@@ -194,7 +201,8 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
         best_endurance_throttle=endurance.throttle, best_climb_rate_mps=best_climb,
         best_climb_speed_mps=best_climb_v, climb_untrimmed_speeds_mps=tuple(climb_untrimmed),
         max_turn_rate_rps=lo, max_turn_bank_deg=bank_lo,
-        turn_test_airspeed_mps=v_turn, level_sweep=tuple(sweep))
+        turn_test_airspeed_mps=v_turn, level_sweep=tuple(sweep),
+        turn_test_lost=lost_hi if lo == 0.0 else None)
 
 
 def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str:
@@ -220,11 +228,20 @@ def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str
         "limits.cruise_airspeed_mps (input, not computed)",
         f"{'maximum level speed':36s} {env.max_level_speed_mps:8.2f} m/s  full throttle",
         _climb_row(env),
-        f"{'max sustained turn rate':36s} {env.max_turn_rate_rps:8.3f} rad/s at "
-        f"{env.turn_test_airspeed_mps:.1f} m/s (configured cruise), bank "
-        f"{env.max_turn_bank_deg:.0f} deg ({math.degrees(env.max_turn_rate_rps):.1f} deg/s)",
+        _turn_row(env, integration_rate_hz),
     ]
     return "\n".join(rows)
+
+
+def _turn_row(env: Envelope, integration_rate_hz: float) -> str:
+    if env.turn_test_lost is not None:
+        # printed as 0.000 rad/s, a figure of the airframe, when no turn had been flown at all
+        return (f"{'max sustained turn rate':36s} {'n/a':>12s}  aircraft lost "
+                f"({env.turn_test_lost}) in every turn test ({env.turn_test_airspeed_mps:.1f} "
+                f"m/s, {integration_rate_hz:g} Hz): the inner loop fails, see `formation steps`")
+    return (f"{'max sustained turn rate':36s} {env.max_turn_rate_rps:8.3f} rad/s at "
+            f"{env.turn_test_airspeed_mps:.1f} m/s (configured cruise), bank "
+            f"{env.max_turn_bank_deg:.0f} deg ({math.degrees(env.max_turn_rate_rps):.1f} deg/s)")
 
 
 def _climb_row(env: Envelope) -> str:

@@ -208,6 +208,30 @@ def test_envelope_of_every_airframe_under_an_empty_root_is_an_error(tmp_path, mo
     assert len(captured.err.strip().splitlines()) == 1
 
 
+def test_envelope_of_an_airframe_lost_in_every_turn_test_gives_no_turn_rate(tmp_path,
+                                                                            monkeypatch, capsys):
+    """A new airframe whose bank loop diverges (roll_kp of the wrong sign) is lost in every
+    turn test: the row read "max sustained turn rate 0.000 rad/s", an airframe figure the
+    README tells the user to set limits.turn_rate_max_rps from."""
+    import re
+    import shutil
+
+    from formation.cli import main
+
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    gains = root / "ranger_ex" / "gains.yaml"
+    text, n = re.subn(r"^(  roll_kp:\s*)[^\s#]+", r"\g<1>-4.0", gains.read_text(), flags=re.M)
+    assert n == 1
+    gains.write_text(text)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(root))
+    assert main(["envelope", "ranger_ex"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines()
+               if line.startswith("max sustained turn rate"))
+    assert "rad/s" not in row and "aircraft lost (" in row and "every turn test" in row, row
+
+
 def test_envelope_checks_every_airframe_name_before_computing_any(capsys):
     """`formation envelope ranger_ex typo` computed and printed ranger_ex's envelope, then
     reported the unknown name: bad input must be refused before anything is flown or printed."""
