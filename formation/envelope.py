@@ -262,7 +262,8 @@ def _climb_row(env: Envelope) -> str:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("airframes", nargs="*", metavar="AIRFRAME",
-                        help="airframe names (default: every airframe under aircraft/)")
+                        help="airframe names (default: every airframe under the aircraft "
+                             "root, $FORMATION_AIRCRAFT_PATH if set)")
     parser.add_argument("--altitude", type=float, default=100.0, metavar="M",
                         help=f"height above the origin, which is at "
                              f"{ORIGIN.altitude_msl_m:g} m MSL (default 100)")

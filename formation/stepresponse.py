@@ -258,7 +258,8 @@ def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec 
 # ----------------------------------------------------------------------------- command
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("airframe", help="airframe name (a folder under aircraft/)")
+    parser.add_argument("airframe", help="airframe name (a folder under the aircraft root, "
+                                         "$FORMATION_AIRCRAFT_PATH if set)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ",
                         help="JSBSim integration rate (default 200)")
 
