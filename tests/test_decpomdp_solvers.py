@@ -451,6 +451,19 @@ def test_exact_time_limit_also_stops_inside_a_bayesian_game():
     assert res.value <= 10.381625 + 1e-9
 
 
+def test_exact_time_limit_also_bounds_its_dp_jesp_incumbent():
+    """The incumbent's restarts ignored the time limit (hybrid N = 4, h = 3, --time-limit 20:
+    70 s of DP-JESP, 76 s in all). Past the deadline no further restart starts, so a limit
+    that is already over leaves exactly the first restart's incumbent (Grid3x3corners h = 3:
+    0.0 from one restart, 0.1332 from ten)."""
+    m = load("Grid3x3corners")
+    one = dp_jesp(m, 3, restarts=1, seed=0).value
+    assert one < dp_jesp(m, 3, restarts=10, seed=0).value
+    res = exact(m, 3, restarts=10, seed=0, time_limit=1e-9)
+    assert res.extras["jesp_lower_bound"] == one
+    assert res.extras["optimal"] is False and res.value == pytest.approx(one)
+
+
 def test_horizon_check_counts_tree_nodes_also_for_one_observation():
     """An agent with one observation has h tree nodes, not o^(h-1): h = 20 must pass (the
     first version of the check compared h with log(limit) and refused it)."""

@@ -715,7 +715,9 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
     search.bnb_nodes = bnb_nodes
     # incumbent from DP-JESP: a good lower bound makes the first pruning decisions count
     try:
-        seed_result = dp_jesp(model, horizon, g, restarts=restarts, seed=seed)
+        # its restarts count against the time limit (hybrid N = 4, h = 3: 70 s of them)
+        seed_result = dp_jesp(model, horizon, g, restarts=restarts, seed=seed,
+                              deadline=search.deadline)
         search.best_v, search.best_policy = seed_result.value, seed_result.policy
         lb = seed_result.value
     except SolverLimitError:

@@ -144,20 +144,24 @@ def _climb(model: DecPOMDP, policy: TreePolicy, discount: float, respond) -> tup
 
 
 def dp_jesp(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 1,
-            seed: int = 0) -> SolverResult:
+            seed: int = 0, deadline: float | None = None) -> SolverResult:
+    """``deadline`` (a ``time.perf_counter()`` instant): start no further restart after it
+    (the first always runs); the exact solver passes its time limit's."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     horizon = check_horizon(model, horizon, "DP-JESP")
     rng = np.random.default_rng(seed)
     best, best_v, values = None, -math.inf, []
     for _ in range(max(1, restarts)):
+        if values and deadline is not None and time.perf_counter() > deadline:
+            break
         pol, v, _ = _climb(model, random_tree_policy(model, horizon, rng), g,
                            lambda p, i: best_response(model, p, i, g))
         values.append(v)
         if v > best_v:
             best, best_v = pol, v
     return finish(model, best, "dp-jesp", started, g, settle=True,
-                  restarts=max(1, restarts), seed=seed,
+                  restarts=len(values), seed=seed,
                   restart_values=values)
 
 
