@@ -43,8 +43,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=int, default=None, metavar="N",
                         help="number of agents for a builder model (default 3)")
     parser.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
-                        help="exact solver: stop searching after this long (result flagged "
-                             "optimal=false with an upper bound)")
+                        help="exact solver: start no DP-JESP restart and no search step "
+                             "after this long (result flagged optimal=false, with the root's "
+                             "upper bound when it was computed)")
 
 
 def load_model_spec(spec: str, agents: int | None):
