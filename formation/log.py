@@ -160,6 +160,7 @@ class FlightLog:
                  trail_segment_s: float | None = 1.0,
                  model_scale: float = 4.0,
                  chunk_size_bytes: int = 1024 * 1024,
+                 attachments: Sequence[tuple[str, str, bytes]] = (),
                  wall_clock: Callable[[], float] = time.monotonic) -> None:
         import foxglove  # heavy native module; imported here so `formation --help` stays fast
         from foxglove import messages
@@ -270,6 +271,10 @@ class FlightLog:
             "body_frame": "uav{id} (FLU)",
         })
         self._writer.write_metadata("run", run_meta)
+        for name, media_type, data in attachments:
+            # stamped with the log's start, not the wall clock: same inputs, same bytes
+            self._writer.attach(log_time=self.start_time_ns, create_time=self.start_time_ns,
+                                name=name, media_type=media_type, data=bytes(data))
 
     # ---------------------------------------------------------------- internals
 

@@ -272,3 +272,47 @@ def test_the_logged_reference_is_the_profile_written(tmp_path) -> None:
         speed = 16.0 + min(max(t - 1.0, 0.0), 2.0)
         assert m["speed_mps"] == pytest.approx(speed, abs=1e-9), t
         assert m["altitude_m"] == (104.0 if t >= 3.0 else 100.0), t
+
+
+def test_the_log_says_what_it_was_made_from(tmp_path) -> None:
+    """A log carried the scenario's name and seed only: after a re-solved policy, a
+    `tune --write` or a --duration override nothing told which inputs made its figures. The
+    run's metadata now holds the versions and a SHA-256 of each input file, and the scenario
+    that flew (overrides applied) and its policy are attached; the same inputs copied to
+    another folder give the same log bytes."""
+    import hashlib
+    import shutil
+
+    from formation.scenario import load_scenario
+
+    scenario = SCENARIOS / "sine_hybrid.yaml"
+    policy = SCENARIOS / "policies" / "hybrid_jesp_h2.json"
+    copy = tmp_path / "elsewhere"
+    shutil.copytree(SCENARIOS, copy)
+    logs = []
+    for where in (SCENARIOS, copy):
+        out = tmp_path / f"{len(logs)}.mcap"
+        proc = run_cli(["run", str(where / scenario.name), "--out", str(out), "--no-progress",
+                        "--duration", "2", "--seed", "7"])
+        assert proc.returncode == 0, proc.stderr
+        logs.append(out)
+    assert logs[0].read_bytes() == logs[1].read_bytes()
+    check_with_node(logs[0])
+    check_with_pymcap_cli(logs[0])
+    with open(logs[0], "rb") as f:
+        reader = make_reader(f)
+        run = next(m.metadata for m in reader.iter_metadata() if m.name == "run")
+        attached = {a.name: a.data for a in reader.iter_attachments()}
+    assert run["scenario_file"] == "sine_hybrid.yaml"
+    assert run["scenario_file_sha256"] == hashlib.sha256(scenario.read_bytes()).hexdigest()
+    digest = hashlib.sha256(policy.read_bytes()).hexdigest()
+    assert [run[f"policy_agent{a}"] for a in (1, 2, 3)] == \
+        [f"policies/hybrid_jesp_h2.json sha256:{digest}"] * 3
+    assert len(run["airframe_ranger_ex_sha256"]) == 64 and run["jsbsim_version"]
+    assert sorted(attached) == ["policies/hybrid_jesp_h2.json", "scenario.json"]
+    assert attached["policies/hybrid_jesp_h2.json"] == policy.read_bytes()
+    flew = json.loads(attached["scenario.json"])
+    assert flew["seed"] == 7 and flew["duration_s"] == 2.0
+    expected = load_scenario(scenario).scenario.model_dump(mode="json")
+    expected.update(seed=7, duration_s=2.0)
+    assert flew == expected

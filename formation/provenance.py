@@ -1,0 +1,80 @@
+"""What a run was made from, for its log: so a figure shown from a log can be traced to the
+inputs that made it, after the scenario, a policy or an airframe's gains have been edited
+(``formation tune --write``, a re-solved policy) or the files have gone.
+
+The log's ``run`` metadata gets the software versions and a SHA-256 of every input file the
+flight read; the scenario that flew (after ``--seed``, ``--duration`` and sweep ``--set``
+overrides, which the file does not show) and each policy file are attached whole. Paths are
+given as the scenario names them, never absolute, so the same inputs give the same log bytes
+in any folder or on any machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Iterable
+
+SCENARIO_ATTACHMENT = "scenario.json"
+POLICY_ATTACHMENT_PREFIX = "policies/"
+
+
+def file_sha256(path: Path) -> str:
+    """The file's plain SHA-256, as ``sha256sum`` prints it."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def files_sha256(paths: Iterable[Path], base: Path) -> str:
+    """One SHA-256 of several files: each one's path relative to ``base``, a NUL, its plain
+    SHA-256 and a newline, in the given order (what ``sha256sum`` lists, names first)."""
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(f"{p.relative_to(base)}\0{file_sha256(p)}\n".encode())
+    return h.hexdigest()
+
+
+def airframe_files(airframe) -> list[Path]:
+    """The files JSBSim and the gains loader read for ``airframe``: its XML files (model,
+    engine, propeller), its gains.yaml and the shared systems, in a fixed order."""
+    own = sorted(p for p in airframe.directory.iterdir()
+                 if p.is_file() and (p.suffix == ".xml" or p.name == "gains.yaml"))
+    shared = sorted(airframe.systems_directory.glob("*.xml")) \
+        if airframe.systems_directory.is_dir() else []
+    return own + shared
+
+
+def run_provenance(loaded, airframes: dict[str, object],
+                   policies: dict[int, Path]) -> tuple[dict[str, str], list[tuple[str, str, bytes]]]:
+    """(metadata entries, attachments as (name, media type, bytes)) of one run.
+
+    ``airframes``: name -> Airframe of every airframe flown; ``policies``: agent id -> the
+    policy path as the scenario gives it (resolved against the scenario's folder here)."""
+    import jsbsim
+
+    from formation import __version__
+    from formation.control.config import resolve_policy_path
+
+    meta = {"formation_version": __version__, "jsbsim_version": jsbsim.__version__,
+            "scenario_file": loaded.path.name,
+            "scenario_file_sha256": file_sha256(loaded.path)}
+    for name in sorted(airframes):
+        af = airframes[name]
+        meta[f"airframe_{name}_sha256"] = files_sha256(airframe_files(af), af.root)
+    scenario_json = json.dumps(loaded.scenario.model_dump(mode="json"), indent=1,
+                               sort_keys=True).encode()
+    attachments = [(SCENARIO_ATTACHMENT, "application/json", scenario_json)]
+    attached: dict[Path, str] = {}
+    for aid in sorted(policies):
+        given = policies[aid]
+        path = resolve_policy_path(given, loaded.base_dir)
+        meta[f"policy_agent{aid}"] = f"{given} sha256:{file_sha256(path)}"
+        key = path.resolve()
+        if key not in attached:
+            # by the name the scenario gives it, numbered if two policies share a file name
+            name = f"{POLICY_ATTACHMENT_PREFIX}{path.name}"
+            if name in attached.values():
+                name = f"{POLICY_ATTACHMENT_PREFIX}agent{aid}-{path.name}"
+            attached[key] = name
+            attachments.append((name, "application/json", path.read_bytes()))
+    return meta, attachments
