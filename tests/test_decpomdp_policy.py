@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -243,7 +244,10 @@ def test_cli_exact_stopped_by_time_limit_says_so_in_plain_output(capsys):
                          "--restarts", "1"], capsys)
     assert code == 0
     line, = out.strip().splitlines()
-    assert "not proven optimal (time limit; upper bound 19.1246)" in line, line
+    # the bound exists only when the root's own game finished in time (machine-dependent at
+    # 10 ms; the limit is also checked inside a game): either way the line must say it
+    assert re.search(r"not proven optimal \(time limit; upper bound (n/a|-?\d[\d.e+-]*)\)$",
+                     line), line
     _, out = run_cli([TIGER, "--horizon", "3", "--solver", "exact"], capsys)
     assert "proven" not in out
 
