@@ -230,21 +230,34 @@ def test_sigkill_leaves_a_recoverable_log(tmp_path: Path) -> None:
     assert count > 1000
 
 
+def _sine_pid() -> dict:
+    import yaml
+
+    return yaml.safe_load(SCENARIO.read_text())
+
+
+def _fly(doc: dict, stem: Path, *, duration_s: float) -> Path:
+    """Write ``doc`` as STEM.yaml, run it for ``duration_s``; the log STEM.mcap."""
+    import yaml
+
+    scenario = stem.with_suffix(".yaml")
+    scenario.write_text(yaml.safe_dump(doc))
+    out = stem.with_suffix(".mcap")
+    proc = run_cli(["run", str(scenario), "--out", str(out), "--duration", str(duration_s),
+                    "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
 def test_a_lone_aircraft_logs_no_separation(tmp_path) -> None:
     """With fewer than two aircraft there is no separation: the fleet channel says NaN (a gap
     in Foxglove's plot), not a number that plots as a distance."""
     import math
 
-    import yaml
-
-    d = yaml.safe_load(SCENARIO.read_text())
+    d = _sine_pid()
     d["agents"] = d["agents"][:1]
     d["formation"]["offsets"] = d["formation"]["offsets"][:1]
-    scenario = tmp_path / "lone.yaml"
-    scenario.write_text(yaml.safe_dump(d))
-    out = tmp_path / "lone.mcap"
-    proc = run_cli(["run", str(scenario), "--out", str(out), "--duration", "2", "--no-progress"])
-    assert proc.returncode == 0, proc.stderr
+    out = _fly(d, tmp_path / "lone", duration_s=2)
     fleet = [m for _, m in check_with_python_reader(out).messages["/fleet/state"]]
     assert len(fleet) == 20
     assert all(math.isnan(m["min_separation_m"]) and m["agents_alive"] == 1.0 for m in fleet)
@@ -254,17 +267,11 @@ def test_the_logged_reference_is_the_profile_written(tmp_path) -> None:
     """/reference/state read back from the MCAP holds, at each logged time, the values the
     scenario's profiles give then: a steps profile's step at 3.0 s is logged at 3.0 s (it
     was logged 20 ms later), a piecewise_linear ramp at each time's value."""
-    import yaml
-
-    d = yaml.safe_load(SCENARIO.read_text())
+    d = _sine_pid()
     d["reference"]["speed_mps"] = {"type": "piecewise_linear",
                                    "points": [[0.0, 16.0], [1.0, 16.0], [3.0, 18.0]]}
     d["reference"]["altitude_m"] = {"type": "steps", "initial": 100.0, "steps": [[3.0, 104.0]]}
-    scenario = tmp_path / "profiles.yaml"
-    scenario.write_text(yaml.safe_dump(d))
-    out = tmp_path / "profiles.mcap"
-    proc = run_cli(["run", str(scenario), "--out", str(out), "--duration", "4", "--no-progress"])
-    assert proc.returncode == 0, proc.stderr
+    out = _fly(d, tmp_path / "profiles", duration_s=4)
     ref = [m for _, m in check_with_python_reader(out).messages["/reference/state"]]
     assert len(ref) == 200
     for m in ref:
