@@ -6,7 +6,9 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Iterator
 
 from pymavlink import mavutil
 
@@ -41,6 +43,20 @@ def fly_argv() -> list[str]:
 def fly_popen(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen(fly_argv() + args, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+
+
+def heard(conn, proc: subprocess.Popen, timeout_s: float) -> Iterator:
+    """Every decodable message ``conn`` receives, until ``proc`` has exited and the link has
+    gone quiet, or ``timeout_s`` of wall time have passed (a ground station's listening loop)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = conn.recv_match(blocking=True, timeout=0.2)
+        if m is None:
+            if proc.poll() is not None:
+                return
+            continue
+        if m.get_type() != "BAD_DATA":
+            yield m
 
 
 def read_tlog(path: Path) -> list:

@@ -208,23 +208,32 @@ def test_envelope_of_every_airframe_under_an_empty_root_is_an_error(tmp_path, mo
     assert len(captured.err.strip().splitlines()) == 1
 
 
-def test_envelope_of_an_airframe_lost_in_every_turn_test_gives_no_turn_rate(tmp_path,
-                                                                            monkeypatch, capsys):
-    """A new airframe whose bank loop diverges (roll_kp of the wrong sign) is lost in every
-    turn test: the row read "max sustained turn rate 0.000 rad/s", an airframe figure the
-    README tells the user to set limits.turn_rate_max_rps from."""
+def _ranger_ex_copy(tmp_path, **inner_gains: str):
+    """An aircraft root under ``tmp_path`` holding ranger_ex and the shared systems, with
+    the given inner-loop gains (name=value as written in gains.yaml) changed in its copy."""
     import re
     import shutil
-
-    from formation.cli import main
 
     root = tmp_path / "aircraft"
     shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
     shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
     gains = root / "ranger_ex" / "gains.yaml"
-    text, n = re.subn(r"^(  roll_kp:\s*)[^\s#]+", r"\g<1>-4.0", gains.read_text(), flags=re.M)
-    assert n == 1
+    text = gains.read_text()
+    for name, value in inner_gains.items():
+        text, n = re.subn(rf"^(  {name}:\s*)[^\s#]+", rf"\g<1>{value}", text, flags=re.M)
+        assert n == 1, name
     gains.write_text(text)
+    return root
+
+
+def test_envelope_of_an_airframe_lost_in_every_turn_test_gives_no_turn_rate(tmp_path,
+                                                                            monkeypatch, capsys):
+    """A new airframe whose bank loop diverges (roll_kp of the wrong sign) is lost in every
+    turn test: the row read "max sustained turn rate 0.000 rad/s", an airframe figure the
+    README tells the user to set limits.turn_rate_max_rps from."""
+    from formation.cli import main
+
+    root = _ranger_ex_copy(tmp_path, roll_kp="-4.0")
     monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(root))
     assert main(["envelope", "ranger_ex"]) == 0
     row = next(line for line in capsys.readouterr().out.splitlines()
@@ -248,13 +257,9 @@ def test_envelope_says_when_its_climb_rate_is_only_a_lower_bound(tmp_path):
     """With three times the motor power the full-throttle climb is steeper than the trim's
     0.6 rad below 25 m/s: those speeds were skipped and the best of the rest printed as the
     best climb rate, with nothing to say it was not."""
-    import shutil
-
     from formation.envelope import compute_envelope, format_envelope
 
-    root = tmp_path / "aircraft"
-    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
-    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    root = _ranger_ex_copy(tmp_path)
     motor = root / "ranger_ex" / "motor_ranger_ex.xml"
     text = motor.read_text()
     assert "<power unit=\"WATTS\"> 300.0 </power>" in text
@@ -269,19 +274,9 @@ def test_envelope_says_when_its_climb_rate_is_only_a_lower_bound(tmp_path):
 def test_step_table_reports_a_lost_aircraft(tmp_path, monkeypatch, capsys):
     """Gains that stall the aircraft: `steps` says it was lost, as `tune` does, instead of
     reporting a stalled trace's figures as a slow response."""
-    import re
-    import shutil
-
     from formation.cli import main
 
-    repo = pathlib.Path(__file__).resolve().parents[1]
-    root = tmp_path / "aircraft"
-    shutil.copytree(repo / "aircraft" / "ranger_ex", root / "ranger_ex")
-    shutil.copytree(repo / "aircraft" / "systems", root / "systems")
-    gains = root / "ranger_ex" / "gains.yaml"
-    text, n = re.subn(r"^(  pitch_kp:\s*)[^\s#]+", r"\g<1>-8.0", gains.read_text(), flags=re.M)
-    assert n == 1
-    gains.write_text(text)
+    root = _ranger_ex_copy(tmp_path, pitch_kp="-8.0")
     monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(root))
     assert main(["steps", "ranger_ex"]) == 1
     out = capsys.readouterr().out

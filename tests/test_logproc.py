@@ -67,21 +67,29 @@ def test_existing_file_is_not_overwritten(tmp_path: Path) -> None:
     assert path.read_bytes() == b"precious"
 
 
-def test_simulation_killed_leaves_a_complete_log(tmp_path: Path) -> None:
-    """SIGKILL of the simulation: its writer finishes the file from what it was sent, with
-    the summary status "incomplete" (no repair needed)."""
-    out = tmp_path / "kill.mcap"
+def _run_until_logged(out: Path, duration_s: float, **popen) -> tuple[subprocess.Popen, Path]:
+    """``formation run`` sine_pid into ``out`` as a subprocess, returned once its partial
+    log holds 200 kB (a few flushed simulated seconds), with that partial path."""
     partial = out.with_name(out.name + ".partial")
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     proc = subprocess.Popen([sys.executable, "-m", "formation", "run",
                              str(SCENARIOS / "sine_pid.yaml"), "--out", str(out),
-                             "--no-progress", "--duration", "600"], cwd=tmp_path, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--no-progress", "--duration", str(duration_s)],
+                            cwd=out.parent, env=env, **popen)
     t0 = time.monotonic()
     while not (partial.exists() and partial.stat().st_size > 200_000):
-        assert time.monotonic() - t0 < 120, "the run never wrote its log"
-        time.sleep(0.2)
+        assert proc.poll() is None and time.monotonic() - t0 < 120, "the run never wrote its log"
+        time.sleep(0.05)
+    return proc, partial
+
+
+def test_simulation_killed_leaves_a_complete_log(tmp_path: Path) -> None:
+    """SIGKILL of the simulation: its writer finishes the file from what it was sent, with
+    the summary status "incomplete" (no repair needed)."""
+    out = tmp_path / "kill.mcap"
+    proc, partial = _run_until_logged(out, 600, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     summary = None
@@ -113,17 +121,8 @@ def test_writer_killed_mid_flight_keeps_the_summary_and_names_the_repair(tmp_pat
     import json
 
     out = tmp_path / "w.mcap"
-    partial = out.with_name(out.name + ".partial")
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen([sys.executable, "-m", "formation", "run",
-                             str(SCENARIOS / "sine_pid.yaml"), "--out", str(out),
-                             "--no-progress", "--duration", "90"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not (partial.exists() and partial.stat().st_size > 200_000):
-        assert proc.poll() is None and time.monotonic() - t0 < 120, "no log written"
-        time.sleep(0.05)
+    proc, partial = _run_until_logged(out, 90, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True)
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
     assert len(children) == 1, children  # the log writer
     os.kill(int(children[0]), signal.SIGKILL)

@@ -23,7 +23,7 @@ import pytest
 from pymavlink import mavutil
 
 from conftest import SCENARIOS, run_cli
-from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port
+from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port, heard
 
 mav = mavutil.mavlink
 DURATION_S = 40
@@ -116,15 +116,7 @@ def test_failsafe_loiter_when_the_companion_stops(tmp_path):
     fly2 = None
     loiter_seen = None
     try:
-        deadline = time.monotonic() + 90.0
-        while time.monotonic() < deadline:
-            m = gcs.recv_match(blocking=True, timeout=0.2)
-            if m is None:
-                if sim.poll() is not None:
-                    break
-                continue
-            if m.get_type() == "BAD_DATA":
-                continue
+        for m in heard(gcs, sim, 90.0):
             msgs[m.get_srcSystem()][m.get_type()].append(m)
             order[m.get_srcSystem()].append(m)
             if loiter_seen is None and m.get_type() == "HEARTBEAT" and \
@@ -885,8 +877,8 @@ def test_fly_says_when_it_finds_its_aircraft_outside_guided(tmp_path):
         gcs.close()
     assert rc_sim == 0, err_sim
     assert rc_fly == 0, err_fly
-    sent, refused = re.search(r"(\d+) guided commands, \d+ accepted, (\d+) rejected",
-                              out_fly).groups()
+    sent, refused = re.search(r"(\d+) guided commands(?: \(and \d+ resent\))?, \d+ accepted, "
+                              r"(\d+) rejected", out_fly).groups()
     # LOITER refuses every target (the last step's answers may come after fly has ended)
     assert int(sent) > 0 and int(refused) >= int(sent) - 3, out_fly
     assert "aircraft 2: in LOITER, not GUIDED" in err_fly, err_fly

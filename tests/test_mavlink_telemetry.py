@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from conftest import SCENARIOS, run_cli
-from mavlink_support import LOOPBACK, formation_popen, free_udp_port, read_tlog
+from mavlink_support import LOOPBACK, formation_popen, free_udp_port, heard, read_tlog
 
 mav = mavutil.mavlink
 AGENTS = (1, 2, 3)
@@ -121,15 +121,7 @@ def test_ground_station_handshake_rates_and_events(tmp_path):
     msgs = []
     asked = set()
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            m = gcs.recv_match(blocking=True, timeout=0.2)
-            if m is None:
-                if sim.poll() is not None:
-                    break
-                continue
-            if m.get_type() == "BAD_DATA":
-                continue
+        for m in heard(gcs, sim, 60.0):
             msgs.append(m)
             sysid = m.get_srcSystem()
             if m.get_type() == "HEARTBEAT" and sysid not in asked:
@@ -319,14 +311,8 @@ def test_telemetry_keeps_its_rates_after_the_split_mode_start_gate(tmp_path):
     boot_ms = 0  # the simulated time of system 1's latest stamped message
     after_gate = defaultdict(list)  # type -> time_boot_ms of what came after t = 0
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            m = gcs.recv_match(blocking=True, timeout=0.2)
-            if m is None:
-                if sim.poll() is not None:
-                    break
-                continue
-            if m.get_type() == "BAD_DATA" or m.get_srcSystem() != 1:
+        for m in heard(gcs, sim, 60.0):
+            if m.get_srcSystem() != 1:
                 continue
             boot_ms = getattr(m, "time_boot_ms", boot_ms)
             if boot_ms > 0:
