@@ -34,6 +34,9 @@ _MILSPEC_W20_KT = {0: 0.0, 1: 15.0, 2: 15.0, 3: 15.0, 4: 30.0, 5: 30.0, 6: 45.0,
 # Our Dryden gusts (``_DrydenGusts``) are updated at this rate (held between updates): their
 # shortest time constant at 100 m AGL is L_w / V ~ 5 s, so 100 Hz is a fine sampling.
 _GUST_UPDATE_HZ = 100.0
+# simulation/randomseed is a C int: a larger seed is written reduced into its range (the
+# gusts, which JSBSim does not draw, take the seed whole)
+_JSBSIM_SEED_RANGE = 2**31 - 1
 
 # health(): below this height the aircraft has hit the (flat) ground
 _GROUND_CONTACT_AGL_M = 0.3
@@ -168,7 +171,7 @@ class Aircraft:
         p = self._props.node
         # per-instance random stream: otherwise every aircraft feels identical turbulence
         self._seed_node = p("simulation/randomseed")
-        self._seed_node.set_double_value(float(seed))
+        self._seed_node.set_double_value(float(seed % _JSBSIM_SEED_RANGE))
         self._seed = seed
         self._used = False
         for gain, value in airframe.gains.inner_loop.items():
@@ -281,7 +284,7 @@ class Aircraft:
             # a second initialise must not inherit integrator, filter or rpm states (nor the
             # random stream), or it would differ from a fresh aircraft
             self._fdm.reset_to_initial_conditions(2)   # 2: reset models, do not run_ic yet
-            self._seed_node.set_double_value(float(self._seed))
+            self._seed_node.set_double_value(float(self._seed % _JSBSIM_SEED_RANGE))
             for gain, value in self.airframe.gains.inner_loop.items():
                 self._props.node(self.airframe.gain_property(gain)).set_double_value(value)
         self._used = True

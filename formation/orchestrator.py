@@ -568,8 +568,12 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
 
 
 def _aircraft_seed(seed: int, agent_id: int) -> int:
-    # JSBSim takes an int seed; different per aircraft so they feel different gusts.
-    return (seed * 1009 + agent_id * 7919) % (2**31 - 1)
+    # One per (seed, aircraft), so no two aircraft of any two runs feel the same gusts: 1009
+    # and 7919 are coprime and ids differ by less than 1009 (MAX_AGENT_ID), so no two pairs
+    # meet. Not reduced mod 2^31 - 1 for JSBSim's int seed (Aircraft does that for JSBSim):
+    # the gusts' seeds then met, seeds 0 and 2^31 - 1 alike, agent 1 at seed s + 1168452458
+    # as agent 2 at seed s.
+    return seed * 1009 + agent_id * 7919
 
 
 def _deterministic_part(summary: dict) -> dict:

@@ -358,10 +358,11 @@ def _payloads(path: Path) -> list[tuple[str, int, bytes]]:
     return out[:start] + out[start + 1:]
 
 
-def _two_seeds(tmp_path: Path, name: str, change) -> tuple[list[str], bool]:
+def _two_seeds(tmp_path: Path, name: str, change,
+               seeds: tuple[int, int] = (1, 2)) -> tuple[list[str], bool]:
     """scenario.random_sources of crossing_hybrid (noise-free) with ``change`` applied to its
-    document, and whether seeds 1 and 2 log the same messages, byte for byte (the metadata
-    and the start event, which name the seed, aside)."""
+    document, and whether ``seeds`` log the same messages, byte for byte (the metadata and
+    the start event, which name the seed, aside)."""
     from formation.orchestrator import Simulation
     from formation.scenario import Scenario, load_scenario, random_sources
 
@@ -370,7 +371,7 @@ def _two_seeds(tmp_path: Path, name: str, change) -> tuple[list[str], bool]:
     doc["duration_s"] = 3.0
     change(doc)
     logs = []
-    for seed in (1, 2):
+    for seed in seeds:
         loaded.scenario = Scenario.model_validate({**doc, "seed": seed})
         logs.append(tmp_path / f"{name}-{seed}.mcap")
         Simulation(loaded, log_path=logs[-1], log_writer="inline").run()
@@ -412,6 +413,28 @@ def test_random_sources_are_exactly_what_makes_seeds_differ(tmp_path, name, chan
     assert sources == expected
     assert same == (not expected), "the seed changed the log" if same is False else \
         "the seed changed nothing"
+
+
+def test_every_seed_and_aircraft_has_its_own_turbulence(tmp_path) -> None:
+    """An aircraft's gust seed was (seed * 1009 + id * 7919) mod (2^31 - 1): seeds 0 and
+    2^31 - 1, both valid, flew the same turbulence, and agent 1 at seed 5 + 1168452458 flew
+    agent 2's of seed 5 (in a sweep, two samples sharing one gust stream)."""
+    from formation.orchestrator import Simulation
+    from formation.scenario import Scenario, load_scenario
+
+    _, same = _two_seeds(tmp_path, "turbulence_far", _set("environment.turbulence.severity", 3),
+                         seeds=(0, 2**31 - 1))
+    assert not same, "seeds 0 and 2^31 - 1 flew the same turbulence"
+
+    def gusts(seed: int, agent_id: int) -> list[tuple[float, float, float]]:
+        loaded = load_scenario(SCENARIOS / "crossing_hybrid.yaml")
+        doc = loaded.scenario.model_dump()
+        doc["environment"]["turbulence"]["severity"] = 3
+        loaded.scenario = Scenario.model_validate({**doc, "seed": seed})
+        gen = Simulation(loaded, log_path=None).agents[agent_id].aircraft._gusts
+        return [gen.step(0.02, 60.0, 300.0) for _ in range(50)]
+
+    assert gusts(5, 2) != gusts(5 + 1168452458, 1)
 
 
 def test_a_sweep_of_seeds_that_cannot_differ_says_so(tmp_path) -> None:
