@@ -492,8 +492,9 @@ def validate_document(doc: SourcedDocument, path: str | Path, *,
         scenario = Scenario.model_validate(doc.data)
     except ValidationError as exc:
         raise pydantic_error(doc, exc) from None
+    # before _check_finite: the text "nan" is a text first, a NaN only once converted
+    _check_numbers_are_numbers(scenario, doc)
     _check_finite(scenario, doc)
-    _check_no_boolean_numbers(scenario, doc)
     _check_semantics(scenario, doc, check_airframes)
     return LoadedScenario(scenario, doc, Path(path))
 
@@ -548,23 +549,26 @@ def _check_finite(sc: Scenario, doc: SourcedDocument) -> None:
                         path)
 
 
-def _booleans(value: Any, path: tuple[Any, ...]) -> Iterator[tuple[tuple[Any, ...], bool]]:
-    if isinstance(value, bool):
+def _text_and_booleans(value: Any, path: tuple[Any, ...]) -> Iterator[tuple[tuple[Any, ...], Any]]:
+    if isinstance(value, (bool, str)):
         yield path, value
     elif isinstance(value, dict):
         for key, item in value.items():
-            yield from _booleans(item, path + (key,))
+            yield from _text_and_booleans(item, path + (key,))
     elif isinstance(value, list):
         for i, item in enumerate(value):
-            yield from _booleans(item, path + (i,))
+            yield from _text_and_booleans(item, path + (i,))
 
 
-def _check_no_boolean_numbers(sc: Scenario, doc: SourcedDocument) -> None:
-    """A YAML boolean (true, yes, on, ...) where a number belongs is a mistake, not 1 or 0:
-    pydantic took ``loss_probability: on`` for 1.0 (every packet lost) and ``duration_s: yes``
-    for a one-second flight."""
+def _check_numbers_are_numbers(sc: Scenario, doc: SourcedDocument) -> None:
+    """A YAML boolean or a text where a number belongs is a mistake, not a number. pydantic
+    took ``loss_probability: on`` for 1.0 (every packet lost), ``duration_s: yes`` for a
+    one-second flight, and converted text silently: ``kp: "0.02"`` (a gain copied with its
+    quotes) or ``integration_hz: "500"`` validated and flew, where the airframe's gains file,
+    validated strictly, refuses the same line. A YAML int for a float field is a number and
+    stays accepted; so does a plain ``1e-3`` (read as a number, see formation.yamlsrc)."""
     dumped = sc.model_dump()
-    for path, value in _booleans(doc.data, ()):
+    for path, value in _text_and_booleans(doc.data, ()):
         node: Any = dumped
         for part in path:
             try:
@@ -572,9 +576,22 @@ def _check_no_boolean_numbers(sc: Scenario, doc: SourcedDocument) -> None:
             except (KeyError, IndexError, TypeError):
                 node = None
                 break
-        if isinstance(node, (int, float)) and not isinstance(node, bool):
+        if not isinstance(node, (int, float)) or isinstance(node, bool):
+            continue
+        if isinstance(value, bool):
             raise doc.error(f"expected a number, got a YAML boolean ({str(value).lower()}: "
                             "yes, no, on and off are booleans too)", path)
+        shown = repr(value) if len(value) <= 40 else repr(value[:30]) + "..."
+        hint = ""
+        if value.strip().lower().lstrip("+-") in ("nan", "inf", "infinity"):
+            hint = " (YAML writes .nan, .inf and -.inf)"
+        else:
+            try:
+                float(value)
+                hint = " (remove the quotes)"
+            except ValueError:
+                pass
+        raise doc.error(f"expected a number, got the text {shown}{hint}", path)
 
 
 def check_duration(duration_s: float, rates: Rates) -> str | None:

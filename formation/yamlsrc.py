@@ -7,6 +7,7 @@ keys are an error here (PyYAML would silently keep the last one, hiding a typo).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,19 @@ MAX_VALUES = 100_000
 # until the memory ran out.
 MAX_BYTES = 16 * 2**20
 MAX_DEPTH = 64
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-3`` and ``5E+2`` (no dot) as numbers, as YAML 1.2 and
+    JSON do: PyYAML (YAML 1.1) reads them as text, which the schema used to turn into numbers
+    anyway; now that it refuses text where a number belongs, a plain ``latency_s: 5e-3`` must
+    still be one. Quoted, it stays text."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
 
 
 class _Builder:
@@ -140,7 +154,7 @@ def load_yaml(path: str | Path) -> SourcedDocument:
 
 def parse_yaml(text: str, source: str) -> SourcedDocument:
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        node = yaml.compose(text, Loader=_Loader)
     except RecursionError:  # PyYAML's parser recurses once per level of nesting
         raise ConfigError("YAML nested too deeply", source=source) from None
     except yaml.MarkedYAMLError as exc:

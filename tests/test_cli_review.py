@@ -264,6 +264,47 @@ def test_a_boolean_where_a_number_belongs_is_bad_input(case: str, tmp_path: Path
     _bad_run_writes_nothing(tmp_path, text, f"bad.yaml{line}", field, "YAML boolean")
 
 
+TEXTS = {
+    # pydantic converted each of these text values and the scenario flew: a gain copied
+    # with its quotes, a rate, an agent id, a vector component, a profile value
+    "gain_override_kp": (_mutate("controller: {type: pid}",
+                                 'controller: {type: pid, speed: {kp: "0.02"}}'),
+                         ":33:", "agents[0].controller.speed.kp"),
+    "integration_hz": (_mutate("integration_hz: 500", 'integration_hz: "500"'), ":15:",
+                       "rates.integration_hz"),
+    "duration": (_mutate("duration_s: 100", "duration_s: '100'"), ":12:", "duration_s"),
+    "agent_id": (_mutate("  - id: 2\n", '  - id: "2"\n'), ":34:", "agents[1].id"),
+    "offset_component": (_mutate("main_m: [15.0, 0.0, 0.0]", 'main_m: ["15.0", 0.0, 0.0]'),
+                         ":27:", "formation.offsets[1].main_m[0]"),
+    "sine_amplitude": (_mutate("amplitude: 0.05", 'amplitude: "0.05"'), ":20:",
+                       "reference.turn_rate_rps.amplitude"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TEXTS))
+def test_a_number_given_as_text_is_bad_input(case: str, tmp_path: Path) -> None:
+    text, line, field = TEXTS[case]
+    _bad_run_writes_nothing(tmp_path, text, f"bad.yaml{line}", field,
+                            "expected a number, got the text", "remove the quotes")
+
+
+def test_infinity_as_text_is_bad_input_with_the_yaml_spelling(tmp_path: Path) -> None:
+    # range_m: inf (not .inf) is text in YAML; pydantic made an unlimited range of it
+    text = _mutate("radio: {loss_probability: 0.0", "radio: {range_m: inf, loss_probability: 0.0")
+    _bad_run_writes_nothing(tmp_path, text, "bad.yaml:44:", "radio.range_m", "'inf'", ".inf")
+
+
+def test_ints_and_exponents_for_float_fields_still_validate(tmp_path: Path) -> None:
+    # an int for a float field is a number; so is a plain 5e-3, which PyYAML alone reads as
+    # text (YAML 1.1): refusing text must not refuse them
+    good = tmp_path / "good.yaml"
+    good.write_text(_mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
+                            "radio: {loss_probability: 0, latency_s: 5e-3}").replace(
+        "controller: {type: pid}", "controller: {type: pid, speed: {kp: 2E-2, kd: 1}}", 1))
+    proc = run_cli(["validate", str(good)], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_an_oversized_input_is_refused_unread(tmp_path: Path) -> None:
     # /dev/zero (or a huge log passed by mistake) was read until the memory ran out; a file
     # past the limit stands in for it here
