@@ -80,6 +80,13 @@ def test_stationary_file_and_executor(tmp_path):
     b.reset()
     with pytest.raises(ModelError, match="initial"):
         b.act(None)
+    # misspelt, "initial" was ignored and the map applied to the first observation, which
+    # the solver's value does not assume
+    doc["agents"][0]["intial"] = int(res.policy.initial[0])
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ModelError) as err:
+        load_policy(path)
+    assert err.value.field == "agents[0].intial" and "unknown field" in str(err.value)
 
 
 def _write(tmp_path, doc):
@@ -104,6 +111,9 @@ def _write(tmp_path, doc):
     (lambda d: d["agents"][0]["tree"].update({" 1": 1}), "agents[0].tree[' 1']"),
     (lambda d: d["agents"][1]["tree"].update({"+0": 1}), "agents[1].tree['+0']"),
     (lambda d: d["agents"].pop(), "agents"),
+    # unknown keys were ignored without a word, as a misspelt optional one would be
+    (lambda d: d.update(solvr="x"), "solvr"),
+    (lambda d: d["agents"][1].update(initial=0), "agents[1].initial"),  # a tree has none
 ])
 def test_malformed_files_name_the_field(tiger, tmp_path, mutate, field):
     doc = policy_document(tiger, TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))), solver="x")

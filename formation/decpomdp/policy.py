@@ -159,6 +159,13 @@ def _check_names(doc, key, path, expect, label):
                 _fail(path, f"{key}[{i}]", f"{label}s {got} do not match the expected {want}")
 
 
+_KEYS = ("format", "model", "n_agents", "actions", "observations", "kind", "horizon",
+         "discount", "value", "value_undiscounted", "solver", "agents")
+# A stationary agent's "initial" is the action of the first step; misspelt, the map was
+# applied to the first observation instead, which the solver's value does not assume.
+_AGENT_KEYS = {"tree": ("tree",), "stationary": ("stationary", "initial")}
+
+
 def load_policy(path, expect_agents: int | None = None,
                 expect_actions: Sequence[Sequence[str]] | None = None,
                 expect_observations: Sequence[Sequence[str]] | None = None) -> PolicyFile:
@@ -177,6 +184,10 @@ def load_policy(path, expect_agents: int | None = None,
     for key in ("model", "n_agents", "actions", "observations", "kind", "horizon", "discount", "agents"):
         if key not in doc:
             _fail(path_s, key, "missing")
+    # as in a scenario: a misspelt optional key ("intial") was ignored without a word
+    for key in doc:
+        if key not in _KEYS:
+            _fail(path_s, str(key), f"unknown field (known: {', '.join(_KEYS)})")
     if not isinstance(doc["model"], str):
         _fail(path_s, "model", "must be a string")
     n = doc["n_agents"]
@@ -216,6 +227,10 @@ def load_policy(path, expect_agents: int | None = None,
         where = f"agents[{i}]"
         if not isinstance(entry, dict) or kind not in entry:
             _fail(path_s, where, f"expected an object with a {kind!r} entry")
+        for key in entry:
+            if key not in _AGENT_KEYS[kind]:
+                _fail(path_s, f"{where}.{key}", "unknown field in a "
+                      f"{kind} policy (known: {', '.join(_AGENT_KEYS[kind])})")
         if kind == "tree":
             tree = entry["tree"]
             if not isinstance(tree, dict) or "" not in tree:
