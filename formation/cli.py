@@ -12,6 +12,7 @@ import errno
 import importlib
 import sys
 
+from formation import __version__
 from formation.errors import EXIT_BAD_INPUT, FormationError
 
 # subcommand -> (module, one-line help). Order is the order shown in --help.
@@ -38,6 +39,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="formation", description="JSBSim co-simulation of fixed-wing UAV "
                      "formations with a hybrid PID / Dec-POMDP outer loop.")
+    # The version a log records (provenance's formation_version); pyproject takes its own
+    # from the same attribute, so the installed metadata says the same.
+    parser.add_argument("--version", action="version", version=f"formation {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         module = importlib.import_module(module_name)
