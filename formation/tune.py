@@ -60,6 +60,15 @@ The candidates are passed to the orchestrator as the scenario's per-agent PID ov
 With ``--write`` the airframe's gains file gets the result: the previous file is kept as
 ``gains.yaml.bak-<UTC time>``, only the changed values are edited (comments stay), and the
 difference is printed. A PNG of the step responses before and after goes to ``--png``.
+
+``--json`` prints the report; each row's figures name their unit in their key, which depends
+on the row's channel (its response's ``unit``: m/s for airspeed, rad/s for turn rate, m for
+altitude and the outer-loop errors): ``step_mps`` / ``step_rps`` / ``step_m`` (null for a
+disturbance), ``overshoot_mps`` / ``overshoot_rps`` / ``overshoot_m`` beside
+``overshoot_pct``, ``steady_state_error_pct`` (inner loop, % of the step) or
+``steady_state_error_m`` (outer loop), and the IAE, the response's unit times seconds:
+``iae_m`` (airspeed: m/s x s), ``iae_rad`` (turn rate: rad/s x s), ``iae_m_s`` (altitude,
+along- and cross-track: m x s).
 """
 
 from __future__ import annotations
@@ -1136,10 +1145,36 @@ def execute(args: argparse.Namespace) -> int:
     if args.json:
         # NaN (a lost aircraft's figures) is not JSON: jq, JavaScript and strict parsers
         # refuse the whole report; null says "no figure"
-        print(json.dumps(_json_safe(report), indent=1, default=str, allow_nan=False))
+        print(json.dumps(_json_safe(_json_report(report)), indent=1, default=str,
+                         allow_nan=False))
     else:
         print(_text_report(airframe, report, args))
     return EXIT_OK if specs_met else EXIT_FLIGHT_FAILED
+
+
+_UNIT_KEY = {"m/s": "mps", "rad/s": "rps", "m": "m"}
+_IAE_UNIT_KEY = {"m/s": "m", "rad/s": "rad", "m": "m_s"}    # unit x s
+_PERCENT_OR_UNIT_KEY = {"%": "pct", **_UNIT_KEY}
+
+
+def json_row(row: dict) -> dict:
+    """A table row as ``--json`` prints it: each figure with its unit in its key (module
+    docstring). The figures' units differ by channel, and a separate ``unit`` field was easy
+    to miss: the IAE, in unit x s, read as being in ``unit`` itself."""
+    unit = row["unit"]
+    renamed = {"step": f"step_{_UNIT_KEY[unit]}", "overshoot": f"overshoot_{_UNIT_KEY[unit]}",
+               "iae": f"iae_{_IAE_UNIT_KEY[unit]}",
+               "steady_state_error":
+                   f"steady_state_error_{_PERCENT_OR_UNIT_KEY[row['steady_state_unit']]}"}
+    return {renamed.get(k, k): v for k, v in row.items() if k != "steady_state_unit"}
+
+
+def _json_report(report: dict) -> dict:
+    out = dict(report)
+    for key in ("before", "after"):
+        if out.get(key) is not None:
+            out[key] = [json_row(r) for r in out[key]]
+    return out
 
 
 def _json_safe(value: Any) -> Any:

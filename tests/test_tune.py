@@ -59,14 +59,25 @@ def test_tune_aerosonde_json_agrees_with_formation_steps(tmp_path, capsys) -> No
     assert rows["airspeed"]["settling_time_s"] == pytest.approx(steps["airspeed"].settling_time_s)
     assert rows["airspeed"]["overshoot_pct"] == pytest.approx(steps["airspeed"].overshoot)
     assert rows["turn_rate"]["rise_time_s"] == pytest.approx(steps["turn_rate"].rise90_time_s)
-    assert rows["turn_rate"]["steady_state_error"] == pytest.approx(
+    assert rows["turn_rate"]["steady_state_error_pct"] == pytest.approx(
         steps["turn_rate"].steady_state_error_pct)
     assert rows["altitude"]["settling_time_s"] == pytest.approx(steps["altitude"].settling_time_s)
-    assert rows["altitude"]["overshoot"] == pytest.approx(steps["altitude"].overshoot)
+    assert rows["altitude"]["overshoot_m"] == pytest.approx(steps["altitude"].overshoot)
     assert all(not r["failures"] for r in rows.values())
     join = [r for r in report["before"] if r["manoeuvre"] == "join"]
     assert {r["channel"] for r in join} == {"along_track", "cross_track"}
-    assert all(r["iae"] > 0 and r["lost"] is None for r in join)
+    assert all(r["iae_m_s"] > 0 and r["lost"] is None for r in join)
+    # every figure names its unit: the IAE (unit x s) and the overshoot carried theirs in a
+    # separate "unit" field, the steady-state error in "steady_state_unit" (% or m)
+    units = {"airspeed": ("mps", "m", "pct"), "turn_rate": ("rps", "rad", "pct"),
+             "altitude": ("m", "m_s", "pct"), "along_track": ("m", "m_s", "m"),
+             "cross_track": ("m", "m_s", "m")}
+    for r in report["before"]:
+        u, iae, sse = units[r["channel"]]
+        want = {f"step_{u}", f"overshoot_{u}", "overshoot_pct", f"iae_{iae}",
+                f"steady_state_error_{sse}"}
+        assert want <= set(r), (r["channel"], sorted(r))
+        assert not {"step", "overshoot", "iae", "steady_state_error", "steady_state_unit"} & set(r)
 
 
 @pytest.fixture
@@ -393,7 +404,8 @@ def test_json_report_of_a_lost_aircraft_is_strict_json(tmp_path, monkeypatch, ca
 
     report = json.loads(out, parse_constant=refuse)
     lost = [r for r in report["before"] if r["lost"]]
-    assert lost and all(r["iae"] is None for r in lost)
+    iae = {"airspeed": "iae_m", "turn_rate": "iae_rad", "altitude": "iae_m_s"}
+    assert lost and all(r[iae[r["channel"]]] is None for r in lost)
 
 
 def test_write_through_a_symlinked_gains_file_updates_the_linked_file(tmp_path) -> None:
