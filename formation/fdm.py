@@ -169,7 +169,9 @@ class Aircraft:
         self._fdm = fdm
         self._props = _Props(fdm, airframe.name)
         p = self._props.node
-        # per-instance random stream: otherwise every aircraft feels identical turbulence
+        # JSBSim's own random stream, per instance: no shipped airframe draws from it (its
+        # turbulence is off, the gusts are _DrydenGusts'), but one that adds a noise element
+        # must not give every aircraft the same draws
         self._seed_node = p("simulation/randomseed")
         self._seed_node.set_double_value(float(seed % _JSBSIM_SEED_RANGE))
         self._seed = seed
