@@ -434,7 +434,7 @@ def test_exact_time_limit_before_any_policy_is_a_limit_error():
     """boxPushingUAI07 h = 4: DP-JESP is beyond its limits (no incumbent), and a time limit
     that runs out before the first leaf left best_policy None: a TypeError traceback."""
     with pytest.raises(SolverLimitError, match="before the exact search found any policy") as info:
-        exact(load("boxPushingUAI07"), 4, restarts=1, time_limit=0.01)
+        exact(load("boxPushingUAI07"), 4, restarts=1, time_limit_s=0.01)
     assert info.value.field == "time-limit"
 
 
@@ -443,7 +443,7 @@ def test_exact_time_limit_also_stops_inside_a_bayesian_game():
     last-stage game enumerates 2.1 million decision rules (~15 s), so --time-limit 2 ran 20 s.
     It now also stops between the game's batches, keeping the incumbent and the root bound."""
     started = time.perf_counter()
-    res = exact(load("dectiger"), 6, restarts=1, time_limit=2.0)
+    res = exact(load("dectiger"), 6, restarts=1, time_limit_s=2.0)
     elapsed_s = time.perf_counter() - started
     assert elapsed_s < 6.0, elapsed_s
     assert res.extras["optimal"] is False
@@ -459,7 +459,7 @@ def test_exact_time_limit_also_bounds_its_dp_jesp_incumbent():
     m = load("Grid3x3corners")
     one = dp_jesp(m, 3, restarts=1, seed=0).value
     assert one < dp_jesp(m, 3, restarts=10, seed=0).value
-    res = exact(m, 3, restarts=10, seed=0, time_limit=1e-9)
+    res = exact(m, 3, restarts=10, seed=0, time_limit_s=1e-9)
     assert res.extras["jesp_lower_bound"] == one
     assert res.extras["optimal"] is False and res.value == pytest.approx(one)
 

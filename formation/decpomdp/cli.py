@@ -110,15 +110,15 @@ def _check_out(out: Path) -> None:
 
 
 def solve(model, solver: str, horizon: int | None, discount: float | None, restarts: int,
-          seed: int, time_limit: float | None = None):
+          seed: int, time_limit_s: float | None = None):
     from formation.decpomdp.solvers import brute_force, dp_jesp, exact, jesp_exhaustive, stationary
     if restarts < 1:
         raise ConfigError(f"--restarts must be at least 1, not {restarts}", field="restarts")
     if seed < 0:   # numpy's generators take non-negative seeds only
         raise ConfigError(f"--seed must be a non-negative integer, not {seed}", field="seed")
-    if time_limit is not None and not time_limit > 0.0:
-        raise ConfigError(f"--time-limit must be a positive number of seconds, not {time_limit}",
-                          field="time-limit")
+    if time_limit_s is not None and not time_limit_s > 0.0:
+        raise ConfigError(f"--time-limit must be a positive number of seconds, not "
+                          f"{time_limit_s}", field="time-limit")
     if solver == "brute-force":
         return brute_force(model, horizon, discount)
     if solver == "jesp":
@@ -127,7 +127,7 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
         return dp_jesp(model, horizon, discount, restarts=restarts, seed=seed)
     if solver == "exact":
         return exact(model, horizon, discount, restarts=restarts, seed=seed,
-                           time_limit=time_limit)
+                     time_limit_s=time_limit_s)
     return stationary(model, discount, restarts=restarts, seed=seed)
 
 

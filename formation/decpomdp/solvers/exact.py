@@ -501,13 +501,13 @@ class _Heuristic:
 # --------------------------------------------------------------------------- stages
 class _Search:
     def __init__(self, model: DecPOMDP, horizon: int, g: float, heuristic: str | None,
-                 max_combos: int, time_limit: float | None):
+                 max_combos: int, time_limit_s: float | None):
         self.m, self.h, self.g = model, horizon, g
         self.heur = _Heuristic(model, horizon, g, heuristic)
         self.max_combos = max_combos
         self.astr = joint_strides(model.action_sizes)
         self.comps = joint_component_table(model.observation_sizes)
-        self.deadline = None if time_limit is None else time.perf_counter() + time_limit
+        self.deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
         self.timed_out = False
         self.nodes = 0
         self.best_v = -math.inf
@@ -704,14 +704,14 @@ def cluster(alpha: np.ndarray, keys: np.ndarray, n_keys: list[int]):
 
 def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 10,
           seed: int = 0, heuristic: str | None = None, max_combos: int = MAX_COMBOS,
-          time_limit: float | None = None, bnb_nodes: int = BNB_NODE_LIMIT) -> SolverResult:
+          time_limit_s: float | None = None, bnb_nodes: int = BNB_NODE_LIMIT) -> SolverResult:
     """Optimal joint policy tree for ``horizon`` decisions (discount applied).
 
     ``bnb_nodes`` caps the branch and bound used for a Bayesian game too large to enumerate."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     horizon = check_horizon(model, horizon, "the exact solver")
-    search = _Search(model, horizon, g, heuristic, max_combos, time_limit)
+    search = _Search(model, horizon, g, heuristic, max_combos, time_limit_s)
     search.bnb_nodes = bnb_nodes
     # incumbent from DP-JESP: a good lower bound makes the first pruning decisions count
     try:
