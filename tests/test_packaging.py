@@ -59,6 +59,16 @@ def test_wheel_version_is_the_one_the_code_records(wheel: zipfile.ZipFile) -> No
     assert meta["Version"] == BUILT_VERSION
 
 
+def test_wheel_carries_the_licence_its_metadata_names(wheel: zipfile.ZipFile) -> None:
+    # pyproject says MIT; a wheel without the text gives a user nothing to cite or comply with
+    meta_name = next(n for n in wheel.namelist() if n.endswith(".dist-info/METADATA"))
+    meta = email.parser.Parser().parsestr(wheel.read(meta_name).decode())
+    assert meta["License-Expression"] == "MIT"
+    texts = [n for n in wheel.namelist() if n.endswith(".dist-info/licenses/LICENSE")]
+    assert texts, "no LICENSE in the wheel"
+    assert wheel.read(texts[0]).decode().startswith("MIT License")
+
+
 def test_version_option_prints_the_version_logs_record(tmp_path: Path) -> None:
     done = run_cli(["--version"], cwd=tmp_path)
     assert (done.returncode, done.stdout, done.stderr) == (0, f"formation {__version__}\n", "")
