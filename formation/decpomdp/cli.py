@@ -30,13 +30,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              f"({', '.join(BUILDERS)})")
     parser.add_argument("--horizon", required=True, metavar="H",
                         help="number of decisions, or 'inf' (stationary solver)")
-    parser.add_argument("--solver", required=True, choices=SOLVERS)
+    parser.add_argument("--solver", required=True, choices=SOLVERS,
+                        help="brute-force: every joint policy (tiny models only); jesp, "
+                        "dp-jesp: best response per agent in turn, from random starts (a "
+                        "local optimum); exact: proven optimal, or flagged not; "
+                        "stationary: per agent an initial action and a map from the last "
+                        "observation to an action (--horizon inf)")
     parser.add_argument("--discount", type=float, default=None, metavar="G",
                         help="override the model's discount")
     parser.add_argument("--restarts", type=int, default=10, metavar="K",
                         help="random restarts (JESP, DP-JESP, the exact solver's incumbent, "
                              "stationary local search); default 10")
-    parser.add_argument("--seed", type=int, default=0, metavar="S")
+    parser.add_argument("--seed", type=int, default=0, metavar="S",
+                        help="seed of the random restarts (same seed, same policy); "
+                        "default 0")
     parser.add_argument("--out", type=Path, default=None, metavar="POLICY.json",
                         help="write the policy file here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
