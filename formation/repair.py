@@ -108,28 +108,33 @@ def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
     record in it is kept (no CRC exists for it yet; zstd/lz4 framing still rejects garbage).
 
     The file is built next to ``path_out`` and renamed onto it when complete, so a failure
-    leaves neither a half-written file nor a damaged previous one at ``path_out``.
+    leaves neither a half-written file nor a damaged previous one at ``path_out``. A
+    ``path_out`` that is a symbolic link (``--in-place`` on a linked log, say) is written
+    through: the file it points to is replaced and the link stays, as ``cp`` would do.
     """
     path_in, path_out = Path(path_in), Path(path_out)
     check_input(path_in)
-    check_output(path_out)
+    # Renaming onto the link itself would replace it by a regular file and leave the log it
+    # points to unrepaired.
+    target = Path(os.path.realpath(path_out)) if path_out.is_symlink() else path_out
+    check_output(target)
     if (not in_place and path_out.exists()
             and path_out.resolve() == path_in.resolve()):
         raise ConfigError("output would overwrite the input", source=str(path_in))
     # A private directory rather than mkstemp: the file in it gets the user's usual mode
     # (mkstemp's is 0600), and the rename within one file system is atomic.
     try:
-        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path_out.name}.", suffix=".repair",
-                                        dir=path_out.parent))
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".repair",
+                                        dir=target.parent))
     except OSError as exc:
-        raise ConfigError(f"cannot write in {path_out.parent}: {exc.strerror}",
+        raise ConfigError(f"cannot write in {target.parent}: {exc.strerror}",
                           source=str(path_out)) from exc
     try:
-        tmp = tmp_dir / path_out.name
+        tmp = tmp_dir / target.name
         report = _copy(path_in, tmp)
         if in_place:
             shutil.copymode(path_in, tmp)
-        os.replace(tmp, path_out)
+        os.replace(tmp, target)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
     report.path_out = path_out
