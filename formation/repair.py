@@ -1,11 +1,20 @@
-"""``formation repair LOG.mcap``: turn a truncated log (killed run) into an indexed MCAP file.
+"""``formation repair LOG.mcap``: turn a truncated or damaged log into an indexed MCAP file.
 
 A writer killed mid-flight leaves a data section that ends inside a record and no summary
-(indexes, statistics): indexed readers such as Foxglove's refuse or mis-read it. A streaming
-reader still recovers every complete record up to the cut; this command copies those
-(schemas, channels, messages of every complete chunk, metadata, attachments) into a new file
-with a fresh summary section, then salvages the whole records of the chunk the writer was
-filling or finishing when it died. The input is never modified unless ``--in-place`` is given.
+(indexes, statistics): indexed readers such as Foxglove's refuse or mis-read it. This command
+walks the data section record by record and copies every intact record (schemas, channels,
+messages of every chunk whose CRC checks, metadata, attachments) into a new file with a fresh
+summary section, then salvages the whole records of the chunk the writer was filling or
+finishing when it died. The input is never modified unless ``--in-place`` is given.
+
+Damage (a bad copy, a flaky card) is skipped, not taken as the end: a chunk whose
+decompression or CRC fails but whose header agrees with its record length is skipped by that
+length. A record whose length cannot be right (it runs past the file, disagrees with the
+chunk's own header, or the opcode is none MCAP defines) is skipped by scanning forward for the
+next chunk record that decompresses and whose CRC checks; a damaged stretch with no such chunk
+after it ends the recovery there (what comes after it, the metadata written at close included,
+is lost). The output line and the ``repair`` metadata record say how many stretches and
+messages were skipped and which log time they held.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import os
 import shutil
 import struct
 import tempfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,11 +34,35 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass
+class Skipped:
+    """One damaged stretch of the input that the repair skipped."""
+
+    start_offset: int
+    end_offset: int  # where reading went on (the file size if it stopped there)
+    what: str
+    messages: int | None = None  # from the chunk's MessageIndex records, when they follow it
+    first_ns: int | None = None  # the chunk's own message time range (index, else header);
+    last_ns: int | None = None   # not CRC-checked, so used only if it fits between neighbours
+    before_ns: int | None = None  # last message recovered before the stretch
+    after_ns: int | None = None   # first message recovered after it
+
+    def lost_range_ns(self) -> tuple[int | None, int | None, bool]:
+        """(from, to, exact): the log time lost; not exact = between the recovered neighbours
+        (either may be None: nothing recovered on that side)."""
+        lo, hi = self.first_ns, self.last_ns
+        if (lo is not None and hi is not None and lo <= hi
+                and (self.before_ns is None or lo >= self.before_ns)
+                and (self.after_ns is None or hi <= self.after_ns)):
+            return lo, hi, True
+        return self.before_ns, self.after_ns, False
+
+
+@dataclass
 class RepairReport:
     path_in: Path
     path_out: Path
     bytes_in: int
-    complete: bool  # the input had a footer: nothing was lost, the file was just rewritten
+    complete: bool  # the input had a DataEnd: nothing was cut off (damage may still be skipped)
     stop_reason: str  # why reading stopped ("data end" for a complete file)
     messages: int = 0
     channels: int = 0
@@ -39,6 +73,60 @@ class RepairReport:
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
     messages_per_topic: dict[str, int] = field(default_factory=dict)
+    skipped: list[Skipped] = field(default_factory=list)
+    # Messages of intact chunks on a channel defined only in a skipped stretch (and not in a
+    # readable summary): their encoding and schema are unknown, so they cannot be copied.
+    orphan_messages: int = 0
+    source_message_count: int | None = None  # from the input's summary, when it checks
+    lengths_from_index: int = 0  # chunks whose damaged length the summary's index gave back
+
+    def messages_lost(self) -> tuple[int, bool]:
+        """(count, exact) of the messages in skipped stretches and on lost channels; not exact:
+        a lower bound (a stretch without a readable message index)."""
+        if self.source_message_count is not None:  # a closed input whose summary checks
+            return max(0, self.source_message_count - self.messages), True
+        known = sum(s.messages or 0 for s in self.skipped) + self.orphan_messages
+        return known, all(s.messages is not None for s in self.skipped)
+
+    def lost_ranges_s(self) -> list[str]:
+        """Each skipped stretch's lost log time, in seconds from the first message."""
+        starts = [t for t in [self.first_log_time_ns] + [s.lost_range_ns()[0] for s in
+                                                         self.skipped] if t is not None]
+        t0 = min(starts) if starts else 0
+        out = []
+        for s in self.skipped:
+            lo, hi, exact = s.lost_range_ns()
+            if exact:
+                out.append(f"{(lo - t0) / 1e9:.2f}-{(hi - t0) / 1e9:.2f} s")
+            elif lo is not None and hi is not None:
+                out.append(f"between {(lo - t0) / 1e9:.2f} and {(hi - t0) / 1e9:.2f} s")
+            elif lo is not None:
+                out.append(f"after {(lo - t0) / 1e9:.2f} s")
+            elif hi is not None:
+                out.append(f"before {(hi - t0) / 1e9:.2f} s")
+            else:
+                out.append("unknown")
+        return out
+
+    def damage_text(self) -> str:
+        if not self.skipped and not self.orphan_messages:
+            return ""
+        n, exact = self.messages_lost()
+        # A stretch found again by scanning has no message index of its own to count.
+        count = f"{n}" if exact else f"at least {n}" if n else "an unknown number of"
+        parts = []
+        if self.skipped:
+            kinds = sorted({s.what for s in self.skipped})
+            parts.append(f"skipped {len(self.skipped)} damaged "
+                         f"{'stretch' if len(self.skipped) == 1 else 'stretches'} "
+                         f"({'; '.join(kinds)})")
+        text = ", ".join(parts) + (": " if parts else "") + f"{count} messages lost"
+        if self.orphan_messages:
+            text += (f" ({self.orphan_messages} on channels whose definition or schema was only "
+                     "in damaged chunks)")
+        if self.skipped:
+            text += f", log time {', '.join(self.lost_ranges_s())}"
+        return text
 
     def one_line(self) -> str:
         span = ""
@@ -46,11 +134,15 @@ class RepairReport:
             span = f", {(self.last_log_time_ns - self.first_log_time_ns) / 1e9:.2f} s of log time"
         if self.complete:
             state = "complete input, rewritten"
+        elif self.stop_reason.startswith("damaged"):
+            state = f"recovery stopped ({self.stop_reason})"
         else:
             state = (f"truncated input ({self.stop_reason}; {self.salvaged_messages} messages "
                      "from the unfinished chunk)")
+        damage = self.damage_text()
         return (f"{self.path_out}: {self.messages} messages on {self.channels} channels{span}, "
-                f"{self.metadata} metadata, {self.attachments} attachments; {state}")
+                f"{self.metadata} metadata, {self.attachments} attachments; {state}"
+                + (f"; {damage}" if damage else ""))
 
 
 def default_output(path_in: Path) -> Path:
@@ -102,10 +194,11 @@ def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
     """Copy every complete record of ``path_in`` into an indexed MCAP file at ``path_out``
     (which may be ``path_in`` itself only with ``in_place``).
 
-    Complete chunks are read with ``mcap``'s StreamReader (CRC-checked). The chunk the writer
-    was filling when it died (foxglove-sdk streams it to disk with placeholder lengths) is then
-    salvaged too: its compressed prefix is decompressed as far as it goes and every whole
-    record in it is kept (no CRC exists for it yet; zstd/lz4 framing still rejects garbage).
+    Complete chunks are kept only if their CRC checks; damaged ones are skipped (see the
+    module docstring). The chunk the writer was filling when it died (foxglove-sdk streams it
+    to disk with placeholder lengths) is then salvaged too: its compressed prefix is
+    decompressed as far as it goes and every whole record in it is kept (no CRC exists for it
+    yet; zstd/lz4 framing still rejects garbage).
 
     The file is built next to ``path_out`` and renamed onto it when complete, so a failure
     leaves neither a half-written file nor a damaged previous one at ``path_out``. A
@@ -142,12 +235,11 @@ def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
 
 
 def _copy(path_in: Path, path_out: Path) -> RepairReport:
+    import mmap
+
     import foxglove
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-    from mcap.exceptions import McapError
-    from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-    from zstandard import ZstdError
+    from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 
     report = RepairReport(path_in, path_out, path_in.stat().st_size, complete=False,
                           stop_reason="")
@@ -155,6 +247,7 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
     channels: dict[int, object] = {}  # input channel id -> SDK channel
     topics: dict[int, str] = {}
     library = ""
+    awaiting_next: list[Skipped] = []  # skipped stretches whose next recovered message is due
 
     # The same writer as FlightLog (foxglove-sdk): mcap's Python Writer emits a SummaryOffset for
     # an empty attachment-index group, which `pymcap-cli doctor` rightly reports as an error.
@@ -165,13 +258,31 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                                 writer_options=MCAPWriteOptions(
                                     compression=MCAPCompression.Zstd, compression_threads=0))
 
-    def copy(record: object) -> bool:
-        """Copy one record; False at the end of the data section."""
+    def add_channel(record: Channel, schema_of: dict[int, Schema]) -> bool:
+        schema = None
+        if record.schema_id:
+            s = schema_of.get(record.schema_id)
+            if s is None:
+                return False
+            schema = foxglove.Schema(name=s.name, encoding=s.encoding, data=bytes(s.data))
+        channels[record.id] = ctx._create_channel(
+            record.topic, message_encoding=record.message_encoding, schema=schema,
+            metadata=dict(record.metadata) or None)
+        topics[record.id] = record.topic
+        return True
+
+    def copy(record: object) -> None:
         nonlocal library
         if isinstance(record, Message):
             ch = channels.get(record.channel_id)
             if ch is None:
-                raise ValueError(f"message on unknown channel {record.channel_id}")
+                # Its Channel record was in a skipped chunk: the input's summary repeats every
+                # channel (and schema) when the file was closed and that summary checks.
+                fallback = summary.channels.get(record.channel_id)
+                if fallback is None or not add_channel(fallback, {**summary.schemas, **schemas}):
+                    report.orphan_messages += 1
+                    return
+                ch = channels[record.channel_id]
             ch.log(record.data, record.log_time)
             report.messages += 1
             topic = topics[record.channel_id]
@@ -181,21 +292,15 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                 report.first_log_time_ns = t
             if report.last_log_time_ns is None or t > report.last_log_time_ns:
                 report.last_log_time_ns = t
+            for s in awaiting_next:
+                s.after_ns = t
+            awaiting_next.clear()
         elif isinstance(record, Schema):
             schemas.setdefault(record.id, record)
         elif isinstance(record, Channel):
-            if record.id not in channels:
-                schema = None
-                if record.schema_id:
-                    s = schemas.get(record.schema_id)
-                    if s is None:
-                        raise ValueError(f"channel {record.topic} has unknown schema "
-                                         f"{record.schema_id}")
-                    schema = foxglove.Schema(name=s.name, encoding=s.encoding, data=bytes(s.data))
-                channels[record.id] = ctx._create_channel(
-                    record.topic, message_encoding=record.message_encoding, schema=schema,
-                    metadata=dict(record.metadata) or None)
-                topics[record.id] = record.topic
+            if record.id not in channels and not add_channel(record, {**summary.schemas,
+                                                                      **schemas}):
+                raise _Damage(f"channel {record.topic} has unknown schema {record.schema_id}")
         elif isinstance(record, Metadata):
             writer.write_metadata(record.name, dict(record.metadata))
             report.metadata += 1
@@ -206,38 +311,31 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
             report.attachments += 1
         elif isinstance(record, Header):
             library = record.library
-        elif isinstance(record, (DataEnd, Footer)):
-            # After DataEnd comes the summary (indexes, statistics): the writer rebuilds it.
-            report.complete = True
-            report.stop_reason = "data end"
-            return False
-        return True
+
+    def skip(s: Skipped) -> None:
+        s.before_ns = report.last_log_time_ns
+        report.skipped.append(s)
+        awaiting_next.append(s)
 
     try:
-        with open(path_in, "rb") as fin:
-            reader = StreamReader(fin, validate_crcs=True)
-            try:
-                for record in reader.records:
-                    if not copy(record):
-                        break
-            except (McapError, ValueError, EOFError, OSError, OverflowError, MemoryError,
-                    struct.error, ZstdError, RuntimeError) as exc:
-                # The cut (or damage): everything before it has been copied. A killed writer
-                # can stop at any byte; a record cut inside a fixed-size field (a MessageIndex,
-                # say) leaves a short read that mcap unpacks as it is: struct.error. A chunk
-                # whose length was patched but not yet its header has a placeholder records
-                # length, which mcap tries to read: OverflowError. Damaged bytes inside a
-                # chunk fail its decompression (ZstdError; lz4 raises RuntimeError) before its
-                # CRC is checked.
-                report.stop_reason = _reason(exc)
-        if not report.complete:
-            try:
-                for record in _unfinished_chunk_records(path_in):
+        with open(path_in, "rb") as fin, \
+                mmap.mmap(fin.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            summary = _read_summary(data)
+            report.source_message_count = summary.message_count
+            for item in _walk(data, report, summary):
+                if isinstance(item, Skipped):
+                    skip(item)
+                    continue
+                record, salvaged = item
+                before = report.messages
+                try:
                     copy(record)
-                    report.salvaged_messages += isinstance(record, Message)
-            except Exception as exc:  # noqa: BLE001 - best effort: zstd/lz4/record errors
-                # all just end the salvage; what was decoded before stays.
-                report.stop_reason += f"; unfinished chunk: {type(exc).__name__}: {exc}"
+                except _Damage:
+                    pass  # a lone channel record naming a schema that was lost: its messages
+                    # are counted as orphans
+                if salvaged:
+                    report.salvaged_messages += report.messages - before
+        lost, exact = report.messages_lost()
         writer.write_metadata("repair", {
             "source": path_in.name,
             "source_library": library,
@@ -246,6 +344,14 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
             "stop_reason": report.stop_reason,
             "messages_recovered": str(report.messages),
             "messages_from_unfinished_chunk": str(report.salvaged_messages),
+            "damaged_stretches_skipped": str(len(report.skipped)),
+            "chunk_lengths_from_index": str(report.lengths_from_index),
+            "messages_lost": f"{lost}" if exact else f">={lost}",
+            "skipped": "; ".join(
+                f"bytes {s.start_offset}-{s.end_offset} {s.what}: log time ns "
+                f"{'..'.join('?' if t is None else str(t) for t in s.lost_range_ns()[:2])}"
+                f"{'' if s.lost_range_ns()[2] else ' (between recovered neighbours)'}"
+                for s in report.skipped),
         })
     finally:
         writer.close()
@@ -254,23 +360,322 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
     return report
 
 
+class _Damage(ValueError):
+    """A record or chunk that cannot be what it claims to be."""
+
+
 _PLACEHOLDER = 0xFFFF_FFFF_FFFF_FFFF  # what a streaming writer puts in a length it will patch
+_CHUNK_FIXED = struct.calcsize("<QQQI")  # start time, end time, uncompressed size, CRC
+_MAX_CHUNK_BYTES = 1 << 32  # an uncompressed size beyond this is a damaged header, not a chunk
+_CUT_REASONS = {
+    "filling": "unfinished chunk at the end (writer stopped while filling it)",
+    "finishing": "unfinished chunk at the end (writer stopped while finishing it)",
+    "cut": "last chunk cut short (the file ends inside it)",
+}
 
 
-def _reason(exc: Exception) -> str:
-    text = f"{type(exc).__name__}: {exc}".rstrip(": ")
-    if str(_PLACEHOLDER) in text:
-        return "unfinished chunk at the end (writer stopped while filling it)"
-    if isinstance(exc, OverflowError):  # the placeholder records length of a whole chunk
-        return "unfinished chunk at the end (writer stopped while finishing it)"
-    return text
+@dataclass
+class _Summary:
+    """What a closed input's summary section repeats, if its CRC checks."""
+
+    schemas: dict = field(default_factory=dict)
+    channels: dict = field(default_factory=dict)
+    message_count: int | None = None
+    chunk_lengths: dict = field(default_factory=dict)  # chunk record offset -> its length
 
 
-def _unfinished_chunk_records(path: Path):
-    """Records of the trailing chunk that does not fit in the file: one whose length was never
-    written (the writer died while filling it) or one cut short (see :func:`repair`)."""
+def _read_summary(data) -> _Summary:
+    from mcap.opcode import Opcode
+    from mcap.records import Channel, ChunkIndex, Schema, Statistics
+
+    out = _Summary()
+    size = len(data)
+    footer = size - len(MCAP_MAGIC) - 29
+    if footer < len(MCAP_MAGIC) or data[size - len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return out
+    opcode, length, start, _, crc = struct.unpack_from("<BQQQI", data, footer)
+    if opcode != Opcode.FOOTER or length != 20 or not len(MCAP_MAGIC) < start <= footer:
+        return out
+    if crc == 0 or zlib.crc32(data[start:footer + 25]) != crc:
+        return out  # an unchecked summary could name channels wrongly: not worth the risk
+    readers = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read,
+               Opcode.STATISTICS: Statistics.read, Opcode.CHUNK_INDEX: ChunkIndex.read}
+    pos = start
+    try:
+        while pos + 9 <= footer:
+            opcode, length = struct.unpack_from("<BQ", data, pos)
+            body = data[pos + 9:pos + 9 + length]
+            if opcode in readers:
+                record = _parse(readers[opcode], body)
+                if isinstance(record, Schema):
+                    out.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    out.channels[record.id] = record
+                elif isinstance(record, ChunkIndex):
+                    out.chunk_lengths[record.chunk_start_offset] = record.chunk_length
+                else:
+                    out.message_count = record.message_count
+            pos += 9 + length
+    except _Damage:
+        return _Summary()
+    return out
+
+
+def _parse(read, body: bytes, *, with_length: bool = False):
+    """One record from its whole body, which it must use up exactly."""
     import io
-    import struct
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+
+    stream = ReadDataStream(io.BytesIO(body))
+    try:
+        record = read(stream, len(body)) if with_length else read(stream)
+    except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError,
+            MemoryError) as exc:
+        raise _Damage(f"{type(exc).__name__}: {exc}") from exc
+    if stream.count != len(body):
+        raise _Damage(f"record of {len(body)} bytes holds {stream.count}")
+    return record
+
+
+def _chunk_records(data, start: int, length: int, *, need_crc: bool) -> list:
+    """The records of the whole Chunk record body ``data[start:start + length]``, all
+    checked, or _Damage. The header must agree with the record's length (else
+    _Damage("inconsistent ...")): only then is that length to be trusted to find the next
+    record. The body is copied only once its header agrees (the resync tries many)."""
+    from mcap.opcode import Opcode
+    from mcap.records import Channel, Message, Schema
+
+    if length < _CHUNK_FIXED + 4:
+        raise _Damage("inconsistent chunk header (too short)")
+    _, _, usize, crc, clen = struct.unpack_from("<QQQII", data, start)
+    head = _CHUNK_FIXED + 4 + clen + 8
+    if clen > 16 or length < head:
+        raise _Damage("inconsistent chunk header (compression name)")
+    compression = data[start + _CHUNK_FIXED + 4:start + _CHUNK_FIXED + 4 + clen]
+    (records_len,) = struct.unpack_from("<Q", data, start + head - 8)
+    if (compression not in (b"zstd", b"lz4", b"") or records_len != length - head
+            or usize > _MAX_CHUNK_BYTES):
+        raise _Damage("inconsistent chunk header")
+    if need_crc and crc == 0:
+        raise _Damage("no CRC")
+    compressed = data[start + head:start + length]
+    try:
+        if compression == b"zstd":
+            import zstandard
+
+            raw = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=usize)
+        elif compression == b"lz4":
+            import lz4.frame
+
+            raw = lz4.frame.decompress(compressed)
+        else:
+            raw = bytes(compressed)
+    except Exception as exc:  # noqa: BLE001 - zstd and lz4 raise their own error types
+        raise _Damage(f"does not decompress ({type(exc).__name__})") from exc
+    if len(raw) != usize:
+        raise _Damage("decompressed size differs from its header")
+    if crc and zlib.crc32(raw) != crc:
+        raise _Damage("CRC mismatch")
+    readers = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
+    records, pos = [], 0
+    while pos < len(raw):
+        if pos + 9 > len(raw):
+            raise _Damage("records do not fill the chunk")
+        opcode, rlen = struct.unpack_from("<BQ", raw, pos)
+        if pos + 9 + rlen > len(raw):
+            raise _Damage("a record runs past the chunk")
+        rbody = raw[pos + 9:pos + 9 + rlen]
+        if opcode == Opcode.MESSAGE:
+            records.append(_parse(Message.read, rbody, with_length=True))
+        elif opcode in readers:
+            records.append(_parse(readers[opcode], rbody))
+        pos += 9 + rlen
+    return records
+
+
+def _next_chunk(data, start: int) -> int | None:
+    """Offset of the first chunk record at or after ``start`` that is whole, decompresses and
+    whose CRC checks: where reading can go on after bytes whose record length is garbage."""
+    from mcap.opcode import Opcode
+
+    size = len(data)
+    pos = start
+    while True:
+        pos = data.find(bytes([Opcode.CHUNK]), pos)
+        if pos < 0 or pos + 9 > size:
+            return None
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        if pos + 9 + length <= size:
+            try:
+                _chunk_records(data, pos + 9, length, need_crc=True)
+                return pos
+            except _Damage:
+                pass
+        pos += 1
+
+
+def _message_index(body) -> tuple[int, int | None, int | None]:
+    """(entries, first, last log time) of one MessageIndex record body, or _Damage."""
+    if len(body) < 6:
+        raise _Damage("short message index")
+    (n_bytes,) = struct.unpack_from("<I", body, 2)
+    if n_bytes != len(body) - 6 or n_bytes % 16:
+        raise _Damage("inconsistent message index")
+    times = [struct.unpack_from("<Q", body, 6 + 16 * i)[0] for i in range(n_bytes // 16)]
+    return len(times), min(times, default=None), max(times, default=None)
+
+
+def _walk(data, report: RepairReport, summary: _Summary):
+    """Yield (record, from_unfinished_chunk) for every intact record of the data section, in
+    file order, and a Skipped for every damaged stretch; set ``report``'s stop_reason and
+    complete."""
+    from mcap.opcode import Opcode
+    from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+
+    size = len(data)
+    readers = {Opcode.HEADER: Header.read, Opcode.SCHEMA: Schema.read,
+               Opcode.CHANNEL: Channel.read, Opcode.METADATA: Metadata.read}
+    offset = len(MCAP_MAGIC)
+    indexed: Skipped | None = None  # a skipped chunk whose MessageIndex records follow it
+    # A file that ends in a Footer and the magic was closed: a record running past its end is
+    # damage (a garbage length), not the cut of a killed writer, and there is no unfinished
+    # chunk to salvage.
+    closed = (size >= 2 * len(MCAP_MAGIC) + 29 and data[size - 8:] == MCAP_MAGIC
+              and struct.unpack_from("<BQ", data, size - 37) == (Opcode.FOOTER, 20))
+
+    def resync(what: str):
+        """Skip garbage at ``offset`` to the next intact chunk: the new offset, or None."""
+        nxt = _next_chunk(data, offset + 1)
+        report_skip = Skipped(offset, size if nxt is None else nxt, what)
+        if nxt is None:
+            report.stop_reason = f"damaged: {what} at byte {offset}, no intact chunk after it"
+        return nxt, report_skip
+
+    while True:
+        if offset + 9 > size:
+            report.stop_reason = ("file ends between records" if offset == size
+                                  else "cut inside a record's opcode and length")
+            return
+        opcode, length = struct.unpack_from("<BQ", data, offset)
+        indexed_length = summary.chunk_lengths.get(offset)
+        if (indexed_length is not None and 9 <= indexed_length <= size - offset
+                and (opcode, length) != (Opcode.CHUNK, indexed_length - 9)):
+            # A closed file's (CRC-checked) chunk index says where this chunk ends: its own
+            # opcode or length is what was damaged, and the chunk's CRC still checks the rest.
+            opcode, length = Opcode.CHUNK, indexed_length - 9
+            report.lengths_from_index += 1
+        end = offset + 9 + length
+        if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            # After DataEnd comes the summary (indexes, statistics): the writer rebuilds it.
+            report.complete = True
+            report.stop_reason = "data end"
+            return
+        known = Opcode.HEADER <= opcode <= Opcode.DATA_END or opcode >= 0x80
+        if not known or end > size:
+            what = (f"unknown opcode {opcode:#04x}" if not known
+                    else "record length past the end of the file")
+            nxt, skipped = resync(what)
+            if nxt is not None:
+                yield skipped
+                offset, indexed = nxt, None
+                continue
+            if known and opcode == Opcode.CHUNK and not closed:
+                # The writer died while filling this chunk (placeholder length) or the file
+                # was cut inside it: what decompresses of it is the last of the flight.
+                report.stop_reason = _CUT_REASONS["filling" if length == _PLACEHOLDER
+                                                  else "cut"]
+                yield from _salvage(data[offset + 9:], report)
+                return
+            if known and not closed:  # the file ends inside it: a killed writer's cut
+                report.stop_reason = f"cut inside a record (opcode {opcode:#04x})"
+                return
+            yield skipped
+            return
+        if opcode == Opcode.CHUNK:
+            try:
+                records = _chunk_records(data, offset + 9, length, need_crc=False)
+            except _Damage as exc:
+                body = data[offset + 9:end]
+                if end == size and _header_unfinished(body):
+                    # The writer ends a chunk by patching its length, then (a second write)
+                    # the header's sizes; killed between the two, every compressed byte of
+                    # the chunk is on disk, and only this salvage can read them.
+                    report.stop_reason = _CUT_REASONS["finishing"]
+                    yield from _salvage(body, report)
+                    return
+                if str(exc).startswith("inconsistent"):
+                    nxt, skipped = resync(f"chunk with an {exc}")
+                    yield skipped
+                    if nxt is None:
+                        return
+                    offset, indexed = nxt, None
+                    continue
+                start_ns, end_ns = struct.unpack_from("<QQ", body, 0)
+                indexed = Skipped(offset, end, f"chunk: {exc}", first_ns=start_ns,
+                                  last_ns=end_ns)
+                yield indexed
+                offset = end
+                continue
+            for record in records:
+                yield record, False
+            indexed = None
+            offset = end
+            continue
+        body = data[offset + 9:end]
+        if opcode == Opcode.MESSAGE_INDEX:
+            if indexed is not None:  # the index of a skipped chunk: what it held
+                try:
+                    n, lo, hi = _message_index(body)
+                except _Damage:
+                    pass
+                else:
+                    indexed.messages = (indexed.messages or 0) + n
+                    if lo is not None:
+                        if indexed.messages == n:  # the first index: drop the header's times
+                            indexed.first_ns, indexed.last_ns = lo, hi
+                        else:
+                            indexed.first_ns = min(indexed.first_ns, lo)
+                            indexed.last_ns = max(indexed.last_ns, hi)
+        elif opcode in readers or opcode in (Opcode.MESSAGE, Opcode.ATTACHMENT):
+            indexed = None
+            try:
+                if opcode == Opcode.MESSAGE:
+                    record = _parse(Message.read, body, with_length=True)
+                elif opcode == Opcode.ATTACHMENT:
+                    (crc,) = struct.unpack_from("<I", body, len(body) - 4) if len(body) >= 4 \
+                        else (0,)
+                    if crc and zlib.crc32(body[:-4]) != crc:
+                        raise _Damage("CRC mismatch")
+                    record = _parse(Attachment.read, body)
+                else:
+                    record = _parse(readers[opcode], body)
+            except _Damage as exc:
+                yield Skipped(offset, end, f"{Opcode(opcode).name.lower()} record: {exc}",
+                              messages=int(opcode == Opcode.MESSAGE))
+            else:
+                yield record, False
+        else:
+            indexed = None  # summary-type or private records in the data section: not data
+        offset = end
+
+
+def _salvage(chunk_body, report: RepairReport):
+    """(record, True) for the whole records of the trailing chunk that does not fit in the
+    file: one whose length was never written (the writer died while filling it), one cut
+    short, or one whose header was not finished (see :func:`repair`)."""
+    try:
+        for record in _unfinished_chunk_records(bytes(chunk_body)):
+            yield record, True
+    except Exception as exc:  # noqa: BLE001 - best effort: zstd/lz4/record errors
+        # all just end the salvage; what was decoded before stays.
+        report.stop_reason += f"; unfinished chunk: {type(exc).__name__}: {exc}"
+
+
+def _unfinished_chunk_records(header: bytes):
+    """Records of an unfinished chunk's body (from its header on, as far as the file goes)."""
+    import io
 
     from mcap.data_stream import ReadDataStream
     from mcap.opcode import Opcode
@@ -278,30 +683,8 @@ def _unfinished_chunk_records(path: Path):
 
     # Chunk: message_start_time, message_end_time, uncompressed_size, uncompressed_crc,
     # compression (string), records (u64 length + bytes).
-    fixed = struct.calcsize("<QQQI")
-    with open(path, "rb") as f:
-        size = f.seek(0, io.SEEK_END)
-        offset = len(MCAP_MAGIC)
-        header = b""
-        # Walk the top-level record headers (9 bytes each) to the first one that does not fit,
-        # or to a chunk that fits but whose header is not finished.
-        while offset + 9 <= size:
-            f.seek(offset)
-            opcode, length = struct.unpack("<BQ", f.read(9))
-            if offset + 9 + length <= size:
-                if opcode == Opcode.CHUNK and _header_unfinished(f, length, fixed):
-                    # The writer ends a chunk by patching its length, then (a second write)
-                    # the header's sizes; killed between the two, every compressed byte of
-                    # the chunk is on disk, and only this salvage can read them.
-                    f.seek(offset + 9)
-                    header = f.read(length)
-                    break
-                offset += 9 + length
-                continue
-            if opcode == Opcode.CHUNK:  # being written (placeholder length) or cut short
-                header = f.read()
-            break
-    if not header:
+    fixed = _CHUNK_FIXED
+    if len(header) < fixed + 4:
         return
     (clen,) = struct.unpack_from("<I", header, fixed)
     compression = header[fixed + 4:fixed + 4 + clen].decode()
@@ -332,20 +715,19 @@ def _unfinished_chunk_records(path: Path):
         pos += 9 + length
 
 
-def _header_unfinished(f, length: int, fixed: int) -> bool:
-    """Whether the whole Chunk record of ``length`` bytes at ``f``'s position still has the
-    placeholder records length the writer puts there first (mcap's reader cannot skip such a
-    chunk: it would read 2^64 bytes)."""
-    head = f.read(min(length, fixed + 4))
-    if len(head) < fixed + 4:
+def _header_unfinished(body) -> bool:
+    """Whether a whole Chunk record's body still has the placeholder records length the
+    writer puts there first (mcap's reader cannot skip such a chunk: it would read 2^64
+    bytes)."""
+    fixed = _CHUNK_FIXED
+    if len(body) < fixed + 4:
         return True
-    (clen,) = struct.unpack_from("<I", head, fixed)
+    (clen,) = struct.unpack_from("<I", body, fixed)
     end = fixed + 4 + clen
-    if length < end + 8:
+    if len(body) < end + 8:
         return True
-    f.seek(clen, 1)
-    (records_len,) = struct.unpack("<Q", f.read(8))
-    return records_len > length - end - 8
+    (records_len,) = struct.unpack_from("<Q", body, end)
+    return records_len > len(body) - end - 8
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

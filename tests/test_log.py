@@ -758,19 +758,35 @@ def test_repair_output_in_a_missing_directory_is_one_line_exit_2(tmp_path, capsy
     assert sorted(tmp_path.iterdir()) == before
 
 
-def test_repair_of_a_damaged_chunk_keeps_everything_before_it(tmp_path, capsys):
+def test_repair_of_a_damaged_chunk_skips_only_that_chunk(tmp_path, capsys):
     """A log damaged inside a chunk (a bad copy off the field laptop, a flaky card) made zstd
-    fail in mcap's reader: a ZstdError traceback, nothing written. Reading stops at the damage
-    like at a cut, and everything before that chunk is kept."""
+    fail in mcap's reader: a ZstdError traceback, nothing written; then reading stopped there
+    like at a cut, losing every later chunk. Now that chunk alone is skipped (more cases, on
+    real simulator logs, in test_repair_damage.py)."""
+    import io
+
+    from mcap.exceptions import EndOfFile
     from mcap.reader import make_reader
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
 
     whole = tmp_path / "whole.mcap"
     fly(whole, duration_s=3.0, chunk_size_bytes=32 * 1024)
     data = bytearray(whole.read_bytes())
     with open(whole, "rb") as f:
-        chunks = make_reader(f).get_summary().chunk_indexes
-    damaged = chunks[len(chunks) // 2]
-    middle = damaged.chunk_start_offset + damaged.chunk_length // 2
+        summary = make_reader(f).get_summary()
+    damaged = summary.chunk_indexes[len(summary.chunk_indexes) // 2]
+    start = damaged.chunk_start_offset
+    in_damaged = []
+    try:
+        for r in StreamReader(io.BytesIO(bytes(data[start:start + damaged.chunk_length])),
+                              skip_magic=True).records:
+            if isinstance(r, Message):
+                in_damaged.append((summary.channels[r.channel_id].topic, r.log_time))
+    except EndOfFile:  # a lone chunk: no footer after it
+        pass
+    assert len(in_damaged) > 100
+    middle = start + damaged.chunk_length // 2
     data[middle:middle + 64] = bytes(64)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -778,13 +794,20 @@ def test_repair_of_a_damaged_chunk_keeps_everything_before_it(tmp_path, capsys):
     code, err = _repair_cli([str(bad), "--out", str(out)], capsys)
     assert code == 0, err
     py = mcap_check.check_all(out)
-    cut = tmp_path / "cut.mcap"  # what a cut where the damaged chunk starts gives
-    cut.write_bytes(bytes(data[:damaged.chunk_start_offset]))
-    expected = mcap_check.check_with_python_reader(
-        repair_cmd.repair(cut, tmp_path / "cut.repaired.mcap").path_out)
-    assert expected.message_count > 0
-    assert py.messages == expected.messages
-    assert py.metadata["repair"]["source_complete"] == "false"
+    full = mcap_check.check_with_python_reader(whole)
+    # Chunks end on size here: one tick's messages can straddle two chunks, so a message is
+    # lost only if its own chunk was the damaged one.
+    lost = {}
+    for topic, t in in_damaged:
+        lost[topic, t] = lost.get((topic, t), 0) + 1
+    for topic, msgs in full.messages.items():
+        kept = py.messages.get(topic, [])
+        assert len(kept) == len(msgs) - sum(n for (tp, _), n in lost.items() if tp == topic)
+        assert all(m in msgs for m in kept), topic
+    assert max(m[0] for m in py.messages["/uav1/state"]) == max(
+        m[0] for m in full.messages["/uav1/state"])
+    assert py.metadata["repair"]["source_complete"] == "true"
+    assert py.metadata["repair"]["messages_lost"] == str(len(in_damaged))
 
 
 # ------------------------------------------------------------------------- hand encoders

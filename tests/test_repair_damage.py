@@ -1,16 +1,22 @@
-"""formation repair on real simulator logs: --in-place on a symlink."""
+"""formation repair on real simulator logs with damaged bytes: a damaged chunk is skipped, the
+intact chunks after it are kept, and the line says what was lost; --in-place on a symlink."""
 
 from __future__ import annotations
 
+import io
 import os
 import sys
 from pathlib import Path
 
 import pytest
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 
+from formation import plot
 from formation import repair as repair_cmd
-from formation.errors import FormationError
+from formation.errors import ConfigError, FormationError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mcap_check  # noqa: E402
@@ -53,6 +59,194 @@ def real_log(tmp_path_factory):
     return path, chunks, full
 
 
+def _chunk_keys(data: bytes, chunk, *, defined: set | None = None
+                ) -> tuple[list[tuple[str, int]], int]:
+    """(topic, log time) of every message in ``chunk``, read with mcap's own StreamReader
+    from the intact file, and the message count; ``defined`` gets the ("channel", id) and
+    ("schema", id) of the channels and schemas the chunk defines."""
+    raw = data[chunk.chunk_start_offset:chunk.chunk_start_offset + chunk.chunk_length]
+    topics, keys = {}, []
+    whole = StreamReader(io.BytesIO(data), validate_crcs=True)
+    for record in whole.records:
+        if isinstance(record, Channel):
+            topics[record.id] = record.topic
+    records = StreamReader(io.BytesIO(raw), skip_magic=True, validate_crcs=True).records
+    try:
+        for record in records:
+            if isinstance(record, (Channel, Schema)) and defined is not None:
+                defined.add(("channel" if isinstance(record, Channel) else "schema", record.id))
+            if isinstance(record, Message):
+                keys.append((topics[record.channel_id], record.log_time))
+    except EndOfFile:  # a lone chunk has no footer after it
+        pass
+    return keys, len(keys)
+
+
+def _without(full, keys) -> dict:
+    keys, out = set(keys), {}
+    for topic, msgs in full.messages.items():
+        kept = [m for m in msgs if (topic, m[0]) not in keys]
+        if kept:
+            out[topic] = kept
+    return out
+
+
+def _seconds(full, chunk) -> tuple[float, float]:
+    t0 = min(m[0] for msgs in full.messages.values() for m in msgs)
+    return (chunk.message_start_time - t0) / 1e9, (chunk.message_end_time - t0) / 1e9
+
+
+@pytest.mark.parametrize("damage", ["zeroed", "bit"])
+def test_a_damaged_chunk_in_the_middle_loses_only_that_chunk(real_log, tmp_path, capsys,
+                                                             damage):
+    """A log with one damaged chunk in the middle lost every later chunk: reading stopped at
+    the first CRC or decompression failure. Now that chunk is skipped (by its record length),
+    every other message is kept byte for byte, and the line says what was lost."""
+    path, chunks, full = real_log
+    data = path.read_bytes()
+    victim = chunks[2]
+    bad = bytearray(data)
+    if damage == "zeroed":  # a run of zeros from a bad copy: zstd fails
+        middle = victim.chunk_start_offset + victim.chunk_length // 2
+        bad[middle:middle + 64] = bytes(64)
+    else:  # one flipped bit in the compressed bytes
+        bad[victim.chunk_start_offset + victim.chunk_length - 200] ^= 0x10
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    assert code == 0, err
+    py = mcap_check.check_all(out)  # @mcap/core, pymcap-cli doctor, the Python reader
+    lost, n_lost = _chunk_keys(data, victim)
+    assert n_lost > 100
+    assert py.messages == _without(full, lost)
+    assert py.message_count == full.message_count - n_lost
+    # Later chunks are there: the last second of the flight too.
+    assert max(m[0] for m in py.messages["/uav1/state"]) == max(
+        m[0] for m in full.messages["/uav1/state"])
+    lo, hi = _seconds(full, victim)
+    assert "complete input" in line and "skipped 1 damaged stretch" in line, line
+    assert f"{n_lost} messages lost" in line, line
+    assert f"log time {lo:.2f}-{hi:.2f} s" in line, line  # what the chunk's index says
+    meta = py.metadata["repair"]
+    assert meta["damaged_stretches_skipped"] == "1" and meta["messages_lost"] == str(n_lost)
+    assert meta["skipped"].startswith(f"bytes {victim.chunk_start_offset}-"), meta
+    # The summary and run metadata written at close are kept.
+    assert py.metadata["summary"] == full.metadata["summary"]
+    # formation plot reads the repaired log (it refuses the damaged one).
+    with pytest.raises(ConfigError, match="repair"):
+        plot.read_flight(src)
+    flight = plot.read_flight(out)
+    times = flight.agents[1].time_s
+    assert len(times) == len(full.messages["/uav1/state"]) - sum(
+        1 for t, k in lost if t == "/uav1/state")
+    assert max(b - a for a, b in zip(times, times[1:])) == pytest.approx(1.02)
+
+
+def test_a_garbage_chunk_length_is_read_past(real_log, tmp_path, capsys):
+    """The record length of a chunk in the middle overwritten: in a closed log the summary's
+    chunk index (its CRC checked) still says where the chunk ends, and nothing is lost; in a
+    killed log (no summary) reading resynchronises on the next chunk whose CRC checks, and
+    only the chunk whose length was lost is skipped."""
+    path, chunks, full = real_log
+    data = path.read_bytes()
+    victim = chunks[2]
+    bad = bytearray(data)
+    bad[victim.chunk_start_offset + 1:victim.chunk_start_offset + 9] = b"\x13\x37" * 4
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    assert code == 0, err
+    assert line.endswith("complete input, rewritten"), line
+    py = mcap_check.check_all(out)
+    assert py.messages == full.messages
+    assert py.metadata["repair"]["chunk_lengths_from_index"] == "1"
+    # Killed inside the sixth chunk: no summary, no chunk index.
+    killed = chunks[5].chunk_start_offset + chunks[5].chunk_length // 2
+    cut, cut_out = tmp_path / "cut.mcap", tmp_path / "cut.repaired.mcap"
+    cut.write_bytes(data[:killed])  # the same cut, undamaged
+    code, _, err = _repair_cli([str(cut), "--out", str(cut_out)], capsys)
+    assert code == 0, err
+    undamaged = mcap_check.check_with_python_reader(cut_out)
+    cut.write_bytes(bytes(bad[:killed]))
+    cut_out.unlink()
+    code, line, err = _repair_cli([str(cut), "--out", str(cut_out)], capsys)
+    assert code == 0, err
+    py = mcap_check.check_all(cut_out)
+    lost, n_lost = _chunk_keys(data, victim)
+    assert py.messages == _without(undamaged, lost)
+    assert py.metadata["repair"]["messages_from_unfinished_chunk"] == \
+        undamaged.metadata["repair"]["messages_from_unfinished_chunk"]
+    lo, hi = _seconds(full, victim)
+    assert "truncated input" in line and "skipped 1 damaged stretch (record length past the " \
+        f"end of the file): an unknown number of messages lost, log time between {lo - 0.02:.2f} and " \
+        f"{hi + 0.02:.2f} s" in line, line
+
+
+def test_the_first_chunk_damaged_keeps_later_messages_on_its_channels(real_log, tmp_path,
+                                                                       capsys):
+    """The first chunk holds every channel's and schema's definition: its loss made every later
+    message unreadable. A closed log's summary repeats them (its CRC checked), so the later
+    chunks are kept; a killed log has no summary, and their messages are counted as lost."""
+    path, chunks, full = real_log
+    data = path.read_bytes()
+    first = chunks[0]
+    bad = bytearray(data)
+    bad[first.chunk_start_offset + first.chunk_length - 100] ^= 0x01
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    assert code == 0, err
+    py = mcap_check.check_all(out)
+    in_first: set[tuple[str, int]] = set()
+    lost, n_lost = _chunk_keys(data, first, defined=in_first)
+    assert in_first  # the first chunk defines channels later chunks use
+    assert py.messages == _without(full, lost)
+    assert f"{n_lost} messages lost" in line, line
+    # Killed after the fourth chunk: no summary to take the channels from.
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(bytes(bad[:chunks[4].chunk_start_offset]))
+    out2 = tmp_path / "cut.repaired.mcap"
+    code, line, err = _repair_cli([str(cut), "--out", str(out2)], capsys)
+    assert code == 0, err
+    # Lost with the first chunk: its channels, and the later channels of its schemas.
+    orphaned = {c.topic for c in make_reader(io.BytesIO(data)).get_summary().channels.values()
+                if ("channel", c.id) in in_first or ("schema", c.schema_id) in in_first}
+    later = [k for c in chunks[1:4] for k in _chunk_keys(data, c)[0]]
+    orphans = sum(1 for topic, _ in later if topic in orphaned)
+    assert orphans > 100
+    assert f"{n_lost + orphans} messages lost ({orphans} on channels whose definition or " \
+           "schema was only in damaged chunks)" in line, line
+    py = mcap_check.check_all(out2)
+    assert py.message_count == len(later) - orphans
+    assert not orphaned & set(py.messages)
+
+
+def test_garbage_length_with_no_intact_chunk_after_it_stops_there(real_log, tmp_path, capsys):
+    """Damage in the length of the metadata written at close, after the last chunk: no chunk
+    after it to resynchronise on, so the recovery stops there, keeps everything before, and
+    says so (the summary metadata is lost with it)."""
+    path, chunks, full = real_log
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        closing = [m for m in make_reader(f).get_summary().metadata_indexes
+                   if m.name == "summary"]
+    assert len(closing) == 1 and closing[0].offset > chunks[-1].chunk_start_offset
+    offset = closing[0].offset
+    bad = bytearray(data)
+    bad[offset + 1:offset + 9] = b"\xee" * 8
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    assert code == 0, err
+    py = mcap_check.check_all(out)
+    assert py.messages == full.messages
+    assert "summary" not in py.metadata and "run" in py.metadata
+    assert ("recovery stopped (damaged: record length past the end of the file at byte "
+            f"{offset}, no intact chunk after it" in line), line
+    assert "skipped 1 damaged stretch (record length past the end of the file): 0 messages " \
+        "lost" in line, line
+
+
 def test_in_place_on_a_symlink_repairs_the_target_and_keeps_the_link(real_log, tmp_path,
                                                                      capsys):
     """--in-place renamed the repaired file onto the link: the link became a regular file and
@@ -84,3 +278,15 @@ def test_in_place_on_a_symlink_repairs_the_target_and_keeps_the_link(real_log, t
     assert code == 0, err
     assert out_link.is_symlink()
     assert mcap_check.check_with_python_reader(out_target).message_count == full.message_count
+
+
+def test_an_undamaged_log_reports_no_damage(real_log, tmp_path, capsys):
+    path, chunks, full = real_log
+    out = tmp_path / "same.mcap"
+    code, line, err = _repair_cli([str(path), "--out", str(out)], capsys)
+    assert code == 0, err
+    assert line.endswith("complete input, rewritten"), line
+    py = mcap_check.check_with_python_reader(out)
+    assert py.messages == full.messages
+    assert py.metadata["repair"]["damaged_stretches_skipped"] == "0"
+    assert py.metadata["repair"]["messages_lost"] == "0"
