@@ -22,7 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "envelope": ("formation.envelope", "compute and print an airframe's flight envelope"),
     "steps": ("formation.stepresponse", "inner-loop step responses of an airframe"),
     "solve": ("formation.decpomdp.cli", "solve a Dec-POMDP model and write a policy file"),
-    "repair": ("formation.repair", "recover a killed run's MCAP log into an indexed file"),
+    "repair": ("formation.repair", "recover a killed or damaged run's MCAP log into an indexed file"),
     "plot": ("formation.plot", "draw the dissertation's figures from an MCAP log"),
     "tune": ("formation.tune", "standard manoeuvres of an airframe; --auto searches its gains"),
     "sweep": ("formation.sweep", "fly a scenario over seeds and --set grids, locally or on Ray"),
