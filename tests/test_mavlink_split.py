@@ -490,9 +490,13 @@ def test_fly_stops_when_the_vehicles_clock_restarts(tmp_path):
 class _LossyRadio:
     """A UDP relay between fly and the simulator that loses the first datagram of fly's that
     carries a message ``lose`` picks, as a radio may (real datagrams both ways, parsed with
-    pymavlink); ``sent`` keeps every message fly sent, in order."""
+    pymavlink); ``sent`` keeps every message fly sent, in order. With ``router``, it serves
+    every fly that sends to it and gives each fly's datagrams to the others too, as a MAVLink
+    router does; with ``echo``, each fly's datagrams also go back to that fly (a relay that
+    echoes its input, which must not look like a second sender with fly's ids)."""
 
-    def __init__(self, sim_port: int, lose, *, delay_reply=None, delay_s: float = 0.0) -> None:
+    def __init__(self, sim_port: int, lose, *, delay_reply=None, delay_s: float = 0.0,
+                 router: bool = False, echo: bool = False) -> None:
         import socket
         import threading
 
@@ -513,6 +517,8 @@ class _LossyRadio:
         self.sim_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sim_side.connect((LOOPBACK, sim_port))
         self._fly_addr = None
+        self.router, self.echo = router, echo
+        self._flies: list = []  # every fly heard (router)
         self._stop = False
         self._parser = mav.MAVLink(None)
         self._parser.robust_parsing = True
@@ -544,10 +550,16 @@ class _LossyRadio:
                             self._held.append((now + self.delay_s, bytes(late[0].get_msgbuf())))
                             data = b"".join(bytes(m.get_msgbuf()) for m in replies
                                             if m is not late[0])
-                        if data:
-                            self.fly_side.sendto(data, self._fly_addr)
+                        for to in (self._flies if self.router else [self._fly_addr]):
+                            if data:
+                                self.fly_side.sendto(data, to)
                     continue
                 self._fly_addr = addr
+                if addr not in self._flies:
+                    self._flies.append(addr)
+                for to in self._flies:
+                    if (to != addr and self.router) or (to == addr and self.echo):
+                        self.fly_side.sendto(data, to)
                 msgs = self._parser.parse_buffer(data) or []
                 self.sent += msgs
                 if not self.lost and any(self.lose(m) for m in msgs):
@@ -883,3 +895,103 @@ def test_fly_says_when_it_finds_its_aircraft_outside_guided(tmp_path):
     assert int(sent) > 0 and int(refused) >= int(sent) - 3, out_fly
     assert "aircraft 2: in LOITER, not GUIDED" in err_fly, err_fly
     assert "aircraft 1: in" not in err_fly  # a neighbour only: its mode is not ours
+
+
+def test_fly_at_a_slow_rate_sends_each_steps_targets_once(tmp_path):
+    """At --rate 0.5 the telemetry fly asks for comes every 2 s of the vehicles' time; fly
+    took the wait for the next sample for a clock standing still and sent the last targets
+    again every 0.5 s of wall time (at --realtime 2: once a step; at 1x, 45 targets and 117
+    resent). Only a clock that stands still (the simulator's t = 0 gate, samples repeated
+    with the same time) is answered with the targets again."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "2", "--no-log",
+                           "--no-progress"])
+    fly = None
+    try:
+        time.sleep(0.5)
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
+                         "--rate", "0.5", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+    finally:
+        for p in (fly, sim):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert f["status"] == "completed" and f["control_steps"] == 4, f
+    assert f["commands_sent"] == 36 and f["targets_resent"] == 0, f
+    assert f["acks_accepted"] == 36, f
+
+
+def _two_flies(tmp_path, sources: tuple[int, int], relay: dict | None = None,
+               second_after_s: float = 0.0):
+    """sine_pid's simulator for 8 s and two fly processes with these --source-system ids,
+    agents 1+2 and agent 3 (started ``second_after_s`` later), straight to the simulator or
+    over a _LossyRadio with ``relay``'s options. Returns both flies' (returncode, stdout,
+    stderr), and the relay."""
+    scenario = str(SCENARIOS / "sine_pid.yaml")
+    port = free_udp_port()
+    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress", "--vehicles-wait", "10"])
+    time.sleep(0.5)
+    radio = _LossyRadio(port, lambda m: False, **relay) if relay is not None else None
+    flies = []
+    try:
+        for src, agents in zip(sources, ((1, 2), (3,))):
+            if flies:
+                time.sleep(second_after_s)
+            flies.append(fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:"
+                                    f"{radio.port if radio else port}", "--duration", "8",
+                                    "--source-system", str(src),
+                                    *sum((["--agent", str(a)] for a in agents), []),
+                                    "--wait", "10"]))
+        results = [_wait(f, 60) for f in flies]
+        _wait(sim, 60)
+    finally:
+        for p in (*flies, sim):
+            if p.poll() is None:
+                p.kill()
+        if radio is not None:
+            radio.close()
+    return results, radio
+
+
+def test_two_flies_with_one_source_system_are_told_apart_through_the_answers(tmp_path):
+    """Two fly processes with --source-system 250 against the simulator, which relays
+    neither's traffic to the other: each took the other's COMMAND_ACKs for its own and both
+    commanded the fleet. Each now sees more answers addressed to it than it sent commands and
+    ends with exit 1 and that reason."""
+    results, _ = _two_flies(tmp_path, (250, 250))
+    for rc, out, err in results:
+        assert rc == 1, (out, err)
+        assert "commands addressed to system 250, this fly sent it" in out, out
+        assert "another sender uses --source-system 250" in out, out
+
+
+def test_two_flies_with_one_source_system_behind_a_router(tmp_path):
+    """Behind a MAVLink router each fly hears the other's HEARTBEAT and TIMESYNC under its own
+    ids (the router also echoes each fly's own traffic back). The one flying when the second
+    starts ends with exit 1 at its first TIMESYNC, naming where it was heard (the second may
+    see the first's traffic before it ends and end too, or fly on alone: either way one
+    commander is left)."""
+    results, radio = _two_flies(tmp_path, (250, 250), {"router": True, "echo": True},
+                                second_after_s=2.0)
+    where = f"from {LOOPBACK}:{radio.port} on --mavlink udpout:{LOOPBACK}:{radio.port}"
+    (rc1, out1, err1), (rc2, out2, err2) = results
+    assert rc1 == 1, (out1, err1)
+    assert "another sender uses this fly's ids (system 250, component 191): a TIMESYNC " \
+        f"request this fly did not make, {where}" in out1, out1
+    assert (rc2 == 1 and "another sender uses" in out2) or rc2 == 0, (out2, err2)
+
+
+def test_own_echoes_and_other_companions_are_not_a_second_sender(tmp_path):
+    """The same router and echo with two companions of their own ids (250, 251): neither
+    takes its own echoed HEARTBEAT or TIMESYNC, nor the other's traffic, for a second sender
+    with its ids; both fly the whole flight."""
+    results, radio = _two_flies(tmp_path, (250, 251), {"router": True, "echo": True})
+    for rc, out, err in results:
+        assert rc == 0 and "fly completed" in out, (out, err)

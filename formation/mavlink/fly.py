@@ -65,6 +65,17 @@ TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock o
 TIMESYNC_SLACK_NS = 5e6
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 EXIT_INTERRUPTED = 130
+# Another sender with our system and component ids (a second fly with the same
+# --source-system). Evidence that an echo of our own traffic cannot give: a TIMESYNC request
+# whose stamp we never made (one is enough), or FOREIGN_EVIDENCE_MIN HEARTBEATs not byte for
+# byte among our last OWN_HEARTBEATS_KEPT (an echo is one; another sender's may be by chance).
+OWN_HEARTBEATS_KEPT = 8
+FOREIGN_EVIDENCE_MIN = 2
+# Where the vehicle does not relay the other sender's traffic (the simulator): more answers
+# addressed to us than commands we sent it. The slack covers the last step of a fly that
+# ended under our id just before this one started (its answers still in flight).
+ACK_SURPLUS_MAX = 9
+ACKS_KEPT = 16  # an aircraft's recent answers, byte for byte: a duplicated datagram is not two
 # What formation run's vehicles say as the simulation ends (telemetry.py sends the first, the
 # second is the run's end event): a real aircraft never does, so these only end a flight
 # against the simulator.
@@ -118,6 +129,9 @@ class _Vehicle:
     gpi: object | None = None
     gpi_time_s: float = -1.0
     gpi_wall_s: float = -1e9  # when its last GLOBAL_POSITION_INT arrived (local clock)
+    # when a GLOBAL_POSITION_INT last came stamped with the time of the one before: the
+    # vehicle's clock stands still (the simulator's start gate resends t = 0 every 50 ms)
+    gpi_repeat_wall_s: float = -1e9
     attitude_time_s: float = -1.0
     yaw_rad: float | None = None
     airspeed_mps: float | None = None
@@ -144,6 +158,9 @@ class _Vehicle:
     engage_settled: bool = False
     left_guided: int = 0
     sim_status: tuple[str, float] | None = None  # the simulator's end: (status, time_s)
+    commands_to: int = 0  # COMMAND_LONG/INT we sent it
+    acks_to_us: int = 0  # its COMMAND_ACKs addressed to our system id, duplicates not counted
+    recent_acks: list = field(default_factory=list)  # their bytes, newest last
     sim_ended: bool = False
 
     def ready(self) -> bool:
@@ -240,6 +257,10 @@ class _Flight:
         self.targets_resent = 0
         self.targets_wall_s = -math.inf
         self.clock_went_back: tuple[int, float, float] | None = None
+        self._own_heartbeats: list[bytes] = []
+        self._timesync_all: set[int] = set()  # every stamp we sent: echoes carry one
+        self._foreign: list[str] = []  # evidence of another sender with our ids, as text
+        self.same_id_reason: str | None = None
 
     # ------------------------------------------------------------------ I/O
     def poll(self, timeout_s: float) -> None:
@@ -264,11 +285,53 @@ class _Flight:
                     self.parsers.pop(key, None)
                     continue
                 for m in msgs:
-                    self._handle(li, m, now)
+                    self._handle(li, m, now, peer)
 
-    def _handle(self, link: int, m, now: float) -> None:
+    def _same_ids(self, link: int, m, peer) -> None:
+        """A message from our own system and component ids: our echo, or another sender."""
+        kind = m.get_type()
+        if kind == "HEARTBEAT" and bytes(m.get_msgbuf()) not in self._own_heartbeats:
+            what = "a HEARTBEAT this fly did not send"
+        elif kind == "TIMESYNC" and m.tc1 == 0 and m.ts1 not in self._timesync_all:
+            what = "a TIMESYNC request this fly did not make"
+        else:
+            return
+        self._foreign.append(f"{what}, from {_peer_text(peer)} on "
+                             f"--mavlink {self.transports[link].endpoint}")
+        # a stamp we never made is no echo; a HEARTBEAT may match ours by chance (two fly
+        # processes start at the same seq with the same payload), so it takes two
+        if (kind == "TIMESYNC" or len(self._foreign) >= FOREIGN_EVIDENCE_MIN) \
+                and self.same_id_reason is None:
+            self.same_id_reason = (
+                f"another sender uses this fly's ids (system {self.args.source_system}, "
+                f"component {COMPANION_COMPONENT}): {self._foreign[-1]}; two commanders for "
+                "one aircraft: stop the other or give each its own --source-system")
+
+    def _ack_to_us(self, v: _Vehicle, m) -> None:
+        buf = bytes(m.get_msgbuf())
+        if buf in v.recent_acks:
+            return  # the same datagram twice (a relay), not a second answer
+        v.recent_acks.append(buf)
+        del v.recent_acks[:-ACKS_KEPT]
+        v.acks_to_us += 1
+        surplus = v.acks_to_us - v.commands_to
+        if surplus > ACK_SURPLUS_MAX and self.same_id_reason is None:
+            self.same_id_reason = (
+                f"aircraft {v.sysid} answered {v.acks_to_us} commands addressed to system "
+                f"{self.args.source_system}, this fly sent it {v.commands_to}: another sender "
+                f"uses --source-system {self.args.source_system} (its address unknown: the "
+                "aircraft does not relay it) or a link delivers each command twice"
+                + (f"; heard: {self._foreign[-1]}" if self._foreign else "")
+                + "; two commanders for one aircraft: stop the other or give each its own "
+                "--source-system")
+
+    def _handle(self, link: int, m, now: float, peer=None) -> None:
         kind = m.get_type()
         sysid = m.get_srcSystem()
+        if kind != "BAD_DATA" and sysid == self.args.source_system \
+                and m.get_srcComponent() == COMPANION_COMPONENT:
+            self._same_ids(link, m, peer)
+            return
         if kind == "BAD_DATA" or sysid not in self.ids or m.get_srcComponent() != 1:
             return  # not one of our aircraft's autopilots
         v = self.vehicles.get(sysid)
@@ -305,6 +368,8 @@ class _Flight:
                     and self.clock_went_back is None:
                 # scenario time is the vehicles' clock: it cannot run backwards
                 self.clock_went_back = (sysid, v.gpi_time_s, t)
+            if t == v.gpi_time_s:
+                v.gpi_repeat_wall_s = now
             v.gpi = m
             v.gpi_time_s = t
             v.gpi_wall_s = now
@@ -314,8 +379,12 @@ class _Flight:
         elif kind == "VFR_HUD":
             v.airspeed_mps = m.airspeed
         elif kind == "COMMAND_ACK":
-            if getattr(m, "target_system", 0) not in (0, self.args.source_system):
+            if getattr(m, "target_system", 0) not in (0, self.args.source_system) or \
+                    getattr(m, "target_component", 0) not in (0, COMPANION_COMPONENT):
                 return
+            if getattr(m, "target_system", 0) == self.args.source_system:
+                # (an answer to system 0 may be anyone's: it cannot count against us)
+                self._ack_to_us(v, m)
             self.acks[(m.command, m.result)] += 1
             if m.command == mavlink.MAV_CMD_DO_SET_MODE and not v.engage_settled:
                 v.engage_settled = True  # answered: resending would not change the answer
@@ -354,10 +423,15 @@ class _Flight:
         stamp = time.monotonic_ns()
         self._timesync_sent.append(stamp)
         del self._timesync_sent[:-8]
+        self._timesync_all.add(stamp)
         for mav in self.mav:
-            mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
-                               0, 0, mavlink.MAV_STATE_ACTIVE)
+            hb = mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                      mavlink.MAV_STATE_ACTIVE)
+            mav.send(hb)
+            self._own_heartbeats.append(bytes(hb.get_msgbuf()))
             mav.timesync_send(0, stamp)
+        del self._own_heartbeats[:-OWN_HEARTBEATS_KEPT * len(self.mav)]
 
     def _timesync_reply(self, v: _Vehicle, m) -> None:
         # A reply carries our stamp in ts1 and the vehicle's clock in tc1 (ns, the time base of
@@ -395,6 +469,7 @@ class _Flight:
 
     def _long(self, v: _Vehicle, command: int, *p: float) -> None:
         params = list(p) + [0.0] * (7 - len(p))
+        v.commands_to += 1
         self.mav[v.link].command_long_send(v.sysid, 1, command, 0, *params)
 
     def request_streams(self, v: _Vehicle, now: float) -> None:
@@ -539,6 +614,7 @@ class _Flight:
     def _send_targets(self, v: _Vehicle) -> None:
         speed, heading_deg, accel_mps2, altitude = v.targets
         mav = self.mav[v.link]
+        v.commands_to += 3
         mav.command_int_send(v.sysid, 1, mavlink.MAV_FRAME_GLOBAL,
                              mavlink.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0,
                              mavlink.SPEED_TYPE_AIRSPEED, speed, 0.0, 0.0, 0, 0, 0.0)
@@ -579,6 +655,8 @@ class _Flight:
                 break
             if stop.signal_name is not None:
                 return self._finish("interrupted", EXIT_INTERRUPTED)
+            if self.same_id_reason is not None:
+                return self._finish(self.same_id_reason, EXIT_FLIGHT_FAILED)
             if now - wall0 > args.wait:
                 missing = [a for a in self.controlled if a not in self.vehicles or
                            not self.vehicles[a].ready()]
@@ -603,6 +681,8 @@ class _Flight:
             if now >= next_hb:
                 self.heartbeat()
                 next_hb = now + HEARTBEAT_PERIOD_S
+            if self.same_id_reason is not None:
+                return self._finish(self.same_id_reason, EXIT_FLIGHT_FAILED)
             if self.clock_went_back is not None:
                 sid, before, after = self.clock_went_back
                 return self._finish(f"aircraft {sid}'s clock went back from {before:.1f} to "
@@ -641,9 +721,13 @@ class _Flight:
                 due = all(fresh) or late
                 if newest >= t_k + self.dt_s - eps and not all(fresh):
                     due = True  # a vehicle is behind (lost samples): do not hold the rest
-                if not due and not any(fresh) and self.steps \
-                        and now - self.targets_wall_s > STEP_WAIT_WALL_S:
-                    self.resend_targets(live)  # the aircraft's time stands still
+                # The aircraft's time stands still: a sample stamped as the one before came
+                # STEP_WAIT_WALL_S after the last targets. Not merely no fresh sample yet: at
+                # --rate 0.5 they come 2 s apart, and the targets went out three times a step
+                still = any(v.gpi_repeat_wall_s - self.targets_wall_s > STEP_WAIT_WALL_S
+                            for v in flying)
+                if not due and not any(fresh) and self.steps and still:
+                    self.resend_targets(live)
                 wait_s = 0.02
             if due:
                 # command only aircraft whose position is current (a lost one's stops)
@@ -737,6 +821,12 @@ class _Flight:
 def _mode_name(custom_mode: int) -> str:
     entry = mavlink.enums["PLANE_MODE"].get(custom_mode)
     return entry.name.removeprefix("PLANE_MODE_") if entry is not None else str(custom_mode)
+
+
+def _peer_text(peer) -> str:
+    if isinstance(peer, tuple) and len(peer) == 2:
+        return f"{peer[0]}:{peer[1]}"
+    return "the TCP peer" if peer == "server" else str(peer)
 
 
 def _neighbour_heading_rad(v: _Vehicle) -> float:
