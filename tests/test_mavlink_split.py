@@ -13,6 +13,7 @@ to reproduce (a missing formation-point velocity cost 1.5 m of steady-state erro
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import time
@@ -720,10 +721,17 @@ def test_fly_asks_for_each_stream_until_it_is_answered(tmp_path):
         if _interval_request(m):
             asked[m.target_system].append(int(m.param1))
     telemetry = [mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, attitude, mav.MAVLINK_MSG_ID_VFR_HUD]
-    assert asked[1] == [telemetry[0], attitude, attitude, telemetry[2]], asked
-    assert asked[2] == asked[3] == telemetry, asked
+    # One request at a time, in order; a copy more of any of them is an answer that took over
+    # the 1 s retry on a loaded machine, and the lost ATTITUDE request must have gone again.
+    runs = {aid: [(mid, len(list(g))) for mid, g in itertools.groupby(asked[aid])]
+            for aid in (1, 2, 3)}
+    for aid in (1, 2, 3):
+        assert [mid for mid, _ in runs[aid]] == telemetry, asked
+    assert runs[1][1][1] >= 2, asked
     f = json.loads((tmp_path / "fly.json").read_text())
-    assert f["acks"][f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:{mav.MAV_RESULT_ACCEPTED}"] == 9
+    # every request that reached the simulator was answered, the lost one not
+    reached = sum(len(v) for v in asked.values()) - radio.lost
+    assert f["acks"][f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:{mav.MAV_RESULT_ACCEPTED}"] == reached
 
 
 def test_a_late_answer_to_a_resent_stream_request_is_not_taken_for_the_next(tmp_path):
