@@ -29,6 +29,13 @@ from formation.errors import EXIT_OK, ConfigError
 MARK_EVERY_S = 10.0
 MAX_NAMED_PAIRS = 10  # separation.png names (colours) at most this many pairs: the closest
 MAX_LEGEND_INSIDE = 6  # legend entries drawn over the axes; beyond, the legend goes beside them
+# An aircraft's colour, by its place in the fleet: matplotlib's ten (C0..C9, so the shipped
+# figures keep theirs), then ten more chosen to stay apart from those, from one another and from
+# the black, grey and red of the reference and the margins (CIELAB distance at least 25, as
+# close as two of the ten come): with the ten alone, the eleventh aircraft was drawn in the
+# first's blue and the twelfth in the second's orange.
+EXTRA_AGENT_COLOURS = ("#000075", "#f032e6", "#556b2f", "#ff7f7f", "#ffb347", "#66cc00",
+                       "#c71585", "#800000", "#005f00", "#2f4f4f")
 FIGURES = ("trajectories", "formation_error", "separation", "decision", "reference")
 _AGENT_TOPIC = re.compile(r"^/uav(\d+)/state$")
 
@@ -138,6 +145,21 @@ def read_flight(path: Path) -> FlightData:
     return FlightData(dict(sorted(agents.items())), reference, fleet, metadata, start_ns or 0)
 
 
+def agent_colour(index: int) -> str:
+    """The colour of the fleet's ``index``-th aircraft (0-based, in id order) in every figure."""
+    if index < 10:
+        return f"C{index}"
+    if index < 10 + len(EXTRA_AGENT_COLOURS):
+        return EXTRA_AGENT_COLOURS[index - 10]
+    # Past twenty no palette keeps colours apart; hues a golden angle apart at least give each
+    # aircraft of a fleet (ids 1..250) a colour of its own.
+    import colorsys
+
+    hue = (index * 0.6180339887) % 1.0
+    r, g, b = colorsys.hsv_to_rgb(hue, 0.85, 0.55 if index % 2 else 0.85)
+    return f"#{round(r * 255):02x}{round(g * 255):02x}{round(b * 255):02x}"
+
+
 def _ok(xs: list[float] | None) -> bool:
     return bool(xs) and any(not math.isnan(x) for x in xs)
 
@@ -166,12 +188,13 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
         plt.close(fig)
 
     # 1. trajectories, top view: x = east, y = north, so north is up as on a map.
+    colour = {aid: agent_colour(i) for i, aid in enumerate(data.agents)}
     fig, ax = plt.subplots(figsize=(8, 7))
     for aid, s in data.agents.items():
         north, east = s.get("true_north_m"), s.get("true_east_m")
         if not (_ok(north) and _ok(east)):
             continue
-        (line,) = ax.plot(east, north, lw=1.2, label=f"uav{aid}")
+        (line,) = ax.plot(east, north, lw=1.2, label=f"uav{aid}", color=colour[aid])
         marks = _marks(s.time_s)
         ax.plot([east[i] for i in marks], [north[i] for i in marks], "o", ms=4,
                 color=line.get_color())
@@ -197,7 +220,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     for aid, s in data.agents.items():
         err = s.get("true_formation_error_m")
         if _ok(err):
-            ax.plot(s.time_s, err, lw=1.0, label=f"uav{aid}")
+            ax.plot(s.time_s, err, lw=1.0, label=f"uav{aid}", color=colour[aid])
     eps_d = data.eps("eps_d_m")
     if eps_d is not None:
         ax.axhline(eps_d, color="k", ls=":", lw=1.0, label=f"eps_d = {eps_d:g} m")
@@ -273,11 +296,11 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     width_in = 9 + 1.2 * legend_cols
     fig, axes = plt.subplots(n_rows, 1, figsize=(width_in, 2.2 * n_rows), sharex=True)
     for ax, (k, label) in zip(axes, keys):
-        for i, (aid, s) in enumerate(data.agents.items()):
+        for aid, s in data.agents.items():
             v = s.get(k)
             if _ok(v):
                 ax.step(s.time_s, v, where="post", lw=1.0, label=f"uav{aid}",
-                        color=f"C{i % 10}")
+                        color=colour[aid])
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
         if k in fixed_range:

@@ -256,3 +256,56 @@ def test_twelve_aircraft_legends_cover_no_plot(twelve_aircraft_log, tmp_path, mo
     finally:
         for fig in figures:
             close(fig)
+
+
+def _drawn_figures(log: Path, out: Path) -> list:
+    """The five figures of ``log`` as drawn, still open (the caller closes them)."""
+    import matplotlib.pyplot as plt
+
+    from formation.plot import make_figures, read_flight
+
+    figures, close = [], plt.close
+    plt.close = figures.append  # keep each drawn figure to look at it
+    try:
+        make_figures(read_flight(log), out)
+    finally:
+        plt.close = close
+    return figures
+
+
+def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log, tmp_path):
+    # The figures cycled matplotlib's ten colours: uav11 was drawn in uav1's blue and uav12 in
+    # uav2's orange, in the tracks, the formation errors and the decision rows alike.
+    pytest.importorskip("matplotlib")
+    import itertools
+    import math
+
+    import matplotlib.colors as mc
+    import matplotlib.pyplot as plt
+
+    figures = _drawn_figures(twelve_aircraft_log, tmp_path / "plots")
+    try:
+        per_figure = []
+        for fig in figures:
+            title = fig.axes[0].get_title()
+            if not any(w in title for w in ("trajectories", "formation error", "observations")):
+                continue
+            colours = {}
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    if line.get_label().startswith("uav") and "-" not in line.get_label():
+                        colours.setdefault(line.get_label(), set()).add(
+                            mc.to_hex(line.get_color()))
+            assert all(len(c) == 1 for c in colours.values()), (title, colours)
+            per_figure.append({k: c.pop() for k, c in colours.items()})
+        assert len(per_figure) == 3
+        first = per_figure[0]
+        assert sorted(first, key=lambda k: int(k[3:])) == [f"uav{i}" for i in range(1, 13)]
+        assert all(f == first for f in per_figure[1:])  # an aircraft keeps its colour
+        # the first ten are matplotlib's, as in every figure shipped so far
+        assert [first[f"uav{i}"] for i in range(1, 11)] == [mc.to_hex(f"C{i}") for i in range(10)]
+        rgb = [mc.to_rgb(c) for c in first.values()]
+        assert min(math.dist(a, b) for a, b in itertools.combinations(rgb, 2)) > 0.2
+    finally:
+        for fig in figures:
+            plt.close(fig)
