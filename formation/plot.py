@@ -160,6 +160,12 @@ def agent_colour(index: int) -> str:
     return f"#{round(r * 255):02x}{round(g * 255):02x}{round(b * 255):02x}"
 
 
+def _lone(xs: list[float]) -> dict:
+    """A line through one sample draws nothing: a log of one tick gave figures of empty axes
+    under a legend. Such a series is drawn as a point."""
+    return {"marker": "o", "ms": 5} if sum(not math.isnan(x) for x in xs) == 1 else {}
+
+
 def _ok(xs: list[float] | None) -> bool:
     return bool(xs) and any(not math.isnan(x) for x in xs)
 
@@ -220,7 +226,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     for aid, s in data.agents.items():
         err = s.get("true_formation_error_m")
         if _ok(err):
-            ax.plot(s.time_s, err, lw=1.0, label=f"uav{aid}", color=colour[aid])
+            ax.plot(s.time_s, err, lw=1.0, label=f"uav{aid}", color=colour[aid], **_lone(err))
     eps_d = data.eps("eps_d_m")
     if eps_d is not None:
         ax.axhline(eps_d, color="k", ls=":", lw=1.0, label=f"eps_d = {eps_d:g} m")
@@ -250,11 +256,11 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
             :MAX_NAMED_PAIRS]}
         for a, b, t, d in pairs:
             if (a, b) not in named:
-                ax.plot(t, d, lw=0.6, color="0.78")
+                ax.plot(t, d, lw=0.6, color="0.78", **_lone(d))
         ax.plot([], [], lw=0.6, color="0.78", label=f"the other {len(pairs) - len(named)} pairs")
     for a, b, t, d in pairs:  # in pair order, so a pair keeps its colour
         if (a, b) in named:
-            ax.plot(t, d, lw=1.0, label=f"uav{a}-uav{b}")
+            ax.plot(t, d, lw=1.0, label=f"uav{a}-uav{b}", **_lone(d))
     if not pairs:
         # Said on the figure, over the flight's own time span: a one-aircraft fleet gave
         # bare axes from 0 to 1 s, as if the log were empty or cut after a second.
@@ -300,7 +306,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
             v = s.get(k)
             if _ok(v):
                 ax.step(s.time_s, v, where="post", lw=1.0, label=f"uav{aid}",
-                        color=colour[aid])
+                        color=colour[aid], **_lone(v))
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
         if k in fixed_range:
@@ -316,7 +322,8 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
                     ha="center", va="center", color="0.5")
     if has_global:
         ax = axes[-1]
-        ax.step(data.fleet.time_s, data.fleet.get("global_state"), where="post", color="k", lw=1.0)
+        g = data.fleet.get("global_state")
+        ax.step(data.fleet.time_s, g, where="post", color="k", lw=1.0, **_lone(g))
         ax.set_ylim(-0.5, 7.5)
         ax.set_ylabel("global state s (index)", fontsize=8)
         ax.grid(True, alpha=0.3)
@@ -331,9 +338,9 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
     # 5. reference
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     if _ok(r.get("speed_mps")):
-        ax1.plot(r.time_s, r.get("speed_mps"), "k", lw=1.0)
+        ax1.plot(r.time_s, r.get("speed_mps"), "k", lw=1.0, **_lone(r.get("speed_mps")))
     if _ok(r.get("heading_deg")):
-        ax2.plot(r.time_s, r.get("heading_deg"), "k", lw=1.0)
+        ax2.plot(r.time_s, r.get("heading_deg"), "k", lw=1.0, **_lone(r.get("heading_deg")))
     ax1.set_ylabel("speed [m/s]")
     ax2.set_ylabel("heading [deg]")
     ax2.set_xlabel("time [s]")

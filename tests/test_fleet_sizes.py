@@ -309,3 +309,35 @@ def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log
     finally:
         for fig in figures:
             plt.close(fig)
+
+
+def test_a_log_of_one_tick_draws_each_sample_as_a_point(tmp_path):
+    # A line through one sample draws nothing: the formation error, separation, decision and
+    # reference figures of a one-tick flight were empty axes under a legend.
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    scenario = write_fleet(tmp_path / "tick.yaml", [1, 2, 3], duration_s=0.01)  # 100 Hz: 1 tick
+    log = tmp_path / "tick.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    figures = _drawn_figures(log, tmp_path / "plots")
+    try:
+        assert len(figures) == 5
+        drawn = 0
+        for fig in figures:
+            if "trajectories" in fig.axes[0].get_title():
+                continue  # each track has its mark at 0 s
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    x = [v for v in line.get_xdata() if v == v]
+                    if len(x) == 1 and line.get_label() != "_nolegend_" \
+                            and not line.get_label().startswith("eps"):
+                        assert line.get_marker() not in ("None", "", " ", None), \
+                            (fig.axes[0].get_title(), line.get_label())
+                        drawn += 1
+        # 3 formation errors, 3 pairs, 3 x 3 decision rows, the global state, speed, heading
+        assert drawn >= 3 + 3 + 9 + 1 + 2, drawn
+    finally:
+        for fig in figures:
+            plt.close(fig)
