@@ -8,8 +8,9 @@ command. Turbulence is off and the seed fixed, so the numbers are deterministic.
 Definitions (classical, Ogata):
   settling time: from the step until the response stays inside the band for the rest of the run
                  (band: 2 % of the step for airspeed, 5 % for turn rate, 1 m for altitude);
-  overshoot:     peak beyond the new set-point, in % of the step (airspeed, turn rate) or
-                 metres (altitude);
+  overshoot:     peak beyond the new set-point, in the channel's unit (``overshoot_mps``,
+                 ``_rps``, ``_m``) and in % of the step (``overshoot_pct``); the spec limits
+                 the % for airspeed, the metres for altitude;
   rise to 90 %:  first time the response reaches 90 % of the step (turn rate);
   steady-state error: |mean of the last 2 s - command|, in % of the step (not of the
                  command: 1 m/s off a 3 m/s step at 19 m/s is 33 %, not 5 %).
@@ -47,22 +48,38 @@ class StepSpec:
     altitude_airspeed_dev_max_mps: float = 2.0
 
 
+# A channel's figures are in its unit, named by it as tune's --json rows name theirs.
+_UNIT_KEY = {"airspeed": "mps", "turn_rate": "rps", "altitude": "m"}
+
+
 @dataclass(frozen=True)
 class StepMetrics:
+    """One step's figures. ``step``, ``overshoot`` and ``final_value`` are in the channel's
+    unit, which their names carry: ``_mps`` (airspeed), ``_rps`` (turn rate), ``_m``
+    (altitude); the other two channels' fields are None. ``overshoot_pct`` is the overshoot in %
+    of the step for every channel (the altitude spec is in m: ``overshoot_m``)."""
+
     channel: str                      # "airspeed", "turn_rate", "altitude"
-    step: float                       # size of the command step (m/s, rad/s, m)
     integration_rate_hz: float
     settling_time_s: float | None     # None: never settled inside the run
-    overshoot: float                  # % of step (airspeed, turn rate) or m (altitude)
+    overshoot_pct: float              # peak beyond the set-point, % of the step
     rise90_time_s: float | None
     steady_state_error_pct: float
     max_sideslip_deg: float
     max_airspeed_deviation_mps: float  # from the commanded airspeed, after the step
     max_altitude_deviation_m: float    # from the commanded altitude, after the step
-    final_value: float
     passed: bool
     failures: tuple[str, ...] = field(default_factory=tuple)
     lost: str | None = None  # the aircraft was lost during the step ("stall", ...)
+    step_mps: float | None = None     # size of the command step
+    step_rps: float | None = None
+    step_m: float | None = None
+    overshoot_mps: float | None = None  # peak beyond the set-point
+    overshoot_rps: float | None = None
+    overshoot_m: float | None = None
+    final_value_mps: float | None = None  # mean of the last 2 s
+    final_value_rps: float | None = None
+    final_value_m: float | None = None
 
 
 @dataclass
@@ -136,15 +153,19 @@ def _tail_mean(t: list[float], y: list[float], last_s: float) -> float:
 def _result(channel: str, step: float, rate: float, *, settle, overshoot, rise, sse, trace,
             cmd: Commands, final: float, checks: list[tuple[bool, str]],
             lost: str | None) -> StepMetrics:
+    """``step``, ``overshoot`` (beyond the set-point) and ``final`` in the channel's unit."""
     checks = [(lost is None, f"aircraft lost ({lost})")] + checks
     failures = tuple(msg for ok, msg in checks if not ok)
+    unit = _UNIT_KEY[channel]
     return StepMetrics(
-        channel=channel, step=step, integration_rate_hz=rate, settling_time_s=settle,
-        overshoot=overshoot, rise90_time_s=rise, steady_state_error_pct=sse,
+        channel=channel, integration_rate_hz=rate, settling_time_s=settle,
+        overshoot_pct=overshoot / step * 100.0, rise90_time_s=rise,
+        steady_state_error_pct=sse,
         max_sideslip_deg=math.degrees(max(abs(b) for b in trace.sideslip_rad)),
         max_airspeed_deviation_mps=max(abs(v - cmd.airspeed_mps) for v in trace.airspeed_mps),
         max_altitude_deviation_m=max(abs(h - cmd.altitude_m) for h in trace.altitude_m),
-        final_value=final, passed=not failures, failures=failures, lost=lost)
+        passed=not failures, failures=failures, lost=lost,
+        **{f"step_{unit}": step, f"overshoot_{unit}": overshoot, f"final_value_{unit}": final})
 
 
 def airspeed_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
@@ -157,15 +178,16 @@ def airspeed_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
                        after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.airspeed_mps, cmd.airspeed_mps,
                             spec.airspeed_band_frac * abs(step))
-    overshoot = max(0.0, (max(tr.airspeed_mps) - cmd.airspeed_mps) / step * 100.0)
+    overshoot_mps = max(0.0, max(tr.airspeed_mps) - cmd.airspeed_mps)
+    overshoot_pct = overshoot_mps / step * 100.0
     final = _tail_mean(tr.t_s, tr.airspeed_mps, 2.0)
-    return _result("airspeed", step, integration_rate_hz, settle=settle, overshoot=overshoot,
+    return _result("airspeed", step, integration_rate_hz, settle=settle, overshoot=overshoot_mps,
                    rise=None, sse=abs(final - cmd.airspeed_mps) / step * 100.0, trace=tr,
                    cmd=cmd, final=final, lost=lost, checks=[
                        (settle is not None and settle <= spec.airspeed_settle_max_s,
                         f"settling {settle} s > {spec.airspeed_settle_max_s} s"),
-                       (overshoot <= spec.airspeed_overshoot_max_pct,
-                        f"overshoot {overshoot:.1f} % > {spec.airspeed_overshoot_max_pct} %")])
+                       (overshoot_pct <= spec.airspeed_overshoot_max_pct,
+                        f"overshoot {overshoot_pct:.1f} % > {spec.airspeed_overshoot_max_pct} %")])
 
 
 def turn_rate_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
@@ -179,10 +201,10 @@ def turn_rate_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     rise = next((t for t, r in zip(tr.t_s, tr.turn_rate_rps) if r >= 0.9 * step), None)
     final = _tail_mean(tr.t_s, tr.turn_rate_rps, 2.0)
     sse = abs(final - step) / step * 100.0
-    overshoot = max(0.0, (max(tr.turn_rate_rps) - step) / step * 100.0)
+    overshoot_rps = max(0.0, max(tr.turn_rate_rps) - step)
     settle = _settling_time(tr.t_s, tr.turn_rate_rps, step, 0.05 * step)
     beta_max = math.degrees(max(abs(b) for b in tr.sideslip_rad))
-    return _result("turn_rate", step, integration_rate_hz, settle=settle, overshoot=overshoot,
+    return _result("turn_rate", step, integration_rate_hz, settle=settle, overshoot=overshoot_rps,
                    rise=rise, sse=sse, trace=tr, cmd=cmd, final=final, lost=lost, checks=[
                        (rise is not None and rise <= spec.turn_rise90_max_s,
                         f"90 % after {rise} s > {spec.turn_rise90_max_s} s"),
@@ -201,16 +223,16 @@ def altitude_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
     tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
                        after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.altitude_m, cmd.altitude_m, spec.altitude_band_m)
-    overshoot = max(0.0, max(tr.altitude_m) - cmd.altitude_m)
+    overshoot_m = max(0.0, max(tr.altitude_m) - cmd.altitude_m)
     final = _tail_mean(tr.t_s, tr.altitude_m, 2.0)
     v_dev = max(abs(v - v0) for v in tr.airspeed_mps)
-    return _result("altitude", step, integration_rate_hz, settle=settle, overshoot=overshoot,
+    return _result("altitude", step, integration_rate_hz, settle=settle, overshoot=overshoot_m,
                    rise=None, sse=abs(final - cmd.altitude_m) / step * 100.0, trace=tr,
                    cmd=cmd, final=final, lost=lost, checks=[
                        (settle is not None and settle <= spec.altitude_settle_max_s,
                         f"settling {settle} s > {spec.altitude_settle_max_s} s"),
-                       (overshoot <= spec.altitude_overshoot_max_m,
-                        f"overshoot {overshoot:.2f} m > {spec.altitude_overshoot_max_m} m"),
+                       (overshoot_m <= spec.altitude_overshoot_max_m,
+                        f"overshoot {overshoot_m:.2f} m > {spec.altitude_overshoot_max_m} m"),
                        (v_dev <= spec.altitude_airspeed_dev_max_mps,
                         f"airspeed deviation {v_dev:.2f} m/s > {spec.altitude_airspeed_dev_max_mps}")])
 
@@ -230,21 +252,21 @@ def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec 
             f"{'step':26s} {'measured':44s} {'spec':34s} result"]
     for m in metrics:
         if m.channel == "airspeed":
-            meas = (f"settle(2%) {f(m.settling_time_s)} s, overshoot {m.overshoot:.1f} %")
+            meas = (f"settle(2%) {f(m.settling_time_s)} s, overshoot {m.overshoot_pct:.1f} %")
             want = (f"<= {spec.airspeed_settle_max_s:g} s, <= {spec.airspeed_overshoot_max_pct:g} %")
-            name = f"airspeed +{m.step:g} m/s"
+            name = f"airspeed +{m.step_mps:g} m/s"
         elif m.channel == "turn_rate":
             meas = (f"90% {f(m.rise90_time_s)} s, sse {m.steady_state_error_pct:.1f} %, "
                     f"beta {m.max_sideslip_deg:.2f} deg")
             want = (f"<= {spec.turn_rise90_max_s:g} s, <= {spec.turn_sse_max_pct:g} %, "
                     f"<= {spec.turn_sideslip_max_deg:g} deg")
-            name = f"turn rate 0 -> {m.step:g} rad/s"
+            name = f"turn rate 0 -> {m.step_rps:g} rad/s"
         else:
-            meas = (f"settle(1m) {f(m.settling_time_s)} s, over {m.overshoot:.2f} m, "
+            meas = (f"settle(1m) {f(m.settling_time_s)} s, over {m.overshoot_m:.2f} m, "
                     f"dV {m.max_airspeed_deviation_mps:.2f} m/s")
             want = (f"<= {spec.altitude_settle_max_s:g} s, <= {spec.altitude_overshoot_max_m:g} m, "
                     f"<= {spec.altitude_airspeed_dev_max_mps:g} m/s")
-            name = f"altitude +{m.step:g} m"
+            name = f"altitude +{m.step_m:g} m"
         if m.lost:
             # a lost aircraft's trace is cut short or blown up: its figures (an overshoot of
             # 1e98 %, a "settling" at the last sample) would read as a response, as in `tune`

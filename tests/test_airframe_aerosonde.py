@@ -394,24 +394,24 @@ def test_engine_failure_cuts_thrust(airframe):
 @pytest.mark.parametrize("rate_hz", RATES_HZ)
 def test_airspeed_step(airframe, rate_hz):
     m = airspeed_step(airframe, integration_rate_hz=rate_hz, spec=AEROSONDE_SPEC)
-    print(f"\nairspeed step +{m.step:.2f} m/s: settles (2 %) in {m.settling_time_s:.2f} s, "
-          f"overshoot {m.overshoot:.1f} %, altitude excursion {m.max_altitude_deviation_m:.2f} m")
+    print(f"\nairspeed step +{m.step_mps:.2f} m/s: settles (2 %) in {m.settling_time_s:.2f} s, "
+          f"overshoot {m.overshoot_pct:.1f} %, altitude excursion {m.max_altitude_deviation_m:.2f} m")
     assert m.passed, m.failures
 
 
 @pytest.mark.parametrize("rate_hz", RATES_HZ)
 def test_turn_rate_step(airframe, rate_hz):
     m = turn_rate_step(airframe, integration_rate_hz=rate_hz, spec=AEROSONDE_SPEC)
-    print(f"\nturn-rate step 0 -> {m.step} rad/s: 90 % at {m.rise90_time_s:.2f} s, steady-state "
-          f"error {m.steady_state_error_pct:.2f} %, overshoot {m.overshoot:.1f} %, "
+    print(f"\nturn-rate step 0 -> {m.step_rps} rad/s: 90 % at {m.rise90_time_s:.2f} s, steady-state "
+          f"error {m.steady_state_error_pct:.2f} %, overshoot {m.overshoot_pct:.1f} %, "
           f"|beta| max {m.max_sideslip_deg:.2f} deg")
     assert m.passed, m.failures
-    assert m.overshoot <= 10.0  # not in the spec; keeps the turn PI from being retuned into a bump
+    assert m.overshoot_pct <= 10.0  # not in the spec; keeps the turn PI from being retuned into a bump
 
 
 @pytest.mark.parametrize("rate_hz", RATES_HZ)
 def test_altitude_step(airframe, rate_hz):
     m = altitude_step(airframe, integration_rate_hz=rate_hz, spec=AEROSONDE_SPEC)
-    print(f"\naltitude step +{m.step:g} m: settles (1 m) in {m.settling_time_s:.2f} s, overshoot "
-          f"{m.overshoot:.2f} m, airspeed excursion {m.max_airspeed_deviation_mps:.2f} m/s")
+    print(f"\naltitude step +{m.step_m:g} m: settles (1 m) in {m.settling_time_s:.2f} s, overshoot "
+          f"{m.overshoot_m:.2f} m, airspeed excursion {m.max_airspeed_deviation_mps:.2f} m/s")
     assert m.passed, m.failures

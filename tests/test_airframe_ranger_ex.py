@@ -39,7 +39,7 @@ def _aircraft(airframe, rate_hz=200.0, seed=1):
 def test_airspeed_step_settles_within_spec(ranger):
     m = sr.airspeed_step(ranger, integration_rate_hz=200.0)
     assert m.settling_time_s is not None and m.settling_time_s <= SPEC.airspeed_settle_max_s, m
-    assert m.overshoot <= SPEC.airspeed_overshoot_max_pct, m
+    assert m.overshoot_pct <= SPEC.airspeed_overshoot_max_pct, m
     assert m.passed, m.failures
 
 
@@ -54,9 +54,34 @@ def test_turn_rate_step_within_spec(ranger):
 def test_altitude_step_within_spec(ranger):
     m = sr.altitude_step(ranger, integration_rate_hz=200.0)
     assert m.settling_time_s is not None and m.settling_time_s <= SPEC.altitude_settle_max_s, m
-    assert m.overshoot <= SPEC.altitude_overshoot_max_m, m
+    assert m.overshoot_m <= SPEC.altitude_overshoot_max_m, m
     assert m.max_airspeed_deviation_mps <= SPEC.altitude_airspeed_dev_max_mps, m
     assert m.passed, m.failures
+
+
+def test_step_figures_name_their_unit(ranger):
+    # step, overshoot and final_value were in m/s, rad/s or m by channel (the overshoot in % of
+    # the step, or in m for altitude) with nothing in their names to say which: named as
+    # tune's --json rows name them, each channel fills its own unit's fields.
+    import dataclasses
+
+    unitless = {"channel", "passed", "failures", "lost"}
+    suffixes = ("_mps", "_rps", "_m", "_pct", "_s", "_deg", "_hz")
+    names = {f.name for f in dataclasses.fields(sr.StepMetrics)}
+    assert all(n in unitless or n.endswith(suffixes) for n in names), sorted(names)
+    for m, unit, cmd in ((sr.airspeed_step(ranger, duration_s=4.0), "mps", 3.0),
+                         (sr.turn_rate_step(ranger, duration_s=4.0), "rps", 0.1),
+                         (sr.altitude_step(ranger, duration_s=4.0), "m", 20.0)):
+        fields = dataclasses.asdict(m)
+        assert fields[f"step_{unit}"] == cmd, m
+        assert fields[f"overshoot_{unit}"] >= 0.0 and math.isfinite(fields[f"final_value_{unit}"])
+        assert m.overshoot_pct == pytest.approx(fields[f"overshoot_{unit}"] / cmd * 100.0)
+        others = {n for n in names if n.endswith(("_mps", "_rps", "_m"))
+                  and n.startswith(("step_", "overshoot_", "final_value_"))
+                  and not n.endswith(f"_{unit}")}
+        assert all(fields[n] is None for n in others), (m.channel, others)
+    # altitude above ground, climbing from 100 m towards 120 m
+    assert 100.0 < m.final_value_m <= 120.0 + m.overshoot_m, m
 
 
 def test_step_responses_are_deterministic(ranger):

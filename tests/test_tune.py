@@ -57,12 +57,12 @@ def test_tune_aerosonde_json_agrees_with_formation_steps(tmp_path, capsys) -> No
     rows = {r["channel"]: r for r in report["before"] if r["manoeuvre"] not in ("join", "turn")}
     steps = {m.channel: m for m in all_steps(load_airframe("aerosonde"))}
     assert rows["airspeed"]["settling_time_s"] == pytest.approx(steps["airspeed"].settling_time_s)
-    assert rows["airspeed"]["overshoot_pct"] == pytest.approx(steps["airspeed"].overshoot)
+    assert rows["airspeed"]["overshoot_pct"] == pytest.approx(steps["airspeed"].overshoot_pct)
     assert rows["turn_rate"]["rise_time_s"] == pytest.approx(steps["turn_rate"].rise90_time_s)
     assert rows["turn_rate"]["steady_state_error_pct"] == pytest.approx(
         steps["turn_rate"].steady_state_error_pct)
     assert rows["altitude"]["settling_time_s"] == pytest.approx(steps["altitude"].settling_time_s)
-    assert rows["altitude"]["overshoot_m"] == pytest.approx(steps["altitude"].overshoot)
+    assert rows["altitude"]["overshoot_m"] == pytest.approx(steps["altitude"].overshoot_m)
     assert all(not r["failures"] for r in rows.values())
     join = [r for r in report["before"] if r["manoeuvre"] == "join"]
     assert {r["channel"] for r in join} == {"along_track", "cross_track"}
