@@ -268,16 +268,18 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
             assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < 1.5, (aid, key)
 
 
-def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: str = "4"):
-    """The simulator's vehicles and one fly for the whole fleet over loopback, flown to the
-    end; both must exit 0. Returns fly's summary, its stderr and the simulator's summary."""
+def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: str = "4",
+                  fly_args: tuple[str, ...] = ()):
+    """The simulator's vehicles and one fly for the whole fleet over loopback (with
+    ``fly_args``), flown to the end; both must exit 0. Returns fly's summary, its stderr and
+    the simulator's summary."""
     port = free_udp_port()
     sim = formation_popen(["run", str(scenario), "--duration", duration_s, "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", realtime, "--no-log",
                            "--no-progress", "--summary", str(tmp_path / "split.json")])
     time.sleep(0.5)
     fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
-                     duration_s, "--summary", str(tmp_path / "fly.json")])
+                     duration_s, "--summary", str(tmp_path / "fly.json"), *fly_args])
     rc_fly, _, err_fly = _wait(fly, 60)
     rc_sim, _, err_sim = _wait(sim, 60)
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
@@ -911,24 +913,8 @@ def test_fly_at_a_slow_rate_sends_each_steps_targets_once(tmp_path):
     again every 0.5 s of wall time (at --realtime 2: once a step; at 1x, 45 targets and 117
     resent). Only a clock that stands still (the simulator's t = 0 gate, samples repeated
     with the same time) is answered with the targets again."""
-    scenario = str(SCENARIOS / "sine_pid.yaml")
-    port = free_udp_port()
-    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "2", "--no-log",
-                           "--no-progress"])
-    fly = None
-    try:
-        time.sleep(0.5)
-        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
-                         "--rate", "0.5", "--summary", str(tmp_path / "fly.json")])
-        rc_fly, out_fly, err_fly = _wait(fly, 60)
-        rc_sim, _, err_sim = _wait(sim, 60)
-    finally:
-        for p in (fly, sim):
-            if p is not None and p.poll() is None:
-                p.kill()
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
-    f = json.loads((tmp_path / "fly.json").read_text())
+    f, _, _ = _split_flight(SCENARIOS / "sine_pid.yaml", "8", tmp_path, realtime="2",
+                            fly_args=("--rate", "0.5"))
     assert f["status"] == "completed" and f["control_steps"] == 4, f
     assert f["commands_sent"] == 36 and f["targets_resent"] == 0, f
     assert f["acks_accepted"] == 36, f
