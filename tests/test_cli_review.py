@@ -30,6 +30,13 @@ def _assert_bad_input(proc, *needles: str) -> str:
     return err
 
 
+def _validates(tmp_path: Path, text: str) -> None:
+    good = tmp_path / "good.yaml"
+    good.write_text(text)
+    proc = run_cli(["validate", str(good)], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+
+
 def _bad_run_writes_nothing(tmp_path: Path, text: str, *needles: str,
                             extra: tuple[str, ...] = ()) -> None:
     bad = tmp_path / "bad.yaml"
@@ -76,12 +83,9 @@ def test_non_finite_and_huge_numbers_are_bad_input(case: str, tmp_path: Path) ->
 
 
 def test_infinity_where_it_means_unlimited_still_validates(tmp_path: Path) -> None:
-    good = tmp_path / "inf.yaml"
-    good.write_text(_mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
-                            "radio: {range_m: .inf, stale_after_s: .inf}").replace(
+    _validates(tmp_path, _mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
+                                 "radio: {range_m: .inf, stale_after_s: .inf}").replace(
         "controller: {type: pid}", "controller: {type: pid, turn: {n_f: .inf}}", 1))
-    proc = run_cli(["validate", str(good)], cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
 
 
 def test_duration_shorter_than_one_tick_is_bad_input(tmp_path: Path) -> None:
@@ -297,12 +301,9 @@ def test_infinity_as_text_is_bad_input_with_the_yaml_spelling(tmp_path: Path) ->
 def test_ints_and_exponents_for_float_fields_still_validate(tmp_path: Path) -> None:
     # an int for a float field is a number; so is a plain 5e-3, which PyYAML alone reads as
     # text (YAML 1.1): refusing text must not refuse them
-    good = tmp_path / "good.yaml"
-    good.write_text(_mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
-                            "radio: {loss_probability: 0, latency_s: 5e-3}").replace(
+    _validates(tmp_path, _mutate("radio: {loss_probability: 0.0, latency_s: 0.0}",
+                                 "radio: {loss_probability: 0, latency_s: 5e-3}").replace(
         "controller: {type: pid}", "controller: {type: pid, speed: {kp: 2E-2, kd: 1}}", 1))
-    proc = run_cli(["validate", str(good)], cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
 
 
 def test_an_oversized_input_is_refused_unread(tmp_path: Path) -> None:
