@@ -27,6 +27,9 @@ from pathlib import Path
 from formation.errors import EXIT_OK, ConfigError
 
 MARK_EVERY_S = 10.0
+# Samples further apart than this many times a series' usual period are a gap (a chunk that
+# `formation repair` skipped): the line breaks there instead of crossing the lost time
+GAP_FACTOR = 3.0
 MAX_NAMED_PAIRS = 10  # separation.png names (colours) at most this many pairs: the closest
 MAX_LEGEND_INSIDE = 6  # legend entries drawn over the axes; beyond, the legend goes beside them
 # An aircraft's colour, by its place in the fleet: matplotlib's ten (C0..C9, so the shipped
@@ -166,6 +169,38 @@ def _lone(xs: list[float]) -> dict:
     return {"marker": "o", "ms": 5} if sum(not math.isnan(x) for x in xs) == 1 else {}
 
 
+def _with_gaps(data: FlightData) -> FlightData:
+    """``data`` with a NaN row inside each gap of each series, so every figure breaks its lines
+    there: a log repaired past a damaged chunk was drawn with straight lines across the second
+    it lost, as if the aircraft had flown them."""
+    return FlightData({aid: _gapped(s) for aid, s in data.agents.items()},
+                      _gapped(data.reference), _gapped(data.fleet), data.metadata,
+                      data.start_ns)
+
+
+def _gapped(s: Series) -> Series:
+    t = s.time_s
+    if len(t) < 3:
+        return s
+    steps = sorted(b - a for a, b in zip(t, t[1:]))
+    usual = steps[len(steps) // 2]
+    gaps = [i for i in range(len(t) - 1) if t[i + 1] - t[i] > GAP_FACTOR * usual]
+    if not gaps or not usual > 0.0:
+        return s
+    out = Series([], {k: [] for k in s.values})
+    start = 0
+    for i in gaps + [len(t) - 1]:
+        out.time_s.extend(t[start:i + 1])
+        for k, col in s.values.items():
+            out.values[k].extend(col[start:i + 1])
+        if i < len(t) - 1:  # the break: one sample's period after the last before the gap
+            out.time_s.append(t[i] + usual)
+            for col in out.values.values():
+                col.append(math.nan)
+        start = i + 1
+    return out
+
+
 def _ok(xs: list[float] | None) -> bool:
     return bool(xs) and any(not math.isnan(x) for x in xs)
 
@@ -178,6 +213,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
 
     import io
 
+    data = _with_gaps(data)
     # Every figure is drawn in memory first, so a figure that fails to draw leaves no
     # half-written set behind, and the files are written only once all of them exist.
     drawn: list[tuple[Path, bytes]] = []

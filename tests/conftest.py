@@ -38,3 +38,19 @@ def run_cli(args: list[str], *, cwd: Path | None = None, timeout: float = 600,
 @pytest.fixture
 def repo() -> Path:
     return REPO
+
+
+def drawn_figures(log: Path, out: Path) -> list:
+    """The five figures of ``log`` as ``formation plot`` draws them, still open (the caller
+    closes them with matplotlib.pyplot.close)."""
+    import matplotlib.pyplot as plt
+
+    from formation.plot import make_figures, read_flight
+
+    figures, close = [], plt.close
+    plt.close = figures.append  # keep each drawn figure to look at it
+    try:
+        make_figures(read_flight(log), out)
+    finally:
+        plt.close = close
+    return figures

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import REPO, run_cli
+from conftest import REPO, drawn_figures, run_cli
 from mcap_check import check_with_python_reader
 
 
@@ -258,21 +258,6 @@ def test_twelve_aircraft_legends_cover_no_plot(twelve_aircraft_log, tmp_path, mo
             close(fig)
 
 
-def _drawn_figures(log: Path, out: Path) -> list:
-    """The five figures of ``log`` as drawn, still open (the caller closes them)."""
-    import matplotlib.pyplot as plt
-
-    from formation.plot import make_figures, read_flight
-
-    figures, close = [], plt.close
-    plt.close = figures.append  # keep each drawn figure to look at it
-    try:
-        make_figures(read_flight(log), out)
-    finally:
-        plt.close = close
-    return figures
-
-
 def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log, tmp_path):
     # The figures cycled matplotlib's ten colours: uav11 was drawn in uav1's blue and uav12 in
     # uav2's orange, in the tracks, the formation errors and the decision rows alike.
@@ -283,7 +268,7 @@ def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log
     import matplotlib.colors as mc
     import matplotlib.pyplot as plt
 
-    figures = _drawn_figures(twelve_aircraft_log, tmp_path / "plots")
+    figures = drawn_figures(twelve_aircraft_log, tmp_path / "plots")
     try:
         per_figure = []
         for fig in figures:
@@ -321,7 +306,7 @@ def test_a_log_of_one_tick_draws_each_sample_as_a_point(tmp_path):
     log = tmp_path / "tick.mcap"
     proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
     assert proc.returncode == 0, proc.stderr
-    figures = _drawn_figures(log, tmp_path / "plots")
+    figures = drawn_figures(log, tmp_path / "plots")
     try:
         assert len(figures) == 5
         drawn = 0

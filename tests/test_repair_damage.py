@@ -20,7 +20,7 @@ from formation.errors import ConfigError, FormationError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mcap_check  # noqa: E402
-from conftest import SCENARIOS  # noqa: E402
+from conftest import SCENARIOS, drawn_figures  # noqa: E402
 
 
 def _repair_cli(argv: list[str], capsys) -> tuple[int, str, list[str]]:
@@ -140,6 +140,45 @@ def test_a_damaged_chunk_in_the_middle_loses_only_that_chunk(real_log, tmp_path,
     assert len(times) == len(full.messages["/uav1/state"]) - sum(
         1 for t, k in lost if t == "/uav1/state")
     assert max(b - a for a, b in zip(times, times[1:])) == pytest.approx(1.02)
+
+
+def test_the_figures_of_a_repaired_log_break_at_the_lost_second(real_log, tmp_path, capsys):
+    """The plot of a log repaired past a damaged chunk drew straight lines across the second it
+    lost, as if the aircraft had flown them: every line over that second now breaks in it."""
+    pytest.importorskip("matplotlib")
+    import math
+
+    import matplotlib.pyplot as plt
+
+    path, chunks, _ = real_log
+    bad = bytearray(path.read_bytes())
+    middle = chunks[2].chunk_start_offset + chunks[2].chunk_length // 2
+    bad[middle:middle + 64] = bytes(64)
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    assert _repair_cli([str(src), "--out", str(out)], capsys)[0] == 0
+    times = plot.read_flight(out).agents[1].time_s
+    i = max(range(len(times) - 1), key=lambda k: times[k + 1] - times[k])
+    before, after = times[i], times[i + 1]
+    assert after - before > 0.9  # the lost chunk's second
+    figures = drawn_figures(out, tmp_path / "plots")
+    try:
+        crossing = 0
+        for fig in figures:
+            if "trajectories" in fig.axes[0].get_title():
+                continue  # east against north: no time axis
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    x, y = list(line.get_xdata()), list(line.get_ydata())
+                    if len(x) < 3 or not (min(x) < before and max(x) > after):
+                        continue  # a margin's or a reference line's two ends
+                    crossing += 1
+                    assert any(before < xi < after and math.isnan(yi) for xi, yi in zip(x, y)), \
+                        (fig.axes[0].get_title(), ax.get_ylabel(), line.get_label())
+        assert crossing >= 3 + 3 + 1, crossing  # errors, pairs, decision rows, reference, ...
+    finally:
+        for fig in figures:
+            plt.close(fig)
 
 
 def test_a_garbage_chunk_length_is_read_past(real_log, tmp_path, capsys):
