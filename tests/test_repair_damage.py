@@ -23,6 +23,21 @@ import mcap_check  # noqa: E402
 from conftest import SCENARIOS, drawn_figures  # noqa: E402
 
 
+def _repair_damaged(bad: bytes, tmp_path: Path, capsys):
+    """``bad`` written as bad.mcap and repaired to fixed.mcap: (src, out, _repair_cli's)."""
+    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    src.write_bytes(bytes(bad))
+    return src, out, _repair_cli([str(src), "--out", str(out)], capsys)
+
+
+def _zeroed(data: bytes, chunk) -> bytearray:
+    """``data`` with 64 zero bytes in the middle of ``chunk`` (a bad copy): zstd fails."""
+    bad = bytearray(data)
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    bad[middle:middle + 64] = bytes(64)
+    return bad
+
+
 def _repair_cli(argv: list[str], capsys) -> tuple[int, str, list[str]]:
     """Exit code, stdout and stderr lines of ``formation repair ARGV``, as formation.cli.main
     maps them (test_log's helper, keeping stdout)."""
@@ -105,15 +120,12 @@ def test_a_damaged_chunk_in_the_middle_loses_only_that_chunk(real_log, tmp_path,
     path, chunks, full = real_log
     data = path.read_bytes()
     victim = chunks[2]
-    bad = bytearray(data)
-    if damage == "zeroed":  # a run of zeros from a bad copy: zstd fails
-        middle = victim.chunk_start_offset + victim.chunk_length // 2
-        bad[middle:middle + 64] = bytes(64)
+    if damage == "zeroed":
+        bad = _zeroed(data, victim)
     else:  # one flipped bit in the compressed bytes
+        bad = bytearray(data)
         bad[victim.chunk_start_offset + victim.chunk_length - 200] ^= 0x10
-    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
-    src.write_bytes(bytes(bad))
-    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    src, out, (code, line, err) = _repair_damaged(bad, tmp_path, capsys)
     assert code == 0, err
     py = mcap_check.check_all(out)  # @mcap/core, pymcap-cli doctor, the Python reader
     lost, n_lost = _chunk_keys(data, victim)
@@ -151,12 +163,9 @@ def test_the_figures_of_a_repaired_log_break_at_the_lost_second(real_log, tmp_pa
     import matplotlib.pyplot as plt
 
     path, chunks, _ = real_log
-    bad = bytearray(path.read_bytes())
-    middle = chunks[2].chunk_start_offset + chunks[2].chunk_length // 2
-    bad[middle:middle + 64] = bytes(64)
-    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
-    src.write_bytes(bytes(bad))
-    assert _repair_cli([str(src), "--out", str(out)], capsys)[0] == 0
+    _, out, (code, _, err) = _repair_damaged(_zeroed(path.read_bytes(), chunks[2]), tmp_path,
+                                             capsys)
+    assert code == 0, err
     times = plot.read_flight(out).agents[1].time_s
     i = max(range(len(times) - 1), key=lambda k: times[k + 1] - times[k])
     before, after = times[i], times[i + 1]
@@ -191,9 +200,7 @@ def test_a_garbage_chunk_length_is_read_past(real_log, tmp_path, capsys):
     victim = chunks[2]
     bad = bytearray(data)
     bad[victim.chunk_start_offset + 1:victim.chunk_start_offset + 9] = b"\x13\x37" * 4
-    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
-    src.write_bytes(bytes(bad))
-    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    src, out, (code, line, err) = _repair_damaged(bad, tmp_path, capsys)
     assert code == 0, err
     assert line.endswith("complete input, rewritten"), line
     py = mcap_check.check_all(out)
@@ -231,9 +238,7 @@ def test_the_first_chunk_damaged_keeps_later_messages_on_its_channels(real_log, 
     first = chunks[0]
     bad = bytearray(data)
     bad[first.chunk_start_offset + first.chunk_length - 100] ^= 0x01
-    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
-    src.write_bytes(bytes(bad))
-    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    src, out, (code, line, err) = _repair_damaged(bad, tmp_path, capsys)
     assert code == 0, err
     py = mcap_check.check_all(out)
     in_first: set[tuple[str, int]] = set()
@@ -273,9 +278,7 @@ def test_garbage_length_with_no_intact_chunk_after_it_stops_there(real_log, tmp_
     offset = closing[0].offset
     bad = bytearray(data)
     bad[offset + 1:offset + 9] = b"\xee" * 8
-    src, out = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
-    src.write_bytes(bytes(bad))
-    code, line, err = _repair_cli([str(src), "--out", str(out)], capsys)
+    src, out, (code, line, err) = _repair_damaged(bad, tmp_path, capsys)
     assert code == 0, err
     py = mcap_check.check_all(out)
     assert py.messages == full.messages
