@@ -184,8 +184,10 @@ def _gapped(s: Series) -> Series:
         return s
     steps = sorted(b - a for a, b in zip(t, t[1:]))
     usual = steps[len(steps) // 2]
+    if not usual > 0.0:
+        return s
     gaps = [i for i in range(len(t) - 1) if t[i + 1] - t[i] > GAP_FACTOR * usual]
-    if not gaps or not usual > 0.0:
+    if not gaps:
         return s
     out = Series([], {k: [] for k in s.values})
     start = 0
