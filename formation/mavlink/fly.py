@@ -187,7 +187,7 @@ class _Flight:
     def __init__(self, args: argparse.Namespace) -> None:
         from formation.commands.run import _prepare_outputs, apply_overrides, check_outputs
         from formation.interfaces import GeodeticOrigin
-        from formation.mavlink.transport import Transport, parse_endpoint
+        from formation.mavlink.transport import open_transports, parse_endpoint
         from formation.orchestrator import build_agent_controller
         from formation.radio import RadioLink
         from formation.reference import FormationGeometry, VirtualLeader
@@ -240,7 +240,7 @@ class _Flight:
         self.outer_dt_s = 1.0 / sc.rates.outer_loop_hz
         self.leader_steps = 0
         self.dt_s = 1.0 / args.rate
-        self.transports = [Transport(e, option="--mavlink") for e in endpoints]
+        self.transports = open_transports([(e, "--mavlink") for e in endpoints])
         self.mav = [mavlink.MAVLink(_Sink(t), srcSystem=args.source_system,
                                     srcComponent=COMPANION_COMPONENT) for t in self.transports]
         self.parsers: dict[tuple[int, object], mavlink.MAVLink] = {}

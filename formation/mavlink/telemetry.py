@@ -276,7 +276,7 @@ def build_live(loaded, *, mavlink_endpoints: list[str] | None,
     from formation.errors import ConfigError
     from formation.interfaces import GeodeticOrigin
     from formation.mavlink.pacing import RealtimePacer
-    from formation.mavlink.transport import parse_endpoint
+    from formation.mavlink.transport import open_transports, parse_endpoint
 
     sc = loaded.scenario
     gcs = [parse_endpoint(e, option="--mavlink") for e in (mavlink_endpoints or [])]
@@ -320,10 +320,10 @@ def build_live(loaded, *, mavlink_endpoints: list[str] | None,
         if veh is not None:
             guided = {aid: GuidedTargets(lim, origin.altitude_msl_m) for aid, lim in limits.items()}
             factory = guided_factory(guided)
-        transports = [Transport(e, option="--mavlink") for e in gcs]
+        transports = open_transports([(e, "--mavlink") for e in gcs]
+                                     + [(e, "--vehicles") for e in vehs])
         carried: list = [None] * len(gcs)
-        for i, e in enumerate(vehs):
-            transports.append(Transport(e, option="--vehicles"))
+        for i in range(len(vehs)):
             carried.append(None if len(vehs) == 1 else [ids[i]])
         observers.append(MavlinkTelemetry(
             transports, agent_limits=limits, origin=origin,

@@ -79,6 +79,21 @@ def resolve(endpoint: Endpoint, *, option: str = "endpoint") -> tuple[str, int]:
     return infos[0][4][0], endpoint.port
 
 
+def open_transports(endpoints: list[tuple[Endpoint, str]]) -> list[Transport]:
+    """One Transport per (endpoint, option), in order. If one cannot be opened (a port in
+    use, or given twice), those opened before it are closed before the ConfigError leaves:
+    the caller has no list to close them from."""
+    opened: list[Transport] = []
+    try:
+        for endpoint, option in endpoints:
+            opened.append(Transport(endpoint, option=option))
+    except BaseException:
+        for t in opened:
+            t.close()
+        raise
+    return opened
+
+
 class Transport:
     """A non-blocking MAVLink byte pipe. ``receive`` yields (peer, bytes) pairs so the caller
     can keep one parser per peer (two senders' half-frames must never be spliced)."""
@@ -95,6 +110,7 @@ class Transport:
         self._next_connect_s = 0.0
         self.closed = False
         scheme = endpoint.scheme
+        s: socket.socket | None = None
         try:
             if scheme in ("udpin", "udpout"):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -114,6 +130,8 @@ class Transport:
             else:
                 self._connect()
         except OSError as exc:
+            if s is not None:   # a port in use: the socket that could not bind stays ours
+                s.close()
             raise ConfigError(f"{endpoint}: {exc.strerror or exc}", field=option) from None
 
     # ------------------------------------------------------------------ tcp plumbing
