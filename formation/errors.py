@@ -69,9 +69,3 @@ class TrimError(FormationError, RuntimeError):
 
 class ModelError(ConfigError):
     """A Dec-POMDP model or policy is malformed or inconsistent."""
-
-
-class FlightError(FormationError, RuntimeError):
-    """The flight itself failed (aircraft lost); the run has a status, not a crash."""
-
-    exit_code = EXIT_FLIGHT_FAILED

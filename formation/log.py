@@ -75,11 +75,6 @@ def frame_id(agent_id: int) -> str:
     return f"uav{agent_id}"
 
 
-def log_time_ns(start_time_ns: int, time_s: float) -> int:
-    """Nanosecond epoch time of a simulation instant (rounded, never truncated: 0.02*k)."""
-    return start_time_ns + round(time_s * 1e9)
-
-
 # --------------------------------------------------------------------------------------
 # The log
 # --------------------------------------------------------------------------------------

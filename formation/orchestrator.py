@@ -323,11 +323,6 @@ class Simulation:
                     raise
         return result
 
-    def post_event(self, time_s: float, level: str, name: str, message: str) -> None:
-        """Record an event in the run's log, summary and observers (for observers and tools
-        that see something the orchestrator cannot, e.g. a MAVLink mode change)."""
-        self._event(time_s, level, name, message)
-
     def _tick(self, k: int) -> bool:
         t = k * self.outer_dt_s
         # 0. events
@@ -579,8 +574,3 @@ def _aircraft_seed(seed: int, agent_id: int) -> int:
 def _deterministic_part(summary: dict) -> dict:
     """The summary minus wall-clock figures, so the same seed gives the same log bytes."""
     return {k: v for k, v in summary.items() if k not in ("wall_time_s", "realtime_factor")}
-
-
-def run_scenario(loaded: LoadedScenario, *, log_path: Path | None,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
-    return Simulation(loaded, log_path=log_path, progress=progress).run()

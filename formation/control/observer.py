@@ -40,7 +40,7 @@ import math
 from dataclasses import dataclass
 from typing import Collection, Mapping, Optional, Sequence
 
-from formation.interfaces import FormationTargets, Vec3
+from formation.interfaces import Vec3
 
 _dist = math.dist
 
@@ -136,15 +136,6 @@ def hybrid_state(positions_ned_m: Sequence[Vec3], main_ned_m: Sequence[Vec3],
     return GlobalState(state=s, min_separation_m=sep, max_main_error_m=max_main,
                        max_alt_error_m=max_alt, max_nearest_point_m=nearest,
                        isolated_agents=isolated)
-
-
-def hybrid_state_from_targets(positions_ned_m: Sequence[Vec3], targets: FormationTargets,
-                              reference_ned_m: Vec3,
-                              hears: Optional[Sequence[Collection[int]]] = None) -> GlobalState:
-    """:func:`hybrid_state` with points and margins taken from any agent's FormationTargets."""
-    return hybrid_state(positions_ned_m, targets.all_main_ned_m, targets.all_alt_ned_m,
-                        reference_ned_m, eps_d_m=targets.eps_d_m, eps_p_m=targets.eps_p_m,
-                        eps_r_m=targets.eps_r_m, eps_c_m=targets.eps_c_m, hears=hears)
 
 
 def detached_state(positions_ned_m: Sequence[Vec3], formation_points_ned_m: Sequence[Vec3], *,

@@ -128,7 +128,3 @@ class DecPOMDP:
     def joint_action_label(self, ja: int) -> str:
         comps = joint_components(ja, self.action_sizes)
         return "(" + ", ".join(self.action_names[i][c] for i, c in enumerate(comps)) + ")"
-
-    def joint_observation_label(self, jo: int) -> str:
-        comps = joint_components(jo, self.observation_sizes)
-        return "(" + ", ".join(self.observation_names[i][c] for i, c in enumerate(comps)) + ")"
