@@ -609,3 +609,32 @@ def test_cli_model_file_of_unknown_type_does_not_suggest_a_builder_spec(tmp_path
     assert proc.stderr.strip().splitlines() == [
         f"formation solve: {model}: unknown model file type (expected a .dpomdp or .npz "
         "file, or a builder name: detached, hybrid, sized with --agents N)"]
+
+
+def test_native_model_with_a_negative_entry_says_so(tmp_path):
+    """A row such as [1.5, -0.5] sums to 1: DecPOMDP.validate rejected it as 'sums to 1, not 1'
+    (and named an O row's next state 'state'), where the .dpomdp reader says 'has a negative
+    entry'."""
+    m = read_dpomdp(BENCH / "Mars.dpomdp")
+    t = m.transition.copy()
+    t[0, 1] = 0.0
+    t[0, 1, 0], t[0, 1, 1] = 1.5, -0.5
+    m.transition = t
+    with pytest.raises(ModelError) as err:
+        load_native(save_native(m, tmp_path / "neg_t.npz"))
+    assert f"T row for joint action 0 {m.joint_action_label(0)}, state " \
+           f"{m.state_names[1]!r} has a negative entry" in err.value.message
+    m = read_dpomdp(BENCH / "Mars.dpomdp")
+    o = m.observation.copy()
+    o[0, 2] = 0.0
+    o[0, 2, 0], o[0, 2, 1] = 2.0, -1.0
+    m.observation = o
+    with pytest.raises(ModelError, match=f"O row for .*, next state {m.state_names[2]!r} has a "
+                                         "negative entry"):
+        load_native(save_native(m, tmp_path / "neg_o.npz"))
+    m = read_dpomdp(BENCH / "Mars.dpomdp")
+    b0 = np.zeros_like(m.initial_belief)
+    b0[0], b0[1] = 1.5, -0.5
+    m.initial_belief = b0
+    with pytest.raises(ModelError, match="initial belief has a negative entry"):
+        load_native(save_native(m, tmp_path / "neg_b0.npz"))

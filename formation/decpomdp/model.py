@@ -97,7 +97,10 @@ class DecPOMDP:
         if self.initial_belief.shape != (S,):
             raise ModelError(f"initial belief has shape {self.initial_belief.shape}, expected ({S},)",
                              source=self.name)
-        if abs(self.initial_belief.sum() - 1.0) > PROB_TOL or (self.initial_belief < -PROB_TOL).any():
+        if (self.initial_belief < -PROB_TOL).any():
+            # checked apart from the sum: [1.5, -0.5] sums to 1 and was told "sums to 1, not 1"
+            raise ModelError("initial belief has a negative entry", source=self.name)
+        if abs(self.initial_belief.sum() - 1.0) > PROB_TOL:
             raise ModelError(f"initial belief sums to {self.initial_belief.sum():.12g}, not 1",
                              source=self.name)
         if self.transition.shape not in ((JA, S, S), (1, S, S)):
@@ -111,19 +114,24 @@ class DecPOMDP:
                              source=self.name)
         if not 0.0 <= self.discount <= 1.0:
             raise ModelError(f"discount {self.discount} outside [0, 1]", source=self.name)
-        self._check_rows(self.transition, "T", self.state_names)
-        self._check_rows(self.observation, "O", None)
+        self._check_rows(self.transition, "T", "state")
+        self._check_rows(self.observation, "O", "next state")
         return self
 
-    def _check_rows(self, tensor: np.ndarray, label: str, col_names) -> None:
+    def _check_rows(self, tensor: np.ndarray, label: str, row_state: str) -> None:
+        """``row_state``: what the row's state is (O's rows are the state reached)."""
         sums = tensor.sum(axis=2)
-        bad = np.argwhere((np.abs(sums - 1.0) > PROB_TOL) | (tensor < -PROB_TOL).any(axis=2))
+        negative = (tensor < -PROB_TOL).any(axis=2)
+        bad = np.argwhere((np.abs(sums - 1.0) > PROB_TOL) | negative)
         if bad.size:
             ja, s = (int(x) for x in bad[0])
             ja_txt = "any joint action" if tensor.shape[0] == 1 else \
                 f"joint action {ja} {self.joint_action_label(ja)}"
-            raise ModelError(f"{label} row for {ja_txt}, state {self.state_names[s]!r} sums to "
-                             f"{sums[ja, s]:.12g}, not 1", source=self.name)
+            # as the .dpomdp reader says it: a negative entry may leave the sum at 1
+            problem = "has a negative entry" if negative[ja, s] else \
+                f"sums to {sums[ja, s]:.12g}, not 1"
+            raise ModelError(f"{label} row for {ja_txt}, {row_state} {self.state_names[s]!r} "
+                             f"{problem}", source=self.name)
 
     def joint_action_label(self, ja: int) -> str:
         comps = joint_components(ja, self.action_sizes)
