@@ -58,10 +58,12 @@ def root_hint() -> str:
     return f"{ENV_AIRCRAFT_PATH} is not set"
 
 
-def is_installed_copy(root: pathlib.Path) -> bool:
-    """Whether ``root`` is the installed ``formation_aircraft`` package (site-packages), not
-    the repository's aircraft/ (which an editable install also lists) nor a folder of the
-    user's own: a tool must not write there, as the next install replaces it."""
+def is_installed_copy(path: pathlib.Path) -> bool:
+    """Whether ``path`` is, or is inside, the installed ``formation_aircraft`` package
+    (site-packages), not the repository's aircraft/ (which an editable install also lists) nor
+    a folder of the user's own: a tool must not write there, as the next install replaces it.
+    Resolved first: an airframe folder of the user's own root may be a link into the package
+    (the README's "copy aerosonde/ranger_ex there too", done with ``ln -s``)."""
     try:
         import formation_aircraft
     except ModuleNotFoundError:
@@ -69,7 +71,8 @@ def is_installed_copy(root: pathlib.Path) -> bool:
     repo = (pathlib.Path(__file__).resolve().parents[1] / "aircraft").resolve()
     installed = {pathlib.Path(p).resolve() for p in formation_aircraft.__path__
                  if pathlib.Path(p).is_dir()} - {repo}
-    return root.resolve() in installed
+    target = path.resolve()
+    return any(target == d or target.is_relative_to(d) for d in installed)
 
 
 def list_airframes(root: pathlib.Path | None = None) -> list[str]:

@@ -1071,12 +1071,13 @@ def execute(args: argparse.Namespace) -> int:
     png = args.png or Path("logs") / f"tune-{airframe.name}.png"
     check_png(png)
     check_trims(airframe, args.rate)
-    if args.write and is_installed_copy(airframe.root):
+    # the file write_gains replaces: through links, as it writes
+    gains_dir = (airframe.directory / "gains.yaml").resolve().parent
+    if args.write and is_installed_copy(gains_dir):
         raise ConfigError("--write: this is the installed package's copy of the airframe, "
                           "which the next install replaces; copy the airframe folder and "
                           f"systems/ to a folder of your own and set {ENV_AIRCRAFT_PATH} to it",
-                          source=str(airframe.directory), field="write")
-    gains_dir = (airframe.directory / "gains.yaml").resolve().parent
+                          source=str(gains_dir), field="write")
     if args.write and not os.access(gains_dir, os.W_OK | os.X_OK):
         # write_gains puts the new file, its backup and a temporary next to the old one
         raise ConfigError("--write: the gains file's directory is not writable",

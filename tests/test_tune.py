@@ -355,6 +355,38 @@ def test_write_refuses_the_installed_package_copy(tmp_path) -> None:
     assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
 
 
+def test_write_refuses_the_installed_copy_through_a_link_in_a_root_of_ones_own(
+        tmp_path) -> None:
+    """README: "copy aerosonde/ranger_ex there too to keep them"; done with ``ln -s`` into
+    site-packages, the root was the user's own and --write tuned and rewrote the installed
+    copy through the link: the check compared the root, not the file to be replaced."""
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"
+    for folder, target in (("formation", "formation"), ("aircraft", "formation_aircraft")):
+        shutil.copytree(REPO / folder, site / target,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    installed = site / "formation_aircraft" / "ranger_ex"
+    text = (installed / "gains.yaml").read_text()
+    own = tmp_path / "airframes"
+    shutil.copytree(REPO / "aircraft" / "systems", own / "systems")
+    (own / "ranger_ex").symlink_to(installed, target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(site), FORMATION_AIRCRAFT_PATH=str(own))
+    png = tmp_path / "t.png"
+    proc = subprocess.run([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
+                           "--write", "--gains", "speed_kp", "--budget", "2", "--wind-seeds",
+                           "0", "--no-outer", "--workers", "1", "--no-progress",
+                           "--png", str(png)], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "installed package's copy" in lines[0], proc.stderr
+    assert str(installed) in lines[0], lines[0]
+    assert (installed / "gains.yaml").read_text() == text and not png.exists()
+    assert sorted(p.name for p in installed.glob("gains.yaml*")) == ["gains.yaml"]
+
+
 def test_write_refuses_a_gains_file_edited_while_tune_ran(poor_ranger, tmp_path) -> None:
     """The file was read again at the end and the tuned values merged into it: a value the
     user had edited by hand meanwhile was undone, or the file held a combination the search
