@@ -15,9 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
-
-EXIT_INTERRUPTED = 130
+from formation.errors import EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -50,7 +50,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
+from formation.errors import EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError
 
 HEADING_LEAD_S = 2.0  # > the vehicle's HEADING_TIME_CONSTANT_S: it turns at omega meanwhile
 HEARTBEAT_PERIOD_S = 1.0
@@ -64,7 +64,6 @@ TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock o
 # window); one that does not means the vehicle's clock jumped (a reboot, a re-anchored simulator)
 TIMESYNC_SLACK_NS = 5e6
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-EXIT_INTERRUPTED = 130
 # Another sender with our system and component ids (a second fly with the same
 # --source-system). Evidence that an echo of our own traffic cannot give: a TIMESYNC request
 # whose stamp we never made (one is enough), or FOREIGN_EVIDENCE_MIN HEARTBEATs not byte for
