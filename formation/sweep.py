@@ -25,7 +25,10 @@ Outputs are written to ``*.partial`` files and renamed at the end, so a failed s
 input, unreachable Ray) leaves an earlier sweep's files untouched. A sweep that ends replaces
 an earlier one in its folder: with ``--keep-logs`` the earlier sweep's run logs
 (``logs/runNNNN-seedS.mcap``) are removed, so the folder holds this table's runs only;
-without, they are left and the report says they are not this table's.
+without, they are left and the report says they are not this table's. That holds for an
+interrupted sweep too: the earlier sweep's logs that carry the names of runs this one never
+finished are not this table's, and the logs of the runs the interrupt cut short (closed and
+indexed, as ``formation run`` leaves them) are kept and named as such in the report.
 
 A sweep has at most ``MAX_RUNS`` (100 000) runs; more is bad input, refused before anything is
 built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
@@ -140,6 +143,7 @@ def execute(args: argparse.Namespace) -> int:
     workers = None if backend.address else min(backend.workers or default_workers(), len(jobs))
     progress = StderrProgress(f"sweep {name}", enabled=not args.no_progress)
     _prepare_out(out_dir, args.keep_logs)
+    before = _log_files(out_dir / "logs")
     t0 = time.perf_counter()
     interrupted = None
     try:
@@ -157,7 +161,8 @@ def execute(args: argparse.Namespace) -> int:
     # this one's with nothing to tell them apart: removed when this sweep keeps its own logs
     # (a folder of mixed runs), named otherwise (not deleted unasked: they may be all that
     # is left of a long sweep).
-    earlier = _earlier_logs(out_dir / "logs", jobs)
+    finished = [job for job, res in zip(jobs, results) if res is not None]
+    earlier, cut_short = _stale_logs(out_dir / "logs", finished, before)
     if args.keep_logs:
         for path in earlier:
             path.unlink(missing_ok=True)
@@ -180,6 +185,9 @@ def execute(args: argparse.Namespace) -> int:
         print(f"note: {out_dir / 'logs'}: " + (
             f"removed {len(earlier)} logs of an earlier sweep into this folder" if args.keep_logs
             else f"{len(earlier)} logs of an earlier sweep, not runs of this table"))
+    if cut_short:
+        print(f"note: {out_dir / 'logs'}: {len(cut_short)} logs of runs the interrupt cut "
+              f"short, not runs of this table: {', '.join(p.name for p in cut_short)}")
     print(f"table: {out_dir / 'sweep.csv'}  (and sweep.json)")
     if interrupted is not None:
         raise interrupted
@@ -375,14 +383,28 @@ def make_jobs(loaded, grid: list[GridPoint], seeds: list[int],
 _RUN_LOG = re.compile(r"run\d{4,}-seed\d+\.mcap(\.partial)?")
 
 
-def _earlier_logs(log_dir: Path, jobs: list[dict]) -> list[Path]:
-    """Run logs in ``log_dir`` (by their name) that no job of this sweep writes."""
+def _log_files(log_dir: Path) -> dict[str, int]:
+    """Run logs in ``log_dir`` by name, with their inode (a run's final rename makes a new one)."""
     if not log_dir.is_dir():
-        return []
-    ours = {Path(j["log_path"]).name for j in jobs if j["log_path"]}
+        return {}
+    return {p.name: p.stat().st_ino for p in log_dir.iterdir()
+            if _RUN_LOG.fullmatch(p.name) and p.is_file()}
+
+
+def _stale_logs(log_dir: Path, finished: list[dict],
+                before: dict[str, int]) -> tuple[list[Path], list[Path]]:
+    """Run logs in ``log_dir`` that are not of a run in this table: (those of an earlier
+    sweep, those of this sweep's runs an interrupt ended). By name alone, an earlier sweep's
+    log named like a run this one never finished passed for this table's; what this sweep
+    wrote is told apart by being new, or a new inode, since ``before``."""
+    ours = {Path(j["log_path"]).name for j in finished if j["log_path"]}
     ours |= {name + ".partial" for name in ours}
-    return sorted(p for p in log_dir.iterdir()
-                  if _RUN_LOG.fullmatch(p.name) and p.name not in ours and p.is_file())
+    earlier, cut_short = [], []
+    for name, inode in sorted(_log_files(log_dir).items()):
+        if name in ours:
+            continue
+        (earlier if before.get(name) == inode else cut_short).append(log_dir / name)
+    return earlier, cut_short
 
 
 def run_one(job: dict) -> dict:

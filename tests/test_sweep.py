@@ -303,6 +303,48 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
             proc.wait()
 
 
+def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_its_own(
+        tmp_path) -> None:
+    """--keep-logs promises a folder of this table's runs only; after an interrupt, an
+    earlier sweep's log named like a run this one never reached passed for this table's
+    (kept, no note), and the log of the run the interrupt cut short went unmentioned."""
+    out = tmp_path / "out"
+    logs = out / "logs"
+    earlier = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set",
+                                    "duration_s=1,1.5,1.2", "--keep-logs", "--no-progress",
+                                    "--out", str(out)])
+    assert earlier.returncode == 0, earlier.stderr
+    # one worker: run 0 finishes, run 1 flies until the signal, run 2 never starts
+    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1")
+    try:
+        first = None
+        deadline = time.monotonic() + 90
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the second run did not start"
+            partial = logs / "run0001-seed1.mcap.partial"
+            if partial.exists():
+                size = partial.stat().st_size
+                first = size if first is None else first
+                if size > first:
+                    break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGTERM)
+        outs, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    rows, _ = _read(out)
+    assert [(r["run"], r["set.duration_s"]) for r in rows] == [("0", "2")]
+    assert "removed 1 logs of an earlier sweep" in outs, outs
+    assert "1 logs of runs the interrupt cut short, not runs of this table: " \
+           "run0001-seed1.mcap" in outs, outs
+    assert sorted(p.name for p in logs.iterdir()) == ["run0000-seed1.mcap",
+                                                      "run0001-seed1.mcap"]
+
+
 def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> None:
     """join_time_s of runs that never joined: the report printed "None" as the worst run."""
     from formation.sweep import Table, format_report
