@@ -392,3 +392,26 @@ def test_exact_evaluation_of_hybrid_four_agents_h3_fits_the_limit():
     assert sizes == [1, 2416, 1436794]
     ev = evaluate_tree(m, pol, 0.9)
     assert ev.stage_rewards[0] == pytest.approx(16.25) and np.isfinite(ev.value)
+
+
+@pytest.mark.parametrize("solver", ["jesp", "dp-jesp"])
+def test_cli_time_limit_stops_jesp_restarts(solver, capsys):
+    """--time-limit was taken and ignored by jesp and dp-jesp: exhaustive JESP on
+    fireFighting h = 3 ran past a minute per restart with a 50 s limit given."""
+    _, out = run_cli([TIGER, "--horizon", "2", "--solver", solver, "--restarts", "40",
+                      "--time-limit", "1e-9", "--json"], capsys)
+    res = json.loads(out)
+    assert res["restarts"] == 1 and len(res["restart_values"]) == 1   # the first always runs
+    _, out = run_cli([TIGER, "--horizon", "2", "--solver", solver, "--restarts", "3",
+                      "--json"], capsys)
+    assert json.loads(out)["restarts"] == 3
+
+
+@pytest.mark.parametrize("solver,horizon", [("brute-force", "2"), ("stationary", "inf")])
+def test_cli_time_limit_refused_where_it_cannot_apply(solver, horizon, tmp_path):
+    from conftest import run_cli as run_process
+    out = tmp_path / "p.json"
+    proc = run_process(["solve", TIGER, "--horizon", horizon, "--solver", solver, "--discount",
+                        "0.9", "--time-limit", "5", "--out", str(out)], timeout=120)
+    _one_line_exit_2(proc, "time-limit:", solver)
+    assert not out.exists()

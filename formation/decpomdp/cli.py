@@ -52,7 +52,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                         help="exact solver: start no DP-JESP restart and no search step "
                              "after this long (result flagged optimal=false, with the root's "
-                             "upper bound when it was computed)")
+                             "upper bound when it was computed); jesp, dp-jesp: start no "
+                             "restart after this long (the first always runs; 'restarts' in "
+                             "--json says how many did); refused for brute-force, stationary")
 
 
 def load_model_spec(spec: str, agents: int | None):
@@ -126,12 +128,19 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
     if time_limit_s is not None and not time_limit_s > 0.0:
         raise ConfigError(f"--time-limit must be a positive number of seconds, not "
                           f"{time_limit_s}", field="time-limit")
+    if time_limit_s is not None and solver in ("brute-force", "stationary"):
+        # neither can stop early with a usable answer; a limit taken and then ignored let an
+        # hour-long run pass for a bounded one
+        raise ConfigError(f"--time-limit applies to the exact, jesp and dp-jesp solvers, not "
+                          f"{solver}", field="time-limit")
+    deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
     if solver == "brute-force":
         return brute_force(model, horizon, discount)
     if solver == "jesp":
-        return jesp_exhaustive(model, horizon, discount, restarts=restarts, seed=seed)
+        return jesp_exhaustive(model, horizon, discount, restarts=restarts, seed=seed,
+                               deadline=deadline)
     if solver == "dp-jesp":
-        return dp_jesp(model, horizon, discount, restarts=restarts, seed=seed)
+        return dp_jesp(model, horizon, discount, restarts=restarts, seed=seed, deadline=deadline)
     if solver == "exact":
         return exact(model, horizon, discount, restarts=restarts, seed=seed,
                      time_limit_s=time_limit_s)

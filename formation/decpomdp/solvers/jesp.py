@@ -185,18 +185,22 @@ def _exhaustive_response(model: DecPOMDP, policy: TreePolicy, agent: int, discou
 
 
 def jesp_exhaustive(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 1,
-                    seed: int = 0, limit: int = 20_000) -> SolverResult:
+                    seed: int = 0, limit: int = 20_000,
+                    deadline: float | None = None) -> SolverResult:
+    """``deadline`` as for :func:`dp_jesp`: start no further restart after it."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     horizon = check_horizon(model, horizon, "exhaustive JESP")
     rng = np.random.default_rng(seed)
     best, best_v, values = None, -math.inf, []
     for _ in range(max(1, restarts)):
+        if values and deadline is not None and time.perf_counter() > deadline:
+            break
         pol, v, _ = _climb(model, random_tree_policy(model, horizon, rng), g,
                            lambda p, i: _exhaustive_response(model, p, i, g, limit))
         values.append(v)
         if v > best_v:
             best, best_v = pol, v
     return finish(model, best, "jesp", started, g, settle=True,
-                  restarts=max(1, restarts), seed=seed,
+                  restarts=len(values), seed=seed,
                   restart_values=values)
