@@ -46,8 +46,8 @@ class LocalFrame:
     """The NED frame about one origin, with its radii of curvature computed once.
 
     The conversions run several times per tick per aircraft (state read, radio encode and
-    decode); each performs exactly the floating-point operations of the functions below, in
-    the same order, so both give the same bits."""
+    decode), so the hot path keeps one of these; :func:`ned_to_geodetic` and
+    :func:`geodetic_to_ned` build one per call and so give the same bits."""
 
     __slots__ = ("origin", "lat0_deg", "lon0_deg", "alt0_m", "rm", "rn", "cos_lat0")
 
