@@ -176,6 +176,22 @@ def test_crlf_and_comments_accepted():
     assert m.n_joint_actions == 9
 
 
+def test_byte_order_mark_and_lone_cr_line_ends_accepted(tmp_path):
+    """A UTF-8 BOM (Notepad) failed at line 1 with "got '\\ufeff'"; CR-only line ends made
+    the whole file one comment line ("file ends before the 'agents:' header entry")."""
+    want = parse_dpomdp(_dectiger_text())
+    path = tmp_path / "bom.dpomdp"
+    path.write_bytes(b"\xef\xbb\xbf" + _dectiger_text().encode())
+    for m in (read_dpomdp(path), parse_dpomdp(_dectiger_text().replace("\n", "\r"))):
+        assert np.array_equal(m.transition, want.transition)
+        assert np.array_equal(m.observation, want.observation)
+        assert np.array_equal(m.reward, want.reward)
+    # line numbers still count CR-ended lines
+    bad = _dectiger_text().replace("hear-left hear-left : 0.7225", "hear-middle hear-left : 0.7225")
+    line = next(i for i, t in enumerate(bad.split("\n"), 1) if "hear-middle" in t)
+    assert _error(bad.replace("\n", "\r")).line == line
+
+
 # ------------------------------------------------------------------ errors
 def _error(text: str) -> ModelError:
     with pytest.raises(ModelError) as info:

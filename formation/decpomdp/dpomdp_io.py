@@ -12,8 +12,9 @@ The reader follows the grammar of MADP's parser (``dpomdp.spirit``) as documente
   ``R: ja : s : s' : * : r`` adds ``T(s'|s,ja)·r`` and ``R: ja : s : s' : jo : r`` adds
   ``T·O·r`` using T and O *as they are when the line is read* (so order matters).
 
-Deliberate leniencies (MADP would reject, we accept): comments after content on a line, and
-a single component naming an action for a one-agent problem. Everything the writer emits stays
+Deliberate leniencies (MADP would reject, we accept): comments after content on a line,
+a single component naming an action for a one-agent problem, a UTF-8 byte-order mark, and CR
+alone as a line end. Everything the writer emits stays
 inside MADP's grammar.
 
 Every problem raises :class:`formation.errors.ModelError` with ``source`` (the file) and
@@ -84,6 +85,9 @@ class _Lines:
 
     def __init__(self, text: str):
         items = []
+        # CR alone ends a line too (classic Mac files): split on "\n" only, such a file was
+        # one long comment line and read as "file ends before the 'agents:' header entry"
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
         for number, raw in enumerate(text.split("\n"), start=1):
             hash_at = raw.find("#")
             if hash_at >= 0:
@@ -652,7 +656,9 @@ def read_dpomdp(path, **kwargs) -> DecPOMDP:
     except OSError as exc:
         raise ModelError(f"cannot read file: {exc.strerror}", source=str(path)) from None
     try:
-        text = data.decode("utf-8")
+        # utf-8-sig: Windows editors (Notepad) start a UTF-8 file with a byte-order mark,
+        # which made line 1 read "got '\ufeff'" against a header that looks right
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ModelError(f"not a text file (byte {exc.start} is not UTF-8)",
                          source=str(path)) from None
