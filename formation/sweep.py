@@ -118,6 +118,7 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds must be at least 1", field="seeds")
     loaded = load_scenario(args.scenario)
     overrides = [parse_override(text) for text in args.overrides]
+    _refuse_repeated_keys(overrides)
     n_sets = math.prod(len(o.values) for o in overrides)
     if n_sets * args.seeds > MAX_RUNS:   # before the seeds, the grid or a job is made
         raise ConfigError(f"{n_sets} parameter sets x {args.seeds} seeds is more than the "
@@ -236,6 +237,18 @@ def parse_override(text: str) -> Override:
             value = float(value)
         values.append(value)
     return Override(text, parts, tuple(values))
+
+
+def _refuse_repeated_keys(overrides: list[Override]) -> None:
+    """The same key in two --set options: the later one's values were written over the
+    earlier's in every combination, so the grid flew copies of one set under a product of
+    both lists, and the table showed only the later values."""
+    seen: dict[tuple[str, ...], Override] = {}
+    for o in overrides:
+        if o.path in seen:
+            raise ConfigError(f"--set {'.'.join(o.path)} is given twice ({seen[o.path].text!r} "
+                              f"and {o.text!r}): give all its values in one --set")
+        seen[o.path] = o
 
 
 _EXPONENT_FLOAT = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")
