@@ -162,9 +162,17 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
     base = (root if root is not None else aircraft_root()).resolve()
     directory = base / name
     model_file = directory / f"{name}.xml"
-    if not name or "/" in name or not model_file.is_file():
+    if not name or "/" in name or os.sep in name or not model_file.is_file():
         known = ", ".join(list_airframes(base)) or "none"
         hint = f"; {root_hint()}" if root is None else ""
+        if name and ("/" in name or os.sep in name):
+            # a path joined to the root names no file of it ("no /x.xml" for "/x"), and the
+            # way to fly a folder of one's own is the root, which the message did not say
+            raise AirframeError(f"unknown airframe {name!r}: {_path_hint(name, base)}{hint}; "
+                                f"known airframes: {known}", source=name)
+        if (base / f"{base.name}.xml").is_file():
+            hint += (f"; {base} is itself an airframe folder: the aircraft root is the folder "
+                     f"holding the airframe folders and systems/ ({base.parent})")
         raise AirframeError(f"unknown airframe {name!r} (no {model_file}{hint}); known airframes: "
                             f"{known}", source=str(directory))
     systems_dir = base / SYSTEMS_DIRNAME
@@ -175,6 +183,19 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
                         gain_overrides or {})
     return Airframe(name=name, directory=directory, gains=gains, root=base,
                     model_file=model_file, systems_directory=systems_dir)
+
+
+def _path_hint(name: str, base: pathlib.Path) -> str:
+    """What to do about an airframe given as a path (``/tmp/x/myplane``, or ``myplane/`` from
+    a shell's completion): airframes are named, and looked up under the aircraft root."""
+    folder = pathlib.Path(name).expanduser()
+    if folder.name and (folder / f"{folder.name}.xml").is_file():
+        parent = folder.resolve().parent
+        if parent == base:
+            return f"an airframe is named, not given as a path: name it {folder.name!r}"
+        return (f"an airframe is named, not given as a path: set {ENV_AIRCRAFT_PATH}={parent} "
+                f"(the folder holding it and systems/) and name it {folder.name!r}")
+    return f"an airframe is named by its folder under the aircraft root {base}, not by a path"
 
 
 def _parse_xml(airframe: str, path: pathlib.Path) -> ET.Element:

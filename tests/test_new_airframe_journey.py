@@ -117,3 +117,33 @@ def test_steps_of_the_new_airframe_without_the_export_says_so(tmp_path, monkeypa
     assert main(["steps", "my_uav_not_shipped"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "FORMATION_AIRCRAFT_PATH is not set" in err, err
+
+
+def test_an_airframe_given_as_a_path_says_how_to_name_it(tmp_path, monkeypatch, capsys):
+    # `formation tune ~/airframes/my_uav` (or `my_uav/` from the shell's completion) said
+    # "no /home/.../my_uav.xml", a file nobody looks for, and not how to fly a folder of one's own
+    folder = _new_airframe(tmp_path, "my_uav", 2.8)
+    monkeypatch.delenv("FORMATION_AIRCRAFT_PATH", raising=False)
+    assert main(["steps", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"set FORMATION_AIRCRAFT_PATH={tmp_path.resolve()}" in err, err
+    assert "name it 'my_uav'" in err and f"no {tmp_path / 'my_uav.xml'}" not in err, err
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    assert main(["tune", "my_uav/", "--no-outer"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "name it 'my_uav'" in err, err
+    assert not (tmp_path / "logs").exists()
+
+
+def test_a_root_set_to_the_airframe_folder_itself_says_which_folder_to_name(
+        tmp_path, monkeypatch, capsys):
+    # export FORMATION_AIRCRAFT_PATH=~/airframes/my_uav: "known airframes: none", no reason
+    folder = _new_airframe(tmp_path, "my_uav", 2.8)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(folder))
+    assert main(["steps", "my_uav"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{folder.resolve()} is itself an airframe folder" in err, err
+    assert f"systems/ ({tmp_path.resolve()})" in err, err
