@@ -72,6 +72,12 @@ def test_stationary_file_and_executor(tmp_path):
     a = pf.agent(0)
     assert a.act(None) == res.policy.initial[0]                  # first step: designated action
     assert [a.act(o) for o in (0, 1, 0)] == [int(res.policy.maps[0][o]) for o in (0, 1, 0)]
+    # one agent without "initial": the value would drop every agent's, the executors not
+    doc["agents"][1].pop("initial")
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ModelError) as err:
+        load_policy(path)
+    assert err.value.field == "agents[1].initial" and "other agents" in str(err.value)
     # without "initial" the map is applied to the first observation
     doc["agents"][0].pop("initial")
     path.write_text(json.dumps(doc))

@@ -258,6 +258,14 @@ def load_policy(path, expect_agents: int | None = None,
                       f"expected {n_obs} action indices in 0..{n_act - 1}")
             if "initial" in entry and not (_is_int(entry["initial"]) and 0 <= entry["initial"] < n_act):
                 _fail(path_s, f"{where}.initial", f"action {entry['initial']!r} not in 0..{n_act - 1}")
+    if kind == "stationary":
+        # all or none: joint_policy() (and so the value) dropped every agent's initial action
+        # when one lacked it, while the executors still played the others'
+        has = ["initial" in entry for entry in agents]
+        if any(has) and not all(has):
+            i = has.index(False)
+            _fail(path_s, f"agents[{i}].initial", "missing while other agents have one (a "
+                  "stationary policy gives every agent an initial action or none)")
     return PolicyFile(doc, path_s)
 
 
