@@ -977,7 +977,8 @@ def write_png(path: Path, airframe_name: str, before: dict, after: dict | None) 
 # ----------------------------------------------------------------------------- command
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("airframe", help="airframe name (a folder under the aircraft root)")
+    parser.add_argument("airframe", help="airframe name (a folder under the aircraft root, "
+                                         "$FORMATION_AIRCRAFT_PATH if set)")
     parser.add_argument("--auto", action="store_true",
                         help="search gains (differential evolution, candidates in parallel)")
     parser.add_argument("--write", action="store_true",

@@ -326,6 +326,17 @@ def test_write_keeps_the_gains_file_mode(tmp_path) -> None:
     assert load_airframe("ranger_ex", root=root).gains.inner_loop["roll_kp"] == 2.5
 
 
+def test_help_says_where_the_airframe_is_looked_up(capsys) -> None:
+    """`formation steps --help` and `envelope --help` name $FORMATION_AIRCRAFT_PATH; tune's
+    said "a folder under the aircraft root" and not how to fly a folder of one's own."""
+    from formation.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["tune", "--help"])
+    assert info.value.code == 0
+    assert "$FORMATION_AIRCRAFT_PATH" in " ".join(capsys.readouterr().out.split())
+
+
 def test_write_refuses_the_installed_package_copy(tmp_path) -> None:
     """After `pip install .` the airframes are found in site-packages when
     FORMATION_AIRCRAFT_PATH is unset: --write tuned and rewrote that copy, which the next
