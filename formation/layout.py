@@ -45,10 +45,13 @@ def build_layout(agent_ids: Sequence[int]) -> dict[str, Any]:
     config: dict[str, Any] = {}
 
     config["3D!formation"] = {
-        # Render in the world frame (ENU) and keep the camera there: the whole formation stays
-        # in view instead of spinning with one aircraft.
-        "followTf": WORLD_FRAME,
-        "followMode": "follow-none",
+        # The camera follows the virtual leader's position, not its heading: the formation
+        # flies around it, so it stays in view without the view spinning in every turn. Fixed
+        # on the world origin (follow-none), it watched the aircraft leave within seconds.
+        # Trails and other world-frame entities stay in the world (ENU) fixed frame.
+        "followTf": REFERENCE_FRAME,
+        "fixedFrame": WORLD_FRAME,
+        "followMode": "follow-position",
         "cameraState": {"perspective": True, "distance": 250.0, "phi": 50.0,
                         "thetaOffset": 45.0, "target": [0, 0, 0], "targetOffset": [0, 0, 0],
                         "targetOrientation": [0, 0, 0, 1], "fovy": 45.0, "near": 0.5,
