@@ -68,7 +68,8 @@ disturbance), ``overshoot_mps`` / ``overshoot_rps`` / ``overshoot_m`` beside
 ``overshoot_pct``, ``steady_state_error_pct`` (inner loop, % of the step) or
 ``steady_state_error_m`` (outer loop), and the IAE, the response's unit times seconds:
 ``iae_m`` (airspeed: m/s x s), ``iae_rad`` (turn rate: rad/s x s), ``iae_m_s`` (altitude,
-along- and cross-track: m x s).
+along- and cross-track: m x s); an inner-loop row's ``extra.final_value_mps`` / ``_rps`` /
+``_m`` (mean of the last 2 s, as ``formation steps``).
 """
 
 from __future__ import annotations
@@ -1168,7 +1169,14 @@ def json_row(row: dict) -> dict:
                "iae": f"iae_{_IAE_UNIT_KEY[unit]}",
                "steady_state_error":
                    f"steady_state_error_{_PERCENT_OR_UNIT_KEY[row['steady_state_unit']]}"}
-    return {renamed.get(k, k): v for k, v in row.items() if k != "steady_state_unit"}
+    out = {renamed.get(k, k): v for k, v in row.items() if k != "steady_state_unit"}
+    extra = out.get("extra")
+    if isinstance(extra, dict) and "final_value" in extra:
+        # the mean of the last 2 s is in the response's unit too (formation steps names it
+        # final_value_mps/_rps/_m): bare, an altitude row's 120.0 read as whatever one guessed
+        out["extra"] = {(f"final_value_{_UNIT_KEY[unit]}" if k == "final_value" else k): v
+                        for k, v in extra.items()}
+    return out
 
 
 def _json_report(report: dict) -> dict:

@@ -78,6 +78,10 @@ def test_tune_aerosonde_json_agrees_with_formation_steps(tmp_path, capsys) -> No
                 f"steady_state_error_{sse}"}
         assert want <= set(r), (r["channel"], sorted(r))
         assert not {"step", "overshoot", "iae", "steady_state_error", "steady_state_unit"} & set(r)
+        if r["channel"] in ("airspeed", "turn_rate", "altitude"):
+            assert f"final_value_{u}" in r["extra"] and "final_value" not in r["extra"], r["extra"]
+    assert rows["altitude"]["extra"]["final_value_m"] == pytest.approx(
+        steps["altitude"].final_value_m)
 
 
 @pytest.fixture
