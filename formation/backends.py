@@ -312,11 +312,12 @@ class Runner:
                             result = JobFailure("worker_lost", "the worker process died "
                                                 f"while running this job ({worker.death()})")
                         finish(i, result)
-        except BaseException:
+        except BaseException as exc:
             # Ctrl-C, SIGTERM (see __enter__) or a failing progress callback: the workers'
             # runs are abandoned, so end them now rather than let them fly on unobserved.
-            self._end_workers(interrupted=True)
-            if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            with _second_interrupt_cuts_grace_only(exc):
+                self._end_workers(interrupted=True)
+            if isinstance(exc, KeyboardInterrupt):
                 raise BatchInterrupted(results) from None
             raise
         return results
@@ -403,16 +404,30 @@ class Runner:
                     done += 1
                     if progress is not None:
                         progress(done, len(jobs))
-        except BaseException:
+        except BaseException as exc:
             # On a cluster at --address the tasks would outlive this driver. Not force:
             # a running task gets KeyboardInterrupt, which ends a run with its log closed.
-            for ref in pending:
-                with contextlib.suppress(Exception):  # already finished, or Ray going down
-                    ray.cancel(ref)
-            if isinstance(sys.exc_info()[1], KeyboardInterrupt):
+            with _second_interrupt_cuts_grace_only(exc):
+                for ref in pending:
+                    with contextlib.suppress(Exception):  # already finished, or Ray going down
+                        ray.cancel(ref)
+            if isinstance(exc, KeyboardInterrupt):
                 raise BatchInterrupted(results) from None
             raise
         return results
+
+
+@contextlib.contextmanager
+def _second_interrupt_cuts_grace_only(first: BaseException):
+    """Cleanup after an interrupt: a second Ctrl-C there (the usual "it did not stop, press
+    again") ends the cleanup early, but the batch still ends as the first one did, with the
+    results in hand. It came out as a bare KeyboardInterrupt, and a sweep lost the table of
+    every run that had finished."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not isinstance(first, KeyboardInterrupt):
+            raise
 
 
 def _raise_interrupt(_signum, _frame) -> None:

@@ -347,6 +347,43 @@ def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_i
                                                       "run0001-seed1.mcap"]
 
 
+def test_a_second_interrupt_while_the_runs_end_still_tables_the_finished_ones(
+        tmp_path) -> None:
+    """Ctrl-C pressed twice (the second while the workers closed their logs) ended the
+    cleanup with a bare KeyboardInterrupt: no table at all, the finished run lost."""
+    out = tmp_path / "out"
+    logs = out / "logs"
+    # one worker: a 2 s run finishes, then a 3000 s run flies until the signals
+    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
+    try:
+        first = None
+        deadline = time.monotonic() + 90
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the second run did not start"
+            partial = logs / "run0001-seed1.mcap.partial"
+            if partial.exists():
+                size = partial.stat().st_size
+                first = size if first is None else first
+                if size > first:
+                    break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGTERM)
+        time.sleep(0.01)   # the run takes longer than this to close its log
+        os.kill(proc.pid, signal.SIGTERM)
+        outs, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert "Traceback" not in err, err
+    assert "INTERRUPTED, 1 of 2 runs done" in outs, (outs, err)
+    rows, doc = _read(out)
+    assert [(r["run"], r["status"]) for r in rows] == [("0", "completed")]
+    assert doc["sweep"]["interrupted"] is True
+
+
 def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> None:
     """join_time_s of runs that never joined: the report printed "None" as the worst run."""
     from formation.sweep import Table, format_report
