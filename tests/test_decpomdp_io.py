@@ -176,6 +176,32 @@ def test_crlf_and_comments_accepted():
     assert m.n_joint_actions == 9
 
 
+def _many_agents_text(n: int, reward_ja: str) -> str:
+    return (f"agents: {n}\ndiscount: 1\nvalues: reward\nstates: 2\nstart:\nuniform\n"
+            "actions:\n" + "10\n" * n + "observations:\n" + "1\n" * n +
+            "T: * :\nuniform\nO: * :\nuniform\n" + f"R: {reward_ja} : * : * : * : 1\n")
+
+
+@pytest.mark.parametrize("case,n,max_bytes,reward_ja", [
+    ("small-partial", 6, 2**20, "* * * * * 0"),       # R would be 16 MB: was accepted
+    ("small-one", 6, 2**20, "0 0 0 0 0 0"),
+    ("huge-one", 12, None, " ".join(["0"] * 12)),      # was numpy's "Unable to allocate"
+    ("huge-partial", 12, None, " ".join(["*"] * 11 + ["0"])),   # was 8 GB and 50 s
+])
+def test_joint_action_statement_past_max_bytes_is_refused_before_allocating(
+        case, n, max_bytes, reward_ja):
+    """R had no size check when it became per joint action, and a partial wildcard built its
+    index array of up to JA entries before anything was checked."""
+    kwargs = {} if max_bytes is None else {"max_bytes": max_bytes}
+    text = _many_agents_text(n, reward_ja)
+    started = time.perf_counter()
+    with pytest.raises(ModelError) as info:
+        parse_dpomdp(text, source="many.dpomdp", **kwargs)
+    assert time.perf_counter() - started < 5.0
+    assert info.value.line == text.count("\n")          # the R line, the last one
+    assert "GiB" in str(info.value) and "limit" in str(info.value), str(info.value)
+
+
 def test_byte_order_mark_and_lone_cr_line_ends_accepted(tmp_path):
     """A UTF-8 BOM (Notepad) failed at line 1 with "got '\\ufeff'"; CR-only line ends made
     the whole file one comment line ("file ends before the 'agents:' header entry")."""

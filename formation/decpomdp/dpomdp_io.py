@@ -335,6 +335,11 @@ class _Parser:
                 for c, n in zip(comps, sizes):
                     result = result * n + c
             else:
+                if kind == "a":
+                    # a statement for some joint actions makes T, O or R per joint action: at
+                    # least S x JA doubles. Check first: the index array alone can be GiBs
+                    # (12 agents x 10 actions: 8 GB and 50 s before numpy gave up)
+                    self._check_bytes((self.S, self.JA), "this statement")
                 idx = np.zeros(1, dtype=np.int64)
                 for c, n in zip(comps, sizes):
                     part = np.arange(n) if c is ALL else np.array([c])
@@ -371,6 +376,8 @@ class _Parser:
 
     def _expand_R(self) -> None:
         if self.R.shape[1] == 1 and self.JA > 1:
+            # unchecked, a huge JA was numpy's "Unable to allocate 14.6 TiB" as the message
+            self._check_bytes((self.S, self.JA), "R")
             self.R = np.repeat(self.R, self.JA, axis=1)
 
     def _ja_for_T(self, ja):
