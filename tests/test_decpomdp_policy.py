@@ -130,6 +130,25 @@ def test_malformed_files_name_the_field(tiger, tmp_path, mutate, field):
     assert err.value.field == field and err.value.source == str(p)
 
 
+def test_policy_file_not_utf8_is_a_model_error_and_a_bom_is_accepted(tiger, tmp_path):
+    """A byte that is not UTF-8 escaped load_policy as UnicodeDecodeError (a traceback from
+    the flight's policy loading); a Windows byte-order mark was 'not JSON'."""
+    from formation.control.policy_exec import load_agent_policy
+    good = save_policy(tmp_path / "p.json", tiger,
+                       TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))), solver="x")
+    bad = tmp_path / "bad.json"
+    bad.write_bytes(b"\xff" + good.read_bytes())
+    with pytest.raises(ModelError, match="byte 0 is not UTF-8") as err:
+        load_policy(bad)
+    assert err.value.source == str(bad)
+    with pytest.raises(ConfigError, match="not UTF-8") as err:
+        load_agent_policy(bad, 0, n_agents=2, n_actions=3, n_observations=2, field="policy")
+    assert err.value.field == "policy"
+    bom = tmp_path / "bom.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + good.read_bytes())
+    assert load_policy(bom).agents == load_policy(good).agents
+
+
 def test_non_canonical_tree_key_was_accepted_then_failed_in_flight(tiger, tmp_path):
     doc = policy_document(tiger, TreePolicy(2, (np.zeros(3, int), np.zeros(3, int))), solver="x")
     tree = doc["agents"][0]["tree"]

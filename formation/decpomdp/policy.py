@@ -172,9 +172,18 @@ def load_policy(path, expect_agents: int | None = None,
     """Read and validate a policy file; every problem is a ModelError naming the field."""
     path_s = str(path)
     try:
-        doc = json.loads(Path(path).read_text())
+        data = Path(path).read_bytes()
     except OSError as exc:
         raise ModelError(f"cannot read policy: {exc.strerror or exc}", source=path_s) from exc
+    try:
+        # read_text() raised UnicodeDecodeError (a traceback) on a non-UTF-8 file; utf-8-sig
+        # also takes the byte-order mark a Windows editor puts in front
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"not a text file (byte {exc.start} is not UTF-8)",
+                         source=path_s) from None
+    try:
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ModelError(f"not JSON: {exc.msg}", source=path_s, line=exc.lineno) from exc
     if not isinstance(doc, dict):
