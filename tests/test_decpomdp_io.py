@@ -653,6 +653,27 @@ def test_cli_model_file_of_unknown_type_does_not_suggest_a_builder_spec(tmp_path
         "file, or a builder name: detached, hybrid, sized with --agents N)"]
 
 
+def test_native_model_with_nan_is_refused(tmp_path):
+    """NaN fails every comparison, so DecPOMDP.validate let a NaN reward, T row, O row or
+    initial belief through; solvers then reported value=nan for a file that had loaded."""
+    cases = {
+        "reward": ("reward", (1, 4), "reward for joint action 4 .*, state 'tiger-right' is not "
+                                     "finite"),
+        "transition": ("transition", (0, 1, 0), "T row for .*, state 'tiger-right' has a "
+                                                "non-finite entry"),
+        "observation": ("observation", (2, 0, 3), "O row for .*, next state 'tiger-left' has a "
+                                                  "non-finite entry"),
+        "initial_belief": ("initial_belief", (0,), "initial belief has a non-finite entry"),
+    }
+    for name, (attr, index, message) in cases.items():
+        m = read_dpomdp(BENCH / "dectiger.dpomdp")
+        array = getattr(m, attr).copy()
+        array[index] = np.nan
+        setattr(m, attr, array)
+        with pytest.raises(ModelError, match=message):
+            load_native(save_native(m, tmp_path / f"nan_{name}.npz"))
+
+
 def test_native_model_with_a_negative_entry_says_so(tmp_path):
     """A row such as [1.5, -0.5] sums to 1: DecPOMDP.validate rejected it as 'sums to 1, not 1'
     (and named an O row's next state 'state'), where the .dpomdp reader says 'has a negative

@@ -97,6 +97,9 @@ class DecPOMDP:
         if self.initial_belief.shape != (S,):
             raise ModelError(f"initial belief has shape {self.initial_belief.shape}, expected ({S},)",
                              source=self.name)
+        # NaN fails every comparison below, so a NaN row or belief passed them all
+        if not np.isfinite(self.initial_belief).all():
+            raise ModelError("initial belief has a non-finite entry", source=self.name)
         if (self.initial_belief < -PROB_TOL).any():
             # checked apart from the sum: [1.5, -0.5] sums to 1 and was told "sums to 1, not 1"
             raise ModelError("initial belief has a negative entry", source=self.name)
@@ -114,6 +117,12 @@ class DecPOMDP:
                              source=self.name)
         if not 0.0 <= self.discount <= 1.0:
             raise ModelError(f"discount {self.discount} outside [0, 1]", source=self.name)
+        if not np.isfinite(self.reward).all():
+            s, ja = (int(x) for x in np.argwhere(~np.isfinite(self.reward))[0])
+            ja_txt = "any joint action" if self.reward.shape[1] == 1 else \
+                f"joint action {ja} {self.joint_action_label(ja)}"
+            raise ModelError(f"reward for {ja_txt}, state {self.state_names[s]!r} is not finite "
+                             f"({self.reward[s, ja]})", source=self.name)
         self._check_rows(self.transition, "T", "state")
         self._check_rows(self.observation, "O", "next state")
         return self
@@ -122,13 +131,14 @@ class DecPOMDP:
         """``row_state``: what the row's state is (O's rows are the state reached)."""
         sums = tensor.sum(axis=2)
         negative = (tensor < -PROB_TOL).any(axis=2)
-        bad = np.argwhere((np.abs(sums - 1.0) > PROB_TOL) | negative)
+        bad = np.argwhere(~(np.abs(sums - 1.0) <= PROB_TOL) | negative)
         if bad.size:
             ja, s = (int(x) for x in bad[0])
             ja_txt = "any joint action" if tensor.shape[0] == 1 else \
                 f"joint action {ja} {self.joint_action_label(ja)}"
             # as the .dpomdp reader says it: a negative entry may leave the sum at 1
             problem = "has a negative entry" if negative[ja, s] else \
+                "has a non-finite entry" if not np.isfinite(sums[ja, s]) else \
                 f"sums to {sums[ja, s]:.12g}, not 1"
             raise ModelError(f"{label} row for {ja_txt}, {row_state} {self.state_names[s]!r} "
                              f"{problem}", source=self.name)
