@@ -202,6 +202,17 @@ def test_joint_action_statement_past_max_bytes_is_refused_before_allocating(
     assert "GiB" in str(info.value) and "limit" in str(info.value), str(info.value)
 
 
+@pytest.mark.parametrize("start", ["start: uniform", "start: 0.5 0.5"])
+def test_distribution_on_the_start_line_says_where_it_goes(start):
+    """'start: uniform' was "unknown state name 'uniform'"."""
+    text = _dectiger_text()
+    assert "start: \nuniform" in text or "start:\nuniform" in text
+    text = re.sub(r"start: ?\nuniform", start, text)
+    err = _error(text)
+    assert err.field == "start" and "distribution (or 'uniform') on the next line" in err.message
+    assert err.line == text.split("\n").index(start) + 1
+
+
 def test_byte_order_mark_and_lone_cr_line_ends_accepted(tmp_path):
     """A UTF-8 BOM (Notepad) failed at line 1 with "got '\\ufeff'"; CR-only line ends made
     the whole file one comment line ("file ends before the 'agents:' header entry")."""

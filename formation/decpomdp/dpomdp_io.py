@@ -239,7 +239,10 @@ class _Parser:
         tokens = rest.split()
         if not tokens:
             raise self.error(f"'start {mode}:' needs a list of states")
-        if mode is None and len(tokens) != 1:
+        if mode is None and (len(tokens) != 1 or (tokens[0] == "uniform"
+                                                  and "uniform" not in self.state_index)):
+            # 'start: uniform' (the POMDP format's spelling, quoted in prisoners.dpomdp's
+            # comments) was "unknown state name 'uniform'"
             raise self.error("'start:' takes one state on the same line, or a distribution "
                              "(or 'uniform') on the next line")
         listed = sorted({self.state(t, allow_any=False) for t in tokens})
