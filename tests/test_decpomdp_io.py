@@ -202,6 +202,24 @@ def test_joint_action_statement_past_max_bytes_is_refused_before_allocating(
     assert "GiB" in str(info.value) and "limit" in str(info.value), str(info.value)
 
 
+@pytest.mark.parametrize("kind,matrix", [
+    ("T", "1 0\n# the second row is short of 1\n0.5 0.4\n"),
+    ("O", "0.25 0.25 0.25 0.25\n0.25 0.25 0.25 0.15\n"),
+])
+def test_bad_matrix_row_is_reported_at_its_own_line(kind, matrix):
+    """A matrix row that does not sum to 1 was reported at the statement's line, however
+    many rows below it was (fireFighting: 432 rows per T matrix)."""
+    text = _dectiger_text() + f"{kind}: open-left open-left :\n" + matrix
+    err = _error(text)
+    lines = text.split("\n")
+    assert err.line == len(lines) - 1, (err.line, str(err))   # the last row, the bad one
+    assert "sums to 0.9" in err.message
+    # a later per-entry line that breaks a matrix row is the row's last writer
+    good = text.replace("0.4\n", "0.5\n").replace("0.15\n", "0.25\n")
+    entry = {"T": "tiger-left : tiger-left", "O": "tiger-left : hear-left hear-left"}[kind]
+    assert _error(good + f"{kind}: open-left open-left : {entry} : 0.9\n").line == len(lines)
+
+
 @pytest.mark.parametrize("start", ["start: uniform", "start: 0.5 0.5"])
 def test_distribution_on_the_start_line_says_where_it_goes(start):
     """'start: uniform' was "unknown state name 'uniform'"."""

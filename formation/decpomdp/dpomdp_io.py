@@ -421,6 +421,9 @@ class _Parser:
 
     def _matrix(self, rows: int, cols: int, what: str, keywords: Sequence[str]) -> np.ndarray:
         stmt_line = self.line
+        # each row's own line, so a row that does not sum to 1 is reported where it is
+        # written (fireFighting's T matrices have 432 rows under one statement line)
+        self.matrix_row_lines: np.ndarray | int = stmt_line
         number, text = self.lines.peek()
         if number is not None and text in keywords:
             self.lines.next()
@@ -443,6 +446,7 @@ class _Parser:
             tokens.extend(row)
         if len(data) != rows:
             raise self.error(f"{what}: expected {rows} rows, got {len(data)}")
+        self.matrix_row_lines = np.array([n for n, _ in data], dtype=np.int64)
         out = np.array(tokens, dtype=float).reshape(rows, cols)
         if not np.isfinite(out).all():
             self.line = data[int(np.argwhere(~np.isfinite(out))[0][0])][0]
@@ -514,7 +518,7 @@ class _Parser:
             mat = self._matrix(self.S, self.S, "T matrix", ("uniform", "identity"))
             ja = self._ja_for_T(ja)
             self.T[ja] = mat
-            self.T_line[ja] = line
+            self.T_line[ja] = self.matrix_row_lines
 
     def _statement_O(self, fields: list[str]) -> None:
         n = self._form(fields, "O", 3)
@@ -536,7 +540,7 @@ class _Parser:
             mat = self._matrix(self.S, self.JO, "O matrix", ("uniform",))
             ja = self._ja_for_O(ja)
             self.O[ja] = mat
-            self.O_line[ja] = line
+            self.O_line[ja] = self.matrix_row_lines
 
     def _statement_R(self, fields: list[str]) -> None:
         n = self._form(fields, "R", 4)
