@@ -7,6 +7,7 @@ keys are an error here (PyYAML would silently keep the last one, hiding a typo).
 
 from __future__ import annotations
 
+import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -193,11 +194,33 @@ def pydantic_error(doc: SourcedDocument, exc: Any) -> ConfigError:
                key=lambda i: (len(paths[i]), not _wrong_branch(errors[i]), -i))
     err, path = errors[best], paths[best]
     message = _message(err)
+    typo = _misspelt(errors, paths, best)
+    if typo is not None:
+        err, path, message = typo
     short = _short_list(doc, errors, path)
     if short is not None:
         message, path = short
     return ConfigError(message, source=doc.source, line=doc.line_of(path),
                        field=dotted(path) or None)
+
+
+def _misspelt(errors: list, paths: list[PathKey], best: int):
+    """A required key written with a typo is two errors in one mapping: the key missing and
+    an unknown one. The missing one came first and was reported (``initial.east_m: required
+    field is missing`` for ``eats_m``, on the line of ``initial:``, not of the typo); say the
+    unknown key instead, on its own line, with the name it may stand for: ``(err, path,
+    message)``, or None when the reported error is not such a pair."""
+    if errors[best]["type"] != "missing":
+        return None
+    parent = paths[best][:-1]
+    missing = [str(p[-1]) for e, p in zip(errors, paths)
+               if e["type"] == "missing" and p[:-1] == parent and p]
+    for err, path in zip(errors, paths):
+        if err["type"] == "extra_forbidden" and path and path[:-1] == parent:
+            close = difflib.get_close_matches(str(path[-1]), missing, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            return err, path, f"unknown field{hint}"
+    return None
 
 
 def _short_list(doc: SourcedDocument, errors: list, path: PathKey):
@@ -229,15 +252,25 @@ def _document_path(doc: SourcedDocument, err: dict) -> PathKey:
     loc = tuple(err.get("loc", ()))
     # Union and tagged-union validators insert their tag names into ``loc``; keep only the
     # parts that address real document nodes, so the field path is what the user wrote.
+    # A tagged union's tag is the mapping's own ``type``; it is skipped once per mapping
+    # before its keys are looked up, because a steps profile's tag names one of its keys
+    # (``{type: steps, steps: [...]}``): taken as that key, an error about the profile's
+    # ``initial`` was reported at ``steps.initial``, on the steps' line.
     path: list[Any] = []
     node = doc.data
+    tag_unread = isinstance(node, dict)
     for i, part in enumerate(loc):
+        if tag_unread and isinstance(part, str) and node.get("type") == part:
+            tag_unread = False
+            continue
         if isinstance(node, dict) and part in node:
             path.append(part)
             node = node[part]
+            tag_unread = isinstance(node, dict)
         elif isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
             path.append(part)
             node = node[part]
+            tag_unread = isinstance(node, dict)
         elif i == len(loc) - 1 and err["type"] in ("missing", "extra_forbidden"):
             path.append(part)
     return tuple(path)

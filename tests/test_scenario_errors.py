@@ -57,6 +57,23 @@ CASES = {
     "turn_rate_in_degrees": (_mutate("amplitude: 0.05, angular_frequency_rps",
                                      "amplitude: 3.0, angular_frequency_rps"), 20,
                              "reference.turn_rate_rps"),
+    # a misspelt required key was reported as the real one missing, on its mapping's line
+    "misspelt_required_key": (_mutate("    initial: {north_m: -15.0, east_m: 0.0, altitude_m: "
+                                      "100.0, heading_deg: 0.0, airspeed_mps: 17.0}",
+                                      "    initial:\n      north_m: -15.0\n      eats_m: 0.0\n"
+                                      "      altitude_m: 100.0\n      heading_deg: 0.0\n"
+                                      "      airspeed_mps: 17.0"), 38,
+                              "agents[1].initial.eats_m: unknown field (did you mean 'east_m'?)"),
+    # a steps profile's tag is also one of its keys: its other keys' errors were put under
+    # "steps" (reference.altitude_m.steps.initial), on the steps' line
+    "steps_profile_misspelt_key": (_mutate("  altitude_m: 100.0\n", "  altitude_m:\n"
+                                           "    type: steps\n    intial: 100.0\n"
+                                           "    steps:\n      - [20.0, 120.0]\n"), 23,
+                                   "reference.altitude_m.intial: unknown field"),
+    "steps_profile_bad_initial": (_mutate("  altitude_m: 100.0\n", "  altitude_m:\n"
+                                          "    type: steps\n    initial: high\n"
+                                          "    steps:\n      - [20.0, 120.0]\n"), 23,
+                                  "reference.altitude_m.initial: Input should be a valid number"),
 }
 
 
