@@ -606,6 +606,55 @@ def check_duration(duration_s: float, rates: Rates) -> str | None:
     return None
 
 
+# Two points closer than this are one point: a copied line not edited.
+SAME_POINT_M = 0.01
+
+
+def _check_no_shared_points(sc: Scenario, doc: SourcedDocument) -> None:
+    """No two aircraft start at one point, and no two flying agents are given one formation
+    point, at the start or after a change. Both validated and flew: two aircraft at one spot
+    (an agent's block copied and not edited) flew through each other ("completed", minimum
+    separation 0 m), and two agents sent to one point can never both reach it. A point an
+    agent removed or with a failed engine held may be given to another once it is gone."""
+    starts: list[tuple[int, tuple[float, float, float]]] = []
+    for i, agent in enumerate(sc.agents):
+        at = (agent.initial.north_m, agent.initial.east_m, agent.initial.altitude_m)
+        for j, other in starts:
+            if math.dist(at, other) < SAME_POINT_M:
+                raise doc.error(f"agent {agent.id} starts at the same point as agent "
+                                f"{sc.agents[j].id} (agents[{j}].initial)",
+                                ("agents", i, "initial"))
+        starts.append((i, at))
+    gone_s = {}
+    for f in sc.faults:
+        if f.type in ("agent_removed", "engine_failure"):
+            gone_s[f.agent] = min(f.start_s, gone_s.get(f.agent, math.inf))
+    # agent -> (main point, field path that set it)
+    points = {off.agent: (off.main_m, ("formation", "offsets", i, "main_m"))
+              for i, off in enumerate(sc.formation.offsets)}
+    order = sorted(range(len(sc.formation.changes)), key=lambda i: sc.formation.changes[i].at_s)
+    batches: list[tuple[float, list[int]]] = [(0.0, [])]
+    for i in order:
+        at_s = sc.formation.changes[i].at_s
+        if batches[-1][0] == at_s:
+            batches[-1][1].append(i)
+        else:
+            batches.append((at_s, [i]))
+    for at_s, changed in batches:
+        for i in changed:
+            ch = sc.formation.changes[i]
+            points[ch.agent] = (ch.main_m, ("formation", "changes", i, "main_m"))
+        flying = [a for a in points if gone_s.get(a, math.inf) > at_s]
+        for k, a in enumerate(flying):
+            for b in flying[:k]:
+                if math.dist(points[a][0], points[b][0]) < SAME_POINT_M:
+                    # named at the later of the two lines that made them meet
+                    path = max(points[a][1], points[b][1], key=lambda p: doc.line_of(p) or 0)
+                    when = f" from {at_s:g} s" if at_s > 0.0 else ""
+                    raise doc.error(f"agents {b} and {a} have the same formation point"
+                                    f"{when}: two aircraft cannot both fly it", path)
+
+
 def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) -> None:
     r = sc.rates
     for name in ("outer_loop_hz", "radio_hz", "log_hz", "scene_hz"):
@@ -675,6 +724,7 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
         end = getattr(fault, "end_s", None)
         if end is not None and end <= fault.start_s:
             raise doc.error("end_s must be after start_s", ("faults", i, "end_s"))
+    _check_no_shared_points(sc, doc)
     if check_airframes:
         from formation.airframe import aircraft_root, list_airframes, root_hint  # deferred
 

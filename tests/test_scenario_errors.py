@@ -74,6 +74,20 @@ CASES = {
                                           "    type: steps\n    initial: high\n"
                                           "    steps:\n      - [20.0, 120.0]\n"), 23,
                                   "reference.altitude_m.initial: Input should be a valid number"),
+    # an agent's block copied and not edited: two aircraft flew through each other, "completed"
+    "two_agents_start_at_one_point": (_mutate("north_m: -40.0, east_m: 25.0",
+                                              "north_m: -40.0, east_m: -25.0"), 40,
+                                      "agents[2].initial: agent 3 starts at the same point as "
+                                      "agent 1"),
+    "two_agents_share_a_formation_point": (_mutate("{agent: 3, main_m: [-15.0, 15.0, 0.0]",
+                                                   "{agent: 3, main_m: [-15.0, -15.0, 0.0]"), 28,
+                                           "formation.offsets[2].main_m: agents 1 and 3 have "
+                                           "the same formation point"),
+    "change_onto_a_taken_point": (_mutate("agents:\n", "  changes:\n"
+                                          "    - {at_s: 20.0, agent: 2, main_m: [-15.0, 15.0, 0.0]}\n"
+                                          "agents:\n"), 30,
+                                  "formation.changes[0].main_m: agents 2 and 3 have the same "
+                                  "formation point from 20 s"),
 }
 
 
@@ -130,3 +144,15 @@ def test_a_vector_of_the_wrong_length_says_how_many_values(given: str, got: int,
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip().endswith(
         f"{bad}:42: environment.wind_ned_mps: needs 3 values, got {got}"), proc.stderr
+
+
+def test_a_point_left_by_a_removed_agent_may_be_taken(tmp_path: Path) -> None:
+    """The shared-point check counts the agents still flying: taking over the point of an
+    agent removed earlier is a formation change a fault study makes."""
+    good = tmp_path / "good.yaml"
+    good.write_text(_mutate("agents:\n", "  changes:\n"
+                            "    - {at_s: 20.0, agent: 2, main_m: [-15.0, 15.0, 0.0]}\n"
+                            "agents:\n") + "faults:\n  - {type: agent_removed, agent: 3, "
+                            "start_s: 10.0}\ntermination: {continue_on_aircraft_loss: true}\n")
+    proc = run_cli(["validate", str(good)], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
