@@ -67,17 +67,53 @@ class _Loader(yaml.SafeLoader):
     still be one. Quoted, it stays text."""
 
 
+# YAML 1.1 also reads a leading zero as octal and colons as base 60: ``heading_deg: 045``
+# flew a heading of 37 deg, ``start_s: 1:30`` a start at 90 s, and ``heading_deg: 090`` (no
+# octal digit 9) was text, refused with "remove the quotes" where there were none. As YAML 1.2
+# and JSON do, a leading zero is decimal (``045`` is 45; ``0o45`` and ``0x2d`` say a base)
+# and ``1:30`` is text, which the schema refuses where a number belongs.
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers
+            if tag not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*|0x[0-9a-fA-F_]+|0o[0-7_]+)$"),
+    list("-+0123456789"))
+_Loader.add_implicit_resolver(   # PyYAML's, without the base-60 form
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+][0-9]+)?
+                    |\.[0-9][0-9_]*(?:[eE][-+][0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
     list("-+0123456789."))
 
 
+class _Constructor(yaml.SafeLoader):
+    """Builds the integers the resolver above finds: decimal, ``0x`` or ``0o``; SafeLoader's
+    own would read ``045`` as octal again."""
+
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int:
+        value = str(self.construct_scalar(node)).replace("_", "")
+        sign = -1 if value.startswith("-") else 1
+        value = value.lstrip("+-")
+        if value[:2] in ("0x", "0o"):
+            return sign * int(value[2:], 16 if value[1] == "x" else 8)
+        return sign * int(value, 10)
+
+
+_Constructor.add_constructor("tag:yaml.org,2002:int", _Constructor.construct_yaml_int)
+
+
 class _Builder:
     def __init__(self, source: str) -> None:
         self.source = source
         self.lines: dict[PathKey, int] = {}
-        self._constructor = yaml.SafeLoader(stream="")
+        self._constructor = _Constructor(stream="")
         self._count = 0
         self._open: set[int] = set()  # ids of the collection nodes being built (alias cycles)
 

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from conftest import SCENARIOS, run_cli
+from formation.errors import ConfigError
+from formation.scenario import load_scenario
 
 BASE = (SCENARIOS / "sine_pid.yaml").read_text()
 
@@ -156,3 +158,24 @@ def test_a_point_left_by_a_removed_agent_may_be_taken(tmp_path: Path) -> None:
                             "start_s: 10.0}\ntermination: {continue_on_aircraft_loss: true}\n")
     proc = run_cli(["validate", str(good)], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("written, heading_deg", [("045", 45.0), ("090", 90.0), ("0o55", 45.0)])
+def test_a_leading_zero_is_decimal(written: str, heading_deg: float, tmp_path: Path) -> None:
+    """YAML 1.1 reads 045 as octal: a compass heading written with three digits flew 37 deg,
+    and 090 (no octal digit 9) was refused as text "(remove the quotes)"."""
+    good = tmp_path / "good.yaml"
+    good.write_text(_mutate("  initial: {north_m: 0.0, east_m: 0.0, heading_deg: 0.0}",
+                            f"  initial: {{north_m: 0.0, east_m: 0.0, heading_deg: {written}}}"))
+    assert load_scenario(good).scenario.reference.initial.heading_deg == heading_deg
+
+
+def test_minutes_and_seconds_are_not_a_number(tmp_path: Path) -> None:
+    """YAML 1.1 reads 1:30 as 90 (base 60), which a reader of the file may take for 1.5 min,
+    1 h 30 min or a typo; it is text, and text where a number belongs is refused."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(_mutate("duration_s: 100", "duration_s: 1:30"))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(bad)
+    assert str(err.value) == (f"{bad}:12: duration_s: Input should be a valid number, unable "
+                              "to parse string as a number (got '1:30')")
