@@ -215,6 +215,8 @@ def _prepare_out(out_dir: Path, keep_logs: bool) -> None:
 def parse_override(text: str) -> Override:
     import yaml
 
+    from formation.yamlsrc import read_value
+
     key, sep, rhs = text.partition("=")
     key = key.strip()
     if not sep or not key or not rhs.strip():
@@ -227,8 +229,9 @@ def parse_override(text: str) -> Override:
     values = []
     for item in _split_values(rhs):
         try:
-            value = yaml.safe_load(item)
-        except yaml.YAMLError as exc:
+            # the file's reading: YAML 1.1's safe_load took --set ...heading_deg=045 for 37
+            value = read_value(item)
+        except (yaml.YAMLError, ValueError) as exc:   # ValueError: !!int abc
             problem = getattr(exc, "problem", None) or "not a YAML value"
             raise ConfigError(f"--set {text!r}: value {item!r}: {problem}") from None
         # PyYAML (YAML 1.1) reads 1e-3 and 1.5e3 as text; the schema flies them as numbers,

@@ -93,7 +93,7 @@ _Loader.add_implicit_resolver(
     list("-+0123456789."))
 
 
-class _Constructor(yaml.SafeLoader):
+class _Constructor(_Loader):
     """Builds the integers the resolver above finds: decimal, ``0x`` or ``0o``; SafeLoader's
     own would read ``045`` as octal again."""
 
@@ -107,6 +107,12 @@ class _Constructor(yaml.SafeLoader):
 
 
 _Constructor.add_constructor("tag:yaml.org,2002:int", _Constructor.construct_yaml_int)
+
+
+def read_value(text: str) -> Any:
+    """One YAML value read as a scenario file's are (``045`` is 45, ``1e-3`` a number): a
+    command-line value must mean what the same text means in the file."""
+    return yaml.load(text, Loader=_Constructor)
 
 
 class _Builder:

@@ -713,3 +713,12 @@ def test_a_sweep_shorter_than_its_faults_names_them_once(tmp_path) -> None:
         ["(1 s): it never happens", "(2 s): it never happens"], proc.stderr
     assert all(line.startswith("formation sweep: ") and "faults[0].start_s: warning: "
                "engine_failure at 50 s" in line for line in late)
+
+
+def test_a_set_value_reads_as_the_file_does() -> None:
+    """--set went through YAML 1.1's safe_load: heading_deg=045 was octal 37 and 1:30 base-60
+    90, where the same text in the scenario file is 45 and refused text."""
+    from formation.sweep import parse_override
+
+    assert parse_override("reference.initial.heading_deg=045,090,0x10").values == (45, 90, 16)
+    assert parse_override("duration_s=1:30").values == ("1:30",)
