@@ -463,18 +463,20 @@ class Simulation:
                 a.aircraft.set_engine_running(False)
                 a.engine_failed = True
             elif kind == "agent_removed":
-                if a.alive:
-                    self._lose(a, t, "removed by scenario")
-                    removed = removed_now = True  # a loss like any: the termination rules apply
+                removed_now = a.alive
             else:
                 self.link.apply_fault(f.agent, kind, windows)  # radio_silent, radio_lossy
-            if a.alive or removed_now:
+            if a.alive:
                 self._event(t, "warning", f"fault_{kind}_{phase}",
                             f"fault {index} ({kind}) {phase}s for agent {f.agent}")
             else:  # a fault on an aircraft already gone changes nothing: say so
                 self._event(t, "info", f"fault_{kind}_{phase}",
                             f"fault {index} ({kind}) {phase}s for agent {f.agent}, "
                             f"already lost: no effect")
+            if removed_now:
+                # after the fault's own event, so the log reads cause before consequence
+                self._lose(a, t, "removed by scenario")
+                removed = True  # a loss like any: the termination rules apply
         return removed
 
     def _event(self, t: float, level: str, name: str, message: str) -> None:

@@ -107,6 +107,9 @@ def test_removal_dropout_and_lossy_radio(tmp_path: Path) -> None:
     assert ("fault_radio_lossy_start", 2.0) in names and ("fault_radio_lossy_end", 6.0) in names
     assert ("fault_gps_dropout_start", 5.0) in names and ("fault_gps_dropout_end", 8.0) in names
     assert ("fault_agent_removed_start", 10.0) in names
+    # cause before consequence: the fault's event, then the loss it makes
+    order = [e["name"] for e in s["events"] if e["time_s"] == 10.0]
+    assert order.index("fault_agent_removed_start") < order.index("aircraft_lost"), order
     assert s["per_agent"]["3"]["lost"] == {"time_s": 10.0, "cause": "removed by scenario"}
     assert s["radio"]["dropped"] > 0
     assert s["per_agent"]["1"]["lost"] is None and s["per_agent"]["2"]["lost"] is None
