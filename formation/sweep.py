@@ -21,14 +21,18 @@ packets received, simulated time, agents alive) and the highest for everything e
 times to join, drop counts); a figure that is missing in a run (e.g. ``join_time_s`` of a
 run that never joined) is counted as ``missing``.
 
-Outputs are written to ``*.partial`` files and renamed at the end, so a failed start (bad
-input, unreachable Ray) leaves an earlier sweep's files untouched. A sweep that ends replaces
-an earlier one in its folder: with ``--keep-logs`` the earlier sweep's run logs
-(``logs/runNNNN-seedS.mcap``) are removed, so the folder holds this table's runs only;
-without, they are left and the report says they are not this table's. That holds for an
-interrupted sweep too: the earlier sweep's logs that carry the names of runs this one never
-finished are not this table's, and the logs of the runs the interrupt cut short (closed and
-indexed, as ``formation run`` leaves them) are kept and named as such in the report.
+An ``--out`` folder that holds an earlier sweep (``sweep.csv``, ``sweep.json`` or run logs
+``logs/runNNNN-seedS.mcap``) is bad input, refused before anything runs or is written, unless
+``--force`` is given (as ``formation repair --force`` overwrites its ``--out``). With
+``--force`` the sweep replaces the earlier one when it ends (interrupted too, once a run has
+finished): the table is replaced; with ``--keep-logs`` the earlier sweep's run logs are
+removed, so the folder holds this table's runs only; without, they are left and the report
+says they are not this table's. After an interrupt, the earlier sweep's logs that carry the names of runs this one never
+finished are not this table's (told apart by inode, not by name), and the logs of the runs the
+interrupt cut short (closed and indexed, as ``formation run`` leaves them; each replaced the
+earlier log of its name) are kept and named as such in the report. Outputs are written to
+``*.partial`` files and renamed at the end, so a failed start (unreachable Ray) leaves an
+earlier sweep's files untouched.
 
 A sweep has at most ``MAX_RUNS`` (100 000) runs; more is bad input, refused before anything is
 built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
@@ -102,7 +106,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "product), e.g. agents.0.controller.speed.kp=0.02,0.05")
     add_arguments(parser)
     parser.add_argument("--out", type=Path, metavar="DIR",
-                        help="output folder (default logs/sweep-<scenario name>)")
+                        help="output folder (default logs/sweep-<scenario name>); one that "
+                             "holds an earlier sweep's table or run logs is refused "
+                             "unless --force is given")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an earlier sweep's table in --out when this one ends "
+                             "(interrupted too, once a run has finished); with --keep-logs "
+                             "its run logs are removed, without they are named in the report "
+                             "as not this table's")
     parser.add_argument("--keep-logs", action="store_true",
                         help="keep each run's MCAP log in DIR/logs (about 55 kB per "
                              "simulated second of a three-aircraft run: 200 runs of 800 s "
@@ -138,6 +149,8 @@ def execute(args: argparse.Namespace) -> int:
     out_dir = args.out or Path("logs") / f"sweep-{name}"
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
+    if not args.force:
+        _refuse_earlier_sweep(out_dir)
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
     # A cluster at --address runs as many at once as it has CPUs, not this machine's count
     # or --workers (which only sizes a Ray instance started here): not known here, so None.
@@ -193,6 +206,23 @@ def execute(args: argparse.Namespace) -> int:
     if interrupted is not None:
         raise interrupted
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
+
+
+def _refuse_earlier_sweep(out_dir: Path) -> None:
+    """An earlier sweep's table or run logs in ``out_dir``: bad input without --force. The
+    table was replaced when the new sweep ended, so 2 runs of an interrupted sweep took the
+    place of a complete table of 500, and runs in flight replaced same-named logs."""
+    held = [name for name in ("sweep.csv", "sweep.json") if (out_dir / name).is_file()]
+    try:
+        logs = _log_files(out_dir / "logs")
+    except OSError as exc:   # a logs/ that cannot be listed cannot be checked either
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(out_dir / "logs"),
+                          field="--out") from None
+    if logs:
+        held.append(f"{len(logs)} run logs in logs/")
+    if held:
+        raise ConfigError(f"holds an earlier sweep ({', '.join(held)}): give another --out, "
+                          f"or --force to replace it", source=str(out_dir), field="--out")
 
 
 def _prepare_out(out_dir: Path, keep_logs: bool) -> None:

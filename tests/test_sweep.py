@@ -317,7 +317,8 @@ def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_i
                                     "--out", str(out)])
     assert earlier.returncode == 0, earlier.stderr
     # one worker: run 0 finishes, run 1 flies until the signal, run 2 never starts
-    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1")
+    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1",
+                        "--force")
     try:
         first = None
         deadline = time.monotonic() + 90
@@ -569,16 +570,48 @@ def test_a_sweep_into_the_folder_of_an_earlier_one_leaves_no_mix_of_logs(tmp_pat
     first = run_job_cli("sweep", [*base, "--seeds", "2", "--keep-logs"])
     assert first.returncode == 0, first.stderr
     # no logs kept this time: the earlier ones are not deleted unasked, but named
-    second = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5"])
+    second = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5", "--force"])
     assert second.returncode == 0, second.stderr
     assert "2 logs of an earlier sweep, not runs of this table" in second.stdout
     assert len(list((out / "logs").iterdir())) == 2
-    third = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5", "--keep-logs"])
+    third = run_job_cli("sweep", [*base, "--seeds", "1", "--seed-start", "5", "--keep-logs",
+                                  "--force"])
     assert third.returncode == 0, third.stderr
     assert "removed 2 logs of an earlier sweep" in third.stdout
     rows, _ = _read(out)
     assert [Path(r["log"]).name for r in rows] == ["run0000-seed5.mcap"]
     assert sorted(p.name for p in (out / "logs").iterdir()) == ["run0000-seed5.mcap"]
+
+
+def _tree(folder: Path) -> dict[str, tuple[int, bytes]]:
+    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, p.read_bytes())
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("keep, held", [
+    ("table", "(sweep.csv, sweep.json)"),
+    ("logs", "(1 run logs in logs/)"),   # a sweep killed before its table, or tables moved away
+], ids=["its table", "its logs only"])
+def test_a_sweep_into_the_folder_of_an_earlier_one_is_refused_without_force(
+        tmp_path, keep, held) -> None:
+    """A sweep into an earlier sweep's folder replaced its table when it ended: stopped
+    after 2 runs, it put a partial table in the place of a complete one of 500 (and its runs
+    in flight replaced same-named logs). Without --force it is bad input, nothing touched."""
+    out = tmp_path / "earlier"
+    base = [str(SCENARIO), "--seeds", "1", "--set", "duration_s=1", "--no-progress",
+            "--out", str(out)]
+    first = run_job_cli("sweep", [*base, *(["--keep-logs"] if keep == "logs" else [])])
+    assert first.returncode == 0, first.stderr
+    if keep == "logs":
+        (out / "sweep.csv").unlink()
+        (out / "sweep.json").unlink()
+    before = _tree(out)
+    proc = run_job_cli("sweep", [*base, "--keep-logs"])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"formation sweep: {out}: --out: holds an earlier sweep {held}: give "
+                     f"another --out, or --force to replace it"], proc.stderr
+    assert proc.stdout == "" and _tree(out) == before
 
 
 def test_a_ray_address_where_something_else_answers_is_refused_at_once(tmp_path) -> None:
