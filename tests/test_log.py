@@ -530,9 +530,13 @@ def test_repair_handles_a_cut_at_any_byte(tmp_path, capsys):
     cuts.update(range(header_end, len(data), 9973))
     cuts.update(range(len(data) - 20, len(data)))
     full_check = {ends[0][0] + 1, ends[0][1] - 1, ends[1][0] + 5, data_end, len(data) - 1}
+    # the second chunk's index is sampled every 37 bytes: its point 5 bytes in was no cut, so
+    # that decode never ran; every point checked in full is also a cut
+    cuts |= full_check
     cut, out = tmp_path / "cut.mcap", tmp_path / "out" / "cut.repaired.mcap"
     out.parent.mkdir()
     recovered: dict[int, int] = {}
+    checked: set[int] = set()
     for n in sorted(cuts):
         cut.write_bytes(data[:n])
         out.unlink(missing_ok=True)
@@ -551,6 +555,8 @@ def test_repair_handles_a_cut_at_any_byte(tmp_path, capsys):
         if n in full_check:  # every message decoded, through the index, as counted
             assert mcap_check.check_with_python_reader(
                 out, keep_messages=False).message_count == recovered[n]
+            checked.add(n)
+    assert checked == full_check, sorted(full_check - checked)
     counts = [recovered[n] for n in sorted(recovered)]
     assert counts == sorted(counts)  # a longer prefix never recovers less
     total = mcap_check.check_with_python_reader(whole, keep_messages=False).message_count
