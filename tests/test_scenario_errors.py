@@ -22,7 +22,8 @@ def _mutate(old: str, new: str) -> str:
 CASES = {
     "syntax_error": (_mutate("duration_s: 100", "duration_s: [100"), None, None),
     "wrong_type": (_mutate("duration_s: 100", "duration_s: long"), 12, "duration_s"),
-    "missing_required": (_mutate("duration_s: 100\n", ""), None, "duration_s"),
+    # a missing key is said at its mapping's first line: here the document's, name: at 10
+    "missing_required": (_mutate("duration_s: 100\n", ""), 10, "duration_s"),
     "unknown_key": (_mutate("seed: 1\n", "seed: 1\nsede: 2\n"), 14, "sede"),
     "negative_duration": (_mutate("duration_s: 100", "duration_s: -5"), 12, "duration_s"),
     "rate_not_dividing": (_mutate("log_hz: 50", "log_hz: 30"), 15, "rates.log_hz"),
@@ -112,7 +113,7 @@ def test_bad_scenario_is_one_clear_line(case: str, tmp_path: Path) -> None:
         if line is not None:
             assert f"{bad}:{line}:" in err, err
         else:
-            assert re.search(rf"{re.escape(str(bad))}:\d+:", err) or case == "missing_required", err
+            assert re.search(rf"{re.escape(str(bad))}:\d+:", err), err
         if field is not None:
             assert field in err, err
     assert sorted(p.name for p in logs.iterdir()) == ["keep.mcap"]
