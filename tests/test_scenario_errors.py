@@ -129,7 +129,9 @@ def test_missing_file(tmp_path: Path) -> None:
 
 
 def test_shipped_scenarios_validate() -> None:
-    for path in sorted(SCENARIOS.glob("*.yaml")):
+    paths = sorted(SCENARIOS.glob("*.yaml"))
+    assert paths, f"no scenario found in {SCENARIOS}"  # an empty glob validated nothing
+    for path in paths:
         proc = run_cli(["validate", str(path)])
         assert proc.returncode == 0, (path, proc.stderr)
         assert ": ok (" in proc.stdout
