@@ -92,7 +92,10 @@ def test_step_responses_are_deterministic(ranger):
 
 @pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
 def test_autopilot_meets_specs_across_integration_rates(ranger, rate_hz):
-    for m in sr.all_steps(ranger, integration_rate_hz=rate_hz):
+    metrics = sr.all_steps(ranger, integration_rate_hz=rate_hz)
+    # each channel measured: a loop over no steps passed
+    assert [m.channel for m in metrics] == ["airspeed", "turn_rate", "altitude"], metrics
+    for m in metrics:
         assert m.passed, (rate_hz, m.channel, m.failures)
 
 
