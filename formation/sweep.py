@@ -18,8 +18,15 @@ out of the rows, so the same sweep gives the same table on every backend. A run 
 For every numeric figure the median and the worst value over the runs are printed and stored
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
 packets received, simulated time, agents alive) and the highest for everything else (errors,
-times to join, drop counts); a figure that is missing in a run (e.g. ``join_time_s`` of a
-run that never joined) is counted as ``missing``.
+times to join, drop counts); a figure that is missing in a run (a failed run's, the NaN
+``min_separation_m`` of a lone aircraft) is counted as ``missing``. The time of an event that
+may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
+has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
+such runs as ``never``; if any, the worst is ``never`` (``null`` in sweep.json, with
+``worst_run`` the first such run), and the median counts them as later than any time (``never``
+or ``null`` when it falls on one). Its cell in the table stays empty (``null``), as in the
+run's own summary; the run's status tells a run that never joined (``completed``) from one
+that failed (``error``).
 
 An ``--out`` folder that holds an earlier sweep (``sweep.csv``, ``sweep.json`` or run logs
 ``logs/runNNNN-seedS.mcap``) is bad input, refused before anything runs or is written, unless
@@ -83,6 +90,10 @@ NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.
 # A fault's own description in the summary (which fault, on whom, when): the scenario's
 # input, not a result; a grid over faults.0.start_s reported the latest start as "worst".
 FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")
+# Times of an event that may never happen: no value in a run that flew means it never did,
+# the worst outcome, not a gap (the report said "worst 7.1 s" of join times while a run never
+# joined). A fault's recovery only where the fault has an end to recover from (group 1).
+NEVER_IS_WORST = re.compile(r"join_time_s|faults\.(\d+)\.agents\.\d+\.recovery_time_s")
 
 
 @dataclass(frozen=True)
@@ -545,16 +556,22 @@ class Table:
                                    for v in values):
                 continue      # text (a cause, a kind): not a measure; NaN and inf are numbers
             lower_worse = any(n in col for n in LOWER_IS_WORSE)
-            if not numbers:   # e.g. join_time_s of runs that never joined
-                stats[col] = {"median": None, "worst": None, "worst_run": None,
-                              "worse_is": "lower" if lower_worse else "higher",
-                              "missing": len(values)}
-                continue
-            worst = min(numbers) if lower_worse else max(numbers)
-            worst_run = next(r["run"] for r in self.rows if r.get(col) == worst)
-            stats[col] = {"median": statistics.median(numbers), "worst": worst,
-                          "worst_run": worst_run, "worse_is": "lower" if lower_worse else "higher",
-                          "missing": len(values) - len(numbers)}
+            never_runs = [r["run"] for r in self.rows if _never(col, r)]
+            entry = {"median": None, "worst": None, "worst_run": None,
+                     "worse_is": "lower" if lower_worse else "higher",
+                     "missing": len(values) - len(numbers) - len(never_runs)}
+            if NEVER_IS_WORST.fullmatch(col):
+                entry["never"] = len(never_runs)
+            if never_runs:
+                # never is later than any time: the worst, and in the median as +inf
+                median = statistics.median(numbers + [math.inf] * len(never_runs))
+                entry.update(median=None if math.isinf(median) else median,
+                             worst_run=never_runs[0])
+            elif numbers:
+                worst = min(numbers) if lower_worse else max(numbers)
+                entry.update(median=statistics.median(numbers), worst=worst,
+                             worst_run=next(r["run"] for r in self.rows if r.get(col) == worst))
+            stats[col] = entry
         return stats
 
     def csv_text(self) -> str:
@@ -564,6 +581,15 @@ class Table:
         for row in self.rows:
             writer.writerow([_cell(row.get(c)) for c in self.columns])
         return buf.getvalue()
+
+
+def _never(col: str, row: dict) -> bool:
+    """Whether the event ``col`` times never happened in ``row``'s run. A run that failed
+    (status error) has no figures at all: its value is missing, not never."""
+    match = NEVER_IS_WORST.fullmatch(col)
+    if match is None or col not in row or row[col] is not None:
+        return False
+    return match.group(1) is None or row.get(f"faults.{match.group(1)}.end_s") is not None
 
 
 def _cell(value: Any) -> str:
@@ -616,8 +642,12 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     width = max([len(k) for k in stats] + [6])
     lines.append(f"{'figure':{width}s} {'median':>12s} {'worst':>12s}  worst run")
     for key, s in stats.items():
-        miss = f", missing in {s['missing']}" if s["missing"] else ""
-        lines.append(f"{key:{width}s} {_num(s['median']):>12s} {_num(s['worst']):>12s}  "
+        never = s.get("never", 0)
+        miss = (f", never in {never}" if never else "") + \
+            (f", missing in {s['missing']}" if s["missing"] else "")
+        median = "never" if never and s["median"] is None else _num(s["median"])
+        worst = "never" if never else _num(s["worst"])
+        lines.append(f"{key:{width}s} {median:>12s} {worst:>12s}  "
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
     return "\n".join(lines)

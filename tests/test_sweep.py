@@ -386,16 +386,69 @@ def test_a_second_interrupt_while_the_runs_end_still_tables_the_finished_ones(
 
 
 def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> None:
-    """join_time_s of runs that never joined: the report printed "None" as the worst run."""
+    """A figure with no value in any run: the report printed "None" as the worst run."""
     from formation.sweep import Table, format_report
 
-    rows, doc = _read(local_sweep)
-    table = Table(doc["columns"], doc["rows"])
+    _, doc = _read(local_sweep)
+    rows = [{**r, "min_separation_m": math.nan} for r in doc["rows"]]   # as if lone aircraft
+    table = Table(doc["columns"], rows)
     stats = table.statistics()
-    assert stats["join_time_s"]["worst_run"] is None   # 3-4 s: nobody joins that soon
+    assert stats["min_separation_m"]["worst_run"] is None
     line = next(ln for ln in format_report("x", table, stats, doc["sweep"], []).splitlines()
-                if ln.startswith("join_time_s "))
+                if ln.startswith("min_separation_m "))
     assert line.split()[1:4] == ["n/a", "n/a", "-"], line
+    # 3-4 s: nobody joins that soon, which is the worst join time, not a missing one
+    assert stats["join_time_s"] == {"median": None, "worst": None, "worst_run": 0,
+                                    "worse_is": "higher", "missing": 0, "never": 4}
+
+
+def test_a_run_that_never_joined_is_the_worst_join_time(tmp_path) -> None:
+    """One run of three never joined: the report said "worst 8.95 ... missing in 1", read as
+    every run joined within 8.95 s; sweep.json's worst was 8.95 too."""
+    out = tmp_path / "join"
+    # sine_pid joins at 8.95 s: the 3 s run ends before, the 10 and 11 s runs after
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=3,10,11",
+                                 "--workers", "2", "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    rows, doc = _read(out)
+    assert rows[0]["join_time_s"] == "" and rows[0]["status"] == "completed"
+    assert [float(r["join_time_s"]) for r in rows[1:]] == pytest.approx([8.95, 8.95])
+    assert doc["statistics"]["join_time_s"] == {
+        "median": pytest.approx(8.95), "worst": None, "worst_run": 0, "worse_is": "higher", "missing": 0,
+        "never": 1}
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("join_time_s "))
+    assert line.split() == ["join_time_s", "8.95", "never", "0", "(higher", "is", "worse,",
+                            "never", "in", "1)"], line
+
+
+def test_never_is_the_worst_only_of_an_event_that_could_have_happened() -> None:
+    """A failed run has no join time because it has no figures (missing, not never); a
+    fault without an end has no recovery to time in any run (missing, not never)."""
+    from formation.sweep import Table, format_report
+
+    def row(run, status, join, end_s, recovery):
+        r = {"run": run, "seed": 1, "status": status, "error": None}
+        if status != "error":
+            r.update({"join_time_s": join, "faults.0.end_s": end_s,
+                      "faults.0.agents.1.recovery_time_s": recovery})
+        return r
+
+    stats = Table.from_rows([row(0, "completed", 5.0, 30.0, 2.0),
+                             row(1, "error", None, None, None),
+                             row(2, "aircraft_lost", None, 30.0, None),
+                             row(3, "completed", 6.0, None, None)]).statistics()
+    assert stats["join_time_s"] == {"median": 6.0, "worst": None, "worst_run": 2,
+                                    "worse_is": "higher", "missing": 1, "never": 1}
+    assert stats["faults.0.agents.1.recovery_time_s"] == {
+        "median": None, "worst": None, "worst_run": 2, "worse_is": "higher", "missing": 2,
+        "never": 1}   # median of 2.0 and never: never
+    lines = format_report("x", Table.from_rows([row(0, "completed", 5.0, 30.0, 2.0),
+                                                row(1, "completed", None, 30.0, None)]),
+                          stats, {"seeds": [1], "backend": "local", "workers": 1,
+                                  "wall_time_s": 1.0}, []).splitlines()
+    line = next(ln for ln in lines if ln.startswith("faults.0.agents.1.recovery_time_s"))
+    assert line.split()[1:] == ["never", "never", "2", "(higher", "is", "worse,", "never",
+                                "in", "1,", "missing", "in", "2)"], line
 
 
 def test_a_figure_that_is_nan_in_every_run_is_a_missing_measure_not_text() -> None:
