@@ -129,8 +129,16 @@ def _sustains_turn(airframe: Airframe, rate_hz: float, airspeed_mps: float, alti
     return ok, math.degrees(bank), None
 
 
-def compute_envelope(airframe: Airframe, *, altitude_m: float = 100.0,
+def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
                      integration_rate_hz: float = 200.0) -> Envelope:
+    """``altitude_m`` above the origin; by default the height ``formation steps`` and ``tune``
+    fly (:func:`formation.stepresponse.manoeuvre_altitude_m`: 100 m, or 20 m above the
+    airframe's floor when that is higher than 80 m), so the envelope is the one at which the
+    airframe is tuned and flown, not one below the floor its limits forbid."""
+    from formation.stepresponse import manoeuvre_altitude_m
+
+    if altitude_m is None:
+        altitude_m = manoeuvre_altitude_m(airframe.gains.limits)
     ac = _aircraft(airframe, integration_rate_hz)
     cruise_guess = airframe.gains.limits.cruise_airspeed_mps
     try:
@@ -264,9 +272,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("airframes", nargs="*", metavar="AIRFRAME",
                         help="airframe names (default: every airframe under the aircraft "
                              "root, $FORMATION_AIRCRAFT_PATH if set)")
-    parser.add_argument("--altitude", type=float, default=100.0, metavar="M",
+    parser.add_argument("--altitude", type=float, default=None, metavar="M",
                         help=f"height above the origin, which is at "
-                             f"{ORIGIN.altitude_msl_m:g} m MSL (default 100)")
+                             f"{ORIGIN.altitude_msl_m:g} m MSL (default: where `formation "
+                             f"steps` flies, 100, or 20 m above the airframe's "
+                             f"limits.altitude_min_m when that is higher than 80)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ",
                         help="JSBSim integration rate (default 200)")
 
@@ -277,8 +287,9 @@ def execute(args: argparse.Namespace) -> int:
 
     check_rate(args.rate)
     # Below a few metres the aircraft is in ground contact; far above, nothing here trims.
-    # Either would be reported as the airframe not trimming at all, naming the wrong cause.
-    if not ALTITUDE_MIN_M <= args.altitude <= ALTITUDE_MAX_M:   # (NaN fails too)
+    # Either would be reported as the airframe not trimming at all, naming the wrong cause
+    # (NaN fails the comparison too).
+    if args.altitude is not None and not ALTITUDE_MIN_M <= args.altitude <= ALTITUDE_MAX_M:
         raise ConfigError(f"{args.altitude:g} m: must be {ALTITUDE_MIN_M:g}..{ALTITUDE_MAX_M:g} m "
                           "above the origin", field="--altitude")
     names = args.airframes or list_airframes()

@@ -2,8 +2,10 @@
 
 Pure functions: an Airframe in, a metrics dataclass out, nothing printed or stored, so a tuning
 tool can call them with ``load_airframe(name, gain_overrides=...)``. Each response starts from
-trim at the airframe's cruise airspeed at 100 m, holds for ``settle_before_s`` and then steps one
-command. Turbulence is off and the seed fixed, so the numbers are deterministic.
+trim at the airframe's cruise airspeed at :func:`manoeuvre_altitude_m` (100 m, or 20 m above the
+airframe's ``limits.altitude_min_m`` when that floor is higher than 80 m), holds for
+``settle_before_s`` and then steps one command. Turbulence is off and the seed fixed, so the
+numbers are deterministic.
 
 Definitions (classical, Ogata):
   settling time: from the step until the response stays inside the band for the rest of the run
@@ -27,6 +29,26 @@ from formation.interfaces import Commands, GeodeticOrigin, InitialState
 
 ORIGIN = GeodeticOrigin(latitude_deg=47.0, longitude_deg=8.0, altitude_msl_m=400.0)
 START_ALTITUDE_M = 100.0
+FLOOR_CLEARANCE_M = 20.0
+
+
+def manoeuvre_altitude_m(limits) -> float:
+    """The height above the origin every standard manoeuvre starts and holds (``formation
+    steps``, ``formation tune``'s inner steps and outer-loop join and turn, ``formation
+    envelope``'s default): START_ALTITUDE_M, unless the airframe's floor
+    (``limits.altitude_min_m``) is less than FLOOR_CLEARANCE_M below it, then that clearance
+    above the floor.
+
+    Why: the formation controllers clip every altitude command up to the floor, so a join or
+    turn flown below it became a climb to the floor, and the outer-loop figures (and the
+    gains searched on them) measured that climb; the inner-loop steps flew the aircraft below
+    the altitude its own limits forbid. 100 m is kept wherever it is inside the limits, so
+    the shipped airframes (floor 30 m) fly what they always flew. Above a higher floor the
+    manoeuvres fly as low as is clearly inside the limits, where the air's density (which the
+    responses depend on) is that of the heights the airframe flies; the clearance is the
+    altitude step's 20 m, far more than the other manoeuvres' altitude moves (under a metre
+    on the shipped airframes), so neither the command nor the aircraft reaches the floor."""
+    return max(START_ALTITUDE_M, float(limits.altitude_min_m) + FLOOR_CLEARANCE_M)
 
 
 @dataclass(frozen=True)
@@ -101,7 +123,8 @@ def _fly(airframe: Airframe, *, rate_hz: float, before_s: float, after_s: float,
 
     cruise = airframe.gains.limits.cruise_airspeed_mps
     ac = Aircraft(airframe, agent_id=0, origin=ORIGIN, integration_rate_hz=rate_hz, seed=seed)
-    ac.initialise(InitialState(0.0, 0.0, START_ALTITUDE_M, 0.0, cruise))
+    ac.initialise(InitialState(0.0, 0.0, manoeuvre_altitude_m(airframe.gains.limits), 0.0,
+                               cruise))
     steps_before = int(round(before_s * rate_hz))
     steps_after = int(round(after_s * rate_hz))
     ac.step(steps_before)
@@ -173,7 +196,7 @@ def airspeed_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
                   duration_s: float = 20.0) -> StepMetrics:
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.airspeed_step_mps
-    cmd = Commands(v0 + step, 0.0, START_ALTITUDE_M)
+    cmd = Commands(v0 + step, 0.0, manoeuvre_altitude_m(airframe.gains.limits))
     tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
                        after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.airspeed_mps, cmd.airspeed_mps,
@@ -195,7 +218,7 @@ def turn_rate_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
                    duration_s: float = 15.0) -> StepMetrics:
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.turn_step_rps
-    cmd = Commands(v0, step, START_ALTITUDE_M)
+    cmd = Commands(v0, step, manoeuvre_altitude_m(airframe.gains.limits))
     tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
                        after_s=duration_s, step_commands=cmd, seed=seed)
     rise = next((t for t, r in zip(tr.t_s, tr.turn_rate_rps) if r >= 0.9 * step), None)
@@ -219,7 +242,7 @@ def altitude_step(airframe: Airframe, *, integration_rate_hz: float = 200.0,
                   duration_s: float = 30.0) -> StepMetrics:
     v0 = airframe.gains.limits.cruise_airspeed_mps
     step = spec.altitude_step_m
-    cmd = Commands(v0, 0.0, START_ALTITUDE_M + step)
+    cmd = Commands(v0, 0.0, manoeuvre_altitude_m(airframe.gains.limits) + step)
     tr, _, lost = _fly(airframe, rate_hz=integration_rate_hz, before_s=settle_before_s,
                        after_s=duration_s, step_commands=cmd, seed=seed)
     settle = _settling_time(tr.t_s, tr.altitude_m, cmd.altitude_m, spec.altitude_band_m)
@@ -243,11 +266,13 @@ def all_steps(airframe: Airframe, *, integration_rate_hz: float = 200.0,
             for f in (airspeed_step, turn_rate_step, altitude_step)]
 
 
-def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec = StepSpec()) -> str:
+def format_table(airframe_name: str, metrics: list[StepMetrics], spec: StepSpec = StepSpec(),
+                 altitude_m: float = START_ALTITUDE_M) -> str:
+    """``altitude_m``: the height the steps started at (:func:`manoeuvre_altitude_m`)."""
     def f(v: float | None, fmt: str = "{:.2f}") -> str:
         return "never" if v is None else fmt.format(v)
 
-    rows = [f"Inner-loop step responses, {airframe_name}, from trim at cruise, 100 m "
+    rows = [f"Inner-loop step responses, {airframe_name}, from trim at cruise, {altitude_m:g} m "
             f"({metrics[0].integration_rate_hz:g} Hz, simulation time)",
             f"{'step':26s} {'measured':44s} {'spec':34s} result"]
     for m in metrics:
@@ -305,7 +330,8 @@ def execute(args: argparse.Namespace) -> int:
         metrics = all_steps(airframe, integration_rate_hz=args.rate)
     except TrimError as exc:
         raise airframe.cruise_trim_error(exc, "every step") from None
-    print(format_table(airframe.name, metrics))
+    print(format_table(airframe.name, metrics,
+                       altitude_m=manoeuvre_altitude_m(airframe.gains.limits)))
     return 0 if all(m.passed for m in metrics) else 1
 
 

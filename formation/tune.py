@@ -1,6 +1,10 @@
 """``formation tune AIRFRAME``: standard manoeuvres, a table per channel, optional gain search.
 
-Manoeuvres (all from trim at the airframe's cruise airspeed, 100 m, simulation time):
+Manoeuvres (all from trim at the airframe's cruise airspeed, simulation time, at the height of
+:func:`formation.stepresponse.manoeuvre_altitude_m`: 100 m, or 20 m above the airframe's
+``limits.altitude_min_m`` when that floor is higher than 80 m - the controllers clip altitude
+commands up to the floor, so a join or turn below it was a climb, measured and tuned as the
+manoeuvre):
 
 * inner loop (the JSBSim autopilot alone, flown as :mod:`formation.stepresponse` flies them,
   same start, durations, seed and rate): airspeed +3 m/s, turn rate 0 -> 0.1 rad/s,
@@ -192,19 +196,19 @@ class ChannelMetrics:
 
 # ----------------------------------------------------------------------------- inner loop
 
-def _inner_setup(channel: str, cruise_mps: float, spec) -> tuple[float, Any, float]:
+def _inner_setup(channel: str, cruise_mps: float, spec,
+                 altitude_m: float) -> tuple[float, Any, float]:
     from formation.interfaces import Commands
-    from formation.stepresponse import START_ALTITUDE_M
 
     if channel == "airspeed":
         step = spec.airspeed_step_mps
-        return step, Commands(cruise_mps + step, 0.0, START_ALTITUDE_M), 20.0
+        return step, Commands(cruise_mps + step, 0.0, altitude_m), 20.0
     if channel == "turn_rate":
         step = spec.turn_step_rps
-        return step, Commands(cruise_mps, step, START_ALTITUDE_M), 15.0
+        return step, Commands(cruise_mps, step, altitude_m), 15.0
     if channel == "altitude":
         step = spec.altitude_step_m
-        return step, Commands(cruise_mps, 0.0, START_ALTITUDE_M + step), 30.0
+        return step, Commands(cruise_mps, 0.0, altitude_m + step), 30.0
     raise ValueError(channel)
 
 
@@ -214,16 +218,17 @@ def fly_inner(airframe, channel: str, *, rate_hz: float, air: AirCase = AirCase(
     window), also recording actuator saturation. Returns the trace as plain lists."""
     from formation.fdm import Aircraft
     from formation.interfaces import InitialState
-    from formation.stepresponse import ORIGIN, START_ALTITUDE_M, StepSpec
+    from formation.stepresponse import ORIGIN, StepSpec, manoeuvre_altitude_m
 
     spec = StepSpec()
     cruise = airframe.gains.limits.cruise_airspeed_mps
-    step, cmd, after_s = _inner_setup(channel, cruise, spec)
+    altitude_m = manoeuvre_altitude_m(airframe.gains.limits)
+    step, cmd, after_s = _inner_setup(channel, cruise, spec, altitude_m)
     ac = Aircraft(airframe, agent_id=0, origin=ORIGIN, integration_rate_hz=rate_hz,
                   seed=seed if air.seed is None else 1000 + air.seed,
                   wind_ned_mps=air.wind_ned_mps(),
                   turbulence_severity=0 if air.seed is None else WIND_TURBULENCE_SEVERITY)
-    ac.initialise(InitialState(0.0, 0.0, START_ALTITUDE_M, 0.0, cruise))
+    ac.initialise(InitialState(0.0, 0.0, altitude_m, 0.0, cruise))
     ac.step(int(round(settle_before_s * rate_hz)))
     ac.set_commands(cmd)
     nodes = {"airspeed": ac.property_node("velocities/vt-fps"),
@@ -364,8 +369,13 @@ def outer_scenario(airframe, manoeuvre: str, *, pid: dict | None = None,
                    air: AirCase = AirCase()) -> dict:
     """A small scenario document flying ``manoeuvre`` with this airframe's file gains, or
     with ``pid`` ({"speed": {"kp": ..}, "turn": {..}}) replacing fields of its outer loop."""
+    from formation.stepresponse import manoeuvre_altitude_m
+
     lim = airframe.gains.limits
     v = lim.cruise_airspeed_mps
+    # inside the airframe's limits: below its floor the PIDs' altitude command is clipped up
+    # to it and the join or turn becomes a climb, which the errors then measure
+    h = manoeuvre_altitude_m(lim)
     controller: dict = {"type": "pid", **(pid or {})}
     base = {
         "name": f"tune-{manoeuvre}-{airframe.name}", "duration_s": 40.0,
@@ -381,12 +391,12 @@ def outer_scenario(airframe, manoeuvre: str, *, pid: dict | None = None,
     }
     if manoeuvre == "join":
         # one aircraft, 30 m behind and 20 m left of its point, same heading and speed
-        base["reference"] = {"speed_mps": v, "altitude_m": 100.0}
+        base["reference"] = {"speed_mps": v, "altitude_m": h}
         base["formation"] = {"margins": {"eps_d_m": 10.0, "eps_p_m": 10.0, "eps_r_m": 25.0,
                                          "eps_c_m": 100.0},
                              "offsets": [{"agent": 1, "main_m": [0.0, 0.0, 0.0]}]}
         base["agents"] = [{"id": 1, "airframe": airframe.name, "controller": controller,
-                           "initial": {"north_m": -30.0, "east_m": -20.0, "altitude_m": 100.0,
+                           "initial": {"north_m": -30.0, "east_m": -20.0, "altitude_m": h,
                                        "heading_deg": 0.0, "airspeed_mps": v}}]
         return base
     if manoeuvre == "turn":
@@ -394,7 +404,7 @@ def outer_scenario(airframe, manoeuvre: str, *, pid: dict | None = None,
         # at 40 % of the airframe's turn-rate limit (at most 0.1 rad/s) from 10 s on
         omega = min(0.1, 0.4 * lim.turn_rate_max_rps)
         offsets = {1: (-15.0, -15.0), 2: (15.0, 0.0), 3: (-15.0, 15.0)}
-        base["reference"] = {"speed_mps": v, "altitude_m": 100.0,
+        base["reference"] = {"speed_mps": v, "altitude_m": h,
                              "turn_rate_rps": {"type": "steps", "initial": 0.0,
                                                "steps": [[10.0, omega]]}}
         base["formation"] = {"margins": {"eps_d_m": 10.0, "eps_p_m": 10.0, "eps_r_m": 25.0,
@@ -402,7 +412,7 @@ def outer_scenario(airframe, manoeuvre: str, *, pid: dict | None = None,
                              "offsets": [{"agent": a, "main_m": [f, r, 0.0]}
                                          for a, (f, r) in offsets.items()]}
         base["agents"] = [{"id": a, "airframe": airframe.name, "controller": controller,
-                           "initial": {"north_m": f, "east_m": r, "altitude_m": 100.0,
+                           "initial": {"north_m": f, "east_m": r, "altitude_m": h,
                                        "heading_deg": 0.0, "airspeed_mps": v}}
                           for a, (f, r) in offsets.items()]
         return base
@@ -1034,12 +1044,13 @@ def check_trims(airframe, rate_hz: float) -> None:
     from formation.errors import TrimError
     from formation.fdm import Aircraft
     from formation.interfaces import InitialState
-    from formation.stepresponse import ORIGIN, START_ALTITUDE_M
+    from formation.stepresponse import ORIGIN, manoeuvre_altitude_m
 
     cruise = airframe.gains.limits.cruise_airspeed_mps
     ac = Aircraft(airframe, agent_id=0, origin=ORIGIN, integration_rate_hz=rate_hz, seed=1)
     try:
-        ac.initialise(InitialState(0.0, 0.0, START_ALTITUDE_M, 0.0, cruise))
+        ac.initialise(InitialState(0.0, 0.0, manoeuvre_altitude_m(airframe.gains.limits), 0.0,
+                                   cruise))
     except TrimError as exc:
         raise airframe.cruise_trim_error(exc, "every manoeuvre") from None
 
@@ -1203,10 +1214,13 @@ def _changed(airframe, current: dict[str, float]) -> dict[str, float]:
 
 
 def _text_report(airframe, report: dict, args) -> str:
+    from formation.stepresponse import manoeuvre_altitude_m
+
     tag = "current gains" if not args.auto else "before (the gains file)"
     parts = [format_table(f"formation tune {airframe.name}: {tag}; inner-loop steps at "
                           f"{args.rate:g} Hz from trim at "
-                          f"{airframe.gains.limits.cruise_airspeed_mps:g} m/s, 100 m",
+                          f"{airframe.gains.limits.cruise_airspeed_mps:g} m/s, "
+                          f"{manoeuvre_altitude_m(airframe.gains.limits):g} m",
                           report["before"])]
     if args.auto:
         lines = ["", "search (differential evolution in log10 space; cost J, module docstring):"]

@@ -147,3 +147,92 @@ def test_a_root_set_to_the_airframe_folder_itself_says_which_folder_to_name(
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{folder.resolve()} is itself an airframe folder" in err, err
     assert f"systems/ ({tmp_path.resolve()})" in err, err
+
+
+# --------------------------------------------------------------- an airframe with a high floor
+
+def _high_floor_root(tmp_path, monkeypatch, floor_m: float = 150.0) -> pathlib.Path:
+    """A copy of ranger_ex whose limits.altitude_min_m is above the 100 m the standard
+    manoeuvres fly, as a user setting a floor for a site with obstacles would write it."""
+    folder = _new_airframe(tmp_path, "my_uav", 2.8)
+    gains = folder / "gains.yaml"
+    text = gains.read_text()
+    assert "  altitude_min_m: 30.0\n" in text
+    gains.write_text(text.replace("  altitude_min_m: 30.0\n", f"  altitude_min_m: {floor_m}\n"))
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    return tmp_path
+
+
+def test_tune_flies_the_inner_steps_above_a_floor_higher_than_100_m(tmp_path, monkeypatch):
+    # tune and steps trimmed and stepped at 100 m whatever the floor: with a floor at 150 m
+    # every inner-loop step flew 50 m below the altitude the airframe's limits allow
+    from formation.tune import fly_inner
+
+    _high_floor_root(tmp_path, monkeypatch)
+    airframe = load_airframe("my_uav")
+    for channel in ("airspeed", "turn_rate", "altitude"):
+        flight = fly_inner(airframe, channel, rate_hz=100.0)
+        assert flight["lost"] is None
+        assert flight["command"]["altitude_m"] >= 150.0 + 20.0, (channel, flight["command"])
+        assert min(flight["trace"]["altitude"]) > 150.0 + 15.0, channel
+
+
+def test_steps_starts_above_a_floor_higher_than_100_m_and_says_where(
+        tmp_path, monkeypatch, capsys):
+    from formation.stepresponse import altitude_step
+
+    _high_floor_root(tmp_path, monkeypatch)
+    m = altitude_step(load_airframe("my_uav"), integration_rate_hz=100.0)
+    # from 170 m (20 m above the floor) up the 20 m step
+    assert m.final_value_m == pytest.approx(190.0, abs=1.0), m
+    assert main(["steps", "my_uav", "--rate", "100"]) in (0, 1)
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "from trim at cruise, 170 m" in header, header
+
+
+def test_tune_joins_and_turns_at_the_altitude_written_above_a_high_floor(tmp_path, monkeypatch):
+    # the join and the turn flew a 100 m reference: the PIDs clipped its altitude up to the
+    # 150 m floor, so both manoeuvres began with a 50 m climb, and the outer-loop figures (and
+    # --auto --loop outer's gains) measured that climb
+    from formation.orchestrator import Simulation
+    from formation.scenario import LoadedScenario, Scenario
+    from formation.tune import outer_scenario
+    from formation.yamlsrc import SourcedDocument
+
+    _high_floor_root(tmp_path, monkeypatch)
+    airframe = load_airframe("my_uav")
+
+    class Heights:
+        def __init__(self):
+            self.command_m, self.flown_m = [], []
+
+        def on_tick(self, snap):
+            for aid, st in snap.states.items():
+                self.command_m.append(snap.outputs[aid].commands.altitude_m)
+                self.flown_m.append(-st.position_ned_m[2])
+
+        def on_event(self, *args):
+            pass
+
+        def close(self):
+            pass
+
+    for manoeuvre in ("join", "turn"):
+        data = outer_scenario(airframe, manoeuvre)
+        data["duration_s"] = 15.0
+        written_m = data["reference"]["altitude_m"]
+        assert written_m >= 150.0
+        doc = SourcedDocument(data=data, lines={}, source=f"<tune {manoeuvre}>")
+        loaded = LoadedScenario(Scenario.model_validate(data), doc, tmp_path / "tune.yaml")
+        heights = Heights()
+        Simulation(loaded, log_path=None, observers=[heights]).run()
+        assert heights.command_m and all(c == written_m for c in heights.command_m), manoeuvre
+        assert max(abs(h - written_m) for h in heights.flown_m) < 2.0, manoeuvre
+
+
+def test_envelope_defaults_to_the_height_steps_flies_above_a_high_floor(
+        tmp_path, monkeypatch, capsys):
+    _high_floor_root(tmp_path, monkeypatch)
+    assert main(["envelope", "my_uav", "--rate", "100"]) == 0
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "at 170 m above an origin at 400 m MSL" in header, header
