@@ -551,6 +551,17 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
             f"{spec.airframe} can ({gains.limits.airspeed_max_mps:g} m/s, its "
             f"limits.airspeed_max_mps, + {wind_mps:g} m/s of wind{hint})",
             ("reference", "speed_mps"))
+    # ... and below the airframe's floor: every controller clips its altitude command up to
+    # limits.altitude_min_m, so a reference under it flew at the floor, not at the height
+    # written, without a word. A start below the floor is left alone: it is flown as written
+    # (nothing clips a state), the aircraft climbing to its point as from any start off it.
+    floor_m = gains.limits.altitude_min_m
+    low_alt_m, _ = profile_bounds(sc.reference.altitude_m)
+    if low_alt_m < floor_m:
+        raise loaded.doc.error(
+            f"the reference altitude goes down to {low_alt_m:g} m, below agent {spec.id}'s "
+            f"{spec.airframe} floor ({floor_m:g} m, its limits.altitude_min_m), which its "
+            f"controller would hold instead", ("reference", "altitude_m"))
     try:
         controller = make_controller(
             spec.controller, agent_id=spec.id, agent_ids=[a.id for a in sc.agents],

@@ -236,3 +236,32 @@ def test_envelope_defaults_to_the_height_steps_flies_above_a_high_floor(
     assert main(["envelope", "my_uav", "--rate", "100"]) == 0
     header = capsys.readouterr().out.splitlines()[0]
     assert "at 170 m above an origin at 400 m MSL" in header, header
+
+
+def _my_sine(tmp_path, airframe: str = "my_uav") -> pathlib.Path:
+    scenario = tmp_path / "my_sine.yaml"
+    scenario.write_text((REPO / "scenarios" / "sine_pid.yaml").read_text()
+                        .replace("airframe: ranger_ex", f"airframe: {airframe}"))
+    return scenario
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_a_reference_below_the_airframes_floor_is_refused(tmp_path, monkeypatch, capsys):
+    # the controllers clip the altitude command up to limits.altitude_min_m: a scenario at
+    # 100 m with a 150 m floor flew at 150 m without a word
+    _high_floor_root(tmp_path, monkeypatch)
+    scenario = _my_sine(tmp_path)
+    assert main(["validate", str(scenario)]) == 2
+    err = _one_line_error(capsys)
+    line = scenario.read_text().splitlines().index("  altitude_m: 100.0") + 1
+    assert f"{scenario}:{line}: reference.altitude_m:" in err, err
+    assert "100 m, below agent 1's my_uav floor (150 m, its limits.altitude_min_m)" in err, err
+    out = tmp_path / "run.mcap"
+    assert main(["run", str(scenario), "--out", str(out), "--no-progress"]) == 2
+    _one_line_error(capsys)
+    assert not out.exists()
