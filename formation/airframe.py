@@ -163,18 +163,7 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
     directory = base / name
     model_file = directory / f"{name}.xml"
     if not name or "/" in name or os.sep in name or not model_file.is_file():
-        known = ", ".join(list_airframes(base)) or "none"
-        hint = f"; {root_hint()}" if root is None else ""
-        if name and ("/" in name or os.sep in name):
-            # a path joined to the root names no file of it ("no /x.xml" for "/x"), and the
-            # way to fly a folder of one's own is the root, which the message did not say
-            raise AirframeError(f"unknown airframe {name!r}: {_path_hint(name, base)}{hint}; "
-                                f"known airframes: {known}", source=name)
-        if (base / f"{base.name}.xml").is_file():
-            hint += (f"; {base} is itself an airframe folder: the aircraft root is the folder "
-                     f"holding the airframe folders and systems/ ({base.parent})")
-        raise AirframeError(f"unknown airframe {name!r} (no {model_file}{hint}); known airframes: "
-                            f"{known}", source=str(directory))
+        raise unknown_airframe_error(name, root)
     systems_dir = base / SYSTEMS_DIRNAME
     model = _parse_xml(name, model_file)
     _check_model(name, model, model_file, directory, systems_dir)
@@ -183,6 +172,29 @@ def load_airframe(name: str, *, gain_overrides: Mapping[str, Any] | None = None,
                         gain_overrides or {})
     return Airframe(name=name, directory=directory, gains=gains, root=base,
                     model_file=model_file, systems_directory=systems_dir)
+
+
+def unknown_airframe_error(name: str, root: pathlib.Path | None = None) -> AirframeError:
+    """The error for an airframe ``name`` that is not a folder NAME holding NAME.xml under the
+    aircraft root (``root``, else :func:`aircraft_root`, whose source it then names): what to
+    set and what to name. One wording for every command and the scenario loader, whose user
+    meets the same causes (a shell without the export, a path, the root set one folder too
+    deep)."""
+    base = (root if root is not None else aircraft_root()).resolve()
+    directory = base / name
+    model_file = directory / f"{name}.xml"
+    known = ", ".join(list_airframes(base)) or "none"
+    hint = f"; {root_hint()}" if root is None else ""
+    if name and ("/" in name or os.sep in name):
+        # a path joined to the root names no file of it ("no /x.xml" for "/x"), and the
+        # way to fly a folder of one's own is the root, which the message did not say
+        return AirframeError(f"unknown airframe {name!r}: {_path_hint(name, base)}{hint}; "
+                             f"known airframes: {known}", source=name)
+    if (base / f"{base.name}.xml").is_file():
+        hint += (f"; {base} is itself an airframe folder: the aircraft root is the folder "
+                 f"holding the airframe folders and systems/ ({base.parent})")
+    return AirframeError(f"unknown airframe {name!r} (no {model_file}{hint}); known airframes: "
+                         f"{known}", source=str(directory))
 
 
 def _path_hint(name: str, base: pathlib.Path) -> str:

@@ -726,13 +726,13 @@ def _check_semantics(sc: Scenario, doc: SourcedDocument, check_airframes: bool) 
             raise doc.error("end_s must be after start_s", ("faults", i, "end_s"))
     _check_no_shared_points(sc, doc)
     if check_airframes:
-        from formation.airframe import aircraft_root, list_airframes, root_hint  # deferred
+        from formation.airframe import list_airframes, unknown_airframe_error  # deferred
 
         known = list_airframes()
         for i, agent in enumerate(sc.agents):
             if agent.airframe not in known:
-                # where it looked: a new airframe is "unknown" in a shell without the
-                # README's export FORMATION_AIRCRAFT_PATH, and the list alone did not say so
-                raise doc.error(f"unknown airframe {agent.airframe!r} (not under "
-                                f"{aircraft_root()}, {root_hint()}; known: "
-                                f"{', '.join(known) or 'none'})", ("agents", i, "airframe"))
+                # the words `formation steps` and `tune` use: where it looked (a new airframe
+                # is "unknown" in a shell without the README's export), and what to set for
+                # an airframe given as a path or a root set to the airframe folder itself
+                raise doc.error(unknown_airframe_error(agent.airframe).message,
+                                ("agents", i, "airframe"))

@@ -265,3 +265,23 @@ def test_a_reference_below_the_airframes_floor_is_refused(tmp_path, monkeypatch,
     assert main(["run", str(scenario), "--out", str(out), "--no-progress"]) == 2
     _one_line_error(capsys)
     assert not out.exists()
+
+
+def test_a_scenario_naming_the_airframe_by_a_path_says_what_to_set(tmp_path, monkeypatch, capsys):
+    # the scenario's "unknown airframe" said where it looked, not what `formation steps` and
+    # `tune` say since the airframe's own message was written: what to set, what to name
+    folder = _new_airframe(tmp_path / "airframes", "my_uav", 2.8)
+    scenario = _my_sine(tmp_path, str(folder))
+    monkeypatch.delenv("FORMATION_AIRCRAFT_PATH", raising=False)
+    assert main(["validate", str(scenario)]) == 2
+    err = _one_line_error(capsys)
+    line = next(i for i, text in enumerate(scenario.read_text().splitlines(), 1)
+                if "airframe: " in text)
+    assert f"{scenario}:{line}: agents[0].airframe: unknown airframe" in err, err
+    assert (f"set FORMATION_AIRCRAFT_PATH={(tmp_path / 'airframes').resolve()} (the folder "
+            f"holding it and systems/) and name it 'my_uav'") in err, err
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(folder))
+    assert main(["validate", str(_my_sine(tmp_path))]) == 2
+    err = _one_line_error(capsys)
+    assert f"{folder.resolve()} is itself an airframe folder" in err, err
+    assert f"systems/ ({(tmp_path / 'airframes').resolve()})" in err, err
