@@ -163,7 +163,7 @@ def test_failsafe_loiter_when_the_companion_stops(tmp_path):
         circling = [x.yawspeed for x in att if x.time_boot_ms > att[0].time_boot_ms + 1000]
         assert len(circling) > 10 and all(0.15 < w < 0.5 for w in circling), circling
         speeds = [h.airspeed for h in v["VFR_HUD"]]
-        assert all(12.5 < s < 23.0 for s in speeds)
+        assert speeds and all(12.5 < s < 23.0 for s in speeds), speeds  # none heard: no check
 
 
 def test_split_mode_over_tcp(tmp_path):
