@@ -260,6 +260,8 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
     _flew_every_step(f, 80)
     assert f["acks_rejected"] == 0
     assert sorted(f["timesync_rtt_ms"]) == ["1", "2", "3"]
+    # fly leaves out an aircraft whose samples it never aged: an empty figure checked nothing
+    assert sorted(f["sample_age_ms"]) == ["1", "2", "3"], f["sample_age_ms"]
     assert all(0.0 < age < 150.0 for age in f["sample_age_ms"].values()), f["sample_age_ms"]
     a = json.loads((tmp_path / "inproc.json").read_text())
     b = json.loads((tmp_path / "split.json").read_text())
