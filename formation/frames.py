@@ -18,6 +18,7 @@ M_PER_FT = 0.3048
 KT_PER_MPS = 1.0 / 0.514444
 MPS_PER_KT = 0.514444
 TWO_PI = 2.0 * math.pi
+G_MPS2 = 9.80665  # standard gravity, as JSBSim's
 
 
 def wrap_pi(angle_rad: float) -> float:

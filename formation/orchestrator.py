@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable, Iterator, Protocol, Sequence
 
 from formation.errors import ConfigError, TrimError
+from formation.frames import G_MPS2
 from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
                                   InitialState)
 from formation.metrics import RunMetrics, fault_effects
@@ -540,6 +541,23 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
             f"the reference turns at up to {fastest_rps:g} rad/s, faster than agent "
             f"{spec.id}'s {spec.airframe} can ({gains.limits.turn_rate_max_rps:g} rad/s, its "
             f"limits.turn_rate_max_rps{hint})", ("reference", "turn_rate_rps"))
+    # ... and a turn the autopilot cannot bank for: turn_rate_max_rps is the airframe's (bank
+    # limit lifted), while the inner loop banks at most bank_max_rad, so a coordinated turn
+    # holds at most g tan(bank_max) / V. A reference within the first but not the second at its
+    # speed flew off its points with no word why.
+    bank_max_rad = gains.inner_loop.get("bank_max_rad")
+    if bank_max_rad is not None and 0.0 < bank_max_rad < math.pi / 2.0:
+        need = _steepest_turn(sc, spec.id)
+        if need is not None and need[0] > math.tan(bank_max_rad):
+            _, t_s, v_mps, w_rps = need
+            raise loaded.doc.error(
+                f"the reference turns at {abs(w_rps):.3g} rad/s at t = {t_s:g} s with agent "
+                f"{spec.id}'s point at {v_mps:.3g} m/s, which needs "
+                f"{math.degrees(math.atan(need[0])):.3g} deg of bank; its {spec.airframe} "
+                f"banks at most {math.degrees(bank_max_rad):.3g} deg (inner_loop.bank_max_rad "
+                f"{bank_max_rad:g}): at most "
+                f"{G_MPS2 * math.tan(bank_max_rad) / v_mps:.3g} rad/s at that speed",
+                ("reference", "turn_rate_rps"))
     # ... and a speed in km/h: faster over the ground than the airframe flies, with the wind
     _, top_mps = profile_bounds(sc.reference.speed_mps)
     wind_mps = math.hypot(*sc.environment.wind_ned_mps)
@@ -573,6 +591,40 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
         where = f" ({exc.source})" if exc.source else ""
         raise loaded.doc.error(exc.message + where, path) from None
     return airframe, controller
+
+
+def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, float] | None:
+    """The largest tan(bank) = V omega / g a coordinated turn of agent ``agent_id``'s point
+    needs over the run, with its time (s), the point's speed (m/s) and the turn rate (rad/s);
+    None if the reference never turns. The point's speed is the reference's plus omega times
+    the agent's largest sideways offset (the outer side of the turn, in the reference frame;
+    a ned-frame offset does not turn with it). Still air: a wind moves the bank needed up or
+    down around the circle. Sampled at the outer-loop rate (at most 20,000 samples), so a
+    sine's peak may fall between samples by a hair."""
+    from formation.reference import make_profile
+
+    speed, turn = make_profile(sc.reference.speed_mps), make_profile(sc.reference.turn_rate_rps)
+    side_m = 0.0
+    if sc.formation.frame == "reference":
+        sides = [o.main_m[1] for o in sc.formation.offsets if o.agent == agent_id]
+        sides += [o.alt_m[1] for o in sc.formation.offsets
+                  if o.agent == agent_id and o.alt_m is not None]
+        sides += [c.main_m[1] for c in sc.formation.changes if c.agent == agent_id]
+        sides += [c.alt_m[1] for c in sc.formation.changes
+                  if c.agent == agent_id and c.alt_m is not None]
+        side_m = max((abs(y) for y in sides), default=0.0)
+    n = max(1, min(20000, int(sc.duration_s * sc.rates.outer_loop_hz)))
+    worst = None
+    for k in range(n + 1):
+        t = sc.duration_s * k / n
+        w = turn(t)
+        if w == 0.0:
+            continue
+        v = speed(t) + abs(w) * side_m
+        need = v * abs(w) / G_MPS2
+        if worst is None or need > worst[0]:
+            worst = (need, t, v, w)
+    return worst
 
 
 def _aircraft_seed(seed: int, agent_id: int) -> int:

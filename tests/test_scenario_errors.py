@@ -60,6 +60,11 @@ CASES = {
     "turn_rate_in_degrees": (_mutate("amplitude: 0.05, angular_frequency_rps",
                                      "amplitude: 3.0, angular_frequency_rps"), 20,
                              "reference.turn_rate_rps"),
+    # under the airframe's turn_rate_max_rps (0.5) but steeper than its autopilot banks
+    # (bank_max_rad 0.6): 0.45 rad/s at 17 m/s flew off its points with no word why
+    "turn_beyond_bank_limit": (_mutate("amplitude: 0.05, angular_frequency_rps",
+                                       "amplitude: 0.45, angular_frequency_rps"), 20,
+                               "reference.turn_rate_rps: the reference turns at 0.45 rad/s"),
     # a misspelt required key was reported as the real one missing, on its mapping's line
     "misspelt_required_key": (_mutate("    initial: {north_m: -15.0, east_m: 0.0, altitude_m: "
                                       "100.0, heading_deg: 0.0, airspeed_mps: 17.0}",
