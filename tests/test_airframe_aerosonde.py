@@ -227,11 +227,17 @@ def test_trims_across_envelope(fdm, va_mps):
 
 
 @pytest.mark.parametrize("va_mps, limit", [(14.0, "elevator"), (39.0, "throttle")])
-def test_trim_fails_clearly_outside_envelope(fdm, va_mps, limit):
+def test_trim_fails_clearly_outside_envelope(fdm, va_mps, limit, capfd):
     # below ~16.3 m/s the +/-30 deg elevator cannot hold the needed alpha (qdot); above
     # ~37 m/s full throttle cannot balance drag (udot): the propeller nears zero thrust
+    capfd.readouterr()
     with pytest.raises(TrimError, match=rf"no level trim at {va_mps:.1f} m/s.*envelope"):
         _jsbsim_trim(fdm, va_mps)
+    # the message above is this file's own text: which axis failed is JSBSim's word, on stdout
+    axis = {"elevator": "qdot", "throttle": "udot"}[limit]
+    said = capfd.readouterr().out
+    assert f"{axis} doesn't appear to be trimmable" in said, said
+    assert "trimmable" not in said.replace(f"{axis} doesn't appear to be trimmable", ""), said
 
 
 # --- conventions: every sign the mapping relies on, checked on the running model -----------
