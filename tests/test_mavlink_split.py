@@ -130,7 +130,8 @@ def test_failsafe_loiter_when_the_companion_stops(tmp_path):
                                   str(tmp_path / "fly2.json")])
         rc_fly, out_fly, err_fly = _wait(fly, 30)
         assert fly2 is not None, "no LOITER seen"
-        rc_fly2, out_fly2, err_fly2 = _wait(fly2, 30)
+        # 60 s: under a load average of ~5 on two cores it once took over 30 to end
+        rc_fly2, out_fly2, err_fly2 = _wait(fly2, 60)
         rc_sim, _, err_sim = _wait(sim, 30)
     finally:
         for p in (fly, fly2, sim):
