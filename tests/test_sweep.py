@@ -220,6 +220,23 @@ def _sweep_popen(out: Path, *args: str) -> subprocess.Popen:
         stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
+def _wait_for_the_second_run_in_flight(proc: subprocess.Popen, logs: Path) -> None:
+    """Block until run 1's log is growing (the run is in its tick loop, where a signal ends it
+    cleanly): with one worker, run 0 has then finished."""
+    first = None
+    deadline = time.monotonic() + 90
+    while True:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the second run did not start"
+        partial = list(logs.glob("run0001-*.partial")) if logs.is_dir() else []
+        if partial:
+            size = partial[0].stat().st_size
+            first = size if first is None else first
+            if size > first:
+                return
+        time.sleep(0.05)
+
+
 @pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
                          ids=["SIGTERM to the sweep", "Ctrl-C to its group"])
 def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig,
@@ -275,18 +292,7 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
     # one worker: a 2 s run finishes, then a 3000 s run flies until the signal
     proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
     try:
-        first = None
-        deadline = time.monotonic() + 90
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the second run did not start"
-            partial = list(logs.glob("run0001-*.partial")) if logs.is_dir() else []
-            if partial:
-                size = partial[0].stat().st_size
-                first = size if first is None else first
-                if size > first:
-                    break
-            time.sleep(0.05)
+        _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         outs, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
@@ -320,18 +326,7 @@ def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_i
     proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1",
                         "--force")
     try:
-        first = None
-        deadline = time.monotonic() + 90
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the second run did not start"
-            partial = logs / "run0001-seed1.mcap.partial"
-            if partial.exists():
-                size = partial.stat().st_size
-                first = size if first is None else first
-                if size > first:
-                    break
-            time.sleep(0.05)
+        _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         outs, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
@@ -357,18 +352,7 @@ def test_a_second_interrupt_while_the_runs_end_still_tables_the_finished_ones(
     # one worker: a 2 s run finishes, then a 3000 s run flies until the signals
     proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
     try:
-        first = None
-        deadline = time.monotonic() + 90
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the second run did not start"
-            partial = logs / "run0001-seed1.mcap.partial"
-            if partial.exists():
-                size = partial.stat().st_size
-                first = size if first is None else first
-                if size > first:
-                    break
-            time.sleep(0.05)
+        _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         time.sleep(0.01)   # the run takes longer than this to close its log
         os.kill(proc.pid, signal.SIGTERM)

@@ -341,27 +341,38 @@ def test_help_says_where_the_airframe_is_looked_up(capsys) -> None:
     assert "$FORMATION_AIRCRAFT_PATH" in " ".join(capsys.readouterr().out.split())
 
 
+def _install_layout(tmp_path: Path) -> Path:
+    """formation/ and formation_aircraft/ copied as pip lays them out in site-packages."""
+    site = tmp_path / "site"
+    for folder, target in (("formation", "formation"), ("aircraft", "formation_aircraft")):
+        shutil.copytree(REPO / folder, site / target,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return site
+
+
+def _tune_write_speed_kp(tmp_path: Path, env: dict):
+    """``tune ranger_ex --auto --write`` on one gain and a 2-run budget, figure to t.png."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
+                           "--write", "--gains", "speed_kp", "--budget", "2", "--wind-seeds",
+                           "0", "--no-outer", "--workers", "1", "--no-progress",
+                           "--png", str(tmp_path / "t.png")], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
 def test_write_refuses_the_installed_package_copy(tmp_path) -> None:
     """After `pip install .` the airframes are found in site-packages when
     FORMATION_AIRCRAFT_PATH is unset: --write tuned and rewrote that copy, which the next
     install replaces (and which other users of the environment share)."""
-    import subprocess
-    import sys
-
-    site = tmp_path / "site"      # the layout pip installs: formation/ and formation_aircraft/
-    for folder, target in (("formation", "formation"), ("aircraft", "formation_aircraft")):
-        shutil.copytree(REPO / folder, site / target,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    site = _install_layout(tmp_path)
     gains_file = site / "formation_aircraft" / "ranger_ex" / "gains.yaml"
     text = gains_file.read_text()
     env = {k: v for k, v in os.environ.items() if k != "FORMATION_AIRCRAFT_PATH"}
     env["PYTHONPATH"] = str(site)
     png = tmp_path / "t.png"
-    proc = subprocess.run([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
-                           "--write", "--gains", "speed_kp", "--budget", "2", "--wind-seeds",
-                           "0", "--no-outer", "--workers", "1", "--no-progress",
-                           "--png", str(png)], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=300)
+    proc = _tune_write_speed_kp(tmp_path, env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "installed package's copy" in lines[0], proc.stderr
@@ -375,13 +386,7 @@ def test_write_refuses_the_installed_copy_through_a_link_in_a_root_of_ones_own(
     """README: "copy aerosonde/ranger_ex there too to keep them"; done with ``ln -s`` into
     site-packages, the root was the user's own and --write tuned and rewrote the installed
     copy through the link: the check compared the root, not the file to be replaced."""
-    import subprocess
-    import sys
-
-    site = tmp_path / "site"
-    for folder, target in (("formation", "formation"), ("aircraft", "formation_aircraft")):
-        shutil.copytree(REPO / folder, site / target,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    site = _install_layout(tmp_path)
     installed = site / "formation_aircraft" / "ranger_ex"
     text = (installed / "gains.yaml").read_text()
     own = tmp_path / "airframes"
@@ -389,11 +394,7 @@ def test_write_refuses_the_installed_copy_through_a_link_in_a_root_of_ones_own(
     (own / "ranger_ex").symlink_to(installed, target_is_directory=True)
     env = dict(os.environ, PYTHONPATH=str(site), FORMATION_AIRCRAFT_PATH=str(own))
     png = tmp_path / "t.png"
-    proc = subprocess.run([sys.executable, "-m", "formation", "tune", "ranger_ex", "--auto",
-                           "--write", "--gains", "speed_kp", "--budget", "2", "--wind-seeds",
-                           "0", "--no-outer", "--workers", "1", "--no-progress",
-                           "--png", str(png)], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=300)
+    proc = _tune_write_speed_kp(tmp_path, env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "installed package's copy" in lines[0], proc.stderr
