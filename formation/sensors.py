@@ -73,7 +73,10 @@ class GpsSensor:
         # traceback) holds the first draw for the whole run, as 1e-200 Hz does
         self._hold_ticks = max(1, round(hold)) if hold < 2.0 ** 62 else 2 ** 62
         self._tick = 0
-        self._noise: Vec3 = (0.0, 0.0, 0.0)
+        # the held draw in units of sigma: scaled by the sigma in force at every tick, so a
+        # gps_degraded window acts from its first tick to its last, not from the next draw to
+        # the draw after its end (at 0.2 Hz a 1 s window between draws changed nothing)
+        self._unit: Vec3 = (0.0, 0.0, 0.0)
         self._dt = outer_dt_s
         self._tau = spec.fusion_time_constant_s
         self._vel_sigma = spec.velocity_sigma_mps
@@ -88,8 +91,7 @@ class GpsSensor:
             z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
         else:
             z0, z1, z2 = self._normals.take(3)
-        s = self.sigma_m
-        self._noise = (s * z0, s * z1, s * z2)
+        self._unit = (z0, z1, z2)
 
     def estimate(self, truth: AgentState) -> Estimate:
         if self._tick % self._hold_ticks == 0:
@@ -101,8 +103,9 @@ class GpsSensor:
             z = self._rng.standard_normal(3)
             vn, ve, vd = (vn + self._vel_sigma * float(z[0]), ve + self._vel_sigma * float(z[1]),
                           vd + self._vel_sigma * float(z[2]))
-        nn, ne, nd = self._noise
-        fix = (tn + nn, te + ne, td + nd)
+        s = self.sigma_m
+        un, ue, ud = self._unit
+        fix = (tn + s * un, te + s * ue, td + s * ud)
         est = self._est
         if est is None:
             est = fix

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 import re
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from conftest import SCENARIOS, run_cli
@@ -113,3 +116,53 @@ def test_removal_dropout_and_lossy_radio(tmp_path: Path) -> None:
     assert s["per_agent"]["3"]["lost"] == {"time_s": 10.0, "cause": "removed by scenario"}
     assert s["radio"]["dropped"] > 0
     assert s["per_agent"]["1"]["lost"] is None and s["per_agent"]["2"]["lost"] is None
+
+
+def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(tmp_path: Path) -> None:
+    """The GPS noise is held for 1 / (2 bandwidth): at 0.2 Hz, 2.5 s. A gps_degraded window
+    from 5.5 to 6.5 s lies between the draws at 5.0 and 7.5 s; it used to change nothing
+    (the held draw kept the sigma of its own draw time). Read back from the log, the raw fix's
+    error is the held draw scaled by the sigma in force, tick by tick."""
+    text = (SCENARIOS / "sine_pid.yaml").read_text()
+    text = text.replace("duration_s: 100", "duration_s: 8")
+    text = text.replace("gps: {sigma_m: 0.0, bandwidth_hz: 5.0}",
+                        "gps: {sigma_m: 4.0, bandwidth_hz: 0.2, fusion_time_constant_s: 0.0}")
+    assert "faults:" not in text and "bandwidth_hz: 0.2" in text
+    text += "faults:\n  - {type: gps_degraded, agent: 1, start_s: 5.5, end_s: 6.5, sigma_m: 30.0}\n"
+    scenario = tmp_path / "gps.yaml"
+    scenario.write_text(text)
+    out = tmp_path / "gps.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    t0_ns = None
+    err = {}  # log tick (50 Hz) -> est - true, north and east
+    with open(out, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/uav1/state"]):
+            fields = _decode_doubles(schema.data, schema.name, message.data)
+            t0_ns = message.log_time if t0_ns is None else t0_ns
+            tick = round((message.log_time - t0_ns) / 1e9 * 50)
+            err[tick] = (fields.get("est_north_m", 0.0) - fields.get("true_north_m", 0.0),
+                         fields.get("est_east_m", 0.0) - fields.get("true_east_m", 0.0))
+    held = err[250]  # the draw made at 5.0 s, at sigma 4 m
+    assert math.hypot(*held) > 0.1
+    for tick in range(250, 375):  # 5.0 s to the next draw at 7.5 s
+        scale = 30.0 / 4.0 if 275 <= tick < 325 else 1.0
+        for got, want in zip(err[tick], held):
+            assert got == pytest.approx(want * scale, abs=1e-6), (tick / 50, err[tick], held)
+
+
+def _decode_doubles(descriptor_set: bytes, name: str, data: bytes) -> dict[str, float]:
+    """One flat message of doubles (the log's state channels) with protobuf's own decoder;
+    a field at 0 is absent (proto3)."""
+    msg = _message_class(descriptor_set, name).FromString(data)
+    return {fd.name: value for fd, value in msg.ListFields()}
+
+
+@functools.lru_cache(maxsize=None)
+def _message_class(descriptor_set: bytes, name: str):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
