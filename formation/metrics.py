@@ -91,20 +91,21 @@ class RunMetrics:
         distance to its point says nothing about how the others hold the formation."""
         per_agent = {}
         steady = []
+        # The run's last quarter for every agent: a lost agent's own last quarter would be
+        # another window under the same name (one lost before it has no steady state: None).
+        cutoff = 0.75 * self.last_time_s
         for aid, s in self.agents.items():
             n = len(s.error_m)
             if n == 0:
                 per_agent[str(aid)] = {"steady_state_error_m": None}
                 continue
-            t_end = s.times_s[-1]
-            cutoff = 0.75 * t_end
             tail = [e for t, e in zip(s.times_s, s.error_m) if t >= cutoff]
-            mean_tail = sum(tail) / len(tail)
+            mean_tail = sum(tail) / len(tail) if tail else None
             if aid not in lost:
                 steady.append(mean_tail)
             per_agent[str(aid)] = {
                 "steady_state_error_m": mean_tail,
-                "max_error_last_quarter_m": max(tail),
+                "max_error_last_quarter_m": max(tail) if tail else None,
                 "final_error_m": s.error_m[-1],
                 "rms_error_m": math.sqrt(sum(e * e for e in s.error_m) / n),
                 "decpomdp_active_fraction": s.decpomdp_ticks / n,
