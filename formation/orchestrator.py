@@ -457,7 +457,9 @@ class Simulation:
             # overlapping windows: what is in force is what is open (see FaultSchedule)
             windows = self._faults.open_windows(f.agent, kind)
             if kind == "gps_degraded":
-                a.sensor.sigma_m = max((w.sigma_m for w in windows), default=a.base_sigma_m)
+                # degraded: never better than the GPS the scenario gives, as radio_lossy
+                # never makes a link better than radio.loss_probability
+                a.sensor.sigma_m = max([a.base_sigma_m] + [w.sigma_m for w in windows])
             elif kind == "gps_dropout":
                 a.sensor.dropout = bool(windows)
             elif kind == "engine_failure":

@@ -118,17 +118,21 @@ def test_removal_dropout_and_lossy_radio(tmp_path: Path) -> None:
     assert s["per_agent"]["1"]["lost"] is None and s["per_agent"]["2"]["lost"] is None
 
 
-def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sigma_m, scale", [(30.0, 30.0 / 4.0), (1.0, 1.0)])
+def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(
+        tmp_path: Path, sigma_m: float, scale: float) -> None:
     """The GPS noise is held for 1 / (2 bandwidth): at 0.2 Hz, 2.5 s. A gps_degraded window
     from 5.5 to 6.5 s lies between the draws at 5.0 and 7.5 s; it used to change nothing
     (the held draw kept the sigma of its own draw time). Read back from the log, the raw fix's
-    error is the held draw scaled by the sigma in force, tick by tick."""
+    error is the held draw scaled by the sigma in force, tick by tick. A window's sigma below
+    the scenario's 4 m degrades nothing (it used to make the GPS better)."""
     text = (SCENARIOS / "sine_pid.yaml").read_text()
     text = text.replace("duration_s: 100", "duration_s: 8")
     text = text.replace("gps: {sigma_m: 0.0, bandwidth_hz: 5.0}",
                         "gps: {sigma_m: 4.0, bandwidth_hz: 0.2, fusion_time_constant_s: 0.0}")
     assert "faults:" not in text and "bandwidth_hz: 0.2" in text
-    text += "faults:\n  - {type: gps_degraded, agent: 1, start_s: 5.5, end_s: 6.5, sigma_m: 30.0}\n"
+    text += ("faults:\n"
+             f"  - {{type: gps_degraded, agent: 1, start_s: 5.5, end_s: 6.5, sigma_m: {sigma_m}}}\n")
     scenario = tmp_path / "gps.yaml"
     scenario.write_text(text)
     out = tmp_path / "gps.mcap"
@@ -146,9 +150,9 @@ def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(tmp_path:
     held = err[250]  # the draw made at 5.0 s, at sigma 4 m
     assert math.hypot(*held) > 0.1
     for tick in range(250, 375):  # 5.0 s to the next draw at 7.5 s
-        scale = 30.0 / 4.0 if 275 <= tick < 325 else 1.0
+        k = scale if 275 <= tick < 325 else 1.0
         for got, want in zip(err[tick], held):
-            assert got == pytest.approx(want * scale, abs=1e-6), (tick / 50, err[tick], held)
+            assert got == pytest.approx(want * k, abs=1e-6), (tick / 50, err[tick], held)
 
 
 def _decode_doubles(descriptor_set: bytes, name: str, data: bytes) -> dict[str, float]:
