@@ -116,6 +116,12 @@ def test_removal_dropout_and_lossy_radio(tmp_path: Path) -> None:
     assert s["per_agent"]["3"]["lost"] == {"time_s": 10.0, "cause": "removed by scenario"}
     assert s["radio"]["dropped"] > 0
     assert s["per_agent"]["1"]["lost"] is None and s["per_agent"]["2"]["lost"] is None
+    # the counters as the README defines them, 10 Hz radio, all in range: a transmission per
+    # agent flying per radio tick (3 x 100 before the removal, 2 x 50 after); a reception is
+    # dropped or decoded, one per other agent flying (6 x 100, 2 x 50)
+    assert s["radio"]["sent"] == 400
+    received = sum(s["per_agent"][a]["radio_packets_received"] for a in ("1", "2", "3"))
+    assert s["radio"]["dropped"] + received == 700
 
 
 @pytest.mark.parametrize("sigma_m, scale", [(30.0, 30.0 / 4.0), (1.0, 1.0)])
