@@ -53,7 +53,7 @@ class RunMetrics:
         if tick_min < self.min_separation_m:
             ids = list(true_pos)
             self.min_separation_m = tick_min
-            self.min_separation_time_s = time_s
+            self.min_separation_time_s = round(time_s, 6)
             self.min_separation_pair = (ids[bi], ids[bj])
         # Joined: every agent of the fleet within eps_d. An agent already lost can never be,
         # so its loss must not complete a join the others alone would meet.
@@ -75,7 +75,9 @@ class RunMetrics:
             if err > eps_d:
                 joined = False
         if joined and self.join_time_s is None:
-            self.join_time_s = time_s
+            # rounded like every other time of the summary: k * dt carries float noise
+            # (8.950000000000001), the log stamps the tick at 8.95 s
+            self.join_time_s = round(time_s, 6)
         self._last_positions = true_pos
         self._last_reference = reference_ned_m
         return tick_min

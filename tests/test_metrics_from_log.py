@@ -116,10 +116,11 @@ def test_separation_and_join_from_the_log(removed_late) -> None:
                 at[a][t][1] <= eps_d_m for a in present):
             join_s = t
     assert summary["min_separation_m"] == pytest.approx(best[0], rel=1e-9)
-    assert summary["min_separation_time_s"] == pytest.approx(best[1], abs=1e-9)
+    # the tick's time as the log stamps it, like the events' times: not k * dt's float noise
+    assert summary["min_separation_time_s"] == best[1]
     assert summary["min_separation_pair"] == best[2]
     assert join_s is not None
-    assert summary["join_time_s"] == pytest.approx(join_s, abs=1e-9)
+    assert summary["join_time_s"] == join_s
 
 
 def test_an_agent_lost_before_the_last_quarter_has_no_steady_state(tmp_path: Path) -> None:
