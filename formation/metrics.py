@@ -156,7 +156,8 @@ def fault_effects(metrics: RunMetrics, faults: list, window_s: float = 10.0) -> 
     for index, f in enumerate(faults):
         start = f.start_s
         end = getattr(f, "end_s", None)
-        end_eff = end if end is not None else metrics.last_time_s
+        # an open-ended fault lasts to the end of the flight, its last tick included
+        end_eff = end if end is not None else math.inf
         agents = {}
         for aid, s in metrics.agents.items():
             before = [e for t, e in zip(s.times_s, s.error_m) if start - window_s <= t < start]

@@ -137,3 +137,23 @@ def test_an_agent_lost_before_the_last_quarter_has_no_steady_state(tmp_path: Pat
     assert a3["final_error_m"] is not None and a3["rms_error_m"] is not None
     assert summary["steady_state_error_m"] == max(summary["per_agent"][a]["steady_state_error_m"]
                                                   for a in ("1", "2"))
+
+
+def test_an_open_ended_fault_runs_to_the_last_tick(removed_late) -> None:
+    """agent_removed has no end: its 'during' is from its start to the end of the flight, the
+    run's last tick included (it used to stop one tick short: [start, last tick))."""
+    summary, series, _ = removed_late
+    (fault,) = summary["faults"]
+    assert fault["type"] == "agent_removed" and fault["end_s"] is None
+    start_s = fault["start_s"]
+    for aid, rows in series.items():
+        fa = fault["agents"][str(aid)]
+        before = [e for t, _, e in rows if start_s - 10.0 <= t < start_s]
+        during = [e for t, _, e in rows if t >= start_s]
+        assert fa["mean_error_before_m"] == pytest.approx(sum(before) / len(before), rel=1e-9)
+        if not during:  # the removed agent flies no tick from its removal on
+            assert fa["mean_error_during_m"] is None and fa["max_error_during_m"] is None
+            continue
+        assert fa["mean_error_during_m"] == pytest.approx(sum(during) / len(during), rel=1e-12)
+        assert fa["max_error_during_m"] == pytest.approx(max(during), rel=1e-12)
+        assert fa["mean_error_after_m"] is None and fa["recovery_time_s"] is None
