@@ -427,8 +427,13 @@ def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
 def late_event_warnings(loaded) -> list[str]:
     """One line per late event (see :func:`late_events`), naming file, line and field."""
     sc = loaded.scenario
-    return [str(loaded.doc.error(f"warning: {what} comes after the run's end "
-                                 f"({sc.duration_s:g} s): it never happens", path))
+    # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
+    # a contradiction; a 10 s run at 100 Hz flies its last tick at 9.99 s
+    hz = sc.rates.outer_loop_hz
+    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    return [str(loaded.doc.error(f"warning: {what} comes after the run's last tick "
+                                 f"({last_tick_s:g} s of {sc.duration_s:g} s): it never happens",
+                                 path))
             for path, what in late_events(sc)]
 
 

@@ -213,7 +213,7 @@ def test_faults_and_changes_after_the_run_end_are_named_not_dropped(tmp_path: Pa
     line = next(i for i, text in enumerate(path.read_text().splitlines(), 1)
                 if "engine_failure, agent: 3" in text)
     assert (f"{path}:{line}: faults[0].start_s: warning: engine_failure at 50 s comes after "
-            "the run's end (5 s): it never happens") in proc.stderr.splitlines()
+            "the run's last tick (4.99 s of 5 s): it never happens") in proc.stderr.splitlines()
     # a fault on the last tick happens: no warning; one just past it, in the file itself, is
     # named by validate (the run's last tick is at 9.99 s of a 10 s run)
     scenario = _variant(tmp_path, "time_varying_detached", "late",
@@ -226,7 +226,7 @@ def test_faults_and_changes_after_the_run_end_are_named_not_dropped(tmp_path: Pa
     warnings = proc.stderr.splitlines()
     assert len(warnings) == 4, warnings   # the second fault and the three changes at 50 s
     assert warnings[0].startswith(f"{scenario}:") and "faults[1].start_s: warning: " \
-        "gps_dropout at 9.995 s comes after the run's end (10 s)" in warnings[0]
+        "gps_dropout at 9.995 s comes after the run's last tick (9.99 s of 10 s)" in warnings[0]
     assert all("formation.changes[" in w and "at 50 s" in w for w in warnings[1:])
     assert "ok" in proc.stdout
 
