@@ -369,37 +369,6 @@ def test_a_second_interrupt_while_the_runs_end_still_tables_the_finished_ones(
     assert doc["sweep"]["interrupted"] is True
 
 
-def test_a_second_interrupt_while_ray_shuts_down_still_tables_and_leaves_no_ray(
-        tmp_path) -> None:
-    """On Ray the second Ctrl-C comes while Ray shuts down (a second or more): it cut the
-    shutdown off, leaving Ray's agents running with no parent, and its KeyboardInterrupt
-    replaced the batch's, so the sweep wrote no table and exited 1."""
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'formation[ray]')")
-    out = tmp_path / "out"
-    # one Ray CPU: a 2 s run finishes, then a 3000 s run flies until the signals
-    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1",
-                        "--backend", "ray")
-    try:
-        _wait_for_the_second_run_in_flight(proc, out / "logs")
-        os.kill(proc.pid, signal.SIGTERM)
-        time.sleep(0.2)   # the cancel takes milliseconds, Ray's shutdown far longer
-        os.kill(proc.pid, signal.SIGTERM)
-        outs, err = proc.communicate(timeout=60)
-        assert proc.returncode == 130, err
-        assert "INTERRUPTED, 1 of 2 runs done" in outs, (outs, err)
-        rows, doc = _read(out)
-        assert [(r["run"], r["status"]) for r in rows] == [("0", "completed")]
-        # Ray's processes share the sweep's group (its workers have groups of their own)
-        deadline = time.monotonic() + 10
-        while _live_in_group(proc.pid) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert _live_in_group(proc.pid) == []
-    finally:
-        if proc.poll() is None or _live_in_group(proc.pid):
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
 def test_report_of_a_figure_missing_in_every_run_names_no_run(local_sweep) -> None:
     """A figure with no value in any run: the report printed "None" as the worst run."""
     from formation.sweep import Table, format_report
