@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from formation.backends import BackendSpec, JobFailure, Runner, run_jobs
+from formation import backends
+from formation.backends import BackendSpec, BatchInterrupted, JobFailure, Runner, run_jobs
 
 TESTS = Path(__file__).resolve().parent
 VICTIM = 1
@@ -75,3 +77,56 @@ def test_ray_workers_get_an_absolute_aircraft_path(tmp_path, monkeypatch) -> Non
     monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", "aircraft")
     assert _ray_runtime_env()["env_vars"]["FORMATION_AIRCRAFT_PATH"] == str(
         tmp_path.resolve() / "aircraft")
+
+
+def sleep_for(seconds: float) -> float:
+    time.sleep(seconds)
+    return seconds
+
+
+def test_ray_a_second_interrupt_while_ray_shuts_down_leaves_the_results(monkeypatch) -> None:
+    """Ray's shutdown takes a second or more, just when a second Ctrl-C comes: cut off, it
+    left Ray's agents running with no parent, and its bare KeyboardInterrupt replaced the
+    BatchInterrupted, so a sweep lost the table of every finished run."""
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'formation[ray]')")
+    monkeypatch.setenv("PYTHONPATH", str(TESTS))
+    pressing, ended = threading.Event(), threading.Event()
+    presses: list[float] = []
+
+    def ctrl_c(_signum, frame) -> None:
+        # only while the backend has control: the presses are for it, not for this test
+        while frame is not None:
+            if frame.f_code.co_filename == backends.__file__:
+                raise KeyboardInterrupt
+            frame = frame.f_back
+
+    def keep_pressing() -> None:   # "it did not stop, press again", until the batch ends
+        pressing.wait()
+        give_up = time.monotonic() + 20
+        while not ended.is_set() and time.monotonic() < give_up:
+            presses.append(time.monotonic())
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+
+    def first_press(done: int, _total: int) -> None:
+        pressing.set()
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, ctrl_c)
+    presser = threading.Thread(target=keep_pressing)
+    presser.start()
+    try:
+        run_jobs(sleep_for, [0.1, 30.0, 30.0], BackendSpec("ray", 2), progress=first_press)
+    except BatchInterrupted as exc:
+        results = exc.results
+    except KeyboardInterrupt:
+        pytest.fail("a bare KeyboardInterrupt came out: the finished job's result was lost")
+    else:
+        pytest.fail("the batch was not interrupted")
+    finally:
+        ended.set()
+        pressing.set()
+        presser.join()
+        signal.signal(signal.SIGINT, previous)
+    assert results == [0.1, None, None]
+    assert len(presses) >= 10   # pressed all through Ray's shutdown (a second or more)
