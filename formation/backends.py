@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from formation.errors import ConfigError
+from formation.signals import held_signals
 
 BACKENDS = ("local", "ray")
 # How long the reachability probe of a Ray address waits: Ray's own connect retries for
@@ -241,7 +242,7 @@ class Runner:
             # did not stop, press again"): cut off halfway, it left Ray's agents running
             # with no parent, and the KeyboardInterrupt out of here replaced the batch's
             # BatchInterrupted, so a sweep wrote no table. Signals wait until it is done.
-            with _signals_held(drop=interrupted):
+            with held_signals(drop=interrupted):
                 self._ray.shutdown()
         self._ray = None
 
@@ -433,27 +434,6 @@ def _second_interrupt_cuts_grace_only(first: BaseException):
     except KeyboardInterrupt:
         if not isinstance(first, KeyboardInterrupt):
             raise
-
-
-@contextlib.contextmanager
-def _signals_held(*, drop: bool):
-    """SIGINT/SIGTERM wait until the block ends; then they take effect, or, with ``drop``
-    (the command is already ending as interrupted), they have had theirs."""
-    caught: list[int] = []
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, lambda signum, _frame: caught.append(signum))
-        except ValueError:  # not the main thread: signals are not ours to handle
-            pass
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)  # None: set in C
-        if not drop:
-            for sig in dict.fromkeys(caught):
-                signal.raise_signal(sig)
 
 
 def _raise_interrupt(_signum, _frame) -> None:

@@ -36,6 +36,7 @@ from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
 from formation.scenario import FaultSchedule, LoadedScenario, Scenario, profile_bounds
 from formation.sensors import GpsSensor
+from formation.signals import SignalHold
 
 
 ENGINE_OUT_DESCENT_M = 30.0
@@ -108,37 +109,6 @@ class _StopFlag:
         return self.signal_name is not None
 
 
-class _SignalHold:
-    def __init__(self) -> None:
-        self.caught: list[int] = []
-
-    def __call__(self, signum, _frame) -> None:
-        self.caught.append(signum)
-
-
-@contextmanager
-def held_signals() -> Iterator[None]:
-    """SIGINT/SIGTERM wait until the block ends, then take effect as they would have, for a
-    run and the steps that put its outputs in place: one arriving after the run's own
-    handlers were gone, before its log was renamed, left a ``.partial`` file (a sweep's
-    parent SIGTERMs its workers right after a Ctrl-C). A run inside the block still stops
-    at its next tick, and on one caught before it began."""
-    hold = _SignalHold()
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, hold)
-        except ValueError:  # not the main thread: signals are not ours to handle
-            pass
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(hold.caught):
-            signal.raise_signal(sig)
-
-
 @contextmanager
 def _signals_to_flag(flag: _StopFlag) -> Iterator[None]:
     """SIGINT/SIGTERM end the run cleanly at the next tick instead of killing it mid-write."""
@@ -149,7 +119,7 @@ def _signals_to_flag(flag: _StopFlag) -> Iterator[None]:
         except ValueError:  # not the main thread (e.g. a sweep worker thread): leave as is
             continue
         hold = previous[sig]
-        if isinstance(hold, _SignalHold) and hold.caught:  # came before the run began
+        if isinstance(hold, SignalHold) and hold.caught:  # came before the run began
             flag(hold.caught[-1], None)
             hold.caught.clear()
     try:

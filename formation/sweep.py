@@ -467,7 +467,8 @@ def _stale_logs(log_dir: Path, finished: list[dict],
 def run_one(job: dict) -> dict:
     """One run, in a worker: rebuild the scenario from the document, fly it, return its
     summary. JSBSim instances are created here, inside the worker."""
-    from formation.orchestrator import Simulation, held_signals
+    from formation.orchestrator import Simulation
+    from formation.signals import held_signals
     from formation.scenario import LoadedScenario, Scenario
     from formation.yamlsrc import SourcedDocument
 

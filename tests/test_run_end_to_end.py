@@ -200,7 +200,8 @@ print("not reached")
 
 def test_a_signal_held_before_the_run_began_stops_it_at_once() -> None:
     from formation.commands.run import apply_overrides
-    from formation.orchestrator import RunStatus, Simulation, held_signals
+    from formation.orchestrator import RunStatus, Simulation
+    from formation.signals import held_signals
     from formation.scenario import load_scenario
 
     sim = Simulation(apply_overrides(load_scenario(SCENARIO), seed=None, duration_s=30.0),

@@ -81,7 +81,8 @@ class _Progress:
 
 def execute(args: argparse.Namespace) -> int:
     from formation.logproc import LogWriterError
-    from formation.orchestrator import RunStatus, Simulation, held_signals
+    from formation.orchestrator import RunStatus, Simulation
+    from formation.signals import held_signals
     from formation.scenario import load_scenario
 
     loaded = apply_overrides(load_scenario(args.scenario), seed=args.seed,
