@@ -20,12 +20,10 @@ from __future__ import annotations
 
 import enum
 import math
-import signal
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
 from formation.errors import ConfigError, TrimError
 from formation.frames import G_MPS2
@@ -36,7 +34,7 @@ from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
 from formation.scenario import FaultSchedule, LoadedScenario, Scenario, profile_bounds
 from formation.sensors import GpsSensor
-from formation.signals import SignalHold
+from formation.signals import StopFlag, signals_to_flag
 
 
 ENGINE_OUT_DESCENT_M = 30.0
@@ -96,37 +94,6 @@ class _Agent:
     engine_failed: bool = False
     last_output: object | None = None
     extra: dict = field(default_factory=dict)
-
-
-class _StopFlag:
-    def __init__(self) -> None:
-        self.signal_name: str | None = None
-
-    def __call__(self, signum, _frame) -> None:
-        self.signal_name = signal.Signals(signum).name
-
-    def is_set(self) -> bool:
-        return self.signal_name is not None
-
-
-@contextmanager
-def _signals_to_flag(flag: _StopFlag) -> Iterator[None]:
-    """SIGINT/SIGTERM end the run cleanly at the next tick instead of killing it mid-write."""
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, flag)
-        except ValueError:  # not the main thread (e.g. a sweep worker thread): leave as is
-            continue
-        hold = previous[sig]
-        if isinstance(hold, SignalHold) and hold.caught:  # came before the run began
-            flag(hold.caught[-1], None)
-            hold.caught.clear()
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 class Simulation:
@@ -211,11 +178,11 @@ class Simulation:
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
         self.log = None
-        self._stop_flag = _StopFlag()
+        self._stop_flag = StopFlag()
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
-        flag = self._stop_flag = _StopFlag()
+        flag = self._stop_flag = StopFlag()
         wall0 = time.perf_counter()
         status = RunStatus.COMPLETED
         sc = self.scenario
@@ -247,7 +214,7 @@ class Simulation:
         # The handlers stay until the log is closed: a second signal (a sweep's parent
         # SIGTERMs its workers right after the Ctrl-C that ended their runs) must not kill
         # the process while it writes the log's end, which left a .partial file.
-        with _signals_to_flag(flag):
+        with signals_to_flag(flag):
             try:
                 self._event(0.0, "info", "start", f"scenario {sc.name!r}, seed {sc.seed}, "
                                                   f"{len(self.agents)} aircraft")

@@ -1,10 +1,44 @@
-"""Holding SIGINT/SIGTERM over a block that must not be cut off halfway."""
+"""SIGINT/SIGTERM: one place that installs handlers for them over a block and restores the
+previous ones, used to hold them over a block that must not be cut off halfway
+(:func:`held_signals`) and to turn them into a flag that a loop polls (:func:`signals_to_flag`)."""
 
 from __future__ import annotations
 
 import signal
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def _installed(handler: Callable) -> Iterator[dict]:
+    """``handler`` for SIGINT and SIGTERM over the block, the previous handlers after it; yields
+    them. Outside the main thread signals are not ours to handle, and nothing is installed."""
+    previous = {}
+    for sig in _STOP_SIGNALS:
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+    try:
+        yield previous
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, signal.SIG_DFL if old is None else old)  # None: set in C
+
+
+class StopFlag:
+    """The handler :func:`signals_to_flag` installs: the name of the last signal caught."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    def __call__(self, signum, _frame) -> None:
+        self.signal_name = signal.Signals(signum).name
+
+    def is_set(self) -> bool:
+        return self.signal_name is not None
 
 
 class SignalHold:
@@ -31,17 +65,23 @@ def held_signals(*, drop: bool = False) -> Iterator[None]:
     Ray's shutdown (cut off by a second Ctrl-C, it left Ray's agents running). Outside the
     main thread signals are not ours to handle, and nothing is held."""
     hold = SignalHold()
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, hold)
-        except ValueError:  # not the main thread
-            pass
     try:
-        yield
+        with _installed(hold):
+            yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)  # None: set in C
         if not drop:
             for sig in dict.fromkeys(hold.caught):
                 signal.raise_signal(sig)
+
+
+@contextmanager
+def signals_to_flag(flag: StopFlag) -> Iterator[None]:
+    """SIGINT/SIGTERM set ``flag`` over the block, so that a loop ends cleanly where it polls
+    it instead of being killed mid-write. A signal that :func:`held_signals` caught before the
+    block began (a run started inside a hold) is taken as the flag's own."""
+    with _installed(flag) as previous:
+        for hold in previous.values():
+            if isinstance(hold, SignalHold) and hold.caught:
+                flag(hold.caught[-1], None)
+                hold.caught.clear()
+        yield

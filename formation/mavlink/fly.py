@@ -41,7 +41,6 @@ import json
 import math
 import re
 import select
-import signal
 import sys
 import time
 from collections import Counter
@@ -51,6 +50,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from formation.errors import EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError
+from formation.signals import StopFlag, signals_to_flag
 
 HEADING_LEAD_S = 2.0  # > the vehicle's HEADING_TIME_CONSTANT_S: it turns at omega meanwhile
 HEARTBEAT_PERIOD_S = 1.0
@@ -844,25 +844,8 @@ class _Sink:
         self.transport.send(bytes(data))
 
 
-class _Stop:
-    def __init__(self) -> None:
-        self.signal_name: str | None = None
-
-    def __call__(self, signum, _frame) -> None:
-        self.signal_name = signal.Signals(signum).name
-
-
 def execute(args: argparse.Namespace) -> int:
     flight = _Flight(args)  # bad input raises ConfigError here, before anything is sent
-    stop = _Stop()
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, stop)
-        except ValueError:  # not the main thread
-            pass
-    try:
+    stop = StopFlag()
+    with signals_to_flag(stop):
         return flight.run(stop)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
