@@ -3,6 +3,7 @@ pool and on Ray; bad input is one line and exit 2 with nothing written."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -210,14 +212,23 @@ def _live_in_group(pgid: int) -> list[int]:
     return live
 
 
-def _sweep_popen(out: Path, *args: str) -> subprocess.Popen:
+@contextlib.contextmanager
+def _sweep_process(out: Path, *args: str) -> Iterator[subprocess.Popen]:
     """A sweep of SCENARIO keeping its logs in ``out``, in a session of its own (so a test
-    can signal its whole group), with pipes for its output."""
+    can signal its whole group), with pipes for its output; whatever of its group still runs
+    when the block ends (a failed assertion) is killed, so no run outlives the test."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [sys.executable, "-m", "formation", "sweep", str(SCENARIO), *args, "--keep-logs",
          "--no-progress", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None or _live_in_group(proc.pid):
+            with contextlib.suppress(ProcessLookupError):  # it ended meanwhile
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def _wait_for_the_second_run_in_flight(proc: subprocess.Popen, logs: Path) -> None:
@@ -244,8 +255,8 @@ def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig
     out = tmp_path / "out"
     logs = out / "logs"
     # 4 runs of 3000 s on 2 workers: runs 0 and 1 fly for a minute or more; 2 and 3 wait
-    proc = _sweep_popen(out, "--seeds", "4", "--set", "duration_s=3000", "--workers", "2")
-    try:
+    with _sweep_process(out, "--seeds", "4", "--set", "duration_s=3000",
+                        "--workers", "2") as proc:
         # Signal once both runs are in their loop (their logs grow a chunk per simulated
         # second), where the orchestrator turns the signal into a clean end of the run.
         first: dict[str, int] = {}
@@ -278,10 +289,6 @@ def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig
         assert sorted(p.name for p in logs.iterdir()) == ["run0000-seed1.mcap",
                                                           "run0001-seed2.mcap"]
         assert not (out / "sweep.csv").exists()
-    finally:
-        if proc.poll() is None or _live_in_group(proc.pid):
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
@@ -290,8 +297,8 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
     out = tmp_path / "out"
     logs = out / "logs"
     # one worker: a 2 s run finishes, then a 3000 s run flies until the signal
-    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
-    try:
+    with _sweep_process(out, "--seeds", "1", "--set", "duration_s=2,3000",
+                        "--workers", "1") as proc:
         _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         outs, err = proc.communicate(timeout=30)
@@ -305,10 +312,6 @@ def test_interrupted_sweep_keeps_the_runs_that_finished(tmp_path) -> None:
         assert (doc["sweep"]["runs_done"], doc["sweep"]["runs_planned"]) == (1, 2)
         assert doc["statistics"]["sim_time_s"]["median"] == 2.0
         assert not list(out.glob("*.partial"))
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_its_own(
@@ -323,17 +326,12 @@ def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_i
                                     "--out", str(out)])
     assert earlier.returncode == 0, earlier.stderr
     # one worker: run 0 finishes, run 1 flies until the signal, run 2 never starts
-    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1",
-                        "--force")
-    try:
+    with _sweep_process(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1",
+                        "--force") as proc:
         _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         outs, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     rows, _ = _read(out)
     assert [(r["run"], r["set.duration_s"]) for r in rows] == [("0", "2")]
     assert "removed 1 logs of an earlier sweep" in outs, outs
@@ -350,18 +348,14 @@ def test_a_second_interrupt_while_the_runs_end_still_tables_the_finished_ones(
     out = tmp_path / "out"
     logs = out / "logs"
     # one worker: a 2 s run finishes, then a 3000 s run flies until the signals
-    proc = _sweep_popen(out, "--seeds", "1", "--set", "duration_s=2,3000", "--workers", "1")
-    try:
+    with _sweep_process(out, "--seeds", "1", "--set", "duration_s=2,3000",
+                        "--workers", "1") as proc:
         _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
         time.sleep(0.01)   # the run takes longer than this to close its log
         os.kill(proc.pid, signal.SIGTERM)
         outs, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert "Traceback" not in err, err
     assert "INTERRUPTED, 1 of 2 runs done" in outs, (outs, err)
     rows, doc = _read(out)
@@ -398,8 +392,8 @@ def test_a_run_that_never_joined_is_the_worst_join_time(tmp_path) -> None:
     assert rows[0]["join_time_s"] == "" and rows[0]["status"] == "completed"
     assert [float(r["join_time_s"]) for r in rows[1:]] == pytest.approx([8.95, 8.95])
     assert doc["statistics"]["join_time_s"] == {
-        "median": pytest.approx(8.95), "worst": None, "worst_run": 0, "worse_is": "higher", "missing": 0,
-        "never": 1}
+        "median": pytest.approx(8.95), "worst": None, "worst_run": 0, "worse_is": "higher",
+        "missing": 0, "never": 1}
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("join_time_s "))
     assert line.split() == ["join_time_s", "8.95", "never", "0", "(higher", "is", "worse,",
                             "never", "in", "1)"], line
