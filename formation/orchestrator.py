@@ -519,6 +519,16 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
             f"the reference altitude goes down to {low_alt_m:g} m, below agent {spec.id}'s "
             f"{spec.airframe} floor ({floor_m:g} m, its limits.altitude_min_m), which its "
             f"controller would hold instead", ("reference", "altitude_m"))
+    # ... and a formation point offset downwards below it: the reference above the floor, the
+    # point the agent is told to fly under it, held at the floor just the same
+    lowest = _lowest_point(sc, spec.id)
+    if lowest is not None and lowest[0] < floor_m:
+        point_m, t_s, down_m, path = lowest
+        raise loaded.doc.error(
+            f"agent {spec.id}'s formation point, {down_m:g} m below the reference, goes down "
+            f"to {point_m:.4g} m at t = {t_s:g} s, below its {spec.airframe} floor "
+            f"({floor_m:g} m, its limits.altitude_min_m), which its controller would hold "
+            f"instead", path)
     try:
         controller = make_controller(
             spec.controller, agent_id=spec.id, agent_ids=[a.id for a in sc.agents],
@@ -564,6 +574,52 @@ def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, fl
         if worst is None or need > worst[0]:
             worst = (need, t, v, w)
     return worst
+
+
+def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tuple] | None:
+    """The lowest altitude (m) agent ``agent_id``'s main or alternative formation point takes
+    over the run, with its time (s), how far below the reference it is (m) and the field path
+    of the offset that puts it there; None if the agent has no point. The down component of an
+    offset is down in both formation frames (the reference frame turns with the heading only).
+    Sampled at the outer-loop rate (at most 20,000 samples) and at each change."""
+    from formation.reference import make_profile
+
+    # (from s, main down m, its path, alternative down m, its path), in time order
+    spans: list[tuple[float, float, tuple, float, tuple]] = []
+    for i, off in enumerate(sc.formation.offsets):
+        if off.agent == agent_id:
+            main = (off.main_m[2], ("formation", "offsets", i, "main_m"))
+            alt = main if off.alt_m is None else (off.alt_m[2],
+                                                  ("formation", "offsets", i, "alt_m"))
+            spans.append((0.0, *main, *alt))
+    if not spans:
+        return None
+    alt_given = spans[0][4][-1] == "alt_m"
+    changes = sorted((c.at_s, j) for j, c in enumerate(sc.formation.changes)
+                     if c.agent == agent_id)
+    for at_s, j in changes:
+        ch = sc.formation.changes[j]
+        main = (ch.main_m[2], ("formation", "changes", j, "main_m"))
+        if ch.alt_m is not None:
+            alt, alt_given = (ch.alt_m[2], ("formation", "changes", j, "alt_m")), True
+        else:  # the alternative stays as it was, or follows the main point if never given
+            alt = spans[-1][3:] if alt_given else main
+        spans.append((at_s, *main, *alt))
+    altitude = make_profile(sc.reference.altitude_m)
+    n = max(1, min(20000, int(sc.duration_s * sc.rates.outer_loop_hz)))
+    times = sorted({sc.duration_s * k / n for k in range(n + 1)}
+                   | {s[0] for s in spans if s[0] <= sc.duration_s})
+    lowest = None
+    span = 0
+    for t in times:
+        while span + 1 < len(spans) and spans[span + 1][0] <= t:
+            span += 1
+        _, main_down, main_path, alt_down, alt_path = spans[span]
+        down, path = (main_down, main_path) if main_down >= alt_down else (alt_down, alt_path)
+        point = altitude(t) - down
+        if lowest is None or point < lowest[0]:
+            lowest = (point, t, down, path)
+    return lowest
 
 
 def _aircraft_seed(seed: int, agent_id: int) -> int:

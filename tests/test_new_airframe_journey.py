@@ -285,3 +285,48 @@ def test_a_scenario_naming_the_airframe_by_a_path_says_what_to_set(tmp_path, mon
     err = _one_line_error(capsys)
     assert f"{folder.resolve()} is itself an airframe folder" in err, err
     assert f"systems/ ({(tmp_path / 'airframes').resolve()})" in err, err
+
+
+def test_a_formation_point_offset_below_the_floor_is_refused(tmp_path, capsys):
+    # ranger_ex's floor is 30 m: a point 75 m below a reference at 100 m was flown at 30 m
+    scenario = tmp_path / "low_point.yaml"
+    text = (REPO / "scenarios" / "sine_pid.yaml").read_text()
+    low = "    - {agent: 2, main_m: [15.0, 0.0, 75.0], alt_m: [15.0, 0.0, 0.0]}"
+    text = text.replace("    - {agent: 2, main_m: [15.0, 0.0, 0.0], alt_m: [15.0, 0.0, 0.0]}", low)
+    scenario.write_text(text)
+    assert main(["validate", str(scenario)]) == 2
+    err = _one_line_error(capsys)
+    line = text.splitlines().index(low) + 1
+    assert f"{scenario}:{line}: formation.offsets[1].main_m:" in err, err
+    assert "agent 2's formation point, 75 m below the reference, goes down to 25 m at t = 0 s" \
+        in err, err
+    out = tmp_path / "run.mcap"
+    assert main(["run", str(scenario), "--out", str(out), "--no-progress"]) == 2
+    _one_line_error(capsys)
+    assert not out.exists()
+    # 65 m below keeps it at the floor's 35 m: flown as written
+    scenario.write_text(text.replace(low, low.replace("75.0", "65.0")))
+    assert main(["validate", str(scenario)]) == 0
+
+
+def test_a_formation_change_below_the_floor_while_the_reference_descends_is_refused(
+        tmp_path, capsys):
+    # the point is 40 m down from 20 s on, and the reference descends to 60 m by 30 s: the
+    # point would reach 20 m, under the floor, from a change line that alone looks harmless
+    scenario = tmp_path / "low_change.yaml"
+    text = (REPO / "scenarios" / "sine_pid.yaml").read_text().replace(
+        "  altitude_m: 100.0\nformation:",
+        "  altitude_m: {type: piecewise_linear, points: [[0.0, 100.0], [25.0, 100.0], "
+        "[30.0, 60.0]]}\nformation:")
+    change = "    - {at_s: 20.0, agent: 3, main_m: [-15.0, 15.0, 40.0]}"
+    text = text.replace("\nagents:", "\n  changes:\n" + change + "\nagents:", 1)
+    scenario.write_text(text)
+    assert main(["validate", str(scenario)]) == 2
+    err = _one_line_error(capsys)
+    line = text.splitlines().index(change) + 1
+    assert f"{scenario}:{line}: formation.changes[0].main_m:" in err, err
+    assert "agent 3's formation point, 40 m below the reference, goes down to 20 m at t = 30 s" \
+        in err, err
+    # the same change after the descent is over is fine: 60 - 25 = 35 m
+    scenario.write_text(text.replace("40.0]}", "25.0]}"))
+    assert main(["validate", str(scenario)]) == 0, capsys.readouterr().err
