@@ -424,17 +424,55 @@ def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
     return late
 
 
+def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
+    """The radio faults whose window holds no radio tick, so they change nothing: ``(field
+    path, what)`` each. Agents broadcast only every ``1 / radio_hz`` s; a window between two
+    broadcasts drops nothing, and a silent receiver misses nothing either unless a packet sent
+    earlier lands in the window (a latency). A 50 ms dropout at 10 Hz was a no-op in silence.
+    Windows after the run's last tick are :func:`late_events`' and not repeated here."""
+    hz = sc.rates.outer_loop_hz
+    div = hz // sc.rates.radio_hz
+    n_ticks = int(round(sc.duration_s * hz))
+    latency_s = sc.radio.latency_s
+
+    def first_tick(time_s: float) -> int:  # the orchestrator's test: k / hz + 1e-9 >= time_s
+        return max(0, math.ceil((time_s - 1e-9) * hz))
+
+    idle = []
+    for i, f in enumerate(sc.faults):
+        if f.type not in ("radio_silent", "radio_lossy"):
+            continue
+        k0, k1 = first_tick(f.start_s), min(first_tick(f.end_s), n_ticks)
+        if k0 >= n_ticks or k1 <= k0:
+            continue
+        if -(-k0 // div) * div < k1:  # a broadcast while it is open
+            continue
+        if f.type == "radio_silent" and latency_s > 0.0 and any(
+                k0 <= first_tick(r / hz + latency_s) < k1 for r in range(0, n_ticks, div)):
+            continue  # a packet lands while the receiver is silent
+        idle.append((("faults", i, "start_s"),
+                     f"{f.type} for agent {f.agent} from {f.start_s:g} s to {f.end_s:g} s "
+                     f"falls between two radio broadcasts (radio_hz {sc.rates.radio_hz}: "
+                     f"every {1.0 / sc.rates.radio_hz:g} s)"))
+    return idle
+
+
 def late_event_warnings(loaded) -> list[str]:
-    """One line per late event (see :func:`late_events`), naming file, line and field."""
+    """One line per scheduled event that never acts, naming file, line and field: the late
+    ones (see :func:`late_events`) and the radio faults between broadcasts
+    (:func:`idle_radio_faults`)."""
     sc = loaded.scenario
     # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
     # a contradiction; a 10 s run at 100 Hz flies its last tick at 9.99 s
     hz = sc.rates.outer_loop_hz
     last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
-    return [str(loaded.doc.error(f"warning: {what} comes after the run's last tick "
-                                 f"({last_tick_s:g} s of {sc.duration_s:g} s): it never happens",
-                                 path))
-            for path, what in late_events(sc)]
+    lines = [str(loaded.doc.error(f"warning: {what} comes after the run's last tick "
+                                  f"({last_tick_s:g} s of {sc.duration_s:g} s): it never happens",
+                                  path))
+             for path, what in late_events(sc)]
+    lines += [str(loaded.doc.error(f"warning: {what}: it changes nothing", path))
+              for path, what in idle_radio_faults(sc)]
+    return lines
 
 
 class FaultSchedule:

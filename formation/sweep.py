@@ -358,7 +358,7 @@ class GridPoint:
     params: tuple[tuple[str, Any], ...]   # (dotted key, value) in --set order
     data: dict                            # the overridden document
     random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
-    late_events: tuple[str, ...] = ()     # warnings: faults and changes after the flight's end
+    late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle faults
 
 
 def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:

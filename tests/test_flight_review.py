@@ -258,3 +258,39 @@ def test_aircraft_with_different_controllers_get_state_schemas_of_their_own(tmp_
               for t in names}
     assert fields["/uav3/state"] - fields["/uav1/state"] == {"orbit_weight"}
     mcap_check.check_with_node(log)   # what Foxglove reads it with decodes every message
+
+
+def test_a_radio_fault_between_two_broadcasts_is_named_as_changing_nothing(tmp_path) -> None:
+    # agents broadcast at 10 Hz: a radio_silent window from 2.03 to 2.07 s silenced nothing,
+    # the run reporting the fault's start and end as if it had
+    short = ("duration_s: 100", "duration_s: 3")
+    fault = "  - {type: radio_silent, agent: 2, start_s: 40.0, end_s: 60.0}"
+
+    def variant(name: str, window: str, latency: str = "0.0") -> Path:
+        return _variant(tmp_path, "fault_radio_loss", name, replace=(
+            short, (fault, "  - {type: radio_silent, agent: 2, " + window + "}"),
+            ("latency_s: 0.0", f"latency_s: {latency}")))
+
+    idle = variant("idle", "start_s: 2.03, end_s: 2.07")
+    proc = run_cli(["validate", str(idle)])
+    assert proc.returncode == 0, proc.stderr
+    line = next(i for i, text in enumerate(idle.read_text().splitlines(), 1)
+                if "start_s: 2.03" in text)
+    assert proc.stderr.splitlines() == [
+        f"{idle}:{line}: faults[0].start_s: warning: radio_silent for agent 2 from 2.03 s to "
+        "2.07 s falls between two radio broadcasts (radio_hz 10: every 0.1 s): it changes "
+        "nothing"], proc.stderr
+
+    def flown(path: Path) -> dict:
+        s = _fly(path)
+        return {k: s[k] for k in ("radio", "per_agent", "min_separation_m")}
+
+    # and it does change nothing, where a window holding the 2.1 s broadcast does
+    quiet = flown(variant("none", "start_s: 40.0, end_s: 60.0"))
+    assert flown(idle) == quiet
+    holding = variant("holding", "start_s: 2.03, end_s: 2.11")
+    assert run_cli(["validate", str(holding)]).stderr == ""
+    assert flown(holding)["radio"]["sent"] == quiet["radio"]["sent"] - 1
+    # with a latency, packets sent at 2.0 s land at 2.05 s, while the receiver is silent
+    assert run_cli(["validate", str(variant("late", "start_s: 2.03, end_s: 2.07",
+                                            "0.05"))]).stderr == ""
