@@ -651,7 +651,34 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
         lines.append(f"{key:{width}s} {median:>12s} {worst:>12s}  "
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
+    # the example: a figure a formation is judged by, before the table's first (sim_time_s)
+    ranked = sorted(stats, key=lambda k: (k not in _EXAMPLE_FIGURES,
+                                          _EXAMPLE_FIGURES.index(k) if k in _EXAMPLE_FIGURES
+                                          else 0))
+    example = next(((key, stats[key]["worst_run"]) for key in ranked
+                    if stats[key]["worst_run"] is not None), None)
+    if example is not None and meta.get("source"):
+        key, run = example
+        row = next(r for r in table.rows if r["run"] == run)
+        lines.append(f"re-fly a run alone with its seed and set.* values; the worst {key}, "
+                     f"run {run}: {refly_command(meta['source'], row)}")
     return "\n".join(lines)
+
+
+_EXAMPLE_FIGURES = ("min_separation_m", "steady_state_error_m", "join_time_s")
+
+
+def refly_command(source: str, row: dict) -> str:
+    """The ``formation run`` command that flies ``row``'s run on its own: its seed and its
+    ``set.*`` values (each as the table writes it, which reads back as the same value)."""
+    import shlex
+
+    words = ["formation", "run", source, "--seed", str(row["seed"])]
+    for col, value in row.items():
+        if col.startswith("set."):
+            text = "null" if value is None else _cell(value)
+            words += ["--set", f"{col[len('set.'):]}={text}"]
+    return shlex.join(words)
 
 
 def _where(meta: dict) -> str:

@@ -786,3 +786,51 @@ def test_a_set_value_reads_as_the_file_does() -> None:
 
     assert parse_override("reference.initial.heading_deg=045,090,0x10").values == (45, 90, 16)
     assert parse_override("duration_s=1:30").values == ("1:30",)
+
+
+def test_the_report_gives_the_run_command_that_re_flies_a_row_alone(tmp_path) -> None:
+    # a row of a --set grid could only be re-flown by editing the YAML by hand ("run" had no
+    # --set, and the shipped files share one controller block among agents); the report's
+    # "worst run" is a run index, not a seed
+    import shlex
+
+    out = tmp_path / "out"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "2", "--seed-start", "5",
+                                 "--set", "duration_s=3", "--set", "sensors.gps.sigma_m=1.5,3",
+                                 "--set", "agents.1.controller.speed.kp=0.05",
+                                 "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
+    rows, doc = _read(out)
+    run = doc["statistics"]["min_separation_m"]["worst_run"]
+    row = next(r for r in doc["rows"] if r["run"] == run)
+    assert f"the worst min_separation_m, run {run}: formation run {SCENARIO} --seed " \
+        f"{row['seed']} --set duration_s=3 --set sensors.gps.sigma_m=" \
+        f"{row['set.sensors.gps.sigma_m']!r} --set agents.1.controller.speed.kp=0.05" in line
+    words = shlex.split(line.split(": ", 1)[1])
+    assert words[:2] == ["formation", "run"]
+    summary = tmp_path / "alone.json"
+    alone = run_job_cli("run", [*words[2:], "--no-log", "--no-progress",
+                                "--summary", str(summary)])
+    assert alone.returncode == 0, alone.stderr
+    figures = json.loads(summary.read_text())
+    for key in ("min_separation_m", "steady_state_error_m", "sim_time_s"):
+        assert figures[key] == row[key], key
+    assert figures["per_agent"]["2"]["steady_state_error_m"] == \
+        row["per_agent.2.steady_state_error_m"]
+
+
+@pytest.mark.parametrize("option, expected", [
+    ("radio.loss_probability=3", f"--set radio.loss_probability=3: {SCENARIO}:"),
+    ("radio.lossprob=0.1", "radio.lossprob: unknown field"),
+    ("radio.loss_probability=0.1,0.2", "run takes one value (a sweep takes a list)"),
+    ("seed=3", "give the seed with --seed"),
+])
+def test_a_bad_run_set_is_one_line_exit_2_nothing_written(tmp_path, option, expected) -> None:
+    out = tmp_path / "run.mcap"
+    proc = run_job_cli("run", [str(SCENARIO), "--set", option, "--out", str(out),
+                               "--no-progress"])
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.startswith("formation run: ") and expected in proc.stderr, proc.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -10,6 +10,7 @@ indexed file).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -24,6 +25,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", type=Path, help="summary JSON path (default: beside the log)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        dest="overrides",
+                        help="override one scenario key, as sweep's --set does with one value "
+                             "(repeatable), e.g. agents.0.controller.speed.kp=0.05: a sweep's "
+                             "row is re-flown with its seed and its set.* values")
     parser.add_argument("--no-log", action="store_true", help="fly without writing an MCAP log")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--log-writer", choices=("process", "inline"), default="process",
@@ -41,6 +47,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "(default 30)")
     parser.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
                         help="pace simulated time to wall time (x FACTOR, default 1)")
+
+
+def apply_sets(loaded, texts: list[str]):
+    """``--set PATH=VALUE`` options over the scenario, checked as the file is (the line a
+    problem is on, the field path); one value each, so the run is one of a sweep's rows."""
+    from formation.sweep import _refuse_repeated_keys, parse_override, set_path, \
+        validate_document
+
+    if not texts:
+        return loaded
+    for t in texts:
+        if t.partition("=")[0].strip() == "seed":
+            raise ConfigError(f"--set {t!r}: give the seed with --seed")
+    overrides = [parse_override(t) for t in texts]
+    for o in overrides:
+        if len(o.values) != 1:
+            raise ConfigError(f"--set {o.text!r}: run takes one value (a sweep takes a list)")
+    _refuse_repeated_keys(overrides)
+    data = copy.deepcopy(loaded.doc.data)
+    for o in overrides:
+        set_path(data, o, o.values[0])
+    try:
+        return validate_document(loaded, data)
+    except ConfigError as exc:  # the file's line and field, of a value the file does not hold
+        which = ", ".join(texts)
+        raise ConfigError(f"--set {which}: {exc}") from None
 
 
 def apply_overrides(loaded, *, seed: int | None, duration_s: float | None):
@@ -85,8 +117,8 @@ def execute(args: argparse.Namespace) -> int:
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
-    loaded = apply_overrides(load_scenario(args.scenario), seed=args.seed,
-                             duration_s=args.duration)
+    loaded = apply_overrides(apply_sets(load_scenario(args.scenario), args.overrides),
+                             seed=args.seed, duration_s=args.duration)
     sc = loaded.scenario
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
