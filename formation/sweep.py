@@ -193,7 +193,16 @@ def execute(args: argparse.Namespace) -> int:
             path.unlink(missing_ok=True)
     table = Table.from_rows(rows)
     stats = table.statistics()
-    meta = {"scenario": name, "source": str(loaded.path), "seeds": seeds,
+    import jsbsim
+
+    from formation import __version__
+    from formation.provenance import file_sha256
+
+    # what the table was made from, for a table read after the file was edited (each run's
+    # log, with --keep-logs, records its airframes and policies too)
+    meta = {"scenario": name, "source": str(loaded.path),
+            "source_sha256": file_sha256(loaded.path), "formation_version": __version__,
+            "jsbsim_version": jsbsim.__version__, "seeds": seeds,
             "parameters": [{"path": ".".join(o.path), "values": list(o.values)}
                            for o in overrides],
             "backend": backend.name, "address": backend.address, "workers": workers,

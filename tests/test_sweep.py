@@ -834,3 +834,19 @@ def test_a_bad_run_set_is_one_line_exit_2_nothing_written(tmp_path, option, expe
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.startswith("formation run: ") and expected in proc.stderr, proc.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_table_records_the_scenario_file_and_versions_it_was_made_from(local_sweep):
+    # sweep.json named the scenario only as typed: a table read after the file was edited
+    # gave no sign that its rows could no longer be re-flown
+    import hashlib
+
+    import jsbsim
+
+    from formation import __version__
+
+    _, doc = _read(local_sweep)
+    meta = doc["sweep"]
+    assert meta["source_sha256"] == hashlib.sha256(SCENARIO.read_bytes()).hexdigest()
+    assert (meta["formation_version"], meta["jsbsim_version"]) == (__version__,
+                                                                   jsbsim.__version__)
