@@ -581,41 +581,70 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     over the run, with its time (s), how far below the reference it is (m) and the field path
     of the offset that puts it there; None if the agent has no point. The down component of an
     offset is down in both formation frames (the reference frame turns with the heading only).
-    Sampled at the outer-loop rate (at most 20,000 samples) and at each change."""
-    from formation.reference import make_profile
 
-    # (from s, main down m, its path, alternative down m, its path), in time order
-    spans: list[tuple[float, float, tuple, float, tuple]] = []
+    Taken at the ticks the run flies, as FormationGeometry applies the changes: each at the
+    first tick at or after its time (1e-9 s early counts), all of a tick's at once, none after
+    the last tick. Sampled at the times a change at 2.004 s and another at 2.006 s were, the
+    first's point was refused though no tick ever flew it, and a change after the last tick
+    (which the run warns never happens) was refused too. Every tick up to 20,000, else every
+    few plus the ticks about each change and each breakpoint of the altitude profile, where a
+    piecewise-linear or steps profile takes its lowest value over a span."""
+    import bisect
+
+    from formation.reference import make_profile
+    from formation.scenario import PiecewiseLinearProfile, SineProfile, StepsProfile
+
+    hz = sc.rates.outer_loop_hz
+    dt_s = 1.0 / hz  # the orchestrator's and the leader's clock: tick k is at k * dt_s
+    n_ticks = int(round(sc.duration_s * hz))
+
+    def first_tick(time_s: float) -> int:  # FormationGeometry: at_s <= k * dt_s + 1e-9
+        k = max(0, math.ceil((time_s - 1e-9) * hz))
+        while k > 0 and (k - 1) * dt_s + 1e-9 >= time_s:
+            k -= 1
+        while k * dt_s + 1e-9 < time_s:
+            k += 1
+        return k
+
+    # (from tick, main down m, its path, alternative down m, its path), in time order
+    spans: list[tuple[int, float, tuple, float, tuple]] = []
     for i, off in enumerate(sc.formation.offsets):
         if off.agent == agent_id:
             main = (off.main_m[2], ("formation", "offsets", i, "main_m"))
             alt = main if off.alt_m is None else (off.alt_m[2],
                                                   ("formation", "offsets", i, "alt_m"))
-            spans.append((0.0, *main, *alt))
+            spans.append((0, *main, *alt))
     if not spans:
         return None
     alt_given = spans[0][4][-1] == "alt_m"
+    # in FormationGeometry's order: by time, then as the file lists them (a stable sort)
     changes = sorted((c.at_s, j) for j, c in enumerate(sc.formation.changes)
                      if c.agent == agent_id)
     for at_s, j in changes:
+        k = first_tick(at_s)
+        if k >= n_ticks:
+            break  # never applied
         ch = sc.formation.changes[j]
         main = (ch.main_m[2], ("formation", "changes", j, "main_m"))
         if ch.alt_m is not None:
             alt, alt_given = (ch.alt_m[2], ("formation", "changes", j, "alt_m")), True
         else:  # the alternative stays as it was, or follows the main point if never given
             alt = spans[-1][3:] if alt_given else main
-        spans.append((at_s, *main, *alt))
-    altitude = make_profile(sc.reference.altitude_m)
-    n = max(1, min(20000, int(sc.duration_s * sc.rates.outer_loop_hz)))
-    times = sorted({sc.duration_s * k / n for k in range(n + 1)}
-                   | {s[0] for s in spans if s[0] <= sc.duration_s})
+        spans.append((k, *main, *alt))
+    starts = [s[0] for s in spans]
+    spec = sc.reference.altitude_m
+    ticks = set(range(0, n_ticks, max(1, -(-n_ticks // 20000)))) | {n_ticks - 1}
+    breaks = ([t for t, _ in spec.points] if isinstance(spec, PiecewiseLinearProfile) else
+              [t for t, _ in spec.steps] if isinstance(spec, StepsProfile) else
+              [spec.start_s] if isinstance(spec, SineProfile) else [])
+    for k in starts + [first_tick(t) for t in breaks]:
+        ticks.update((k - 1, k, k + 1))
+    altitude = make_profile(spec)
     lowest = None
-    span = 0
-    for t in times:
-        while span + 1 < len(spans) and spans[span + 1][0] <= t:
-            span += 1
-        _, main_down, main_path, alt_down, alt_path = spans[span]
+    for k in sorted(t for t in ticks if 0 <= t < n_ticks):
+        _, main_down, main_path, alt_down, alt_path = spans[bisect.bisect_right(starts, k) - 1]
         down, path = (main_down, main_path) if main_down >= alt_down else (alt_down, alt_path)
+        t = k * dt_s
         point = altitude(t) - down
         if lowest is None or point < lowest[0]:
             lowest = (point, t, down, path)
