@@ -19,7 +19,8 @@ For every numeric figure the median and the worst value over the runs are printe
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
 packets received, simulated time, agents alive) and the highest for everything else (errors,
 times to join, drop counts); a figure that is missing in a run (a failed run's, the NaN
-``min_separation_m`` of a lone aircraft) is counted as ``missing``. The time of an event that
+``min_separation_m`` of a lone aircraft, every figure of a run ``interrupted`` on its own) is
+counted as ``missing``. The time of an event that
 may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
 has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
 such runs as ``never``; if any, the worst is ``never`` (``null`` in sweep.json, with
@@ -94,6 +95,10 @@ FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")
 # the worst outcome, not a gap (the report said "worst 7.1 s" of join times while a run never
 # joined). A fault's recovery only where the fault has an end to recover from (group 1).
 NEVER_IS_WORST = re.compile(r"join_time_s|faults\.(\d+)\.agents\.\d+\.recovery_time_s")
+# Statuses of a run whose figures are of a flight cut short, not an outcome: a worker stopped
+# on its own (SIGTERM of a draining node) returned 1 s of a 10 s flight, whose join time (none
+# yet) was the sweep's worst "never" and its packets the worst packets received.
+CUT_SHORT = ("interrupted",)
 
 
 @dataclass(frozen=True)
@@ -559,7 +564,7 @@ class Table:
             if col in ("run", "seed", "log", "error", "status") or col.startswith("set.") or \
                     any(n in col for n in NOT_MEASURES) or FAULT_FIELDS.fullmatch(col):
                 continue
-            values = [r.get(col) for r in self.rows]
+            values = [None if r.get("status") in CUT_SHORT else r.get(col) for r in self.rows]
             numbers = [v for v in values if isinstance(v, (int, float)) and
                        not isinstance(v, bool) and math.isfinite(v)]
             if not numbers and any(v is not None and not isinstance(v, float)
@@ -580,7 +585,8 @@ class Table:
             elif numbers:
                 worst = min(numbers) if lower_worse else max(numbers)
                 entry.update(median=statistics.median(numbers), worst=worst,
-                             worst_run=next(r["run"] for r in self.rows if r.get(col) == worst))
+                             worst_run=next(r["run"] for r, v in zip(self.rows, values)
+                                         if v == worst))
             stats[col] = entry
         return stats
 
@@ -597,7 +603,8 @@ def _never(col: str, row: dict) -> bool:
     """Whether the event ``col`` times never happened in ``row``'s run. A run that failed
     (status error) has no figures at all: its value is missing, not never."""
     match = NEVER_IS_WORST.fullmatch(col)
-    if match is None or col not in row or row[col] is not None:
+    if match is None or col not in row or row[col] is not None or \
+            row.get("status") in CUT_SHORT:
         return False
     return match.group(1) is None or row.get(f"faults.{match.group(1)}.end_s") is not None
 

@@ -850,3 +850,40 @@ def test_the_table_records_the_scenario_file_and_versions_it_was_made_from(local
     assert meta["source_sha256"] == hashlib.sha256(SCENARIO.read_bytes()).hexdigest()
     assert (meta["formation_version"], meta["jsbsim_version"]) == (__version__,
                                                                    jsbsim.__version__)
+
+
+def test_an_interrupted_run_s_figures_are_missing_not_the_worst(tmp_path) -> None:
+    """A worker whose run alone got SIGINT or SIGTERM (a cluster draining a node, a kill
+    of one worker) returns the summary of a flight cut short, status interrupted: its join
+    time (none yet) made the report's worst join time "never" and its 1 s of packets the
+    worst packets received, of a formation that joined in every run that flew."""
+    from formation.orchestrator import Simulation
+    from formation.scenario import LoadedScenario, Scenario, load_scenario
+    from formation.sweep import Table, build_grid, make_jobs, parse_override, result_row, run_one
+    from formation.yamlsrc import SourcedDocument
+
+    loaded = load_scenario(SCENARIO)
+    jobs = make_jobs(loaded, build_grid(loaded, [parse_override("duration_s=10")]), [1, 2],
+                     None)
+    completed = run_one(jobs[0])
+    assert completed["status"] == "completed" and completed["join_time_s"] is not None
+
+    def stop_after_1_s(t_s: float, _duration_s: float) -> None:
+        if t_s >= 1.0:
+            signal.raise_signal(signal.SIGINT)   # the run's own handler takes it as its stop
+
+    job = jobs[1]
+    cut = LoadedScenario(Scenario.model_validate(job["data"]),
+                         SourcedDocument(data=job["data"], lines=job["lines"],
+                                         source=job["source"]), Path(job["path"]))
+    interrupted = Simulation(cut, log_path=None, log_writer="inline",
+                             progress=stop_after_1_s).run().summary
+    assert interrupted["status"] == "interrupted" and interrupted["join_time_s"] is None
+    stats = Table.from_rows([result_row(jobs[0], completed),
+                             result_row(job, interrupted)]).statistics()
+    assert stats["join_time_s"] == {"median": pytest.approx(completed["join_time_s"]),
+                                    "worst": pytest.approx(completed["join_time_s"]),
+                                    "worst_run": 0, "worse_is": "higher", "missing": 1,
+                                    "never": 0}
+    assert stats["sim_time_s"]["worst"] == pytest.approx(10.0)
+    assert stats["sim_time_s"]["missing"] == 1
