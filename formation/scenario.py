@@ -443,8 +443,9 @@ def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
         if f.type not in ("radio_silent", "radio_lossy"):
             continue
         k0, k1 = first_tick(f.start_s), min(first_tick(f.end_s), n_ticks)
-        if k0 >= n_ticks or k1 <= k0:
+        if k0 >= n_ticks:
             continue
+        # k1 <= k0: no tick between start and end, whose events both act at one tick
         if -(-k0 // div) * div < k1:  # a broadcast while it is open
             continue
         if f.type == "radio_silent" and latency_s > 0.0 and any(

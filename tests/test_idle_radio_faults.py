@@ -1,0 +1,54 @@
+"""scenario.idle_radio_faults: a radio fault window that holds no radio broadcast is named as
+changing nothing, and such a window does change nothing when flown."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+from formation.cli import main
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+_FAULT = "  - {type: radio_silent, agent: 2, start_s: 40.0, end_s: 60.0}"
+
+
+def _variant(tmp_path, name: str, window: str | None, radio_hz: int) -> pathlib.Path:
+    text = (REPO / "scenarios" / "fault_radio_loss.yaml").read_text()
+    assert _FAULT in text and "radio_hz: 10," in text
+    text = text.replace("radio_hz: 10,", f"radio_hz: {radio_hz},").replace(
+        "policy: policies/", f"policy: {REPO}/scenarios/policies/")
+    text = text.replace(_FAULT, "  - {type: radio_silent, agent: 2, " + window + "}"
+                        if window else "  []").replace("faults:\n  []", "faults: []")
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    return path
+
+
+def _fly(path: pathlib.Path, capsys) -> dict:
+    out = path.with_suffix(".json")
+    assert main(["run", str(path), "--no-log", "--no-progress", "--duration", "2.5",
+                 "--summary", str(out)]) == 0, capsys.readouterr().err
+    s = json.loads(out.read_text())
+    return {k: s[k] for k in ("radio", "per_agent", "min_separation_m")}
+
+
+def test_a_window_between_two_outer_ticks_is_named_as_changing_nothing(tmp_path, capsys):
+    # 2.003 to 2.007 s holds no tick at 100 Hz: both events act at the 2.01 s tick, the
+    # window opening and closing before anything is sent. Named at 10 Hz already when the
+    # window held a tick (2.03 to 2.07 s), not when it held none.
+    for radio_hz in (10, 100):
+        idle = _variant(tmp_path, f"idle{radio_hz}", "start_s: 2.003, end_s: 2.007", radio_hz)
+        capsys.readouterr()
+        assert main(["validate", str(idle)]) == 0
+        err = capsys.readouterr().err
+        assert "faults[0].start_s: warning: radio_silent for agent 2 from 2.003 s to 2.007 s " \
+               "falls between two radio broadcasts" in err and "changes nothing" in err, err
+    # at 100 Hz every tick broadcasts, and flying it changes nothing
+    quiet = _fly(_variant(tmp_path, "none", None, 100), capsys)
+    assert _fly(idle, capsys) == quiet
+    # where a window holding the 2.01 s tick does, and is not named
+    holding = _variant(tmp_path, "holding", "start_s: 2.003, end_s: 2.011", 100)
+    capsys.readouterr()
+    assert main(["validate", str(holding)]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert _fly(holding, capsys)["radio"]["sent"] == quiet["radio"]["sent"] - 1
