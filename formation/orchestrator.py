@@ -521,7 +521,8 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
             f"controller would hold instead", ("reference", "altitude_m"))
     # ... and a formation point offset downwards below it: the reference above the floor, the
     # point the agent is told to fly under it, held at the floor just the same
-    lowest = _lowest_point(sc, spec.id)
+    # (a decpomdp agent flies the reference's altitude whatever its offset says)
+    lowest = None if spec.controller.type == "decpomdp" else _lowest_point(sc, spec.id)
     if lowest is not None and lowest[0] < floor_m:
         point_m, t_s, down_m, path = lowest
         raise loaded.doc.error(
@@ -577,10 +578,12 @@ def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, fl
 
 
 def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tuple] | None:
-    """The lowest altitude (m) agent ``agent_id``'s main or alternative formation point takes
-    over the run, with its time (s), how far below the reference it is (m) and the field path
-    of the offset that puts it there; None if the agent has no point. The down component of an
-    offset is down in both formation frames (the reference frame turns with the heading only).
+    """The lowest altitude (m) agent ``agent_id``'s main formation point takes over the run,
+    with its time (s), how far below the reference it is (m) and the field path of the offset
+    that puts it there; None if the agent has no point. The down component of an offset is
+    down in both formation frames (the reference frame turns with the heading only). The
+    alternative point is left out: the tracking controllers command the main point's altitude
+    and only observe the alternative (a point no controller flies to is held at no floor).
 
     Taken at the ticks the run flies, as FormationGeometry applies the changes: each at the
     first tick at or after its time (1e-9 s early counts), all of a tick's at once, none after
@@ -606,17 +609,12 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
             k += 1
         return k
 
-    # (from tick, main down m, its path, alternative down m, its path), in time order
-    spans: list[tuple[int, float, tuple, float, tuple]] = []
-    for i, off in enumerate(sc.formation.offsets):
-        if off.agent == agent_id:
-            main = (off.main_m[2], ("formation", "offsets", i, "main_m"))
-            alt = main if off.alt_m is None else (off.alt_m[2],
-                                                  ("formation", "offsets", i, "alt_m"))
-            spans.append((0, *main, *alt))
+    # (from tick, main down m, its path), in time order
+    spans: list[tuple[int, float, tuple]] = [
+        (0, off.main_m[2], ("formation", "offsets", i, "main_m"))
+        for i, off in enumerate(sc.formation.offsets) if off.agent == agent_id]
     if not spans:
         return None
-    alt_given = spans[0][4][-1] == "alt_m"
     # in FormationGeometry's order: by time, then as the file lists them (a stable sort)
     changes = sorted((c.at_s, j) for j, c in enumerate(sc.formation.changes)
                      if c.agent == agent_id)
@@ -624,13 +622,8 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
         k = first_tick(at_s)
         if k >= n_ticks:
             break  # never applied
-        ch = sc.formation.changes[j]
-        main = (ch.main_m[2], ("formation", "changes", j, "main_m"))
-        if ch.alt_m is not None:
-            alt, alt_given = (ch.alt_m[2], ("formation", "changes", j, "alt_m")), True
-        else:  # the alternative stays as it was, or follows the main point if never given
-            alt = spans[-1][3:] if alt_given else main
-        spans.append((k, *main, *alt))
+        spans.append((k, sc.formation.changes[j].main_m[2],
+                      ("formation", "changes", j, "main_m")))
     starts = [s[0] for s in spans]
     spec = sc.reference.altitude_m
     ticks = set(range(0, n_ticks, max(1, -(-n_ticks // 20000)))) | {n_ticks - 1}
@@ -642,8 +635,7 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     altitude = make_profile(spec)
     lowest = None
     for k in sorted(t for t in ticks if 0 <= t < n_ticks):
-        _, main_down, main_path, alt_down, alt_path = spans[bisect.bisect_right(starts, k) - 1]
-        down, path = (main_down, main_path) if main_down >= alt_down else (alt_down, alt_path)
+        _, down, path = spans[bisect.bisect_right(starts, k) - 1]
         t = k * dt_s
         point = altitude(t) - down
         if lowest is None or point < lowest[0]:

@@ -44,7 +44,7 @@ class StopFlag:
 class SignalHold:
     """The handler :func:`held_signals` installs: what it caught, in order. A run that begins
     inside the block finds it as the previous handler and takes a signal caught before it
-    began as its own stop (``orchestrator._signals_to_flag``)."""
+    began as its own stop (:func:`signals_to_flag`)."""
 
     def __init__(self) -> None:
         self.caught: list[int] = []

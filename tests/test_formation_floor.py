@@ -71,3 +71,26 @@ def test_a_descent_reaching_the_floor_after_the_last_tick_is_not_refused(tmp_pat
     path.write_text(path.read_text().replace("10.05]}", "10.2]}"))
     assert main(["validate", str(path)]) == 2
     assert "at t = 9.99 s" in capsys.readouterr().err
+
+
+def test_points_no_controller_flies_to_are_held_at_no_floor(tmp_path, capsys):
+    # the tracking controllers command the main point's altitude and only observe the
+    # alternative; a decpomdp agent flies the reference's altitude whatever its offset says:
+    # both were refused as "held at the floor" for a point 75 m down (25 m)
+    pid = (REPO / "scenarios" / "sine_pid.yaml").read_text()
+    alt_down = tmp_path / "alt_down.yaml"
+    alt_down.write_text(pid.replace(_AGENT2, _AGENT2.replace("alt_m: [15.0, 0.0, 0.0]",
+                                                             "alt_m: [15.0, 0.0, 75.0]")))
+    assert main(["validate", str(alt_down)]) == 0, capsys.readouterr().err
+    main_down = tmp_path / "main_down.yaml"
+    main_down.write_text(pid.replace(_AGENT2, _AGENT2.replace("main_m: [15.0, 0.0, 0.0]",
+                                                              "main_m: [15.0, 0.0, 75.0]")))
+    assert main(["validate", str(main_down)]) == 2
+    assert "formation.offsets[1].main_m" in capsys.readouterr().err
+    detached = (REPO / "scenarios" / "sine_detached.yaml").read_text()
+    line = "    - {agent: 2, main_m: [15.0, 0.0, 0.0]}"
+    assert line in detached
+    path = tmp_path / "detached_down.yaml"
+    path.write_text(detached.replace(line, line.replace("0.0, 0.0]", "0.0, 75.0]")).replace(
+        "policy: policies/", f"policy: {REPO / 'scenarios' / 'policies'}/"))
+    assert main(["validate", str(path)]) == 0, capsys.readouterr().err
