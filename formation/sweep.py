@@ -215,9 +215,12 @@ def execute(args: argparse.Namespace) -> int:
             "runs_planned": len(jobs), "runs_done": len(rows),
             "interrupted": interrupted is not None,
             "random_sources": [list(point.random_sources) for point in grid]}
-    write_outputs(out_dir, table, stats, meta)
+    sets = table.by_set()
+    by_set = [{"parameters": params, "runs": len(part.rows), "statistics": part.statistics()}
+              for params, part in sets] if len(sets) > 1 else []
+    write_outputs(out_dir, table, stats, meta, by_set)
     failed = [r for r in rows if r["status"] != "completed"]
-    print(format_report(name, table, stats, meta, failed))
+    print(format_report(name, table, stats, meta, failed, by_set))
     if note:
         print(f"note: {note}")
     if earlier:
@@ -590,6 +593,17 @@ class Table:
             stats[col] = entry
         return stats
 
+    def by_set(self) -> list[tuple[dict[str, Any], "Table"]]:
+        """The rows of each parameter set (its ``set.*`` values), in the table's order: a
+        robustness study compares the sets, which the pooled statistics mix."""
+        keys = [c for c in self.columns if c.startswith("set.")]
+        groups: dict[tuple, tuple[dict, list]] = {}
+        for row in self.rows:
+            params = {k[len("set."):]: row.get(k) for k in keys}
+            tag = tuple(_cell(v) for v in params.values())  # a list value is not hashable
+            groups.setdefault(tag, (params, []))[1].append(row)
+        return [(params, Table(self.columns, rows)) for params, rows in groups.values()]
+
     def csv_text(self) -> str:
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
@@ -619,10 +633,13 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def write_outputs(out_dir: Path, table: Table, stats: dict, meta: dict) -> None:
+def write_outputs(out_dir: Path, table: Table, stats: dict, meta: dict,
+                  by_set: list[dict] = ()) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, json_path = out_dir / "sweep.csv", out_dir / "sweep.json"
     doc = {"sweep": meta, "columns": table.columns, "rows": table.rows, "statistics": stats}
+    if by_set:
+        doc["statistics_by_set"] = list(by_set)
     tmp_csv = csv_path.with_name(csv_path.name + ".partial")
     tmp_json = json_path.with_name(json_path.name + ".partial")
     tmp_csv.write_text(table.csv_text())
@@ -644,7 +661,8 @@ def _finite_json(value: Any) -> Any:
     return value
 
 
-def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list[dict]) -> str:
+def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list[dict],
+                  by_set: list[dict] = ()) -> str:
     n = len(table.rows)
     planned = meta.get("runs_planned", n)
     sets = planned // max(1, len(meta['seeds']))
@@ -667,6 +685,21 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
         lines.append(f"{key:{width}s} {median:>12s} {worst:>12s}  "
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
+    shown = [k for k in _EXAMPLE_FIGURES if k in stats]
+    if by_set and shown:
+        lines.append(f"by parameter set, median (worst): {', '.join(shown)}")
+        for entry in by_set:
+            which = " ".join(f"{k}={_cell(v)}" for k, v in entry["parameters"].items())
+            cells = []
+            for key in shown:
+                s = entry["statistics"].get(key)
+                if s is None:
+                    cells.append("n/a")
+                    continue
+                never = s.get("never", 0)
+                median = "never" if never and s["median"] is None else _num(s["median"])
+                cells.append(f"{median} ({'never' if never else _num(s['worst'])})")
+            lines.append(f"  {which} ({entry['runs']} runs): {'  '.join(cells)}")
     # the example: a figure a formation is judged by, before the table's first (sim_time_s)
     ranked = sorted(stats, key=lambda k: (k not in _EXAMPLE_FIGURES,
                                           _EXAMPLE_FIGURES.index(k) if k in _EXAMPLE_FIGURES

@@ -38,6 +38,10 @@ def local_sweep(tmp_path_factory) -> Path:
     assert proc.returncode == 0, proc.stderr
     assert "4/4 done" in proc.stderr          # progress goes to stderr
     assert "median" in proc.stdout and "worst" in proc.stdout
+    # the grid's two sets, each on a line of its own (test_each_parameter_set_gets_its_own...)
+    assert "by parameter set, median (worst): min_separation_m" in proc.stdout
+    assert [ln.split(" (")[0] for ln in proc.stdout.splitlines()
+            if ln.startswith("  duration_s=")] == ["  duration_s=3", "  duration_s=4"]
     return out
 
 
@@ -887,3 +891,27 @@ def test_an_interrupted_run_s_figures_are_missing_not_the_worst(tmp_path) -> Non
                                     "never": 0}
     assert stats["sim_time_s"]["worst"] == pytest.approx(10.0)
     assert stats["sim_time_s"]["missing"] == 1
+
+
+def test_each_parameter_set_gets_its_own_statistics(local_sweep, tmp_path) -> None:
+    # a grid's median and worst pooled every set's runs: comparing two settings (the point of
+    # a robustness study) meant grouping sweep.csv by hand
+    import statistics as st
+
+    rows, doc = _read(local_sweep)
+    by_set = doc["statistics_by_set"]
+    assert [(e["parameters"], e["runs"]) for e in by_set] == [({"duration_s": 3}, 2),
+                                                              ({"duration_s": 4}, 2)]
+    for entry in by_set:
+        mine = [float(r["min_separation_m"]) for r in rows
+                if r["set.duration_s"] == str(entry["parameters"]["duration_s"])]
+        s = entry["statistics"]["min_separation_m"]
+        assert (s["median"], s["worst"]) == (st.median(mine), min(mine))
+        assert entry["statistics"]["sim_time_s"]["median"] == entry["parameters"]["duration_s"]
+    # one set: the pooled statistics are its own, nothing repeated
+    out = tmp_path / "one"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "2", "--set", "duration_s=2",
+                                 "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    assert "statistics_by_set" not in _read(out)[1]
+    assert "by parameter set" not in proc.stdout
