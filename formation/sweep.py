@@ -223,6 +223,9 @@ def execute(args: argparse.Namespace) -> int:
     print(format_report(name, table, stats, meta, failed, by_set))
     if note:
         print(f"note: {note}")
+    same = _same_flights_note(sets)
+    if same:
+        print(f"note: {same}")
     if earlier:
         print(f"note: {out_dir / 'logs'}: " + (
             f"removed {len(earlier)} logs of an earlier sweep into this folder" if args.keep_logs
@@ -410,6 +413,30 @@ def _same_run_note(name: str, grid: list[GridPoint], n_seeds: int) -> str | None
     verb = "has" if len(fixed) == 1 else "have"
     return (f"{len(fixed)} of {len(grid)} parameter sets ({sets}) {verb} {what}: "
             f"their seeds fly the same run")
+
+
+def _same_flights_note(sets: list[tuple[dict[str, Any], "Table"]]) -> str | None:
+    """Parameter sets whose runs came out the same, figure for figure, seed for seed: the
+    values made no difference (a gain on a command held at its limit, a radio range beyond
+    every distance). The table showed them as separate results without a word."""
+    if len(sets) < 2:
+        return None
+    groups: dict[tuple, list[dict]] = {}
+    for params, part in sets:
+        if any(r.get("status") != "completed" for r in part.rows):
+            continue
+        flights = tuple(tuple((k, _cell(v)) for k, v in r.items()
+                              if k not in ("run", "log") and not k.startswith("set."))
+                        for r in part.rows)
+        groups.setdefault(flights, []).append(params)
+    same = [g for g in groups.values() if len(g) > 1]
+    if not same:
+        return None
+    varied = [k for k in sets[0][0] if len({_cell(p[k]) for p, _ in sets}) > 1]
+    text = "; ".join(" = ".join(", ".join(f"{k}={_cell(p[k])}" for k in varied) for p in g)
+                     for g in same)
+    return (f"parameter sets flew the same runs, every figure equal for every seed: {text} "
+            f"(the values changed nothing here, e.g. a command held at a limit)")
 
 
 def _short(v: Any) -> str:

@@ -915,3 +915,20 @@ def test_each_parameter_set_gets_its_own_statistics(local_sweep, tmp_path) -> No
     assert proc.returncode == 0, proc.stderr
     assert "statistics_by_set" not in _read(out)[1]
     assert "by parameter set" not in proc.stdout
+
+
+def test_parameter_sets_that_fly_the_same_runs_are_named(tmp_path) -> None:
+    # a gain sweep whose values all flew the same flights (the command held at a limit) read
+    # as three results; here a radio range beyond every distance, and one that cuts the link
+    out = tmp_path / "out"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
+                                 "--set", "radio.range_m=1000,2000,3", "--no-progress",
+                                 "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    notes = [ln for ln in proc.stdout.splitlines() if ln.startswith("note: parameter sets")]
+    assert notes == ["note: parameter sets flew the same runs, every figure equal for every "
+                     "seed: radio.range_m=1000 = radio.range_m=2000 (the values changed "
+                     "nothing here, e.g. a command held at a limit)"], proc.stdout
+    rows, _ = _read(out)
+    heard = [r["per_agent.1.radio_packets_received"] for r in rows]
+    assert heard[0] == heard[1] != heard[2] == "0", heard  # 3 m: not named, it differs
