@@ -145,7 +145,7 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds must be at least 1", field="seeds")
     loaded = load_scenario(args.scenario)
     overrides = [parse_override(text) for text in args.overrides]
-    _refuse_repeated_keys(overrides)
+    refuse_repeated_keys(overrides)
     n_sets = math.prod(len(o.values) for o in overrides)
     if n_sets * args.seeds > MAX_RUNS:   # before the seeds, the grid or a job is made
         raise ConfigError(f"{n_sets} parameter sets x {args.seeds} seeds is more than the "
@@ -303,7 +303,7 @@ def parse_override(text: str) -> Override:
     return Override(text, parts, tuple(values))
 
 
-def _refuse_repeated_keys(overrides: list[Override]) -> None:
+def refuse_repeated_keys(overrides: list[Override]) -> None:
     """The same key in two --set options: the later one's values were written over the
     earlier's in every combination, so the grid flew copies of one set under a product of
     both lists, and the table showed only the later values."""
@@ -707,8 +707,7 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
         never = s.get("never", 0)
         miss = (f", never in {never}" if never else "") + \
             (f", missing in {s['missing']}" if s["missing"] else "")
-        median = "never" if never and s["median"] is None else _num(s["median"])
-        worst = "never" if never else _num(s["worst"])
+        median, worst = _median_worst(s)
         lines.append(f"{key:{width}s} {median:>12s} {worst:>12s}  "
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
@@ -717,22 +716,12 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
         lines.append(f"by parameter set, median (worst): {', '.join(shown)}")
         for entry in by_set:
             which = " ".join(f"{k}={_cell(v)}" for k, v in entry["parameters"].items())
-            cells = []
-            for key in shown:
-                s = entry["statistics"].get(key)
-                if s is None:
-                    cells.append("n/a")
-                    continue
-                never = s.get("never", 0)
-                median = "never" if never and s["median"] is None else _num(s["median"])
-                cells.append(f"{median} ({'never' if never else _num(s['worst'])})")
+            cells = ["n/a" if key not in entry["statistics"] else
+                     "{} ({})".format(*_median_worst(entry["statistics"][key])) for key in shown]
             lines.append(f"  {which} ({entry['runs']} runs): {'  '.join(cells)}")
     # the example: a figure a formation is judged by, before the table's first (sim_time_s)
-    ranked = sorted(stats, key=lambda k: (k not in _EXAMPLE_FIGURES,
-                                          _EXAMPLE_FIGURES.index(k) if k in _EXAMPLE_FIGURES
-                                          else 0))
-    example = next(((key, stats[key]["worst_run"]) for key in ranked
-                    if stats[key]["worst_run"] is not None), None)
+    example = next(((key, stats[key]["worst_run"]) for key in (*_EXAMPLE_FIGURES, *stats)
+                    if key in stats and stats[key]["worst_run"] is not None), None)
     if example is not None and meta.get("source"):
         key, run = example
         row = next(r for r in table.rows if r["run"] == run)
@@ -742,6 +731,14 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
 
 
 _EXAMPLE_FIGURES = ("min_separation_m", "steady_state_error_m", "join_time_s")
+
+
+def _median_worst(s: dict) -> tuple[str, str]:
+    """A figure's median and worst as the report prints them: ``never`` for an event that
+    never happened in some run (the worst; the median too if it falls there)."""
+    never = s.get("never", 0)
+    median = "never" if never and s["median"] is None else _num(s["median"])
+    return median, "never" if never else _num(s["worst"])
 
 
 def refly_command(source: str, row: dict) -> str:

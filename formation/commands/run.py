@@ -52,7 +52,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def apply_sets(loaded, texts: list[str]):
     """``--set PATH=VALUE`` options over the scenario, checked as the file is (the line a
     problem is on, the field path); one value each, so the run is one of a sweep's rows."""
-    from formation.sweep import _refuse_repeated_keys, parse_override, set_path, \
+    from formation.sweep import refuse_repeated_keys, parse_override, set_path, \
         validate_document
 
     if not texts:
@@ -64,7 +64,7 @@ def apply_sets(loaded, texts: list[str]):
     for o in overrides:
         if len(o.values) != 1:
             raise ConfigError(f"--set {o.text!r}: run takes one value (a sweep takes a list)")
-    _refuse_repeated_keys(overrides)
+    refuse_repeated_keys(overrides)
     data = copy.deepcopy(loaded.doc.data)
     for o in overrides:
         set_path(data, o, o.values[0])
