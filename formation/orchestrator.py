@@ -595,19 +595,12 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     import bisect
 
     from formation.reference import make_profile
-    from formation.scenario import PiecewiseLinearProfile, SineProfile, StepsProfile
+    from formation.scenario import (PiecewiseLinearProfile, SineProfile, StepsProfile,
+                                    first_tick)
 
     hz = sc.rates.outer_loop_hz
     dt_s = 1.0 / hz  # the orchestrator's and the leader's clock: tick k is at k * dt_s
     n_ticks = int(round(sc.duration_s * hz))
-
-    def first_tick(time_s: float) -> int:  # FormationGeometry: at_s <= k * dt_s + 1e-9
-        k = max(0, math.ceil((time_s - 1e-9) * hz))
-        while k > 0 and (k - 1) * dt_s + 1e-9 >= time_s:
-            k -= 1
-        while k * dt_s + 1e-9 < time_s:
-            k += 1
-        return k
 
     # (from tick, main down m, its path), in time order
     spans: list[tuple[int, float, tuple]] = [
@@ -619,7 +612,7 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     changes = sorted((c.at_s, j) for j, c in enumerate(sc.formation.changes)
                      if c.agent == agent_id)
     for at_s, j in changes:
-        k = first_tick(at_s)
+        k = first_tick(at_s, hz)
         if k >= n_ticks:
             break  # never applied
         spans.append((k, sc.formation.changes[j].main_m[2],
@@ -630,7 +623,7 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     breaks = ([t for t, _ in spec.points] if isinstance(spec, PiecewiseLinearProfile) else
               [t for t, _ in spec.steps] if isinstance(spec, StepsProfile) else
               [spec.start_s] if isinstance(spec, SineProfile) else [])
-    for k in starts + [first_tick(t) for t in breaks]:
+    for k in starts + [first_tick(t, hz) for t in breaks]:
         ticks.update((k - 1, k, k + 1))
     altitude = make_profile(spec)
     lowest = None

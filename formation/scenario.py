@@ -424,6 +424,20 @@ def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
     return late
 
 
+def first_tick(time_s: float, outer_loop_hz: int) -> int:
+    """The outer-loop tick at which an event timed at ``time_s`` acts: the first k whose time
+    k * (1 / hz) is at or after it, 1e-9 s early counting, as the orchestrator's tick clock,
+    its fault schedule and FormationGeometry compare (the product, not the quotient, so the
+    rounding is theirs)."""
+    dt_s = 1.0 / outer_loop_hz
+    k = max(0, math.ceil((time_s - 1e-9) * outer_loop_hz))
+    while k > 0 and (k - 1) * dt_s + 1e-9 >= time_s:
+        k -= 1
+    while k * dt_s + 1e-9 < time_s:
+        k += 1
+    return k
+
+
 def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     """The radio faults whose window holds no radio tick, so they change nothing: ``(field
     path, what)`` each. Agents broadcast only every ``1 / radio_hz`` s; a window between two
@@ -434,22 +448,18 @@ def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     div = hz // sc.rates.radio_hz
     n_ticks = int(round(sc.duration_s * hz))
     latency_s = sc.radio.latency_s
-
-    def first_tick(time_s: float) -> int:  # the orchestrator's test: k / hz + 1e-9 >= time_s
-        return max(0, math.ceil((time_s - 1e-9) * hz))
-
     idle = []
     for i, f in enumerate(sc.faults):
         if f.type not in ("radio_silent", "radio_lossy"):
             continue
-        k0, k1 = first_tick(f.start_s), min(first_tick(f.end_s), n_ticks)
+        k0, k1 = first_tick(f.start_s, hz), min(first_tick(f.end_s, hz), n_ticks)
         if k0 >= n_ticks:
             continue
         # k1 <= k0: no tick between start and end, whose events both act at one tick
         if -(-k0 // div) * div < k1:  # a broadcast while it is open
             continue
         if f.type == "radio_silent" and latency_s > 0.0 and any(
-                k0 <= first_tick(r / hz + latency_s) < k1 for r in range(0, n_ticks, div)):
+                k0 <= first_tick(r / hz + latency_s, hz) < k1 for r in range(0, n_ticks, div)):
             continue  # a packet lands while the receiver is silent
         idle.append((("faults", i, "start_s"),
                      f"{f.type} for agent {f.agent} from {f.start_s:g} s to {f.end_s:g} s "
