@@ -319,14 +319,32 @@ _EXPONENT_FLOAT = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")
 
 
 def _split_values(text: str) -> list[str]:
-    """Split on commas that are not inside [...] or {...} (so a vector is one value)."""
+    """Split on commas that are not inside [...] or {...} (so a vector is one value) nor in a
+    quoted scalar: ``'a,b'`` was split into ``'a`` and ``b'``, neither of them YAML, so no
+    text holding a comma could be set (and the re-fly command quotes such text)."""
     out, depth, cur = [], 0, []
+    quote, reopen, escaped = None, False, False
     for ch in text:
-        if ch in "[{":
+        if quote is not None:
+            cur.append(ch)
+            if escaped:
+                escaped = False
+            elif quote == '"' and ch == "\\":
+                escaped = True
+            elif ch == quote:
+                quote, reopen = None, quote == "'"   # '' is a quote inside '...'
+            continue
+        if ch in "\"'":
+            before = "".join(cur).rstrip()
+            # a quote opens a scalar only where one starts, as YAML reads it: it's is text
+            if (reopen and ch == "'") or not before or before[-1] in "[{,:":
+                quote = ch
+        reopen = False
+        if quote is None and ch in "[{":
             depth += 1
-        elif ch in "]}":
+        elif quote is None and ch in "]}":
             depth -= 1
-        if ch == "," and depth == 0:
+        if ch == "," and depth == 0 and quote is None:
             out.append("".join(cur).strip())
             cur = []
         else:
@@ -749,9 +767,33 @@ def refly_command(source: str, row: dict) -> str:
     words = ["formation", "run", source, "--seed", str(row["seed"])]
     for col, value in row.items():
         if col.startswith("set."):
-            text = "null" if value is None else _cell(value)
-            words += ["--set", f"{col[len('set.'):]}={text}"]
+            words += ["--set", f"{col[len('set.'):]}={_value_text(value)}"]
     return shlex.join(words)
+
+
+def _value_text(value: Any, top: bool = True) -> str:
+    """The ``--set`` text that reads back as ``value``. The table's text did not always:
+    ``inf`` is text to YAML (``.inf`` the number, refused then as "expected a number"), and
+    text such as ``a: b``, ``true`` or ``a,b`` read back as a mapping, a bool or two values."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return ".nan" if math.isnan(value) else ".inf" if value > 0 else "-.inf"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value_text(v, False) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_value_text(k, False)}: {_value_text(v, False)}"
+                               for k, v in value.items()) + "}"
+    if isinstance(value, str):
+        # as typed where it reads back so (description=my run); else a double-quoted YAML
+        # scalar, which JSON's string is
+        return value if top and _reads_back(value) else json.dumps(value)
+    return "null" if value is None else _cell(value)
+
+
+def _reads_back(text: str) -> bool:
+    try:
+        return parse_override(f"x={text}").values == (text,)
+    except ConfigError:
+        return False
 
 
 def _where(meta: dict) -> str:

@@ -824,6 +824,61 @@ def test_the_report_gives_the_run_command_that_re_flies_a_row_alone(tmp_path) ->
         row["per_agent.2.steady_state_error_m"]
 
 
+def test_the_re_fly_command_gives_each_set_value_as_it_reads_back() -> None:
+    """The command wrote a value as the table's cell: radio.range_m=inf (text to YAML, so run
+    refused it), description=a: b (a mapping), true (a bool) where the row had text."""
+    import shlex
+
+    from formation.sweep import parse_override, refly_command
+
+    values = ["a: b", "true", "123", "null", "#x", "[x]", " lead", "a,b", "it's", "x #y",
+              'q"u\\o', "\ttab", "é", math.inf, -math.inf, 1e-05, 0.1, 7, True, None,
+              [1.0, 2.0, 3.0], [[1, 2, 3], [4, 5, 6]], ["a,b", "]", math.inf], {"k": "b: c"}]
+    for value in values:
+        words = shlex.split(refly_command("s.yaml", {"run": 0, "seed": 1,
+                                                     "set.description": value}))
+        back = parse_override(words[words.index("--set") + 1]).values
+        assert len(back) == 1 and back[0] == value and type(back[0]) is type(value), value
+    nan_words = shlex.split(refly_command("s.yaml", {"run": 0, "seed": 1, "set.x": math.nan}))
+    assert math.isnan(parse_override(nan_words[-1]).values[0])
+
+
+def test_a_set_value_holds_a_comma_in_quotes() -> None:
+    # 'a,b' was split into 'a and b', neither YAML: no text with a comma could be set
+    from formation.sweep import parse_override
+
+    assert parse_override("""description='a,b',"c,\\"d",it's,e""").values == \
+        ("a,b", 'c,"d', "it's", "e")
+    assert parse_override("x=[1, 2],{a: 'x,]'},'it''s, so'").values == \
+        ([1, 2], {"a": "x,]"}, "it's, so")
+
+
+def test_the_re_fly_command_flies_a_row_of_non_finite_and_quoted_values(tmp_path) -> None:
+    # --set radio.range_m=.inf flew; its re-fly command said radio.range_m=inf, refused as
+    # text where a number belongs, and description="a: b" came back as a mapping
+    import shlex
+
+    out = tmp_path / "out"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
+                                 "--set", "radio.range_m=.inf,500",
+                                 "--set", "description='a: b $HOME'", "--no-progress",
+                                 "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
+    _, doc = _read(out)
+    row = next(r for r in doc["rows"]
+               if r["run"] == doc["statistics"]["min_separation_m"]["worst_run"])
+    assert row["set.radio.range_m"] == "inf"       # sweep.json's text for the number
+    words = shlex.split(line.split(": ", 1)[1])
+    summary = tmp_path / "alone.json"
+    alone = run_job_cli("run", [*words[2:], "--no-log", "--no-progress",
+                                "--summary", str(summary)])
+    assert alone.returncode == 0, alone.stderr
+    figures = json.loads(summary.read_text())
+    for key in ("min_separation_m", "steady_state_error_m", "sim_time_s"):
+        assert figures[key] == row[key], key
+
+
 @pytest.mark.parametrize("option, expected", [
     ("radio.loss_probability=3", f"--set radio.loss_probability=3: {SCENARIO}:"),
     ("radio.lossprob=0.1", "radio.lossprob: unknown field"),
