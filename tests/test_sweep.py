@@ -884,6 +884,11 @@ def test_the_re_fly_command_flies_a_row_of_non_finite_and_quoted_values(tmp_path
     ("radio.lossprob=0.1", "radio.lossprob: unknown field"),
     ("radio.loss_probability=0.1,0.2", "run takes one value (a sweep takes a list)"),
     ("seed=3", "give the seed with --seed"),
+    # the trim is checked as the flight is built: its error named the file's line (17 m/s
+    # there), not the --set that put the start below the stall
+    ("agents.0.initial.airspeed_mps=3",
+     f"with --set agents.0.initial.airspeed_mps=3: {SCENARIO}:32: agents[0].initial: agent 1 "
+     f"cannot start here"),
 ])
 def test_a_bad_run_set_is_one_line_exit_2_nothing_written(tmp_path, option, expected) -> None:
     out = tmp_path / "run.mcap"
@@ -893,6 +898,20 @@ def test_a_bad_run_set_is_one_line_exit_2_nothing_written(tmp_path, option, expe
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.startswith("formation run: ") and expected in proc.stderr, proc.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_long_bad_run_set_value_is_cut_short_in_the_error(tmp_path) -> None:
+    # the prefix repeated the whole --set text: a 100 kB value, a 100 kB error line (the
+    # schema's own message already cut the value short)
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"an earlier log")
+    proc = run_job_cli("run", [str(SCENARIO), "--set", "name=" + "a" * 100_000,
+                               "--out", str(out), "--no-progress"])
+    assert proc.returncode == 2, proc.stderr[:500]
+    assert proc.stderr.count("\n") == 1 and len(proc.stderr) < 1000, proc.stderr[:500]
+    assert "(100005 characters): " in proc.stderr and "name: String should have at most" \
+        in proc.stderr
+    assert out.read_bytes() == b"an earlier log" and len(list(tmp_path.iterdir())) == 1
 
 
 def test_the_table_records_the_scenario_file_and_versions_it_was_made_from(local_sweep):

@@ -71,8 +71,14 @@ def apply_sets(loaded, texts: list[str]):
     try:
         return validate_document(loaded, data)
     except ConfigError as exc:  # the file's line and field, of a value the file does not hold
-        which = ", ".join(texts)
-        raise ConfigError(f"--set {which}: {exc}") from None
+        raise ConfigError(f"--set {_sets_text(texts)}: {exc}") from None
+
+
+def _sets_text(texts: list[str], limit: int = 80) -> str:
+    """The --set options for an error's prefix, each cut to ``limit`` characters: a 100 kB
+    value made a 100 kB error line, whose own message already cuts the value short."""
+    return ", ".join(t if len(t) <= limit else f"{t[:limit]}... ({len(t)} characters)"
+                     for t in texts)
 
 
 def apply_overrides(loaded, *, seed: int | None, duration_s: float | None):
@@ -136,8 +142,15 @@ def execute(args: argparse.Namespace) -> int:
                                         vehicles_endpoint=args.vehicles,
                                         realtime_factor=args.realtime,
                                         vehicles_wait_s=args.vehicles_wait)
-    sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
-                     controller_factory=factory, log_writer=args.log_writer)  # bad input raises here
+    try:
+        sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
+                         controller_factory=factory, log_writer=args.log_writer)
+    except ConfigError as exc:  # bad input raises here: the trim of each agent's start
+        # A --set airspeed below the stall was told at the file's line, which holds the
+        # file's airspeed, not the one that failed: say the --set options were in effect.
+        if args.overrides and exc.source and _same_file(Path(exc.source), Path(loaded.path)):
+            raise ConfigError(f"with --set {_sets_text(args.overrides)}: {exc}") from None
+        raise
     _prepare_outputs(log_path, summary_path)
     from formation.scenario import late_event_warnings
 
