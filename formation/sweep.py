@@ -281,12 +281,12 @@ def parse_override(text: str) -> Override:
     key, sep, rhs = text.partition("=")
     key = key.strip()
     if not sep or not key or not rhs.strip():
-        raise ConfigError(f"--set {text!r}: expected path.to.key=value[,value...]")
+        raise ConfigError(f"--set {_quoted(text)}: expected path.to.key=value[,value...]")
     parts = tuple(key.split("."))
     if any(not p for p in parts):
-        raise ConfigError(f"--set {text!r}: empty part in the key path")
+        raise ConfigError(f"--set {_quoted(text)}: empty part in the key path")
     if parts == ("seed",):
-        raise ConfigError(f"--set {text!r}: vary seeds with --seeds/--seed-start")
+        raise ConfigError(f"--set {_quoted(text)}: vary seeds with --seeds/--seed-start")
     values = []
     for item in _split_values(rhs):
         try:
@@ -294,7 +294,7 @@ def parse_override(text: str) -> Override:
             value = read_value(item)
         except (yaml.YAMLError, ValueError) as exc:   # ValueError: !!int abc
             problem = getattr(exc, "problem", None) or "not a YAML value"
-            raise ConfigError(f"--set {text!r}: value {item!r}: {problem}") from None
+            raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}") from None
         # PyYAML (YAML 1.1) reads 1e-3 and 1.5e3 as text; the schema flies them as numbers,
         # and sweep.json then held the text ("1e-3" sorts after "1e-2")
         if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value):
@@ -351,7 +351,7 @@ def _split_values(text: str) -> list[str]:
             cur.append(ch)
     out.append("".join(cur).strip())
     if any(not v for v in out):
-        raise ConfigError(f"--set value list {text!r} has an empty value")
+        raise ConfigError(f"--set value list {_quoted(text)} has an empty value")
     return out
 
 
@@ -457,8 +457,15 @@ def _same_flights_note(sets: list[tuple[dict[str, Any], "Table"]]) -> str | None
             f"(the values changed nothing here, e.g. a command held at a limit)")
 
 
-def _short(v: Any) -> str:
-    return json.dumps(v, default=str) if not isinstance(v, str) else v
+def _short(v: Any, limit: int = 80) -> str:
+    """A value for a message, cut to ``limit`` characters: a 100 kB --set value was repeated
+    whole in its one-line error."""
+    text = json.dumps(v, default=str) if not isinstance(v, str) else v
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _quoted(text: str) -> str:
+    return repr(text) if len(text) <= 80 else f"{_short(text)!r}"
 
 
 def validate_document(loaded, data: dict):

@@ -914,6 +914,21 @@ def test_a_long_bad_run_set_value_is_cut_short_in_the_error(tmp_path) -> None:
     assert out.read_bytes() == b"an earlier log" and len(list(tmp_path.iterdir())) == 1
 
 
+@pytest.mark.parametrize("tail, expected", [
+    ("", "name: String should have at most 100 characters"),
+    (",:", "value ':': expected <block end>"),
+])
+def test_a_long_bad_sweep_set_value_is_cut_short_in_the_error(tmp_path, tail, expected):
+    # the grid's and parse_override's prefixes repeated the whole --set text: a 100 kB error
+    out = tmp_path / "o"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set",
+                                 "name=" + "a" * 100_000 + tail, "--out", str(out)])
+    assert proc.returncode == 2, proc.stderr[:500]
+    assert proc.stderr.count("\n") == 1 and len(proc.stderr) < 1000, proc.stderr[:500]
+    assert "characters)" in proc.stderr and expected in proc.stderr, proc.stderr[:500]
+    assert not out.exists()
+
+
 def test_the_table_records_the_scenario_file_and_versions_it_was_made_from(local_sweep):
     # sweep.json named the scenario only as typed: a table read after the file was edited
     # gave no sign that its rows could no longer be re-flown
