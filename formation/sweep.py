@@ -295,12 +295,49 @@ def parse_override(text: str) -> Override:
         except (yaml.YAMLError, ValueError) as exc:   # ValueError: !!int abc
             problem = getattr(exc, "problem", None) or "not a YAML value"
             raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}") from None
+        except RecursionError:  # PyYAML's parser recurses once per level of nesting
+            problem = "nested too deeply"
+            raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}") from None
+        problem = _unbounded(value)
+        if problem:
+            raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}")
         # PyYAML (YAML 1.1) reads 1e-3 and 1.5e3 as text; the schema flies them as numbers,
         # and sweep.json then held the text ("1e-3" sorts after "1e-2")
         if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value):
             value = float(value)
         values.append(value)
     return Override(text, parts, tuple(values))
+
+
+def _unbounded(value: Any) -> str | None:
+    """What makes a --set value one no scenario can hold, as the file's reading refuses it:
+    an alias inside its own anchor (a list holding itself: a sweep's error message then
+    failed with a traceback, 'Circular reference detected') or aliases expanding without end
+    (nine levels of nine: the message was being written for minutes)."""
+    from formation.yamlsrc import MAX_DEPTH, MAX_VALUES
+
+    count, open_ids = 0, set()
+
+    def walk(v: Any, depth: int) -> str | None:
+        nonlocal count
+        count += 1
+        if count > MAX_VALUES:
+            return f"more than {MAX_VALUES} values (aliases expanding without end?)"
+        if not isinstance(v, (list, dict)):
+            return None
+        if id(v) in open_ids:
+            return "holds itself (an alias inside its own anchor)"
+        if depth >= MAX_DEPTH:
+            return f"nested more than {MAX_DEPTH} levels deep"
+        open_ids.add(id(v))
+        for child in (v.values() if isinstance(v, dict) else v):
+            problem = walk(child, depth + 1)
+            if problem:
+                return problem
+        open_ids.discard(id(v))
+        return None
+
+    return walk(value, 0)
 
 
 def refuse_repeated_keys(overrides: list[Override]) -> None:

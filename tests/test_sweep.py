@@ -929,6 +929,33 @@ def test_a_long_bad_sweep_set_value_is_cut_short_in_the_error(tmp_path, tail, ex
     assert not out.exists()
 
 
+def _laughs(levels: int) -> str:
+    text, prev = "&a [1, 1, 1, 1, 1, 1, 1, 1, 1]", "a"
+    for name in "bcdefghij"[:levels]:
+        text += f", &{name} [{', '.join(['*' + prev] * 9)}]"
+        prev = name
+    return f"[{text}]"
+
+
+@pytest.mark.parametrize("value, expected", [
+    ("&a [*a]", "holds itself (an alias inside its own anchor)"),
+    (_laughs(8), "more than 100000 values (aliases expanding without end?)"),
+    ("[" * 5000 + "]" * 5000, "nested too deeply"),
+    ("[" * 70 + "]" * 70, "nested more than 64 levels deep"),
+])
+def test_a_set_value_without_bounds_is_refused_as_the_file_would_be(tmp_path, value, expected):
+    # the file's reading refuses these; --set took them: the sweep's error line then failed
+    # (Circular reference detected), ran for minutes (nine levels of nine aliases) or raised
+    # RecursionError in PyYAML's parser, a traceback from run and sweep alike
+    out = tmp_path / "o"
+    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set",
+                                 f"description={value}", "--out", str(out)], timeout=60)
+    assert proc.returncode == 2, proc.stderr[-500:]
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr[-500:]
+    assert proc.stderr.startswith("formation sweep: --set ") and expected in proc.stderr
+    assert not out.exists()
+
+
 def test_the_table_records_the_scenario_file_and_versions_it_was_made_from(local_sweep):
     # sweep.json named the scenario only as typed: a table read after the file was edited
     # gave no sign that its rows could no longer be re-flown
