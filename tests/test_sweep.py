@@ -1048,3 +1048,21 @@ def test_parameter_sets_that_fly_the_same_runs_are_named(tmp_path) -> None:
     rows, _ = _read(out)
     heard = [r["per_agent.1.radio_packets_received"] for r in rows]
     assert heard[0] == heard[1] != heard[2] == "0", heard  # 3 m: not named, it differs
+
+
+def test_validate_checks_the_run_that_set_options_make(tmp_path) -> None:
+    # validate took no --set, --seed or --duration: a set could only be checked by starting
+    # the run, and a start it made untrimmable by a failed run
+    ok = run_job_cli("validate", [str(SCENARIO), "--set", "duration_s=2", "--seed", "4"])
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout.strip() == f"{SCENARIO}: ok (sine_pid: 3 agents, 2 s)"
+    stall = run_job_cli("validate", [str(SCENARIO), "--set", "agents.0.initial.airspeed_mps=3"])
+    assert stall.returncode == 2 and stall.stderr.count("\n") == 1, stall.stderr
+    assert stall.stderr.startswith("formation validate: with --set "
+                                   "agents.0.initial.airspeed_mps=3: ") and \
+        "cannot trim level flight at 3.00 m/s" in stall.stderr, stall.stderr
+    late = run_job_cli("validate", [str(SCENARIOS / "fault_radio_loss.yaml"), "--duration", "5"])
+    assert late.returncode == 0 and "radio_silent at 40 s comes after the run's last tick " \
+        "(4.99 s of 5 s)" in late.stderr, late.stderr
+    bad = run_job_cli("validate", [str(SCENARIO), "--seed", "-1"])
+    assert bad.returncode == 2 and "--seed" in bad.stderr, bad.stderr

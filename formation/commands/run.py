@@ -74,6 +74,20 @@ def apply_sets(loaded, texts: list[str]):
         raise ConfigError(f"--set {_sets_text(texts)}: {exc}") from None
 
 
+def build_simulation(loaded, sets: list[str], **kwargs):
+    """``Simulation(loaded, **kwargs)``, whose bad input (each agent's trim at its start) is
+    told with the ``--set`` options in effect: a --set airspeed below the stall was told at
+    the file's line, which holds the file's airspeed, not the one that failed."""
+    from formation.orchestrator import Simulation
+
+    try:
+        return Simulation(loaded, **kwargs)
+    except ConfigError as exc:
+        if sets and exc.source and _same_file(Path(exc.source), Path(loaded.path)):
+            raise ConfigError(f"with --set {_sets_text(sets)}: {exc}") from None
+        raise
+
+
 def _sets_text(texts: list[str], limit: int = 80) -> str:
     """The --set options for an error's prefix, each cut to ``limit`` characters: a 100 kB
     value made a 100 kB error line, whose own message already cuts the value short."""
@@ -119,7 +133,7 @@ class _Progress:
 
 def execute(args: argparse.Namespace) -> int:
     from formation.logproc import LogWriterError
-    from formation.orchestrator import RunStatus, Simulation
+    from formation.orchestrator import RunStatus
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
@@ -142,15 +156,9 @@ def execute(args: argparse.Namespace) -> int:
                                         vehicles_endpoint=args.vehicles,
                                         realtime_factor=args.realtime,
                                         vehicles_wait_s=args.vehicles_wait)
-    try:
-        sim = Simulation(loaded, log_path=partial, progress=progress, observers=observers,
-                         controller_factory=factory, log_writer=args.log_writer)
-    except ConfigError as exc:  # bad input raises here: the trim of each agent's start
-        # A --set airspeed below the stall was told at the file's line, which holds the
-        # file's airspeed, not the one that failed: say the --set options were in effect.
-        if args.overrides and exc.source and _same_file(Path(exc.source), Path(loaded.path)):
-            raise ConfigError(f"with --set {_sets_text(args.overrides)}: {exc}") from None
-        raise
+    sim = build_simulation(loaded, args.overrides, log_path=partial, progress=progress,
+                           observers=observers, controller_factory=factory,
+                           log_writer=args.log_writer)
     _prepare_outputs(log_path, summary_path)
     from formation.scenario import late_event_warnings
 

@@ -8,17 +8,25 @@ import sys
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario YAML file")
+    # the options of `run` that change the scenario, so a run's exact input can be checked
+    # before a long flight
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        dest="overrides",
+                        help="override one scenario key, as run's --set does (repeatable)")
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.orchestrator import Simulation
+    from formation.commands.run import apply_overrides, apply_sets, build_simulation
     from formation.scenario import load_scenario
 
-    loaded = load_scenario(args.scenario)
+    loaded = apply_overrides(apply_sets(load_scenario(args.scenario), args.overrides),
+                             seed=args.seed, duration_s=args.duration)
     # Build the run as `formation run` does, without a log and without flying: airframes,
     # controllers and policy files, and each aircraft's trim at its initial state (an agent
     # that cannot start where the file puts it passed validate and failed run before).
-    Simulation(loaded, log_path=None)
+    build_simulation(loaded, args.overrides, log_path=None)
     sc = loaded.scenario
     from formation.scenario import late_event_warnings
 
