@@ -1,6 +1,7 @@
-"""The refusal of a formation point below the airframe's floor (orchestrator._lowest_point)
-follows the timeline FormationGeometry flies: changes at the tick that applies them, all of a
-tick's at once, none after the last tick."""
+"""The refusal of a formation point below the airframe's floor (orchestrator._lowest_point):
+an offset or a change that puts a flown point under it is refused at its line, following the
+timeline FormationGeometry flies (changes at the tick that applies them, all of a tick's at
+once, none after the last tick)."""
 
 from __future__ import annotations
 
@@ -94,3 +95,51 @@ def test_points_no_controller_flies_to_are_held_at_no_floor(tmp_path, capsys):
     path.write_text(detached.replace(line, line.replace("0.0, 0.0]", "0.0, 75.0]")).replace(
         "policy: policies/", f"policy: {REPO / 'scenarios' / 'policies'}/"))
     assert main(["validate", str(path)]) == 0, capsys.readouterr().err
+
+
+def _refused_at(capsys, scenario: pathlib.Path, text: str, line_text: str, field: str) -> str:
+    """validate's one-line refusal (exit 2) at ``line_text``'s line and ``field``."""
+    assert main(["validate", str(scenario)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    line = text.splitlines().index(line_text) + 1
+    assert f"{scenario}:{line}: {field}:" in err, err
+    return err
+
+
+def test_a_formation_point_offset_below_the_floor_is_refused(tmp_path, capsys):
+    # ranger_ex's floor is 30 m: a point 75 m below a reference at 100 m was flown at 30 m
+    scenario = tmp_path / "low_point.yaml"
+    low = _AGENT2.replace("main_m: [15.0, 0.0, 0.0]", "main_m: [15.0, 0.0, 75.0]")
+    text = (REPO / "scenarios" / "sine_pid.yaml").read_text().replace(_AGENT2, low)
+    scenario.write_text(text)
+    err = _refused_at(capsys, scenario, text, low, "formation.offsets[1].main_m")
+    assert "agent 2's formation point, 75 m below the reference, goes down to 25 m at t = 0 s" \
+        in err, err
+    out = tmp_path / "run.mcap"
+    assert main(["run", str(scenario), "--out", str(out), "--no-progress"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    assert not out.exists()
+    # 65 m below keeps it at the floor's 35 m: flown as written
+    scenario.write_text(text.replace(low, low.replace("75.0", "65.0")))
+    assert main(["validate", str(scenario)]) == 0
+
+
+def test_a_formation_change_below_the_floor_while_the_reference_descends_is_refused(
+        tmp_path, capsys):
+    # the point is 40 m down from 20 s on, and the reference descends to 60 m by 30 s: the
+    # point would reach 20 m, under the floor, from a change line that alone looks harmless
+    scenario = tmp_path / "low_change.yaml"
+    text = (REPO / "scenarios" / "sine_pid.yaml").read_text().replace(
+        "  altitude_m: 100.0\nformation:",
+        "  altitude_m: {type: piecewise_linear, points: [[0.0, 100.0], [25.0, 100.0], "
+        "[30.0, 60.0]]}\nformation:")
+    change = "    - {at_s: 20.0, agent: 3, main_m: [-15.0, 15.0, 40.0]}"
+    text = text.replace("\nagents:", "\n  changes:\n" + change + "\nagents:", 1)
+    scenario.write_text(text)
+    err = _refused_at(capsys, scenario, text, change, "formation.changes[0].main_m")
+    assert "agent 3's formation point, 40 m below the reference, goes down to 20 m at t = 30 s" \
+        in err, err
+    # the same change after the descent is over is fine: 60 - 25 = 35 m
+    scenario.write_text(text.replace("40.0]}", "25.0]}"))
+    assert main(["validate", str(scenario)]) == 0, capsys.readouterr().err
