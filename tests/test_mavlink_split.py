@@ -960,13 +960,18 @@ def _two_flies(tmp_path, sources: tuple[int, int], relay: dict | None = None,
 def test_two_flies_with_one_source_system_are_told_apart_through_the_answers(tmp_path):
     """Two fly processes with --source-system 250 against the simulator, which relays
     neither's traffic to the other: each took the other's COMMAND_ACKs for its own and both
-    commanded the fleet. Each now sees more answers addressed to it than it sent commands and
-    ends with exit 1 and that reason."""
+    commanded the fleet. One now sees more answers addressed to it than it sent commands and
+    ends with exit 1 and that reason. The other ends the same way if it counted ten surplus
+    answers before the first stopped; if the first stopped sooner (a process that started
+    late), it flies on alone: either way one commander is left, never two."""
     results, _ = _two_flies(tmp_path, (250, 250))
-    for rc, out, err in results:
-        assert rc == 1, (out, err)
+    stopped = [(rc, out, err) for rc, out, err in results if rc == 1]
+    assert stopped, results
+    for rc, out, err in stopped:
         assert "commands addressed to system 250, this fly sent it" in out, out
         assert "another sender uses --source-system 250" in out, out
+    for rc, out, err in results:
+        assert rc == 1 or (rc == 0 and "fly completed" in out), (out, err)
 
 
 def test_two_flies_with_one_source_system_behind_a_router(tmp_path):
