@@ -12,6 +12,7 @@ propeller a gyroscope strong enough to flip a 3 kg airframe.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -134,6 +135,57 @@ class _DrydenGusts:
         return self.u_fps, self.v_fps, self.w_fps
 
 
+# JSBSim elements that draw random numbers: a sensor's <noise>, the <random/> and <urandom/>
+# functions
+_RANDOM_ELEMENTS = (b"<noise", b"<random", b"<urandom")
+
+
+def _draws_random(files) -> bool:
+    return any(tag in path.read_bytes() for path in files for tag in _RANDOM_ELEMENTS)
+
+
+class TrimCache:
+    """Level-trim solutions already found in this process, by everything they depend on: the
+    airframe's files and inner-loop gains, the integration step, the origin and the initial
+    state (and the aircraft's seed, for an airframe that draws random numbers).
+
+    Every run of a seed sweep, and every flight of a tuning loop, starts its aircraft as the
+    first did; the Newton search is ~90 % of a trim (~0.3 s an aircraft). The state a trim
+    leaves depends on its solution alone (:meth:`Aircraft.initialise` settles it from rest),
+    so a run flies the same bytes with or without the cache (tested). One per process or
+    worker, passed in explicitly; the oldest entries go beyond ``max_entries``."""
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = max_entries
+        self._solutions: dict[tuple, tuple[tuple[float, ...], int]] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._solutions)
+
+    def get(self, key: tuple) -> tuple[tuple[float, ...], int] | None:
+        found = self._solutions.get(key)
+        if found is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+        return found
+
+    def put(self, key: tuple, x, iterations: int) -> None:
+        self._solutions[key] = (tuple(float(v) for v in x), int(iterations))
+        while len(self._solutions) > self.max_entries:
+            del self._solutions[next(iter(self._solutions))]
+
+
+@functools.cache
+def process_trim_cache() -> TrimCache:
+    """The trim cache of this process, for worker functions (a sweep's runs, a tuning search's
+    flights) that fly many starts alike one after another; everything else passes its own or
+    none. It cannot change a flight, only how long its start takes."""
+    return TrimCache()
+
+
 class Aircraft:
     """One aircraft (satisfies formation.interfaces.FlightModel)."""
 
@@ -150,6 +202,28 @@ class Aircraft:
         self._origin = origin
         self._frame = LocalFrame(origin)
         self._dt_s = 1.0 / integration_rate_hz
+        self._seed = seed
+        # Steady wind does not change an air-mass trim, so trim runs in still air; afterwards
+        # the ground velocity is set to air velocity + wind and only then the wind switched on
+        # (run_ic() resets the atmosphere's wind to the initial condition's, which is zero).
+        self._wind_ned_mps = tuple(float(v) for v in wind_ned_mps)
+        self._gusts = _DrydenGusts(turbulence_severity, seed) if turbulence_severity else None
+        self._gust_every = max(1, round(integration_rate_hz / _GUST_UPDATE_HZ))
+        self._gust_dt_s = self._gust_every * self._dt_s
+        self._gust_countdown = 0
+        self._gusts_on = False
+        self._t0_s = 0.0
+        self._stall_since_s: float | None = None
+        self._initialised = False
+        self.trim_result: TrimResult | None = None
+        self._load()
+
+    def _load(self) -> None:
+        """A freshly loaded JSBSim instance, its property nodes bound. A used one is never
+        reset for a new start: ``reset_to_initial_conditions`` keeps the initial condition's
+        internal state (its velocities and attitude are recomputed from the last values set,
+        in floating point), so a reset instance starts a few ulps away from a fresh one."""
+        airframe = self.airframe
         _quiet_jsbsim()
         fdm = jsbsim.FGFDMExec(None)
         fdm.set_debug_level(0)
@@ -173,8 +247,7 @@ class Aircraft:
         # turbulence is off, the gusts are _DrydenGusts'), but one that adds a noise element
         # must not give every aircraft the same draws
         self._seed_node = p("simulation/randomseed")
-        self._seed_node.set_double_value(float(seed % _JSBSIM_SEED_RANGE))
-        self._seed = seed
+        self._seed_node.set_double_value(float(self._seed % _JSBSIM_SEED_RANGE))
         self._used = False
         for gain, value in airframe.gains.inner_loop.items():
             p(airframe.gain_property(gain)).set_double_value(value)
@@ -209,10 +282,6 @@ class Aircraft:
             "fcs/yaw-trim-cmd-norm", "accelerations/udot-ft_sec2", "accelerations/wdot-ft_sec2",
             "accelerations/qdot-rad_sec2", "ic/alpha-rad")}
         # environment
-        # Steady wind does not change an air-mass trim, so trim runs in still air; afterwards
-        # the ground velocity is set to air velocity + wind and only then the wind switched on
-        # (run_ic() resets the atmosphere's wind to the initial condition's, which is zero).
-        self._wind_ned_mps = tuple(float(v) for v in wind_ned_mps)
         self._wind = (p("atmosphere/wind-north-fps"), p("atmosphere/wind-east-fps"),
                       p("atmosphere/wind-down-fps"))
         self._ic_ground_velocity = (p("ic/vn-fps"), p("ic/ve-fps"), p("ic/vd-fps"))
@@ -223,29 +292,36 @@ class Aircraft:
         # make the trim residuals noise.
         self._turb_type = p("atmosphere/turb-type")
         self._turb_type.set_double_value(0.0)
-        self._gusts = _DrydenGusts(turbulence_severity, seed) if turbulence_severity else None
         self._gust_nodes = (p("atmosphere/gust-north-fps"), p("atmosphere/gust-east-fps"),
                             p("atmosphere/gust-down-fps"))
-        self._gust_every = max(1, round(integration_rate_hz / _GUST_UPDATE_HZ))
-        self._gust_dt_s = self._gust_every * self._dt_s
-        self._gust_countdown = 0
-        self._gusts_on = False
         self._ic = {name: p(name) for name in (
             "ic/lat-geod-deg", "ic/long-gc-deg", "ic/terrain-elevation-ft", "ic/h-agl-ft",
             "ic/psi-true-rad", "ic/vt-fps", "ic/gamma-rad", "ic/beta-rad", "ic/phi-rad",
             "ic/alpha-rad", "ic/p-rad_sec", "ic/q-rad_sec", "ic/r-rad_sec")}
-        self._t0_s = 0.0
-        self._stall_since_s: float | None = None
-        self._initialised = False
-        self.trim_result: TrimResult | None = None
 
     # ----------------------------------------------------------------- set-up
 
-    def initialise(self, initial: InitialState) -> None:
+    def initialise(self, initial: InitialState, *, trim_cache: TrimCache | None = None) -> None:
         """Place in the air, trim wings-level at the initial airspeed and altitude, engage the
-        autopilot holding them and the initial heading. Raises TrimError."""
+        autopilot holding them and the initial heading. Raises TrimError.
+
+        ``trim_cache``: solutions found before in this process; an aircraft that starts as one
+        did before skips the search and flies bit for bit the same (see :class:`TrimCache`)."""
+        key = self._trim_key(initial) if trim_cache is not None else None
+        solution = trim_cache.get(key) if key is not None else None
+        if solution is None:
+            self._place(initial)
+            x, iterations = _Trimmer(self).solve(initial.airspeed_mps)
+            if key is not None:
+                trim_cache.put(key, x, iterations)
+        else:
+            x, iterations = solution
+        # A fresh instance settled at the solution from rest: the state the flight starts
+        # from depends on the solution alone, not on the search that found it (each residual
+        # evaluation spins the propeller and servos up from the last one's), so a cached
+        # solution flies the same bytes.
         self._place(initial)
-        result = _Trimmer(self).trim(initial.airspeed_mps)
+        result = _Trimmer(self).settle(initial.airspeed_mps, x, iterations)
         self.trim_result = result
         if any(self._wind_ned_mps):
             self._enter_wind(initial, result)
@@ -281,14 +357,27 @@ class Aircraft:
         self._fdm.run()
         self._fdm.resume_integration()
 
+    def _trim_key(self, initial: InitialState) -> tuple:
+        """Everything a level trim's solution and the state it leaves depend on."""
+        from formation.provenance import airframe_files, files_sha256
+
+        af = self.airframe
+        files = airframe_files(af)
+        o = self._origin
+        return (af.name, files_sha256(files, af.root),
+                tuple(sorted(af.gains.inner_loop.items())), self._dt_s,
+                (o.latitude_deg, o.longitude_deg, o.altitude_msl_m),
+                (initial.north_m, initial.east_m, initial.altitude_m, initial.heading_rad,
+                 initial.airspeed_mps),
+                # the trim flies the FCS: an element that draws from JSBSim's random stream
+                # makes the solution depend on this aircraft's seed
+                self._seed if _draws_random(files) else None)
+
     def _place(self, initial: InitialState) -> None:
         if self._used:
-            # a second initialise must not inherit integrator, filter or rpm states (nor the
-            # random stream), or it would differ from a fresh aircraft
-            self._fdm.reset_to_initial_conditions(2)   # 2: reset models, do not run_ic yet
-            self._seed_node.set_double_value(float(self._seed % _JSBSIM_SEED_RANGE))
-            for gain, value in self.airframe.gains.inner_loop.items():
-                self._props.node(self.airframe.gain_property(gain)).set_double_value(value)
+            # a second start must not inherit integrator, filter or rpm states (nor the
+            # random stream, nor the initial condition's round-off): it is a fresh aircraft
+            self._load()
         self._used = True
         lat, lon, _ = ned_to_geodetic(self._origin, (initial.north_m, initial.east_m,
                                                      -initial.altitude_m))
@@ -489,7 +578,27 @@ class _Trimmer:
     def trim(self, airspeed_mps: float, *, throttle: float | None = None) -> TrimResult:
         """Level flight (throttle free), or, given ``throttle``, the steady climb it sustains
         (flight-path angle free, reported in ``TrimResult.gamma_rad``)."""
-        name = self.ac.airframe.name
+        x, r, it = self._search(airspeed_mps, throttle)
+        return self._finish(x, r, it, airspeed_mps)
+
+    def solve(self, airspeed_mps: float) -> tuple[tuple[float, ...], int]:
+        """Level flight's solution (alpha, throttle, pitch trim) and the Newton iterations it
+        took; raises TrimError. :meth:`settle` then puts the aircraft in it."""
+        x, r, it = self._search(airspeed_mps, None)
+        self._check(x, r, it, airspeed_mps)
+        return tuple(float(v) for v in x), it
+
+    def settle(self, airspeed_mps: float, x: tuple[float, ...], iterations: int) -> TrimResult:
+        """Level flight at solution ``x`` of :meth:`solve`, engine and servos spun up from the
+        state the aircraft is in (from rest, after ``Aircraft._place``)."""
+        self._prepare(airspeed_mps, None)
+        try:
+            r = self._residual(np.array(x))
+        finally:
+            self.fdm.set_dt(self.ac._dt_s)
+        return self._finish(np.array(x), r, iterations, airspeed_mps)
+
+    def _prepare(self, airspeed_mps: float, throttle: float | None) -> None:
         ic = self.ic
         ic["ic/vt-fps"].set_double_value(airspeed_mps * FT_PER_M)
         for key in ("ic/gamma-rad", "ic/beta-rad", "ic/phi-rad", "ic/p-rad_sec", "ic/q-rad_sec",
@@ -498,6 +607,12 @@ class _Trimmer:
         for node in self.zeroed:
             node.set_double_value(0.0)
         self.fixed_throttle = throttle
+
+    def _search(self, airspeed_mps: float, throttle: float | None
+                ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Newton's converged (x, residual, iterations); raises TrimError."""
+        name = self.ac.airframe.name
+        self._prepare(airspeed_mps, throttle)
         if throttle is None:
             lo = np.array([-0.15, 0.0, -1.0])
             hi = np.array([self.ALPHA_MAX_RAD, 1.0, 1.0])
@@ -523,7 +638,7 @@ class _Trimmer:
                     break
                 if abs(r[0]) < self.TOL_ACC_MPS2 and abs(r[1]) < self.TOL_ACC_MPS2 \
                         and abs(r[2]) < self.TOL_QDOT_RPS2:
-                    return self._finish(x, r, it, airspeed_mps)
+                    return x, r, it
                 jac = np.empty((3, 3))
                 steps = np.array([1e-3, 1e-3, 1e-3])
                 for j in range(3):
@@ -552,8 +667,7 @@ class _Trimmer:
         finally:
             fdm.set_dt(self.ac._dt_s)
 
-    def _finish(self, x: np.ndarray, r: np.ndarray, it: int, airspeed_mps: float) -> TrimResult:
-        name = self.ac.airframe.name
+    def _check(self, x: np.ndarray, r: np.ndarray, it: int, airspeed_mps: float) -> None:
         alpha, second, pitch_trim = (float(v) for v in x)
         throttle = second if self.fixed_throttle is None else self.fixed_throttle
         gamma = 0.0 if self.fixed_throttle is None else second
@@ -561,7 +675,13 @@ class _Trimmer:
         on_bound = (throttle >= 1.0 - 1e-6 or throttle <= 1e-6) if self.fixed_throttle is None \
             else abs(gamma) >= 0.6 - 1e-6
         if on_bound or abs(pitch_trim) >= 1.0 - 1e-6 or alpha >= self.ALPHA_MAX_RAD - 1e-6:
-            raise TrimError(self._diagnose(name, airspeed_mps, x, r, it))
+            raise TrimError(self._diagnose(self.ac.airframe.name, airspeed_mps, x, r, it))
+
+    def _finish(self, x: np.ndarray, r: np.ndarray, it: int, airspeed_mps: float) -> TrimResult:
+        self._check(x, r, it, airspeed_mps)
+        alpha, second, pitch_trim = (float(v) for v in x)
+        throttle = second if self.fixed_throttle is None else self.fixed_throttle
+        gamma = 0.0 if self.fixed_throttle is None else second
         self.fdm.set_dt(self.ac._dt_s)
         self.fdm.run_ic()
         h_m = self.ic["ic/h-agl-ft"].get_double_value() * M_PER_FT

@@ -103,12 +103,14 @@ class Simulation:
                  progress: Callable[[float, float], None] | None = None,
                  observers: Sequence["TickObserver"] = (),
                  controller_factory: Callable[[int, object], object] | None = None,
-                 log_writer: str = "process") -> None:
+                 log_writer: str = "process", trim_cache: object | None = None) -> None:
         """``observers`` see every tick after logging (live telemetry, pacing); each may
         also receive events. ``controller_factory(agent_id, scenario_controller)`` replaces
         an agent's controller (split mode: the outer loop runs in another process).
         ``log_writer`` "process" encodes the MCAP in a child process (``formation.logproc``:
-        the same bytes, off the tick loop's path), "inline" in this one."""
+        the same bytes, off the tick loop's path), "inline" in this one. ``trim_cache``
+        (a :class:`formation.fdm.TrimCache`) skips the trim search for an aircraft that starts
+        as one did before; the flight is the same."""
         if log_writer not in LOG_WRITERS:
             raise ValueError(f"log_writer must be one of {LOG_WRITERS}, got {log_writer!r}")
         self.log_writer = log_writer
@@ -158,7 +160,8 @@ class Simulation:
                 aircraft.initialise(InitialState(north_m=init.north_m, east_m=init.east_m,
                                                  altitude_m=init.altitude_m,
                                                  heading_rad=math.radians(init.heading_deg),
-                                                 airspeed_mps=init.airspeed_mps))
+                                                 airspeed_mps=init.airspeed_mps),
+                                    trim_cache=trim_cache)
             except TrimError as exc:
                 raise loaded.doc.error(f"agent {spec.id} cannot start here: {exc}",
                                        ("agents", index, "initial")) from None
