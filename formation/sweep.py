@@ -573,6 +573,7 @@ def _stale_logs(log_dir: Path, finished: list[dict],
 def run_one(job: dict) -> dict:
     """One run, in a worker: rebuild the scenario from the document, fly it, return its
     summary. JSBSim instances are created here, inside the worker."""
+    from formation.fdm import process_trim_cache
     from formation.orchestrator import Simulation
     from formation.signals import held_signals
     from formation.scenario import LoadedScenario, Scenario
@@ -584,7 +585,10 @@ def run_one(job: dict) -> dict:
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     # Inline writer: a sweep already keeps every core busy with runs, and a writer process
     # per run would only add its packing and unpacking to the total.
-    sim = Simulation(loaded, log_path=partial, log_writer="inline")
+    # The worker's trims: its runs start their aircraft alike, and a cached trim flies the
+    # same bytes (formation.fdm.TrimCache); on 3 s flights the trim search was 3/4 of a run.
+    sim = Simulation(loaded, log_path=partial, log_writer="inline",
+                     trim_cache=process_trim_cache())
     with held_signals():  # the parent's SIGTERM after a Ctrl-C must not cut off the rename
         result = sim.run()
         if partial is not None:

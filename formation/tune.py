@@ -216,7 +216,7 @@ def fly_inner(airframe, channel: str, *, rate_hz: float, air: AirCase = AirCase(
               settle_before_s: float = 3.0, seed: int = 1) -> dict:
     """One inner-loop step, as :mod:`formation.stepresponse` flies it (same trim, hold, seed,
     window), also recording actuator saturation. Returns the trace as plain lists."""
-    from formation.fdm import Aircraft
+    from formation.fdm import Aircraft, process_trim_cache
     from formation.interfaces import InitialState
     from formation.stepresponse import ORIGIN, StepSpec, manoeuvre_altitude_m
 
@@ -228,7 +228,8 @@ def fly_inner(airframe, channel: str, *, rate_hz: float, air: AirCase = AirCase(
                   seed=seed if air.seed is None else 1000 + air.seed,
                   wind_ned_mps=air.wind_ned_mps(),
                   turbulence_severity=0 if air.seed is None else WIND_TURBULENCE_SEVERITY)
-    ac.initialise(InitialState(0.0, 0.0, altitude_m, 0.0, cruise))
+    ac.initialise(InitialState(0.0, 0.0, altitude_m, 0.0, cruise),
+                  trim_cache=process_trim_cache())
     ac.step(int(round(settle_before_s * rate_hz)))
     ac.set_commands(cmd)
     nodes = {"airspeed": ac.property_node("velocities/vt-fps"),
@@ -462,6 +463,7 @@ def fly_outer(manoeuvre: str, airframe_name: str, *, pid: dict | None = None,
               air: AirCase = AirCase()) -> dict:
     """Fly an outer-loop manoeuvre with the real orchestrator; plain-data result."""
     from formation.airframe import load_airframe
+    from formation.fdm import process_trim_cache
     from formation.orchestrator import Simulation
     from formation.scenario import LoadedScenario, Scenario
     from formation.yamlsrc import SourcedDocument
@@ -471,7 +473,8 @@ def fly_outer(manoeuvre: str, airframe_name: str, *, pid: dict | None = None,
     doc = SourcedDocument(data=data, lines={}, source=f"<tune {manoeuvre}>")
     loaded = LoadedScenario(Scenario.model_validate(data), doc, Path.cwd() / "tune.yaml")
     rec = _ErrorRecorder(airframe.gains.limits)
-    result = Simulation(loaded, log_path=None, observers=[rec]).run()
+    result = Simulation(loaded, log_path=None, observers=[rec],
+                        trim_cache=process_trim_cache()).run()
     return {"manoeuvre": manoeuvre, "status": result.status.value,
             "min_separation_m": result.summary.get("min_separation_m"),
             "turn_start_s": 10.0 if manoeuvre == "turn" else 0.0,
