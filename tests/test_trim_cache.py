@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from formation.airframe import load_airframe
-from formation.commands.run import apply_overrides
+from formation.commands.run import apply_overrides, apply_sets
 from formation.fdm import Aircraft, TrimCache
 from formation.interfaces import Commands, GeodeticOrigin, InitialState
 from formation.orchestrator import Simulation
@@ -159,3 +159,27 @@ def test_an_airframe_that_draws_random_numbers_is_cached_per_seed(tmp_path):
             ac.step(10)
             vt = ac.property_node("velocities/vt-fps").get_double_value()
             assert ac.property_node("fcs/noisy-vt").get_double_value() != vt
+
+
+def test_a_sweep_worker_takes_its_later_runs_trims_from_its_cache():
+    """run_one, as a sweep's worker calls it: the second seed's three aircraft start from the
+    process's cache, and its summary is the one a run built without any cache gives."""
+    from formation.fdm import process_trim_cache
+    from formation.sweep import build_grid, make_jobs, parse_override, run_one
+
+    loaded = load_scenario(REPO / "scenarios" / "sine_pid.yaml")
+    grid = build_grid(loaded, [parse_override("duration_s=2"),
+                               parse_override("sensors.gps.sigma_m=1.5")])
+    jobs = make_jobs(loaded, grid, [1, 2], None)
+    cache = process_trim_cache()
+    run_one(jobs[0])
+    hits = cache.hits
+    second = run_one(jobs[1])
+    assert cache.hits == hits + 3
+    fresh = Simulation(apply_overrides(apply_sets(
+        load_scenario(REPO / "scenarios" / "sine_pid.yaml"),
+        ["duration_s=2", "sensors.gps.sigma_m=1.5"]), seed=2, duration_s=None),
+        log_path=None).run().summary
+    drop = ("wall_time_s", "realtime_factor")
+    assert {k: v for k, v in second.items() if k not in drop} == \
+        {k: v for k, v in fresh.items() if k not in drop}
