@@ -17,12 +17,9 @@ import sys
 from typing import Any, Sequence
 
 from formation.errors import EXIT_BAD_INPUT, ConfigError
-from formation.log import AGENT_COLOURS_RGBA, REFERENCE_FRAME, WORLD_FRAME, frame_id
+from formation.log import REFERENCE_FRAME, WORLD_FRAME, frame_id
+from formation.palette import agent_hex
 from formation.scenario import MAX_AGENT_ID
-
-
-def _hex(rgba: Sequence[float]) -> str:
-    return "#" + "".join(f"{round(c * 255):02x}" for c in rgba[:3])
 
 
 def _series(value: str, label: str, colour: str | None = None) -> dict[str, Any]:
@@ -39,8 +36,7 @@ def _plot(title: str, paths: list[dict[str, Any]], y_label: str) -> dict[str, An
 
 
 def build_layout(agent_ids: Sequence[int]) -> dict[str, Any]:
-    colours = {a: _hex(AGENT_COLOURS_RGBA[i % len(AGENT_COLOURS_RGBA)])
-               for i, a in enumerate(agent_ids)}
+    colours = {a: agent_hex(i) for i, a in enumerate(agent_ids)}
     first = frame_id(agent_ids[0])
     config: dict[str, Any] = {}
 

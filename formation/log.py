@@ -42,6 +42,7 @@ from formation.interfaces import (
     GeodeticOrigin,
     ReferenceState,
 )
+from formation.palette import agent_rgba
 
 WORLD_FRAME = "world"
 # /trails keeps this many points an aircraft (one a trail segment: the last ~5 min at 1 s),
@@ -49,22 +50,6 @@ WORLD_FRAME = "world"
 TRAIL_HISTORY_POINTS = 300
 REFERENCE_FRAME = "reference"
 STATE_PACKAGE = "formation"
-
-# Colours per agent (RGBA 0..1), in scenario order, cycled; chosen to stay distinct on the
-# light Map tiles and away from the reference's greys. Ten, so a fleet of up to ten has a
-# colour per aircraft: with five, the sixth aircraft's track, model and trail were the first's.
-AGENT_COLOURS_RGBA: tuple[tuple[float, float, float, float], ...] = (
-    (0.90, 0.20, 0.20, 1.0),
-    (0.15, 0.45, 0.90, 1.0),
-    (0.10, 0.70, 0.30, 1.0),
-    (0.95, 0.60, 0.10, 1.0),
-    (0.60, 0.30, 0.80, 1.0),
-    (0.00, 0.70, 0.75, 1.0),
-    (0.90, 0.30, 0.65, 1.0),
-    (0.55, 0.35, 0.15, 1.0),
-    (0.55, 0.65, 0.05, 1.0),
-    (0.10, 0.20, 0.55, 1.0),
-)
 
 # foxglove.Log levels by name (LogLevel members are looked up lazily: the SDK is imported late).
 _LEVELS = {"debug": "Debug", "info": "Info", "warning": "Warning", "warn": "Warning",
@@ -211,8 +196,7 @@ class FlightLog:
                               source=str(self.path)) from exc
 
         m = messages
-        self._colour = {a: AGENT_COLOURS_RGBA[i % len(AGENT_COLOURS_RGBA)]
-                        for i, a in enumerate(self.agent_ids)}
+        self._colour = {a: agent_rgba(i) for i, a in enumerate(self.agent_ids)}
         self._tf = {a: self._channel(f"/{frame_id(a)}/tf", m.FrameTransform.get_schema())
                     for a in self.agent_ids}
         self._tf_enc = {a: pb.FrameTransformEncoder(WORLD_FRAME, frame_id(a))

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from formation.errors import EXIT_OK, ConfigError
+from formation.palette import agent_hex
 
 MARK_EVERY_S = 10.0
 # Samples further apart than this many times a series' usual period are a gap (a chunk that
@@ -32,13 +33,6 @@ MARK_EVERY_S = 10.0
 GAP_FACTOR = 3.0
 MAX_NAMED_PAIRS = 10  # separation.png names (colours) at most this many pairs: the closest
 MAX_LEGEND_INSIDE = 6  # legend entries drawn over the axes; beyond, the legend goes beside them
-# An aircraft's colour, by its place in the fleet: matplotlib's ten (C0..C9, so the shipped
-# figures keep theirs), then ten more chosen to stay apart from those, from one another and from
-# the black, grey and red of the reference and the margins (CIELAB distance at least 25, as
-# close as two of the ten come): with the ten alone, the eleventh aircraft was drawn in the
-# first's blue and the twelfth in the second's orange.
-EXTRA_AGENT_COLOURS = ("#000075", "#f032e6", "#556b2f", "#ff7f7f", "#ffb347", "#66cc00",
-                       "#c71585", "#800000", "#005f00", "#2f4f4f")
 FIGURES = ("trajectories", "formation_error", "separation", "decision", "reference")
 _AGENT_TOPIC = re.compile(r"^/uav(\d+)/state$")
 
@@ -148,19 +142,19 @@ def read_flight(path: Path) -> FlightData:
     return FlightData(dict(sorted(agents.items())), reference, fleet, metadata, start_ns or 0)
 
 
-def agent_colour(index: int) -> str:
-    """The colour of the fleet's ``index``-th aircraft (0-based, in id order) in every figure."""
-    if index < 10:
-        return f"C{index}"
-    if index < 10 + len(EXTRA_AGENT_COLOURS):
-        return EXTRA_AGENT_COLOURS[index - 10]
-    # Past twenty no palette keeps colours apart; hues a golden angle apart at least give each
-    # aircraft of a fleet (ids 1..250) a colour of its own.
-    import colorsys
-
-    hue = (index * 0.6180339887) % 1.0
-    r, g, b = colorsys.hsv_to_rgb(hue, 0.85, 0.55 if index % 2 else 0.85)
-    return f"#{round(r * 255):02x}{round(g * 255):02x}{round(b * 255):02x}"
+def agent_colours(data: FlightData) -> dict[int, str]:
+    """Each aircraft's colour in every figure: the one the log gives it in Foxglove
+    (:mod:`formation.palette`, by its place in the scenario's ``agents``, which the log's
+    ``run`` metadata records), so uav1 is the same colour in a figure and in the 3D and Map
+    panels. A log without that record (cut before its summary) is coloured in id order."""
+    listed = data.metadata.get("run", {}).get("agents", "")
+    try:
+        order = [int(a) for a in listed.split(",")] if listed else []
+    except ValueError:
+        order = []
+    if sorted(order) != sorted(data.agents):
+        order = list(data.agents)
+    return {aid: agent_hex(i) for i, aid in enumerate(order)}
 
 
 def _lone(xs: list[float]) -> dict:
@@ -232,7 +226,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
         plt.close(fig)
 
     # 1. trajectories, top view: x = east, y = north, so north is up as on a map.
-    colour = {aid: agent_colour(i) for i, aid in enumerate(data.agents)}
+    colour = agent_colours(data)
     fig, ax = plt.subplots(figsize=(8, 7))
     for aid, s in data.agents.items():
         north, east = s.get("true_north_m"), s.get("true_east_m")

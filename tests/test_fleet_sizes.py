@@ -258,9 +258,65 @@ def test_twelve_aircraft_legends_cover_no_plot(twelve_aircraft_log, tmp_path, mo
             close(fig)
 
 
+def _figure_colours(figures) -> list[dict[str, str]]:
+    """Per figure with a line per aircraft: {uavN: its one colour there}."""
+    import matplotlib.colors as mc
+
+    per_figure = []
+    for fig in figures:
+        title = fig.axes[0].get_title()
+        if not any(w in title for w in ("trajectories", "formation error", "observations")):
+            continue
+        colours = {}
+        for ax in fig.axes:
+            for line in ax.get_lines():
+                if line.get_label().startswith("uav") and "-" not in line.get_label():
+                    colours.setdefault(line.get_label(), set()).add(mc.to_hex(line.get_color()))
+        assert all(len(c) == 1 for c in colours.values()), (title, colours)
+        per_figure.append({k: c.pop() for k, c in colours.items()})
+    assert len(per_figure) == 3
+    return per_figure
+
+
+def _log_colours(log: Path) -> dict[str, str]:
+    """{uavN: the colour of its /uavN/fix track in Foxglove's Map panel}."""
+    py = check_with_python_reader(log)
+    out = {}
+    for topic, messages in py.messages.items():
+        if topic.endswith("/fix"):
+            c = messages[0][1]["color"]
+            out[topic.split("/")[1]] = "#" + "".join(f"{round(c[k] * 255):02x}" for k in "rgb")
+    return out
+
+
+def test_a_figure_draws_each_aircraft_in_its_foxglove_colour(tmp_path):
+    # The figures coloured aircraft with matplotlib's ten in id order, the log (3D and Map
+    # panels) with its own palette in the scenario's order: uav1 was blue in every figure and
+    # red in Foxglove, and with the agents listed 3, 1, 2 the two disagreed on every aircraft.
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    scenario = write_fleet(tmp_path / "shuffled.yaml", [3, 1, 2], duration_s=1.0)
+    log = tmp_path / "shuffled.mcap"
+    proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
+    assert proc.returncode == 0, proc.stderr
+    figures = drawn_figures(log, tmp_path / "plots")
+    try:
+        per_figure = _figure_colours(figures)
+    finally:
+        for fig in figures:
+            plt.close(fig)
+    in_log = _log_colours(log)
+    assert sorted(in_log) == ["uav1", "uav2", "uav3"]
+    assert len(set(in_log.values())) == 3
+    for colours in per_figure:
+        assert colours == in_log
+
+
 def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log, tmp_path):
     # The figures cycled matplotlib's ten colours: uav11 was drawn in uav1's blue and uav12 in
-    # uav2's orange, in the tracks, the formation errors and the decision rows alike.
+    # uav2's orange, in the tracks, the formation errors and the decision rows alike; the log
+    # cycled its own ten, so in Foxglove uav11 had uav1's red.
     pytest.importorskip("matplotlib")
     import itertools
     import math
@@ -270,30 +326,16 @@ def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log
 
     figures = drawn_figures(twelve_aircraft_log, tmp_path / "plots")
     try:
-        per_figure = []
-        for fig in figures:
-            title = fig.axes[0].get_title()
-            if not any(w in title for w in ("trajectories", "formation error", "observations")):
-                continue
-            colours = {}
-            for ax in fig.axes:
-                for line in ax.get_lines():
-                    if line.get_label().startswith("uav") and "-" not in line.get_label():
-                        colours.setdefault(line.get_label(), set()).add(
-                            mc.to_hex(line.get_color()))
-            assert all(len(c) == 1 for c in colours.values()), (title, colours)
-            per_figure.append({k: c.pop() for k, c in colours.items()})
-        assert len(per_figure) == 3
-        first = per_figure[0]
-        assert sorted(first, key=lambda k: int(k[3:])) == [f"uav{i}" for i in range(1, 13)]
-        assert all(f == first for f in per_figure[1:])  # an aircraft keeps its colour
-        # the first ten are matplotlib's, as in every figure shipped so far
-        assert [first[f"uav{i}"] for i in range(1, 11)] == [mc.to_hex(f"C{i}") for i in range(10)]
-        rgb = [mc.to_rgb(c) for c in first.values()]
-        assert min(math.dist(a, b) for a, b in itertools.combinations(rgb, 2)) > 0.2
+        per_figure = _figure_colours(figures)
     finally:
         for fig in figures:
             plt.close(fig)
+    first = per_figure[0]
+    assert sorted(first, key=lambda k: int(k[3:])) == [f"uav{i}" for i in range(1, 13)]
+    assert all(f == first for f in per_figure[1:])  # an aircraft keeps its colour
+    assert first == _log_colours(twelve_aircraft_log)  # and has it in Foxglove too
+    rgb = [mc.to_rgb(c) for c in first.values()]
+    assert min(math.dist(a, b) for a, b in itertools.combinations(rgb, 2)) > 0.2
 
 
 def test_a_log_of_one_tick_draws_each_sample_as_a_point(tmp_path):
