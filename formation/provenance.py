@@ -36,9 +36,18 @@ def files_sha256(paths: Iterable[Path], base: Path) -> str:
 
 def airframe_files(airframe) -> list[Path]:
     """The files JSBSim and the gains loader read for ``airframe``: its XML files (model,
-    engine, propeller), its gains.yaml and the shared systems, in a fixed order."""
-    own = sorted(p for p in airframe.directory.iterdir()
-                 if p.is_file() and (p.suffix == ".xml" or p.name == "gains.yaml"))
+    engine, propeller), its gains.yaml and the shared systems, in a fixed order.
+
+    The XML files of its subfolders too: JSBSim finds an engine or propeller in ``Engines/``
+    (and the loader accepts it there), a system in ``Systems/``, and a ``file=`` may name a
+    subfolder. Listing the folder alone left such a file out of the log's airframe hash and
+    out of :class:`formation.fdm.TrimCache`'s key: an edited ``Engines/`` motor flew the
+    trim of the motor before the edit."""
+    directory = airframe.directory
+    own = sorted(p for p in directory.rglob("*.xml") if p.is_file())
+    gains = directory / "gains.yaml"
+    if gains.is_file():
+        own = sorted([*own, gains])
     shared = sorted(airframe.systems_directory.glob("*.xml")) \
         if airframe.systems_directory.is_dir() else []
     return own + shared

@@ -183,3 +183,34 @@ def test_a_sweep_worker_takes_its_later_runs_trims_from_its_cache():
     drop = ("wall_time_s", "realtime_factor")
     assert {k: v for k, v in second.items() if k not in drop} == \
         {k: v for k, v in fresh.items() if k not in drop}
+
+
+def test_an_edited_engine_file_in_engines_makes_a_new_entry(tmp_path):
+    """JSBSim loads an engine from the airframe's Engines/ folder (the loader accepts it
+    there): editing it between two starts in one process must trim again, as a fresh start
+    does, and change the log's airframe hash."""
+    from formation.provenance import airframe_files, files_sha256
+
+    root = tmp_path / "aircraft"
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", root / "ranger_ex")
+    shutil.copytree(REPO / "aircraft" / "systems", root / "systems")
+    (root / "ranger_ex" / "Engines").mkdir()
+    motor = root / "ranger_ex" / "Engines" / "motor_ranger_ex.xml"
+    (root / "ranger_ex" / "motor_ranger_ex.xml").rename(motor)
+    cache = TrimCache()
+
+    def start(trim_cache):
+        airframe = load_airframe("ranger_ex", root=root)
+        ac = Aircraft(airframe, agent_id=1, origin=ORIGIN, integration_rate_hz=200, seed=1)
+        ac.initialise(START, trim_cache=trim_cache)
+        return ac.trim_result, files_sha256(airframe_files(airframe), airframe.root)
+
+    before, hash_before = start(cache)
+    text = motor.read_text()
+    assert "300.0" in text
+    motor.write_text(text.replace("300.0", "250.0"))   # a weaker motor: more throttle
+    cached, hash_after = start(cache)
+    fresh, _ = start(None)
+    assert hash_after != hash_before
+    assert fresh.throttle > before.throttle + 0.01
+    assert cached == fresh and (cache.hits, cache.misses) == (0, 2)
