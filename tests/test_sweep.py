@@ -31,11 +31,19 @@ def _read(out: Path) -> tuple[list[dict], dict]:
     return rows, json.loads((out / "sweep.json").read_text())
 
 
+def _sweep_ok(scenario: Path, out: Path, *args: str):
+    """A sweep of ``scenario`` into ``out`` that must succeed: (its process, the CSV rows,
+    sweep.json)."""
+    proc = run_job_cli("sweep", [str(scenario), *args, "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    rows, doc = _read(out)
+    return proc, rows, doc
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sweep") / "local"
-    proc = run_job_cli("sweep", [str(SCENARIO), *GRID, "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIO, out, *GRID)
     assert "4/4 done" in proc.stderr          # progress goes to stderr
     assert "median" in proc.stdout and "worst" in proc.stdout
     # the grid's two sets, each on a line of its own (test_each_parameter_set_gets_its_own...)
@@ -130,11 +138,8 @@ def test_keep_logs_writes_one_mcap_per_run(tmp_path) -> None:
     from mcap.reader import make_reader
 
     out = tmp_path / "logs_kept"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "2", "--set", "duration_s=2",
-                                 "--keep-logs", "--workers", "2", "--no-progress",
-                                 "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    rows, _ = _read(out)
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "2", "--set", "duration_s=2",
+                                "--keep-logs", "--workers", "2", "--no-progress")
     logs = [Path(r["log"]) for r in rows]
     assert [p.name for p in logs] == ["run0000-seed1.mcap", "run0001-seed2.mcap"]
     for p in logs:
@@ -167,11 +172,8 @@ def _strict_json(text: str):
 
 def test_infinite_parameter_is_written_as_text_not_a_crash(tmp_path) -> None:
     out = tmp_path / "inf"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
-                                 "--set", "radio.range_m=.inf", "--no-progress",
-                                 "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    rows, _ = _read(out)
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=2",
+                                "--set", "radio.range_m=.inf", "--no-progress")
     assert rows[0]["set.radio.range_m"] == "inf" and rows[0]["status"] == "completed"
     doc = _strict_json((out / "sweep.json").read_text())
     assert doc["rows"][0]["set.radio.range_m"] == "inf"
@@ -389,10 +391,8 @@ def test_a_run_that_never_joined_is_the_worst_join_time(tmp_path) -> None:
     every run joined within 8.95 s; sweep.json's worst was 8.95 too."""
     out = tmp_path / "join"
     # sine_pid joins at 8.95 s: the 3 s run ends before, the 10 and 11 s runs after
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=3,10,11",
-                                 "--workers", "2", "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    rows, doc = _read(out)
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=3,10,11",
+                                "--workers", "2", "--no-progress")
     assert rows[0]["join_time_s"] == "" and rows[0]["status"] == "completed"
     assert [float(r["join_time_s"]) for r in rows[1:]] == pytest.approx([8.95, 8.95])
     assert doc["statistics"]["join_time_s"] == {
@@ -557,10 +557,8 @@ def test_every_seed_and_aircraft_has_its_own_turbulence(tmp_path) -> None:
 def test_a_sweep_of_seeds_that_cannot_differ_says_so(tmp_path) -> None:
     # 40 seeds of the noise-free crossing_hybrid flew 40 copies of one run without a word
     out = tmp_path / "same"
-    proc = run_job_cli("sweep", [str(SCENARIOS / "crossing_hybrid.yaml"), "--seeds", "2",
-                                 "--set", "duration_s=2", "--set", "sensors.gps.sigma_m=0,1",
-                                 "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIOS / "crossing_hybrid.yaml", out, "--seeds", "2",
+                                "--set", "duration_s=2", "--set", "sensors.gps.sigma_m=0,1")
     assert ("warning: 1 of 2 parameter sets (duration_s=2, sensors.gps.sigma_m=0) has no "
             "random source in effect") in proc.stderr
     assert "note: 1 of 2 parameter sets" in proc.stdout
@@ -773,9 +771,8 @@ def test_a_sweep_on_a_ray_cluster_does_not_report_this_machine_s_worker_count(
 def test_a_sweep_shorter_than_its_faults_names_them_once(tmp_path) -> None:
     # a grid over duration_s of a fault scenario flew its short runs without the fault, and
     # without a word
-    proc = run_job_cli("sweep", [str(SCENARIOS / "fault_engine_failure.yaml"), "--seeds", "2",
-                                 "--set", "duration_s=1,2,60", "--out", str(tmp_path / "o")])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIOS / "fault_engine_failure.yaml", tmp_path / "o",
+                                "--seeds", "2", "--set", "duration_s=1,2,60")
     late = [line for line in proc.stderr.splitlines() if "never happens" in line]
     assert [line.split("the run's last tick ")[1] for line in late] == \
         ["(0.99 s of 1 s): it never happens", "(1.99 s of 2 s): it never happens"], proc.stderr
@@ -799,11 +796,9 @@ def test_the_report_gives_the_run_command_that_re_flies_a_row_alone(tmp_path) ->
     import shlex
 
     out = tmp_path / "out"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "2", "--seed-start", "5",
-                                 "--set", "duration_s=3", "--set", "sensors.gps.sigma_m=1.5,3",
-                                 "--set", "agents.1.controller.speed.kp=0.05",
-                                 "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "2", "--seed-start", "5",
+                                "--set", "duration_s=3", "--set", "sensors.gps.sigma_m=1.5,3",
+                                "--set", "agents.1.controller.speed.kp=0.05", "--no-progress")
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
     rows, doc = _read(out)
     run = doc["statistics"]["min_separation_m"]["worst_run"]
@@ -859,11 +854,9 @@ def test_the_re_fly_command_flies_a_row_of_non_finite_and_quoted_values(tmp_path
     import shlex
 
     out = tmp_path / "out"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
-                                 "--set", "radio.range_m=.inf,500",
-                                 "--set", "description='a: b $HOME'", "--no-progress",
-                                 "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=2",
+                                "--set", "radio.range_m=.inf,500",
+                                "--set", "description='a: b $HOME'", "--no-progress")
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
     _, doc = _read(out)
     row = next(r for r in doc["rows"]
@@ -1026,9 +1019,8 @@ def test_each_parameter_set_gets_its_own_statistics(local_sweep, tmp_path) -> No
         assert entry["statistics"]["sim_time_s"]["median"] == entry["parameters"]["duration_s"]
     # one set: the pooled statistics are its own, nothing repeated
     out = tmp_path / "one"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "2", "--set", "duration_s=2",
-                                 "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "2", "--set", "duration_s=2",
+                                "--no-progress")
     assert "statistics_by_set" not in _read(out)[1]
     assert "by parameter set" not in proc.stdout
 
@@ -1037,10 +1029,8 @@ def test_parameter_sets_that_fly_the_same_runs_are_named(tmp_path) -> None:
     # a gain sweep whose values all flew the same flights (the command held at a limit) read
     # as three results; here a radio range beyond every distance, and one that cuts the link
     out = tmp_path / "out"
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=2",
-                                 "--set", "radio.range_m=1000,2000,3", "--no-progress",
-                                 "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=2",
+                                "--set", "radio.range_m=1000,2000,3", "--no-progress")
     notes = [ln for ln in proc.stdout.splitlines() if ln.startswith("note: parameter sets")]
     assert notes == ["note: parameter sets flew the same runs, every figure equal for every "
                      "seed: radio.range_m=1000 = radio.range_m=2000 (the values changed "
