@@ -258,22 +258,29 @@ def test_twelve_aircraft_legends_cover_no_plot(twelve_aircraft_log, tmp_path, mo
             close(fig)
 
 
-def _figure_colours(figures) -> list[dict[str, str]]:
-    """Per figure with a line per aircraft: {uavN: its one colour there}."""
+def _figure_colours(log: Path, out: Path) -> list[dict[str, str]]:
+    """Per figure of ``log`` with a line per aircraft: {uavN: its one colour there}."""
     import matplotlib.colors as mc
+    import matplotlib.pyplot as plt
 
+    figures = drawn_figures(log, out)
     per_figure = []
-    for fig in figures:
-        title = fig.axes[0].get_title()
-        if not any(w in title for w in ("trajectories", "formation error", "observations")):
-            continue
-        colours = {}
-        for ax in fig.axes:
-            for line in ax.get_lines():
-                if line.get_label().startswith("uav") and "-" not in line.get_label():
-                    colours.setdefault(line.get_label(), set()).add(mc.to_hex(line.get_color()))
-        assert all(len(c) == 1 for c in colours.values()), (title, colours)
-        per_figure.append({k: c.pop() for k, c in colours.items()})
+    try:
+        for fig in figures:
+            title = fig.axes[0].get_title()
+            if not any(w in title for w in ("trajectories", "formation error", "observations")):
+                continue
+            colours = {}
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    if line.get_label().startswith("uav") and "-" not in line.get_label():
+                        colours.setdefault(line.get_label(), set()).add(
+                            mc.to_hex(line.get_color()))
+            assert all(len(c) == 1 for c in colours.values()), (title, colours)
+            per_figure.append({k: c.pop() for k, c in colours.items()})
+    finally:
+        for fig in figures:
+            plt.close(fig)
     assert len(per_figure) == 3
     return per_figure
 
@@ -294,18 +301,11 @@ def test_a_figure_draws_each_aircraft_in_its_foxglove_colour(tmp_path):
     # panels) with its own palette in the scenario's order: uav1 was blue in every figure and
     # red in Foxglove, and with the agents listed 3, 1, 2 the two disagreed on every aircraft.
     pytest.importorskip("matplotlib")
-    import matplotlib.pyplot as plt
-
     scenario = write_fleet(tmp_path / "shuffled.yaml", [3, 1, 2], duration_s=1.0)
     log = tmp_path / "shuffled.mcap"
     proc = run_cli(["run", str(scenario), "--out", str(log), "--no-progress"])
     assert proc.returncode == 0, proc.stderr
-    figures = drawn_figures(log, tmp_path / "plots")
-    try:
-        per_figure = _figure_colours(figures)
-    finally:
-        for fig in figures:
-            plt.close(fig)
+    per_figure = _figure_colours(log, tmp_path / "plots")
     in_log = _log_colours(log)
     assert sorted(in_log) == ["uav1", "uav2", "uav3"]
     assert len(set(in_log.values())) == 3
@@ -322,14 +322,8 @@ def test_twelve_aircraft_have_twelve_colours_in_every_figure(twelve_aircraft_log
     import math
 
     import matplotlib.colors as mc
-    import matplotlib.pyplot as plt
 
-    figures = drawn_figures(twelve_aircraft_log, tmp_path / "plots")
-    try:
-        per_figure = _figure_colours(figures)
-    finally:
-        for fig in figures:
-            plt.close(fig)
+    per_figure = _figure_colours(twelve_aircraft_log, tmp_path / "plots")
     first = per_figure[0]
     assert sorted(first, key=lambda k: int(k[3:])) == [f"uav{i}" for i in range(1, 13)]
     assert all(f == first for f in per_figure[1:])  # an aircraft keeps its colour

@@ -40,6 +40,23 @@ def _sweep_ok(scenario: Path, out: Path, *args: str):
     return proc, rows, doc
 
 
+def _refly_alone(line: str, row: dict, tmp_path: Path) -> dict:
+    """Fly the report's "re-fly a run alone" command ``line`` on its own; its figures must
+    be ``row``'s. Returns its summary."""
+    import shlex
+
+    words = shlex.split(line.split(": ", 1)[1])
+    assert words[:2] == ["formation", "run"]
+    summary = tmp_path / "alone.json"
+    alone = run_job_cli("run", [*words[2:], "--no-log", "--no-progress",
+                                "--summary", str(summary)])
+    assert alone.returncode == 0, alone.stderr
+    figures = json.loads(summary.read_text())
+    for key in ("min_separation_m", "steady_state_error_m", "sim_time_s"):
+        assert figures[key] == row[key], key
+    return figures
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sweep") / "local"
@@ -793,28 +810,17 @@ def test_the_report_gives_the_run_command_that_re_flies_a_row_alone(tmp_path) ->
     # a row of a --set grid could only be re-flown by editing the YAML by hand ("run" had no
     # --set, and the shipped files share one controller block among agents); the report's
     # "worst run" is a run index, not a seed
-    import shlex
-
     out = tmp_path / "out"
     proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "2", "--seed-start", "5",
                                 "--set", "duration_s=3", "--set", "sensors.gps.sigma_m=1.5,3",
                                 "--set", "agents.1.controller.speed.kp=0.05", "--no-progress")
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
-    rows, doc = _read(out)
     run = doc["statistics"]["min_separation_m"]["worst_run"]
     row = next(r for r in doc["rows"] if r["run"] == run)
     assert f"the worst min_separation_m, run {run}: formation run {SCENARIO} --seed " \
         f"{row['seed']} --set duration_s=3 --set sensors.gps.sigma_m=" \
         f"{row['set.sensors.gps.sigma_m']!r} --set agents.1.controller.speed.kp=0.05" in line
-    words = shlex.split(line.split(": ", 1)[1])
-    assert words[:2] == ["formation", "run"]
-    summary = tmp_path / "alone.json"
-    alone = run_job_cli("run", [*words[2:], "--no-log", "--no-progress",
-                                "--summary", str(summary)])
-    assert alone.returncode == 0, alone.stderr
-    figures = json.loads(summary.read_text())
-    for key in ("min_separation_m", "steady_state_error_m", "sim_time_s"):
-        assert figures[key] == row[key], key
+    figures = _refly_alone(line, row, tmp_path)
     assert figures["per_agent"]["2"]["steady_state_error_m"] == \
         row["per_agent.2.steady_state_error_m"]
 
@@ -851,25 +857,15 @@ def test_a_set_value_holds_a_comma_in_quotes() -> None:
 def test_the_re_fly_command_flies_a_row_of_non_finite_and_quoted_values(tmp_path) -> None:
     # --set radio.range_m=.inf flew; its re-fly command said radio.range_m=inf, refused as
     # text where a number belongs, and description="a: b" came back as a mapping
-    import shlex
-
     out = tmp_path / "out"
     proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=2",
                                 "--set", "radio.range_m=.inf,500",
                                 "--set", "description='a: b $HOME'", "--no-progress")
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
-    _, doc = _read(out)
     row = next(r for r in doc["rows"]
                if r["run"] == doc["statistics"]["min_separation_m"]["worst_run"])
     assert row["set.radio.range_m"] == "inf"       # sweep.json's text for the number
-    words = shlex.split(line.split(": ", 1)[1])
-    summary = tmp_path / "alone.json"
-    alone = run_job_cli("run", [*words[2:], "--no-log", "--no-progress",
-                                "--summary", str(summary)])
-    assert alone.returncode == 0, alone.stderr
-    figures = json.loads(summary.read_text())
-    for key in ("min_separation_m", "steady_state_error_m", "sim_time_s"):
-        assert figures[key] == row[key], key
+    _refly_alone(line, row, tmp_path)
 
 
 @pytest.mark.parametrize("option, expected", [
