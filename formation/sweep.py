@@ -294,11 +294,10 @@ def parse_override(text: str) -> Override:
             value = read_value(item)
         except (yaml.YAMLError, ValueError) as exc:   # ValueError: !!int abc
             problem = getattr(exc, "problem", None) or "not a YAML value"
-            raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}") from None
         except RecursionError:  # PyYAML's parser recurses once per level of nesting
             problem = "nested too deeply"
-            raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}") from None
-        problem = _unbounded(value)
+        else:
+            problem = _unbounded(value)
         if problem:
             raise ConfigError(f"--set {_quoted(text)}: value {_quoted(item)}: {problem}")
         # PyYAML (YAML 1.1) reads 1e-3 and 1.5e3 as text; the schema flies them as numbers,
