@@ -481,12 +481,18 @@ class FlightLog:
         self._maybe_flush()
 
     def log_scene(self, time_s: float, states: Mapping[int, AgentState],
-                  targets: Mapping[int, FormationTargets], reference: ReferenceState) -> None:
+                  targets: Mapping[int, FormationTargets], reference: ReferenceState,
+                  final: bool = False) -> None:
         """/scene: aircraft models (in their own frames), formation points (spheres: main
         target sized by eps_d, alternative target small), the reference arrow and trails.
         Entities keep their ids, so each update replaces the last; an aircraft missing from
-        ``states`` (lost) is deleted. Decimated to ``scene_period_s``."""
-        if self._closed or time_s < self._next_scene_time_s:
+        ``states`` (lost) is deleted. Decimated to ``scene_period_s``.
+
+        ``final``: the scene of the run's end, written whatever the decimation says and with
+        ``/trails`` beside it. Foxglove shows the last scene of a log until a seek, so a run
+        ended by a loss needs one after the loss: without it the lost aircraft flew on in
+        the formation there, frozen where the scene before the loss had drawn it."""
+        if self._closed or (time_s < self._next_scene_time_s and not final):
             return
         if self._scene_period_s > 0:
             # Next slot on a fixed grid (not time_s + period) so decimation never drifts.
@@ -507,7 +513,7 @@ class FlightLog:
                 recent.clear()
         self._in_scene = set(states)
         publish = False
-        if self._trail_segment_s and time_s >= self._next_trail_s:
+        if self._trail_segment_s and (time_s >= self._next_trail_s or final):
             publish = True
             self._next_trail_s = (math.floor(time_s / self._trail_segment_s + 1e-9) + 1) \
                 * self._trail_segment_s - 1e-9

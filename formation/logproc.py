@@ -290,9 +290,11 @@ class ProcessFlightLog:
         self._aside((_GLOBAL, time_s, dict(values)))
 
     def log_scene(self, time_s: float, states: Mapping[int, AgentState],
-                  targets: Mapping[int, FormationTargets], reference: ReferenceState) -> None:
+                  targets: Mapping[int, FormationTargets], reference: ReferenceState,
+                  final: bool = False) -> None:
         self._aside((_SCENE, time_s, {a: _flat_state(s) for a, s in states.items()},
-                     {a: _flat_targets(t) for a, t in targets.items()}, _flat_ref(reference)))
+                     {a: _flat_targets(t) for a, t in targets.items()}, _flat_ref(reference),
+                     final))
 
     def log_event(self, time_s: float, level: str, name: str, message: str) -> None:
         self._aside((_EVENT, time_s, level, name, message))
@@ -400,9 +402,9 @@ def _replay(log, batch: tuple[bytes, list], keys: dict[int, tuple[str, ...]]) ->
             elif what == _GLOBAL:
                 log.log_global(rec[1], rec[2])
             elif what == _SCENE:
-                _, t, sts, tgs, ref = rec
+                _, t, sts, tgs, ref, final = rec
                 log.log_scene(t, {a: _state(x, 0) for a, x in sts.items()},
-                              {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0))
+                              {a: _targets(x, 0) for a, x in tgs.items()}, _ref(ref, 0), final)
             elif what == _EVENT:
                 log.log_event(*rec[1:])
 

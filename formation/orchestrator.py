@@ -245,6 +245,8 @@ class Simulation:
                     self.log.close(status="crashed", summary={"status": "crashed"})
                 raise
             sim_time_s = tick * self.outer_dt_s
+            if status == RunStatus.AIRCRAFT_LOST and self.log is not None:
+                self._log_final_scene(sim_time_s)
             try:
                 self._event(sim_time_s, "info" if status == RunStatus.COMPLETED else "error",
                             "end", f"status {status.value} at {sim_time_s:.2f} s")
@@ -367,6 +369,19 @@ class Simulation:
         return True
 
     # ------------------------------------------------------------------ helpers
+    def _log_final_scene(self, t: float) -> None:
+        """The scene at the end of a run a loss ended: the aircraft still flying where the
+        last steps left them, the lost ones deleted (their trails end where they were last
+        drawn). The leader and the aircraft are at ``t`` already: the tick that lost the
+        aircraft advanced them before it ended the run."""
+        states = {a.agent_id: a.aircraft.state() for a in self._alive}
+        ref = self.leader.state()
+        main_pts, alt_pts, main_vel, alt_vel = self.geometry.resolve(ref)
+        eps = self._eps
+        targets = {aid: FormationTargets(main_pts[aid], alt_pts[aid], (), (), *eps,
+                                         main_vel[aid], alt_vel[aid]) for aid in states}
+        self.log.log_scene(t, states, targets, ref, final=True)
+
     def _heard(self, t: float, alive_pos: dict) -> dict[int, bool]:
         """Whether each agent decoded any other agent still flying, recently enough to use."""
         stale_s = self._stale_after_s

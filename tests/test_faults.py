@@ -176,3 +176,38 @@ def _message_class(descriptor_set: bytes, name: str):
     for fd in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
         pool.Add(fd)
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+@pytest.mark.parametrize("writer", ["process", "inline"])
+def test_a_run_ended_by_a_loss_ends_its_scene_without_the_lost_aircraft(
+        tmp_path: Path, writer: str) -> None:
+    """Foxglove shows a log's last /scene until a seek. The removal at 10.05 s falls between
+    two 10 Hz scenes and ends the run, so without a scene of the end, the last one (10.0 s)
+    drew agent 3 flying on in the formation."""
+    import mcap_check
+
+    text = (SCENARIOS / "sine_pid.yaml").read_text().replace("duration_s: 100",
+                                                             "duration_s: 12")
+    text += "faults:\n  - {type: agent_removed, agent: 3, start_s: 10.05}\n"
+    scenario = tmp_path / "removed.yaml"
+    scenario.write_text(text)
+    out = tmp_path / "removed.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out),
+                    "--log-writer", writer])
+    assert proc.returncode == 1, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    end_ns = log.messages["/events"][-1][0]
+    assert end_ns == log.messages["/events"][0][0] + 10_060_000_000  # the tick after 10.05 s
+    scene_ns, scene = log.messages["/scene"][-1]
+    assert scene_ns == end_ns
+    ids = {e["id"] for e in scene["entities"]}
+    assert {"aircraft/uav1", "aircraft/uav2", "target/uav1", "target/uav2"} <= ids
+    assert not any("uav3" in i for i in ids), ids
+    assert {d["id"] for d in scene["deletions"]} == {
+        "aircraft/uav3", "target/uav3", "trail/uav3/recent"}
+    # the survivors at the end, where the last state says they were
+    trails_ns, trails = log.messages["/trails"][-1]
+    assert trails_ns == end_ns
+    lengths = {e["id"]: len(e["lines"][0]["points"]) for e in trails["entities"]}
+    assert set(lengths) == {"trail/uav1", "trail/uav2", "trail/uav3"}
+    assert min(lengths.values()) >= 10  # a point a second and the last one drawn
