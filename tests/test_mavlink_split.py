@@ -397,6 +397,53 @@ def test_fly_on_its_own_clock_dates_neighbours_on_that_clock():
         tr.close()
 
 
+def _radio_sends(tmp_path: Path, radio_hz: int, rate_hz: float, duration_s: float) -> int:
+    """What fly puts on the inter-agent radio in ``duration_s`` of steps at ``rate_hz``, each
+    with a new sample from all three aircraft stamped a few ms off the step grid (as the
+    vehicles' own clocks stamp them)."""
+    import argparse
+
+    import yaml
+
+    from formation.frames import ned_to_geodetic
+    from formation.mavlink import fly
+
+    d = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    d["rates"]["radio_hz"] = radio_hz
+    scenario = tmp_path / f"radio{radio_hz}.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    parser = argparse.ArgumentParser()
+    fly.configure(parser)
+    args = parser.parse_args([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+                              "--rate", str(rate_hz)])
+    flight = fly._Flight(args)
+    vehicles = [fly._Vehicle(aid, 0) for aid in (1, 2, 3)]
+    jitter_s = itertools.cycle([0.003, -0.004, 0.0, -0.002, 0.004])
+    for k in range(int(round(duration_s * rate_hz))):
+        t = round(k / rate_hz + next(jitter_s), 3)
+        for v in vehicles:
+            lat, lon, alt = ned_to_geodetic(flight.origin, (17.0 * t, 30.0 * v.sysid, -100.0))
+            v.gpi = mav.MAVLink_global_position_int_message(
+                int(round(t * 1000)), int(round(lat * 1e7)), int(round(lon * 1e7)),
+                int(round(alt * 1000)), 100000, 1700, 0, 0, 0)
+            v.gpi_time_s = v.gpi.time_boot_ms / 1000.0
+            v.yaw_rad, v.airspeed_mps = 0.0, 17.0
+        flight.step(t, vehicles)
+    for tr in flight.transports:
+        tr.close()
+    return flight.link.sent
+
+
+@pytest.mark.parametrize("radio_hz, rate_hz, per_aircraft", [
+    (10, 10.0, 20), (5, 10.0, 10), (10, 20.0, 20), (10, 15.0, 20), (20, 10.0, 20)])
+def test_fly_puts_samples_on_the_radio_at_the_scenarios_radio_hz(
+        tmp_path, radio_hz, rate_hz, per_aircraft):
+    """2 s of steps: the radio carries each aircraft's newest sample radio_hz times a second
+    as the simulator's does, not once per control step (--rate 20 made it 20 Hz against the
+    scenario's 10); a radio faster than the telemetry carries every sample, once."""
+    assert _radio_sends(tmp_path, radio_hz, rate_hz, 2.0) == 3 * per_aircraft
+
+
 def _flight(*extra: str):
     """fly's companion state for sine_pid, as the CLI builds it (nothing is flown)."""
     import argparse

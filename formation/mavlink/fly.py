@@ -16,7 +16,8 @@ Per control step (``--rate`` Hz, default 10), for each flown aircraft with fresh
 - neighbours = the other aircraft's GLOBAL_POSITION_INT, through the scenario's inter-agent
   radio as the simulator models it (formation.radio.RadioLink: range between the reported
   positions, loss from the scenario's seed, latency, the ``radio_silent`` and ``radio_lossy``
-  faults), only those heard within ``radio.stale_after_s``. On real aircraft the radio is
+  faults), each aircraft's newest sample sent at the scenario's ``radio_hz``, only those
+  heard within ``radio.stale_after_s``. On real aircraft the radio is
   real: give such a flight a scenario without radio loss, latency and faults;
 - reference = formation.reference.VirtualLeader integrated at the scenario's outer-loop step
   up to the step's time, formation points and their velocities from FormationGeometry;
@@ -150,6 +151,7 @@ class _Vehicle:
     intervals_sent_wall_s: float = -1e9
     started: bool = False
     on_air_gpi_time_s: float = -1.0  # the last sample put on the inter-agent radio
+    next_on_air_s: float = -math.inf  # the radio slot (1 / radio_hz grid) its next one waits for
     targets: tuple | None = None  # the last guided targets sent (speed, heading, accel, alt)
     # --engage: DO_SET_MODE GUIDED resent until the aircraft answers it or reports GUIDED
     engage_sent_wall_s: float = -1e9
@@ -552,16 +554,23 @@ class _Flight:
                 n, e = n + vel[0] * age, e + vel[1] * age
                 rel_alt_m -= vel[2] * age
             own[v.sysid] = ((n, e, -rel_alt_m), rel_alt_m, vel)
-        # Each new sample goes on the air once, as the simulator's agents broadcast theirs:
+        # A new sample goes on the air at the scenario's radio_hz, as the simulator's agents
+        # broadcast theirs (at the first step with a new sample from each slot of the 1 /
+        # radio_hz grid on: the control rate, which the telemetry follows, may be faster):
         # what the inter-agent radio carries, the same GLOBAL_POSITION_INT fields. Its time
         # is on the step's clock: the sample's own on the vehicle clock; on ours, the step's,
         # to which its position was carried (time_boot_ms counts from the autopilot's
         # power-on, and controllers extrapolate a neighbour by time_s - sent_time_s).
         local = self.args.clock == "local"
         positions = {aid: o[0] for aid, o in own.items()}
+        radio_hz = self.sc.rates.radio_hz
+        # samples come stamped with the vehicle's own times, which jitter by milliseconds about
+        # the grid: a slot is reached up to half a step (or radio period) early
+        early_s = 0.5 * min(self.dt_s, 1.0 / radio_hz)
         for o in live:
-            if o.gpi_time_s != o.on_air_gpi_time_s:
+            if o.gpi_time_s != o.on_air_gpi_time_s and time_s + early_s >= o.next_on_air_s:
                 o.on_air_gpi_time_s = o.gpi_time_s
+                o.next_on_air_s = (math.floor((time_s + early_s) * radio_hz) + 1) / radio_hz
                 self.link.broadcast(time_s, o.sysid, RadioMessage(
                     sender_id=o.sysid, sent_time_s=time_s if local else o.gpi_time_s,
                     position_ned_m=own[o.sysid][0], heading_rad=_neighbour_heading_rad(o),
