@@ -40,7 +40,9 @@ finished are not this table's (told apart by inode, not by name), and the logs o
 interrupt cut short (closed and indexed, as ``formation run`` leaves them; each replaced the
 earlier log of its name) are kept and named as such in the report. Outputs are written to
 ``*.partial`` files and renamed at the end, so a failed start (unreachable Ray) leaves an
-earlier sweep's files untouched.
+earlier sweep's files untouched. A sweep holds its ``--out`` from before its first run to its
+end (an flock on ``DIR/.sweep.lock``, which the kernel drops when the process ends, killed
+too): another sweep into that folder meanwhile is refused, ``--force`` or not, as bad input.
 
 A sweep has at most ``MAX_RUNS`` (100 000) runs; more is bad input, refused before anything is
 built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the runs in flight are
@@ -56,8 +58,10 @@ such numbers (strict JSON parsers reject ``Infinity``), and the same text in swe
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import csv
+import fcntl
 import io
 import itertools
 import json
@@ -70,7 +74,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from formation.backends import (BatchInterrupted, JobFailure, StderrProgress, add_arguments,
                                 check_backend, default_workers, run_jobs, spec_from_args)
@@ -124,7 +128,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, metavar="DIR",
                         help="output folder (default logs/sweep-<scenario name>); one that "
                              "holds an earlier sweep's table or run logs is refused "
-                             "unless --force is given")
+                             "unless --force is given; one another sweep is writing is "
+                             "refused, --force or not")
     parser.add_argument("--force", action="store_true",
                         help="replace an earlier sweep's table in --out when this one ends "
                              "(interrupted too, once a run has finished); with --keep-logs "
@@ -156,17 +161,27 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("seeds must lie in [0, 2^31)", field="seed-start")
     grid = build_grid(loaded, overrides)          # validates every combination: may raise
     check_backend(backend)                        # Ray missing or unreachable: raises here
-    for line in dict.fromkeys(w for point in grid for w in point.late_events):
-        print(f"formation sweep: {line}", file=sys.stderr, flush=True)
-    note = _same_run_note(loaded.scenario.name, grid, len(seeds))
-    if note:  # before the runs: a long sweep of identical runs can still be stopped
-        print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
     name = loaded.scenario.name
     out_dir = args.out or Path("logs") / f"sweep-{name}"
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
-    if not args.force:
+    if not args.force:   # before the claim, so that a refused sweep writes nothing at all
         _refuse_earlier_sweep(out_dir)
+    with claim_out(out_dir):
+        if not args.force:   # an earlier sweep that ended between the check and the claim
+            _refuse_earlier_sweep(out_dir)
+        return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir)
+
+
+def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
+           grid: list[GridPoint], seeds: list[int], out_dir: Path) -> int:
+    """The runs and the table of a sweep whose input is checked and whose --out is held."""
+    name = loaded.scenario.name
+    for line in dict.fromkeys(w for point in grid for w in point.late_events):
+        print(f"formation sweep: {line}", file=sys.stderr, flush=True)
+    note = _same_run_note(name, grid, len(seeds))
+    if note:  # before the runs: a long sweep of identical runs can still be stopped
+        print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
     # A cluster at --address runs as many at once as it has CPUs, not this machine's count
     # or --workers (which only sizes a Ray instance started here): not known here, so None.
@@ -254,6 +269,44 @@ def _refuse_earlier_sweep(out_dir: Path) -> None:
     if held:
         raise ConfigError(f"holds an earlier sweep ({', '.join(held)}): give another --out, "
                           f"or --force to replace it", source=str(out_dir), field="--out")
+
+
+# The claim of an --out folder by the sweep writing it, beside its table. Locked with flock,
+# not created with O_EXCL: the kernel drops the lock when its holder ends, SIGKILL too, so a
+# killed sweep leaves no folder held for good. The file stays when the sweep ends: had it been
+# removed, a sweep that opened it just before would hold a lock on a file no other one sees.
+# Not a table or a run log to any reader (_refuse_earlier_sweep, _log_files).
+CLAIM_FILE = ".sweep.lock"
+
+
+@contextlib.contextmanager
+def claim_out(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir`` for this sweep, or refuse it (bad input) while another sweep holds it.
+    Two sweeps started together into one empty folder both passed the earlier-sweep check,
+    then both flew and wrote their tables and logs into it, the second over the first."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out_dir / CLAIM_FILE, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(out_dir),
+                          field="--out") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            who = f" (pid {holder})" if holder.isdigit() else ""
+            raise ConfigError(f"another sweep{who} is writing it: wait for it to end, or give "
+                              f"another --out", source=str(out_dir), field="--out") from None
+        except OSError as exc:   # a file system without locks: no way to hold the folder
+            raise ConfigError(f"cannot lock {CLAIM_FILE}: {exc.strerror or exc}",
+                              source=str(out_dir), field="--out") from None
+        # whose claim it is, for the message of a sweep refused meanwhile
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
 
 
 def _prepare_out(out_dir: Path, keep_logs: bool) -> None:

@@ -236,15 +236,17 @@ def _live_in_group(pgid: int) -> list[int]:
 
 
 @contextlib.contextmanager
-def _sweep_process(out: Path, *args: str) -> Iterator[subprocess.Popen]:
-    """A sweep of SCENARIO keeping its logs in ``out``, in a session of its own (so a test
-    can signal its whole group), with pipes for its output; whatever of its group still runs
-    when the block ends (a failed assertion) is killed, so no run outlives the test."""
+def _sweep_process(out: Path, *args: str, keep_logs: bool = True) -> Iterator[subprocess.Popen]:
+    """A sweep of SCENARIO into ``out`` (keeping its logs there unless told not to), in a
+    session of its own (so a test can signal its whole group), with pipes for its output;
+    whatever of its group still runs when the block ends (a failed assertion) is killed, so
+    no run outlives the test."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), *args, "--keep-logs",
-         "--no-progress", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, start_new_session=True)
+        [sys.executable, "-m", "formation", "sweep", str(SCENARIO), *args,
+         *(["--keep-logs"] if keep_logs else []), "--no-progress", "--out", str(out)],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
     try:
         yield proc
     finally:
@@ -662,6 +664,100 @@ def test_a_sweep_into_the_folder_of_an_earlier_one_is_refused_without_force(
     assert lines == [f"formation sweep: {out}: --out: holds an earlier sweep {held}: give "
                      f"another --out, or --force to replace it"], proc.stderr
     assert proc.stdout == "" and _tree(out) == before
+
+
+# two seeds of sine_pid (no random source) make the sweep say so on stderr, after the checks
+# of --out: a sweep that printed it is past them, and holds its folder
+TWO_SEEDS = ["--seeds", "2", "--set", "duration_s=2"]
+SAME_RUN = "formation sweep: warning: sine_pid has no random source"
+
+
+def _wait_for_the_warning(proc: subprocess.Popen) -> None:
+    """Block until ``proc`` has printed SAME_RUN: it has then checked and claimed its --out."""
+    import select
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if select.select([proc.stderr], [], [], 0.5)[0]:
+            line = proc.stderr.readline()
+            assert line, proc.communicate()          # it ended without the warning
+            if line.startswith(SAME_RUN):
+                return
+    raise AssertionError("the sweep did not get past its checks of --out")
+
+
+@pytest.mark.parametrize("force", [[], ["--force"]], ids=["", "the second with --force"])
+def test_two_sweeps_started_together_into_one_folder_the_second_is_refused(tmp_path,
+                                                                             force) -> None:
+    """Two sweeps started together into one empty folder both passed the earlier-sweep check
+    (neither had a table yet), then both flew and wrote their tables into it, the second over
+    the first. The first is stopped (SIGSTOP) once past its checks, so the second meets it in
+    the folder every time, not only when the timing happens to overlap."""
+    out = tmp_path / "together"
+    with _sweep_process(out, *TWO_SEEDS, keep_logs=False) as first:
+        _wait_for_the_warning(first)
+        os.killpg(first.pid, signal.SIGSTOP)
+        try:
+            before = _tree(out) if out.is_dir() else None
+            second = run_job_cli("sweep", [str(SCENARIO), *TWO_SEEDS, "--no-progress",
+                                           "--out", str(out), *force], timeout=120)
+            after = _tree(out) if out.is_dir() else None
+        finally:
+            os.killpg(first.pid, signal.SIGCONT)
+        outs, err = first.communicate(timeout=120)
+    assert (first.returncode, second.returncode) == (0, 2), (err, second.stderr)
+    # --force or not: replacing a table is one thing, writing beside a sweep in flight another
+    assert second.stderr.splitlines() == [
+        f"formation sweep: {out}: --out: another sweep (pid {first.pid}) is writing it: wait "
+        f"for it to end, or give another --out"], second.stderr
+    assert second.stdout == "" and after == before
+    rows, doc = _read(out)
+    assert [(r["run"], r["seed"]) for r in rows] == [("0", "1"), ("1", "2")]
+    assert doc["sweep"]["runs_done"] == 2 and not list(out.glob("*.partial"))
+    assert f"table: {out / 'sweep.csv'}" in outs
+
+
+def test_a_sweep_s_claim_on_its_folder_ends_with_the_sweep_in_process(tmp_path) -> None:
+    """In one process, as an open claim would be refused by the next (flock is per open
+    file): the claim ends with a sweep that ended, and with one that a Ctrl-C or bad input
+    cut short."""
+    import argparse
+
+    from formation.errors import ConfigError
+    from formation.sweep import claim_out, configure, execute
+
+    out = tmp_path / "again"
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    for extra in ([], ["--force"]):
+        args = parser.parse_args([str(SCENARIO), *TWO_SEEDS, "--no-progress", "--workers", "1",
+                                  "--out", str(out), *extra])
+        assert execute(args) == 0
+    for cut_short in (KeyboardInterrupt, ConfigError):
+        with pytest.raises(cut_short):
+            with claim_out(out):
+                with pytest.raises(ConfigError, match="another sweep .* is writing it"):
+                    with claim_out(out):
+                        pass
+                raise cut_short("stop")
+    with claim_out(out):
+        pass
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGINT, True), (signal.SIGKILL, False)],
+                         ids=["Ctrl-C to its group", "SIGKILL to the sweep alone"])
+def test_the_next_sweep_is_not_refused_after_one_was_stopped(tmp_path, sig, to_group) -> None:
+    """A sweep stopped by a Ctrl-C, or killed where nothing of it can clean up, leaves no
+    claim behind: the next sweep into the folder, with --force, runs."""
+    out = tmp_path / "stopped"
+    with _sweep_process(out, *TWO_SEEDS, keep_logs=False) as first:
+        _wait_for_the_warning(first)
+        (os.killpg if to_group else os.kill)(first.pid, sig)
+        first.communicate(timeout=60)
+        assert first.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL)
+        # its workers may outlive a SIGKILL for a moment: they hold no claim
+        proc, rows, _ = _sweep_ok(SCENARIO, out, *TWO_SEEDS, "--no-progress", "--force")
+    assert [(r["run"], r["status"]) for r in rows] == [("0", "completed"), ("1", "completed")]
 
 
 def test_a_ray_address_where_something_else_answers_is_refused_at_once(tmp_path) -> None:
