@@ -315,7 +315,7 @@ def _prepare_out(out_dir: Path, keep_logs: bool) -> None:
     flown, and the runs lost."""
     try:
         (out_dir / "logs" if keep_logs else out_dir).mkdir(parents=True, exist_ok=True)
-        # a name of its own: another sweep may be writing its table there
+        # the claim's file may be an earlier sweep's, writable in a folder that no longer is
         fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=out_dir)
         os.close(fd)
         os.unlink(probe)
