@@ -20,15 +20,16 @@ from __future__ import annotations
 
 import enum
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Mapping, Protocol, Sequence
 
-from formation.errors import ConfigError, TrimError
+from formation.errors import ConfigError, ControllerOutputError, TrimError
 from formation.frames import G_MPS2
-from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
-                                  InitialState)
+from formation.interfaces import (Commands, ControllerInput, ControllerOutput,
+                                  FormationTargets, GeodeticOrigin, InitialState)
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
@@ -316,6 +317,8 @@ class Simulation:
             if k == 0:
                 a.controller.reset(inp)
             out = a.controller.step(inp)
+            if k == 0:
+                check_controller_output(out, aid)
             outputs[aid] = out
             active[aid] = out.internals.get("decpomdp_active", 0.0) > 0.5
             cmd = out.commands
@@ -552,7 +555,7 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
         controller = make_controller(
             spec.controller, agent_id=spec.id, agent_ids=[a.id for a in sc.agents],
             gains_speed=gains.speed, gains_turn=gains.turn, limits=gains.limits,
-            base_dir=loaded.base_dir)
+            base_dir=loaded.base_dir, seed=sc.seed, outer_dt_s=1.0 / sc.rates.outer_loop_hz)
     except ConfigError as exc:
         path = ("agents", index, "controller") + tuple(
             p for p in (exc.field or "").split(".") if p)
@@ -652,6 +655,28 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
         if lowest is None or point < lowest[0]:
             lowest = (point, t, down, path)
     return lowest
+
+
+def check_controller_output(out, agent_id: int) -> None:
+    """A first step's output, checked once: a user controller returning another type, or a
+    text among its internals, was an AttributeError or a struct.error deep in the tick."""
+    what = None
+    if not isinstance(out, ControllerOutput):
+        what = f"a {type(out).__name__}, not a formation.interfaces.ControllerOutput"
+    elif not isinstance(out.commands, Commands):
+        what = f"commands as a {type(out.commands).__name__}, not a Commands"
+    elif not all(isinstance(x, numbers.Real) for x in (
+            out.commands.airspeed_mps, out.commands.turn_rate_rps, out.commands.altitude_m)):
+        what = f"{out.commands}: commands that are not all numbers"
+    elif not isinstance(out.internals, Mapping):
+        what = f"internals as a {type(out.internals).__name__}, not a mapping of numbers"
+    else:
+        bad = [f"{k!r}: {v!r}" for k, v in out.internals.items()
+               if not (isinstance(k, str) and isinstance(v, numbers.Real))]
+        if bad:
+            what = f"internals that are not name: number ({', '.join(bad[:3])})"
+    if what is not None:
+        raise ControllerOutputError(f"agent {agent_id}'s controller returned {what}")
 
 
 def _aircraft_seed(seed: int, agent_id: int) -> int:

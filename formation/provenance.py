@@ -4,7 +4,8 @@ inputs that made it, after the scenario, a policy or an airframe's gains have be
 
 The log's ``run`` metadata gets the software versions and a SHA-256 of every input file the
 flight read; the scenario that flew (after ``--seed``, ``--duration`` and sweep ``--set``
-overrides, which the file does not show) and each policy file are attached whole. Paths are
+overrides, which the file does not show), each policy file and each user controller's Python
+file (``type: python`` with a ``FILE.py:NAME`` factory) are attached whole. Paths are
 given as the scenario names them, never absolute, so the same inputs give the same log bytes
 in any folder or on any machine.
 """
@@ -18,6 +19,7 @@ from typing import Iterable
 
 SCENARIO_ATTACHMENT = "scenario.json"
 POLICY_ATTACHMENT_PREFIX = "policies/"
+CONTROLLER_ATTACHMENT_PREFIX = "controllers/"
 
 
 def file_sha256(path: Path) -> str:
@@ -86,4 +88,37 @@ def run_provenance(loaded, airframes: dict[str, object],
                 name = f"{POLICY_ATTACHMENT_PREFIX}agent{aid}-{path.name}"
             attached[key] = name
             attachments.append((name, "application/json", path.read_bytes()))
+    meta_c, attachments_c = _controller_files(loaded)
+    return {**meta, **meta_c}, attachments + attachments_c
+
+
+def _controller_files(loaded) -> tuple[dict[str, str], list[tuple[str, str, bytes]]]:
+    """Metadata and attachments of the user controllers' files (a ``MODULE:NAME`` factory's
+    module is named with its file's hash where it has one)."""
+    import importlib
+
+    from formation.control.plugin import factory_file
+
+    meta: dict[str, str] = {}
+    attachments: list[tuple[str, str, bytes]] = []
+    attached: dict[Path, str] = {}
+    for spec in loaded.scenario.agents:
+        if spec.controller.type != "python":
+            continue
+        factory = spec.controller.factory
+        path = factory_file(factory, loaded.base_dir)
+        if path is None:  # imported already when the controller was built
+            module = importlib.import_module(factory.rpartition(":")[0])
+            file = getattr(module, "__file__", None)
+            digest = f" sha256:{file_sha256(Path(file))}" if file else ""
+            meta[f"controller_agent{spec.id}"] = f"{factory}{digest}"
+            continue
+        meta[f"controller_agent{spec.id}"] = f"{factory} sha256:{file_sha256(path)}"
+        key = path.resolve()
+        if key not in attached:
+            name = f"{CONTROLLER_ATTACHMENT_PREFIX}{path.name}"
+            if name in attached.values():
+                name = f"{CONTROLLER_ATTACHMENT_PREFIX}agent{spec.id}-{path.name}"
+            attached[key] = name
+            attachments.append((name, "text/x-python", path.read_bytes()))
     return meta, attachments

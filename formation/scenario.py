@@ -397,6 +397,9 @@ def random_sources(sc: Scenario) -> list[str]:
         found.append("radio.loss_probability")
     if sc.environment.turbulence.severity > 0:
         found.append("environment.turbulence.severity")
+    # a controller of the user's own is told the seed, and may draw from it
+    found += [f"agents[{i}].controller (type: python)" for i, a in enumerate(sc.agents)
+              if a.controller.type == "python"]
     late = {path for path, _ in late_events(sc)}
     for i, f in enumerate(sc.faults):
         if ("faults", i, "start_s") in late:  # never happens in this run's time

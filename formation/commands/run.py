@@ -16,7 +16,8 @@ import os
 import sys
 from pathlib import Path
 
-from formation.errors import EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError
+from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
+                              ControllerOutputError)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -169,6 +170,13 @@ def execute(args: argparse.Namespace) -> int:
     with held_signals():
         try:
             result = sim.run()
+        except ControllerOutputError:
+            # bad input found at the first tick: nothing of this run is kept, as for any other
+            if progress is not None:
+                progress.close()
+            if partial is not None:
+                partial.unlink(missing_ok=True)
+            raise
         except LogWriterError as exc:
             if progress is not None:
                 progress.close()
@@ -226,6 +234,12 @@ def _inputs(loaded) -> list[tuple[Path, str]]:
         if policy is not None:
             files.append((resolve_policy_path(Path(policy), loaded.base_dir),
                           f"agents[{i}]'s policy file"))
+        if agent.controller.type == "python":
+            from formation.control.plugin import factory_file
+
+            path = factory_file(agent.controller.factory, loaded.base_dir)
+            if path is not None:
+                files.append((path, f"agents[{i}]'s controller file"))
     return files
 
 

@@ -8,6 +8,8 @@ A discriminated union on ``type``:
   ``formation-policy/1`` JSON file for the 27-action, 8-observation hybrid model.
 - ``decpomdp``: the detached controller (§3.3, eqs 3.2-3.3); needs ``policy`` for the
   2-action, 4-observation detached model.
+- ``python``: a controller of the user's own, built by the ``factory`` it names
+  (formation.control.plugin).
 
 Gains come from the airframe's gains file; a scenario may override single fields per channel
 (``speed:`` / ``turn:``). Default base values below cite their source in the seed.
@@ -18,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Optional, Sequence, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -189,8 +191,18 @@ class DecPomdpControllerConfig(_Strict):
     steering_gain_per_s: float = Field(default=1.0, gt=0.0)
 
 
+class PythonControllerConfig(_Strict):
+    """A controller of the user's own (formation.control.plugin): ``factory`` is
+    ``FILE.py:NAME`` (relative to the scenario's folder) or ``MODULE:NAME``, called per agent
+    as ``NAME(context, **options)``."""
+    type: Literal["python"]
+    factory: str = Field(min_length=3)
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
 ControllerConfig = Annotated[
-    Union[PidControllerConfig, HybridControllerConfig, DecPomdpControllerConfig],
+    Union[PidControllerConfig, HybridControllerConfig, DecPomdpControllerConfig,
+          PythonControllerConfig],
     Field(discriminator="type"),
 ]
 
@@ -202,7 +214,8 @@ def resolve_policy_path(path: Path, base_dir: Path) -> Path:
 
 def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Sequence[int],
                     gains_speed: PIDGains, gains_turn: PIDGains, limits: FlightLimits,
-                    base_dir: Path, field_prefix: str | None = None) -> "Controller":
+                    base_dir: Path, field_prefix: str | None = None, seed: int = 0,
+                    outer_dt_s: float = 0.01) -> "Controller":
     """Build agent ``agent_id``'s controller; ``agent_ids`` is the fleet in scenario order.
 
     The policy file (relative paths resolve against ``base_dir``) must be for
@@ -210,6 +223,7 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
     agent executes the policy of its position in ``agent_ids``. A ConfigError's ``field`` is
     the dotted path *inside the controller section* (``policy``, ``speed.n_f``...), prefixed by
     ``field_prefix`` if given: the scenario loader prepends ``agents.<i>.controller`` itself.
+    ``seed`` (the run's) and ``outer_dt_s`` are told to a ``python`` controller's factory.
     """
     # Imported here: the controller modules import the config models above.
     from formation.control.detached import DetachedController
@@ -234,6 +248,13 @@ def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Seque
                                  n_observations=n_observations, field=f"{prefix}policy",
                                  builder=builder)
 
+    if isinstance(config, PythonControllerConfig):
+        from formation.control.plugin import ControllerContext, build_user_controller
+
+        context = ControllerContext(agent_id, tuple(ids), limits, gains_speed, gains_turn,
+                                    outer_dt_s, seed, Path(base_dir))
+        return build_user_controller(config.factory, config.options, context,
+                                     field_prefix=prefix)
     if isinstance(config, DecPomdpControllerConfig):
         policy = policy_for(config.policy, DETACHED_N_ACTIONS, DETACHED_N_OBSERVATIONS,
                             "detached")

@@ -525,6 +525,7 @@ class _Flight:
         from formation.frames import geodetic_to_ned, wrap_2pi
         from formation.interfaces import (ControllerInput, Estimate, FormationTargets,
                                           RadioMessage)
+        from formation.orchestrator import check_controller_output
 
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
@@ -593,8 +594,10 @@ class _Flight:
             ctl = self.controllers[aid]
             if not v.started:
                 ctl.reset(inp)
-                v.started = True
             out = ctl.step(inp)
+            if not v.started:
+                check_controller_output(out, aid)
+                v.started = True
             cmd = out.commands
             active = out.internals.get("decpomdp_active", 0.0) > 0.5
             if active != self.decpomdp_active.get(aid, False):

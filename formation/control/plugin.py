@@ -1,0 +1,146 @@
+"""A controller of the user's own: ``agents[].controller: {type: python, factory: ..., options}``.
+
+A lab comparing its outer loop with the seed's flies it here on the same airframes, sensors,
+radio, faults and log, and then on the aircraft with ``formation fly``, which builds
+controllers exactly as the simulator does. The scenario names a factory:
+
+- ``FILE.py:NAME``: a Python file, relative to the scenario's folder (as policy paths are);
+- ``MODULE:NAME``: an importable module (``package.module:NAME``).
+
+``NAME`` is called once per agent as ``NAME(context, **options)`` with a
+:class:`ControllerContext` and the scenario's ``options`` mapping, and returns an object with
+the :class:`~formation.interfaces.Controller` methods ``reset(ControllerInput)`` and
+``step(ControllerInput) -> ControllerOutput``. A class whose ``__init__`` takes
+``(context, **options)`` is such a factory. Whatever cannot be built (no such file or name, an
+import that raises, an option the factory does not take, an object without ``step``) is bad
+input, named in one line by the scenario's file, line and field.
+
+Determinism is the controller's to keep: a controller that draws random numbers seeds its
+generator from ``context.seed`` and ``context.agent_id`` (for instance
+``numpy.random.default_rng([context.seed, context.agent_id])``), so a run's seed decides its
+draws as it decides the simulator's own.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from formation.errors import ConfigError
+from formation.interfaces import FlightLimits, PIDGains
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a user controller's factory is told about the agent it is built for.
+
+    ``agent_ids``: the fleet in scenario order; ``limits``: what the airframe can be commanded
+    to do (the simulator does not clip a user controller's commands: clip to these);
+    ``gains_speed`` / ``gains_turn``: the airframe's PID gains file, for controllers that
+    start from them; ``outer_dt_s``: the outer-loop step [s], which ``ControllerInput.dt_s``
+    also carries; ``seed``: the run's seed; ``scenario_dir``: the scenario's folder, for the
+    controller's own files."""
+
+    agent_id: int
+    agent_ids: tuple[int, ...]
+    limits: FlightLimits
+    gains_speed: PIDGains
+    gains_turn: PIDGains
+    outer_dt_s: float
+    seed: int
+    scenario_dir: Path
+
+
+def factory_file(factory: str, base_dir: Path) -> Path | None:
+    """The Python file a ``FILE.py:NAME`` factory names, resolved against the scenario's
+    folder; None for a ``MODULE:NAME`` factory."""
+    target, _, _ = factory.rpartition(":")
+    if not target.endswith(".py"):
+        return None
+    path = Path(target)
+    return path if path.is_absolute() else Path(base_dir) / path
+
+
+def load_factory(factory: str, base_dir: Path, *, field: str) -> Callable[..., Any]:
+    """The callable a scenario's ``factory`` names; ConfigError (on ``field``) otherwise."""
+    target, sep, name = factory.rpartition(":")
+    if not sep or not target or not name.isidentifier():
+        raise ConfigError(f"{factory!r}: expected FILE.py:NAME or MODULE:NAME", field=field)
+    path = factory_file(factory, base_dir)
+    try:
+        if path is not None:
+            module = _load_file(path, field)
+        else:
+            module = importlib.import_module(target)
+    except ConfigError:
+        raise
+    except ModuleNotFoundError as exc:
+        if path is None and exc.name and target.startswith(exc.name):
+            raise ConfigError(f"no module {target!r} to import (a file is named FILE.py:NAME, "
+                              f"relative to the scenario's folder)", field=field) from None
+        raise ConfigError(_raised(f"importing {target}", exc), field=field) from None
+    except Exception as exc:  # the user's module failed to import: its error, on one line
+        raise ConfigError(_raised(f"importing {target}", exc), field=field) from None
+    obj = getattr(module, name, None)
+    if obj is None:
+        raise ConfigError(f"{target} has no {name!r}", field=field)
+    if not callable(obj):
+        raise ConfigError(f"{target}:{name} is a {type(obj).__name__}, not a class or function",
+                          field=field)
+    return obj
+
+
+def _load_file(path: Path, field: str):
+    if not path.is_file():
+        raise ConfigError(f"no controller file {str(path)!r}", field=field)
+    resolved = path.resolve()
+    # One module per file and content: the same file builds every agent's controller from one
+    # import, and an edited file (a tuning loop) is imported afresh, not served from the cache.
+    digest = hashlib.sha256(resolved.read_bytes()).hexdigest()[:16]
+    module_name = f"formation_user_controller_{resolved.stem}_{digest}"
+    module = sys.modules.get(module_name)
+    if module is not None:
+        return module
+    spec = importlib.util.spec_from_file_location(module_name, resolved)
+    if spec is None or spec.loader is None:
+        raise ConfigError(f"cannot import {str(path)!r} as Python", field=field)
+    module = importlib.util.module_from_spec(spec)
+    # registered before it runs, as an import does: dataclasses and pickling look it up there
+    sys.modules[module_name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[module_name]
+        raise
+    return module
+
+
+def build_user_controller(factory: str, options: Mapping[str, Any], context: ControllerContext,
+                          *, field_prefix: str = ""):
+    """Agent ``context.agent_id``'s controller from the scenario's factory and options."""
+    fn = load_factory(factory, context.scenario_dir, field=f"{field_prefix}factory")
+    try:
+        controller = fn(context, **dict(options))
+    except ConfigError as exc:  # a factory that checks its options the project's way
+        raise ConfigError(exc.message, field=f"{field_prefix}options") from None
+    except TypeError as exc:  # most often an option the factory does not take
+        raise ConfigError(_raised(f"{factory}(context, **options)", exc),
+                          field=f"{field_prefix}options") from None
+    except Exception as exc:
+        raise ConfigError(_raised(f"{factory}(context, **options)", exc),
+                          field=f"{field_prefix}options") from None
+    missing = [m for m in ("reset", "step") if not callable(getattr(controller, m, None))]
+    if missing:
+        raise ConfigError(f"{factory} returned a {type(controller).__name__}, which has no "
+                          f"{' or '.join(missing)} method (formation.interfaces.Controller)",
+                          field=f"{field_prefix}factory")
+    return controller
+
+
+def _raised(what: str, exc: BaseException) -> str:
+    return f"{what} raised {type(exc).__name__}: {exc}"

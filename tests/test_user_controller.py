@@ -1,0 +1,231 @@
+"""Controllers of the user's own (``type: python``), flown for real: the shipped template, the
+context their factory is told, the log's record of their file, and bad factories as bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import mcap_check
+from conftest import REPO, SCENARIOS, run_cli
+
+# Echoes what its factory was told into its internals, and flies straight and level.
+ECHO = '''
+from formation.interfaces import Commands, ControllerOutput
+
+class Echo:
+    def __init__(self, context, *, speed_mps=17.0):
+        self.c, self.speed_mps = context, speed_mps
+        self.resets = 0
+
+    def reset(self, initial):
+        self.resets += 1
+
+    def step(self, inp):
+        c = self.c
+        return ControllerOutput(Commands(self.speed_mps, 0.0, 100.0), {
+            "ctx_agent_id": float(c.agent_id), "ctx_fleet": float(len(c.agent_ids)),
+            "ctx_seed": float(c.seed), "ctx_dt_s": c.outer_dt_s, "resets": float(self.resets),
+            "ctx_in_scenario_dir": float((c.scenario_dir / "echo.py").is_file()),
+            "airspeed_max_mps": c.limits.airspeed_max_mps, "kp_speed": c.gains_speed.kp})
+
+def make(context, **options):
+    return Echo(context, **options)
+'''
+
+
+def _scenario(tmp_path: Path, factory: str, options: str = "{}", duration_s: float = 2.0,
+              name: str = "user.yaml") -> Path:
+    text = (SCENARIOS / "sine_pid.yaml").read_text().replace("duration_s: 100",
+                                                             f"duration_s: {duration_s:g}")
+    text = text.replace("controller: {type: pid}",
+                        f"controller: {{type: python, factory: '{factory}', options: {options}}}")
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _state_values(log: mcap_check.PythonCheck, agent: int, key: str) -> list[float]:
+    return [msg[key] for _, msg in log.messages[f"/uav{agent}/state"]]
+
+
+def test_the_shipped_template_flies_the_formation(tmp_path: Path) -> None:
+    out, summary = tmp_path / "py.mcap", tmp_path / "py.json"
+    proc = run_cli(["run", str(SCENARIOS / "sine_python.yaml"), "--duration", "20",
+                    "--no-progress", "--out", str(out), "--summary", str(summary)])
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "completed" and s["min_separation_m"] > 10.0
+    assert s["join_time_s"] is not None and s["join_time_s"] < 15.0
+    log = mcap_check.check_with_python_reader(out)
+    # the controller's own internals are logged as the project's are
+    along = _state_values(log, 1, "along_track_m")
+    assert len(along) == 20 * 50 and abs(along[-1]) < abs(along[0])
+    # its file travels with the log, and its hash names the version that flew
+    with open(out, "rb") as f:
+        from mcap.reader import make_reader
+
+        reader = make_reader(f)
+        attached = {a.name: a.data for a in reader.iter_attachments()}
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    source = (SCENARIOS / "controllers" / "pursuit.py").read_bytes()
+    assert attached["controllers/pursuit.py"] == source
+    import hashlib
+
+    assert meta["run"]["controller_agent2"] == (
+        f"controllers/pursuit.py:PursuitController sha256:{hashlib.sha256(source).hexdigest()}")
+
+
+def test_the_factory_is_told_the_agent_the_fleet_the_seed_and_the_step(tmp_path: Path) -> None:
+    (tmp_path / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "echo.py:make", "{speed_mps: 16.0}")
+    out = tmp_path / "echo.mcap"
+    proc = run_cli(["run", str(scenario), "--seed", "7", "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    for agent in (1, 2, 3):
+        assert set(_state_values(log, agent, "ctx_agent_id")) == {float(agent)}
+        assert set(_state_values(log, agent, "ctx_fleet")) == {3.0}
+        assert set(_state_values(log, agent, "ctx_seed")) == {7.0}
+        assert set(_state_values(log, agent, "ctx_dt_s")) == {0.01}
+        assert set(_state_values(log, agent, "resets")) == {1.0}  # reset once, before step
+        assert set(_state_values(log, agent, "ctx_in_scenario_dir")) == {1.0}
+        assert set(_state_values(log, agent, "airspeed_max_mps")) == {22.0}
+    # the option reached it: the commanded airspeed is the logged command
+    assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {16.0}
+
+
+def test_a_module_on_the_path_is_a_factory_too(tmp_path: Path) -> None:
+    pkg = tmp_path / "labctl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "labctl.echo:Echo")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log", "--summary",
+                    str(tmp_path / "s.json")],
+                   env={"PYTHONPATH": f"{REPO}{os.pathsep}{tmp_path}"})
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "s.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.parametrize("factory, options, field, says", [
+    ("echo.py", "{}", "factory", "expected FILE.py:NAME or MODULE:NAME"),
+    ("missing.py:make", "{}", "factory", "no controller file"),
+    ("echo.py:nothing", "{}", "factory", "has no 'nothing'"),
+    ("echo.py:ECHO_VALUE", "{}", "factory", "is a int, not a class or function"),
+    ("broken.py:make", "{}", "factory", "importing broken.py raised ZeroDivisionError"),
+    ("no_such_module_xyz:make", "{}", "factory", "no module 'no_such_module_xyz'"),
+    ("echo.py:make", "{bogus: 1}", "options", "unexpected keyword argument 'bogus'"),
+    ("echo.py:not_a_controller", "{}", "factory", "which has no reset or step method"),
+    ("controllers_pursuit.py:PursuitController", "{lead_s: -1}", "options",
+     "raised ValueError: k_speed_per_s >= 0"),
+])
+def test_a_factory_that_cannot_build_a_controller_is_bad_input(
+        tmp_path: Path, factory: str, options: str, field: str, says: str) -> None:
+    (tmp_path / "echo.py").write_text(ECHO + "\nECHO_VALUE = 3\n"
+                                      "def not_a_controller(context):\n    return object()\n")
+    (tmp_path / "broken.py").write_text("x = 1 / 0\n")
+    (tmp_path / "controllers_pursuit.py").write_bytes(
+        (SCENARIOS / "controllers" / "pursuit.py").read_bytes())
+    scenario = _scenario(tmp_path, factory, options)
+    logs = tmp_path / "logs"
+    for command in (["validate", str(scenario)],
+                    ["run", str(scenario), "--no-progress", "--out", str(logs / "x.mcap")]):
+        proc = run_cli(command, cwd=tmp_path)
+        assert proc.returncode == 2, (command, proc.stderr)
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+        # the file, the line of agent 1's controller, the field
+        line = scenario.read_text().splitlines().index(
+            next(t for t in scenario.read_text().splitlines() if "type: python" in t)) + 1
+        assert f"user.yaml:{line}: agents[0].controller.{field}: " in lines[0], lines[0]
+        assert says in lines[0], lines[0]
+    assert not logs.exists()
+
+
+def test_fly_builds_the_scenarios_own_controllers(tmp_path: Path) -> None:
+    """The outer loop on a companion computer is the one the simulator flew."""
+    import argparse
+
+    from mavlink_support import LOOPBACK, free_udp_port
+
+    from formation.mavlink import fly
+
+    parser = argparse.ArgumentParser()
+    fly.configure(parser)
+    args = parser.parse_args([str(SCENARIOS / "sine_python.yaml"), "--mavlink",
+                              f"udpout:{LOOPBACK}:{free_udp_port()}"])
+    flight = fly._Flight(args)
+    try:
+        assert {type(c).__name__ for c in flight.controllers.values()} == {"PursuitController"}
+        assert flight.controllers[1].k_speed_per_s == 0.2
+    finally:
+        for tr in flight.transports:
+            tr.close()
+
+
+def test_a_sweep_sets_a_user_controllers_options(tmp_path: Path) -> None:
+    (tmp_path / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "echo.py:make", "{speed_mps: 17.0}")
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(scenario), "--seeds", "1", "--no-progress", "--out", str(out),
+                    "--set", "agents.0.controller.options.speed_mps=15,19"])
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [(r["set.agents.0.controller.options.speed_mps"], r["status"]) for r in rows] == [
+        (15, "completed"), (19, "completed")]
+    # the seed may matter to a user controller: no "N seeds fly the same run" warning
+    assert "fly the same run" not in proc.stderr
+    # an option the factory does not take is refused before any run
+    proc = run_cli(["sweep", str(scenario), "--seeds", "1", "--no-progress", "--out",
+                    str(tmp_path / "sweep2"), "--set", "agents.0.controller.options.bogus=1"])
+    assert proc.returncode == 2 and "unexpected keyword argument 'bogus'" in proc.stderr
+    assert not (tmp_path / "sweep2").exists()
+
+
+BROKEN_OUTPUTS = '''
+from formation.interfaces import Commands, ControllerOutput
+
+class Returns:
+    def __init__(self, context, *, what):
+        self.what = what
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        ok = Commands(17.0, 0.0, 100.0)
+        return {"tuple": (17.0, 0.0, 100.0),
+                "commands": ControllerOutput((17.0, 0.0, 100.0), {}),
+                "text_command": ControllerOutput(Commands("17", 0.0, 100.0), {}),
+                "text_internal": ControllerOutput(ok, {"mode": "orbit"}),
+                "list_internals": ControllerOutput(ok, [1.0])}[self.what]
+'''
+
+
+@pytest.mark.parametrize("what, says", [
+    ("tuple", "returned a tuple, not a formation.interfaces.ControllerOutput"),
+    ("commands", "returned commands as a tuple, not a Commands"),
+    ("text_command", "commands that are not all numbers"),
+    ("text_internal", "internals that are not name: number ('mode': 'orbit')"),
+    ("list_internals", "internals as a list, not a mapping of numbers"),
+])
+def test_a_first_step_that_breaks_the_protocol_is_named_in_one_line(
+        tmp_path: Path, what: str, says: str) -> None:
+    """An AttributeError or a struct.error from deep in the tick (or the log writer) was all a
+    user controller returning the wrong thing got; now the first step is checked."""
+    (tmp_path / "broken.py").write_text(BROKEN_OUTPUTS)
+    scenario = _scenario(tmp_path, "broken.py:Returns", f"{{what: {what}}}")
+    out = tmp_path / "b.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        "formation run: agent 1's controller returned ") and says in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    # bad input: nothing of the run is left, the log it had started included
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.py", "user.yaml"]
