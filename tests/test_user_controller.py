@@ -229,3 +229,41 @@ def test_a_first_step_that_breaks_the_protocol_is_named_in_one_line(
     assert "Traceback" not in proc.stderr
     # bad input: nothing of the run is left, the log it had started included
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.py", "user.yaml"]
+
+
+# Flies at the airspeed written in the gains.json beside its own file.
+BESIDE_ITS_FILE = '''
+import json
+from pathlib import Path
+from formation.interfaces import Commands, ControllerOutput
+
+class FromItsFolder:
+    def __init__(self, context):
+        self.speed_mps = json.loads((Path(__file__).parent / "gains.json").read_text())["speed_mps"]
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(self.speed_mps, 0.0, 100.0), {})
+'''
+
+
+def test_two_copies_of_one_file_in_two_folders_are_two_modules(tmp_path: Path) -> None:
+    """The module cache was keyed by the file's stem and content only: agent 2's copy in lab_b/
+    was served agent 1's module from lab_a/, whose __file__ read lab_a's gains, and flew them."""
+    for folder, speed_mps in (("lab_a", 15.0), ("lab_b", 19.0)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "ctl.py").write_text(BESIDE_ITS_FILE)
+        (tmp_path / folder / "gains.json").write_text(json.dumps({"speed_mps": speed_mps}))
+    scenario = _scenario(tmp_path, "lab_a/ctl.py:FromItsFolder")
+    text = scenario.read_text()
+    first = text.index("lab_a/ctl.py") + 1
+    scenario.write_text(text[:first] + text[first:].replace("lab_a/ctl.py", "lab_b/ctl.py", 1))
+    out = tmp_path / "two.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {15.0}
+    assert set(_state_values(log, 2, "cmd_airspeed_mps")) == {19.0}
+    assert set(_state_values(log, 3, "cmd_airspeed_mps")) == {15.0}  # lab_a's, as agent 1

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,7 +102,11 @@ def _load_file(path: Path, field: str):
     resolved = path.resolve()
     # One module per file and content: the same file builds every agent's controller from one
     # import, and an edited file (a tuning loop) is imported afresh, not served from the cache.
-    digest = hashlib.sha256(resolved.read_bytes()).hexdigest()[:16]
+    # The path is in the key too: two copies of one file in two folders are two modules, each
+    # with its own __file__ (a controller reading the data beside it read the first folder's).
+    key = hashlib.sha256(os.fsencode(resolved) + b"\0")
+    key.update(resolved.read_bytes())
+    digest = key.hexdigest()[:16]
     module_name = f"formation_user_controller_{resolved.stem}_{digest}"
     module = sys.modules.get(module_name)
     if module is not None:
