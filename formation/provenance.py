@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 from typing import Iterable
 
@@ -108,8 +109,14 @@ def _controller_files(loaded) -> tuple[dict[str, str], list[tuple[str, str, byte
         factory = spec.controller.factory
         path = factory_file(factory, loaded.base_dir)
         if path is None:  # imported already when the controller was built
-            module = importlib.import_module(factory.rpartition(":")[0])
-            file = getattr(module, "__file__", None)
+            target, _, name = factory.rpartition(":")
+            module = importlib.import_module(target)
+            # The file that defines the factory: a package re-exporting it from a submodule
+            # (labpkg:Ctl, defined in labpkg/impl.py) had its __init__.py's hash logged, which
+            # an edit of the code that flew left unchanged.
+            defined_in = sys.modules.get(getattr(getattr(module, name, None), "__module__", None)
+                                         or "", module)
+            file = getattr(defined_in, "__file__", None)
             digest = f" sha256:{file_sha256(Path(file))}" if file else ""
             meta[f"controller_agent{spec.id}"] = f"{factory}{digest}"
             continue

@@ -267,3 +267,25 @@ def test_two_copies_of_one_file_in_two_folders_are_two_modules(tmp_path: Path) -
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {15.0}
     assert set(_state_values(log, 2, "cmd_airspeed_mps")) == {19.0}
     assert set(_state_values(log, 3, "cmd_airspeed_mps")) == {15.0}  # lab_a's, as agent 1
+
+
+def test_a_package_factory_logs_the_hash_of_the_file_that_defines_it(tmp_path: Path) -> None:
+    """``labctl:Echo`` re-exported from labctl/echo.py had labctl/__init__.py's hash logged:
+    editing the controller's code left the log's record of it unchanged."""
+    import hashlib
+
+    from mcap.reader import make_reader
+
+    pkg = tmp_path / "labctl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("from labctl.echo import Echo\n")
+    (pkg / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "labctl:Echo")
+    out = tmp_path / "pkg.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)],
+                   env={"PYTHONPATH": f"{REPO}{os.pathsep}{tmp_path}"})
+    assert proc.returncode == 0, proc.stderr
+    with open(out, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    digest = hashlib.sha256((pkg / "echo.py").read_bytes()).hexdigest()
+    assert meta["run"]["controller_agent1"] == f"labctl:Echo sha256:{digest}"
