@@ -93,6 +93,7 @@ class _Agent:
     lost_time_s: float | None = None
     base_sigma_m: float = 0.0
     engine_failed: bool = False
+    user_controller: bool = False  # type: python, whose commands are flown as returned
     last_output: object | None = None
     extra: dict = field(default_factory=dict)
 
@@ -171,7 +172,8 @@ class Simulation:
             radio = AgentRadio(spec.id, self.origin)
             radios[spec.id] = radio
             self.agents[spec.id] = _Agent(spec.id, aircraft, sensor, radio, controller,
-                                          base_sigma_m=sc.sensors.gps.sigma_m)
+                                          base_sigma_m=sc.sensors.gps.sigma_m,
+                                          user_controller=spec.controller.type == "python")
         self.link = RadioLink(radios, range_m=sc.radio_range_m,
                               loss_probability=sc.radio.loss_probability,
                               latency_s=sc.radio.latency_s, seed=sc.seed)
@@ -362,7 +364,7 @@ class Simulation:
         for a in alive:
             cause = a.aircraft.health()
             if cause is not None:
-                self._lose(a, t + dt, cause)
+                self._lose(a, t + dt, cause, commanded=sent.get(a.agent_id))
                 lost = True
         self.leader.advance(dt)
         if lost:
@@ -397,13 +399,19 @@ class Simulation:
                     break
         return heard
 
-    def _lose(self, a: _Agent, t: float, cause: str) -> None:
+    def _lose(self, a: _Agent, t: float, cause: str, commanded: Commands | None = None) -> None:
         a.alive = False
         self._alive = [x for x in self._alive if x.alive]
         a.lost_cause = cause
         a.lost_time_s = t
         self.link.remove(a.agent_id)
-        self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}")
+        note = ""
+        if a.user_controller and commanded is not None and not all(map(math.isfinite, (
+                commanded.airspeed_mps, commanded.turn_rate_rps, commanded.altitude_m))):
+            # A NaN command from a user controller (flown as returned) was "lost: nan", which
+            # reads as the simulator's failure: the loss names the command that caused it.
+            note = f" (its python controller commanded {commanded})"
+        self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}{note}")
 
     def _apply_faults(self, t: float) -> bool:
         """The fault events due by ``t``; True if one of them removed an aircraft."""

@@ -289,3 +289,37 @@ def test_a_package_factory_logs_the_hash_of_the_file_that_defines_it(tmp_path: P
         meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     digest = hashlib.sha256((pkg / "echo.py").read_bytes()).hexdigest()
     assert meta["run"]["controller_agent1"] == f"labctl:Echo sha256:{digest}"
+
+
+NAN_LATER = '''
+import math
+from formation.interfaces import Commands, ControllerOutput
+
+class NanLater:
+    def __init__(self, context):
+        self.k = 0
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        self.k += 1
+        speed_mps = math.nan if self.k >= 30 else 17.0  # 0.0 / 0.0 as numpy gives it
+        return ControllerOutput(Commands(speed_mps, 0.0, 100.0), {})
+'''
+
+
+def test_a_non_finite_command_is_named_in_the_loss_it_causes(tmp_path: Path) -> None:
+    """A python controller's commands are flown as returned: a NaN one made JSBSim's state NaN
+    and the event said only "agent 1 lost: nan", as a failure of the simulator's own would."""
+    (tmp_path / "nan.py").write_text(NAN_LATER)
+    scenario = _scenario(tmp_path, "nan.py:NanLater")
+    summary = tmp_path / "s.json"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log", "--summary", str(summary)])
+    assert proc.returncode == 1, proc.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "aircraft_lost"
+    lost = [e["message"] for e in s["events"] if e["name"] == "aircraft_lost"]
+    assert lost and all(m.startswith(f"agent {i} lost: ") for i, m in zip((1, 2, 3), lost))
+    assert all(m.endswith("(its python controller commanded Commands(airspeed_mps=nan, "
+                          "turn_rate_rps=0.0, altitude_m=100.0))") for m in lost), lost
