@@ -323,3 +323,36 @@ def test_a_non_finite_command_is_named_in_the_loss_it_causes(tmp_path: Path) -> 
     assert lost and all(m.startswith(f"agent {i} lost: ") for i, m in zip((1, 2, 3), lost))
     assert all(m.endswith("(its python controller commanded Commands(airspeed_mps=nan, "
                           "turn_rate_rps=0.0, altitude_m=100.0))") for m in lost), lost
+
+
+PICKLES_ITS_GAINS = '''
+import pickle
+from dataclasses import dataclass
+from formation.interfaces import Commands, ControllerOutput
+
+@dataclass
+class Gains:
+    speed_mps: float
+
+class Ctl:
+    def __init__(self, context):
+        # a copy through pickle, as a controller checkpointing its state makes one
+        self.gains = pickle.loads(pickle.dumps(Gains(16.0)))
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(self.gains.speed_mps, 0.0, 100.0), {})
+'''
+
+
+def test_a_file_with_a_dot_in_its_stem_is_a_module_pickle_can_find(tmp_path: Path) -> None:
+    """lab_v1.2.py was imported as module "formation_user_controller_lab_v1.2_<hash>", a
+    submodule of a package that does not exist: pickling its classes raised PicklingError."""
+    (tmp_path / "lab_v1.2.py").write_text(PICKLES_ITS_GAINS)
+    scenario = _scenario(tmp_path, "lab_v1.2.py:Ctl")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log", "--summary",
+                    str(tmp_path / "s.json")])
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "s.json").read_text())["status"] == "completed"

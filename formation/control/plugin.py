@@ -27,6 +27,7 @@ import hashlib
 import importlib
 import importlib.util
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,7 +108,10 @@ def _load_file(path: Path, field: str):
     key = hashlib.sha256(os.fsencode(resolved) + b"\0")
     key.update(resolved.read_bytes())
     digest = key.hexdigest()[:16]
-    module_name = f"formation_user_controller_{resolved.stem}_{digest}"
+    # A dot in the stem (pursuit_v1.2.py) made the name a submodule of a package that does not
+    # exist: pickle, which imports an object's module by name, failed on the file's classes.
+    stem = re.sub(r"\W", "_", resolved.stem)
+    module_name = f"formation_user_controller_{stem}_{digest}"
     module = sys.modules.get(module_name)
     if module is not None:
         return module
