@@ -121,13 +121,16 @@ def test_a_module_on_the_path_is_a_factory_too(tmp_path: Path) -> None:
     ("no_such_module_xyz:make", "{}", "factory", "no module 'no_such_module_xyz'"),
     ("echo.py:make", "{bogus: 1}", "options", "unexpected keyword argument 'bogus'"),
     ("echo.py:not_a_controller", "{}", "factory", "which has no reset or step method"),
+    # validated "ok", and the first tick raised "reset() missing 1 required positional argument"
+    ("echo.py:the_class", "{}", "factory", "returned the class Echo, not an instance of it"),
     ("controllers_pursuit.py:PursuitController", "{lead_s: -1}", "options",
      "raised ValueError: k_speed_per_s >= 0"),
 ])
 def test_a_factory_that_cannot_build_a_controller_is_bad_input(
         tmp_path: Path, factory: str, options: str, field: str, says: str) -> None:
     (tmp_path / "echo.py").write_text(ECHO + "\nECHO_VALUE = 3\n"
-                                      "def not_a_controller(context):\n    return object()\n")
+                                      "def not_a_controller(context):\n    return object()\n"
+                                      "def the_class(context):\n    return Echo\n")
     (tmp_path / "broken.py").write_text("x = 1 / 0\n")
     (tmp_path / "controllers_pursuit.py").write_bytes(
         (SCENARIOS / "controllers" / "pursuit.py").read_bytes())

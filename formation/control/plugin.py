@@ -143,6 +143,12 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
     except Exception as exc:
         raise ConfigError(_raised(f"{factory}(context, **options)", exc),
                           field=f"{field_prefix}options") from None
+    if isinstance(controller, type):
+        # its reset and step are functions, so it passed for a controller and the first tick
+        # raised "reset() missing 1 required positional argument"
+        raise ConfigError(f"{factory} returned the class {controller.__name__}, not an instance "
+                          f"of it (a factory returns {controller.__name__}(...))",
+                          field=f"{field_prefix}factory")
     missing = [m for m in ("reset", "step") if not callable(getattr(controller, m, None))]
     if missing:
         raise ConfigError(f"{factory} returned a {type(controller).__name__}, which has no "
