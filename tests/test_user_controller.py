@@ -359,3 +359,38 @@ def test_a_file_with_a_dot_in_its_stem_is_a_module_pickle_can_find(tmp_path: Pat
                     str(tmp_path / "s.json")])
     assert proc.returncode == 0, proc.stderr
     assert json.loads((tmp_path / "s.json").read_text())["status"] == "completed"
+
+
+SPEED_FROM_A_CONSTANT = '''
+from formation.interfaces import Commands, ControllerOutput
+SPEED_MPS = {speed}
+
+class Ctl:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(SPEED_MPS, 0.0, 100.0), {{}})
+'''
+
+
+def test_a_gain_edited_within_the_second_flies_the_edited_code(tmp_path: Path) -> None:
+    """The file was run by the import machinery, from __pycache__/ctl.pyc while the file's size
+    and whole-second mtime matched it: a tuning loop's same-size edit within the second flew
+    the old gain, while the log attached (and hashed) the new file."""
+    ctl = tmp_path / "ctl.py"
+    scenario = _scenario(tmp_path, "ctl.py:Ctl")
+    env = {"PYTHONDONTWRITEBYTECODE": ""}  # as a user's Python does: bytecode is cached
+    ctl.write_text(SPEED_FROM_A_CONSTANT.format(speed="15.0"))
+    os.utime(ctl, (1_700_000_000.2, 1_700_000_000.2))
+    assert run_cli(["validate", str(scenario)], env=env).returncode == 0
+    ctl.write_text(SPEED_FROM_A_CONSTANT.format(speed="19.0"))
+    os.utime(ctl, (1_700_000_000.7, 1_700_000_000.7))  # the same second, the same size
+    out = tmp_path / "edited.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)], env=env)
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {19.0}

@@ -105,8 +105,9 @@ def _load_file(path: Path, field: str):
     # import, and an edited file (a tuning loop) is imported afresh, not served from the cache.
     # The path is in the key too: two copies of one file in two folders are two modules, each
     # with its own __file__ (a controller reading the data beside it read the first folder's).
+    source = resolved.read_bytes()
     key = hashlib.sha256(os.fsencode(resolved) + b"\0")
-    key.update(resolved.read_bytes())
+    key.update(source)
     digest = key.hexdigest()[:16]
     # A dot in the stem (pursuit_v1.2.py) made the name a submodule of a package that does not
     # exist: pickle, which imports an object's module by name, failed on the file's classes.
@@ -122,7 +123,11 @@ def _load_file(path: Path, field: str):
     # registered before it runs, as an import does: dataclasses and pickling look it up there
     sys.modules[module_name] = module
     try:
-        spec.loader.exec_module(module)
+        # The bytes hashed are the code run: the loader's exec_module would run
+        # __pycache__/STEM.pyc, which it trusts while the file's size and mtime in whole
+        # seconds match, so an edit of a gain within the second flew the old code under the
+        # new file's hash and attachment.
+        exec(compile(source, str(resolved), "exec", dont_inherit=True), module.__dict__)
     except BaseException:
         del sys.modules[module_name]
         raise
