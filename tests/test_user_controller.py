@@ -394,3 +394,44 @@ def test_a_gain_edited_within_the_second_flies_the_edited_code(tmp_path: Path) -
     assert proc.returncode == 0, proc.stderr
     log = mcap_check.check_with_python_reader(out)
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {19.0}
+
+
+CONSUMES_ITS_SCHEDULE = '''
+from formation.interfaces import Commands, ControllerOutput
+
+class Schedule:
+    def __init__(self, context, *, speeds_mps):
+        self.speed_mps = speeds_mps.pop(0)  # its own list, to consume
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(self.speed_mps, 0.0, 100.0), {})
+'''
+
+
+def test_a_factory_consuming_a_list_option_leaves_the_scenarios_alone(tmp_path: Path) -> None:
+    """The factory was handed the scenario's own list: its pop() left the log's scenario.json
+    saying [16.0, 17.0], and a sweep, which builds each grid point's controllers to check
+    them before flying, flew 16.0 where `formation run` flew 15.0."""
+    from mcap.reader import make_reader
+
+    (tmp_path / "schedule.py").write_text(CONSUMES_ITS_SCHEDULE)
+    scenario = _scenario(tmp_path, "schedule.py:Schedule", "{speeds_mps: [15.0, 16.0, 17.0]}")
+    out = tmp_path / "run.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    with open(out, "rb") as f:
+        logged = [json.loads(a.data) for a in make_reader(f).iter_attachments()
+                  if a.name == "scenario.json"][0]
+    assert logged["agents"][0]["controller"]["options"] == {"speeds_mps": [15.0, 16.0, 17.0]}
+    assert set(_state_values(mcap_check.check_with_python_reader(out), 2,
+                             "cmd_airspeed_mps")) == {15.0}
+    sweep = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(scenario), "--seeds", "1", "--workers", "1", "--keep-logs",
+                    "--no-progress", "--out", str(sweep)])
+    assert proc.returncode == 0, proc.stderr
+    (flown,) = sorted((sweep / "logs").glob("*.mcap"))
+    assert set(_state_values(mcap_check.check_with_python_reader(flown), 1,
+                             "cmd_airspeed_mps")) == {15.0}

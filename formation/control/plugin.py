@@ -23,6 +23,7 @@ draws as it decides the simulator's own.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import importlib
 import importlib.util
@@ -139,7 +140,10 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
     """Agent ``context.agent_id``'s controller from the scenario's factory and options."""
     fn = load_factory(factory, context.scenario_dir, field=f"{field_prefix}factory")
     try:
-        controller = fn(context, **dict(options))
+        # A copy of its own: a factory consuming a list option (pop) emptied the scenario's, so
+        # the log's scenario.json lied and a sweep (which builds every grid point to check it)
+        # flew the list's rest in each run
+        controller = fn(context, **copy.deepcopy(dict(options)))
     except ConfigError as exc:  # a factory that checks its options the project's way
         raise ConfigError(exc.message, field=f"{field_prefix}options") from None
     except TypeError as exc:  # most often an option the factory does not take
