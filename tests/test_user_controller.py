@@ -435,3 +435,24 @@ def test_a_factory_consuming_a_list_option_leaves_the_scenarios_alone(tmp_path: 
     (flown,) = sorted((sweep / "logs").glob("*.mcap"))
     assert set(_state_values(mcap_check.check_with_python_reader(flown), 1,
                              "cmd_airspeed_mps")) == {15.0}
+
+
+def test_a_controller_file_imports_the_modules_beside_it(tmp_path: Path) -> None:
+    """A lab's controller in two files: `import lab_gains` beside it was found only when the
+    run started in that folder (python -m puts the working folder on the path)."""
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_gains.py").write_text("SPEED_MPS = 16.5\n")
+    (lab / "ctl.py").write_text(ECHO.replace(
+        "from formation.interfaces import Commands, ControllerOutput",
+        "from formation.interfaces import Commands, ControllerOutput\nimport lab_gains"
+    ).replace("def make(context, **options):\n    return Echo(context, **options)",
+              "def make(context):\n    return Echo(context, speed_mps=lab_gains.SPEED_MPS)"))
+    scenario = _scenario(lab, "ctl.py:make")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "o.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)], cwd=elsewhere)
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {16.5}

@@ -128,7 +128,16 @@ def _load_file(path: Path, field: str):
         # __pycache__/STEM.pyc, which it trusts while the file's size and mtime in whole
         # seconds match, so an edit of a gain within the second flew the old code under the
         # new file's hash and attachment.
-        exec(compile(source, str(resolved), "exec", dont_inherit=True), module.__dict__)
+        code = compile(source, str(resolved), "exec", dont_inherit=True)
+        # Its folder leads the import path while it runs, as a script's does: a lab's
+        # controller in several files imports its own modules beside it by name (`import
+        # helpers` found them only when the run happened to start in that folder).
+        folder = str(resolved.parent)
+        sys.path.insert(0, folder)
+        try:
+            exec(code, module.__dict__)
+        finally:
+            sys.path.remove(folder)
     except BaseException:
         del sys.modules[module_name]
         raise
