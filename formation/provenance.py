@@ -81,14 +81,8 @@ def run_provenance(loaded, airframes: dict[str, object],
         given = policies[aid]
         path = resolve_policy_path(given, loaded.base_dir)
         meta[f"policy_agent{aid}"] = f"{given} sha256:{file_sha256(path)}"
-        key = path.resolve()
-        if key not in attached:
-            # by the name the scenario gives it, numbered if two policies share a file name
-            name = f"{POLICY_ATTACHMENT_PREFIX}{path.name}"
-            if name in attached.values():
-                name = f"{POLICY_ATTACHMENT_PREFIX}agent{aid}-{path.name}"
-            attached[key] = name
-            attachments.append((name, "application/json", path.read_bytes()))
+        _attach_once(attachments, attached, POLICY_ATTACHMENT_PREFIX, aid, path,
+                     "application/json")
     meta_c, attachments_c = _controller_files(loaded)
     return {**meta, **meta_c}, attachments + attachments_c
 
@@ -121,11 +115,20 @@ def _controller_files(loaded) -> tuple[dict[str, str], list[tuple[str, str, byte
             meta[f"controller_agent{spec.id}"] = f"{factory}{digest}"
             continue
         meta[f"controller_agent{spec.id}"] = f"{factory} sha256:{file_sha256(path)}"
-        key = path.resolve()
-        if key not in attached:
-            name = f"{CONTROLLER_ATTACHMENT_PREFIX}{path.name}"
-            if name in attached.values():
-                name = f"{CONTROLLER_ATTACHMENT_PREFIX}agent{spec.id}-{path.name}"
-            attached[key] = name
-            attachments.append((name, "text/x-python", path.read_bytes()))
+        _attach_once(attachments, attached, CONTROLLER_ATTACHMENT_PREFIX, spec.id, path,
+                     "text/x-python")
     return meta, attachments
+
+
+def _attach_once(attachments: list[tuple[str, str, bytes]], attached: dict[Path, str],
+                 prefix: str, agent_id: int, path: Path, media_type: str) -> None:
+    """Attach ``path`` unless already attached: by the name the scenario gives it, numbered by
+    the agent if two files share a name."""
+    key = path.resolve()
+    if key in attached:
+        return
+    name = f"{prefix}{path.name}"
+    if name in attached.values():
+        name = f"{prefix}agent{agent_id}-{path.name}"
+    attached[key] = name
+    attachments.append((name, media_type, path.read_bytes()))
