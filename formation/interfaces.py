@@ -190,3 +190,13 @@ class FlightLimits:
     turn_rate_max_rps: float
     climb_rate_max_mps: float
     altitude_min_m: float
+
+    def clip(self, commands: Commands) -> Commands:
+        """``commands`` inside these limits (airspeed, turn rate, the altitude floor), as an
+        autopilot holds them; a NaN passes, so the loss it causes can name it."""
+        v, w, h = commands.airspeed_mps, commands.turn_rate_rps, commands.altitude_m
+        lo, hi, w_max = self.airspeed_min_mps, self.airspeed_max_mps, self.turn_rate_max_rps
+        v = lo if v < lo else (hi if v > hi else v)
+        w = -w_max if w < -w_max else (w_max if w > w_max else w)
+        h = self.altitude_min_m if h < self.altitude_min_m else h
+        return Commands(v, w, h)

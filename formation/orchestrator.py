@@ -28,7 +28,7 @@ from typing import Callable, Mapping, Protocol, Sequence
 
 from formation.errors import ConfigError, ControllerOutputError, TrimError
 from formation.frames import G_MPS2
-from formation.interfaces import (Commands, ControllerInput, ControllerOutput,
+from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   FormationTargets, GeodeticOrigin, InitialState)
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
@@ -93,7 +93,9 @@ class _Agent:
     lost_time_s: float | None = None
     base_sigma_m: float = 0.0
     engine_failed: bool = False
-    user_controller: bool = False  # type: python, whose commands are flown as returned
+    # a user controller's (type: python) airframe limits, which its commands are clipped to;
+    # None for the project's controllers, which clip their own
+    clip_to: FlightLimits | None = None
     last_output: object | None = None
     extra: dict = field(default_factory=dict)
 
@@ -173,7 +175,8 @@ class Simulation:
             radios[spec.id] = radio
             self.agents[spec.id] = _Agent(spec.id, aircraft, sensor, radio, controller,
                                           base_sigma_m=sc.sensors.gps.sigma_m,
-                                          user_controller=spec.controller.type == "python")
+                                          clip_to=airframe.gains.limits
+                                          if spec.controller.type == "python" else None)
         self.link = RadioLink(radios, range_m=sc.radio_range_m,
                               loss_probability=sc.radio.loss_probability,
                               latency_s=sc.radio.latency_s, seed=sc.seed)
@@ -324,6 +327,9 @@ class Simulation:
             outputs[aid] = out
             active[aid] = out.internals.get("decpomdp_active", 0.0) > 0.5
             cmd = out.commands
+            if a.clip_to is not None:
+                # as an autopilot holds them, and as formation fly clips what it sends
+                cmd = a.clip_to.clip(cmd)
             if a.engine_failed:
                 # Engine-out failsafe: with no thrust an altitude hold can only end in a
                 # stall, so the inner loop is told to descend (at its climb-rate limit) and
@@ -406,10 +412,10 @@ class Simulation:
         a.lost_time_s = t
         self.link.remove(a.agent_id)
         note = ""
-        if a.user_controller and commanded is not None and not all(map(math.isfinite, (
+        if a.clip_to is not None and commanded is not None and not all(map(math.isfinite, (
                 commanded.airspeed_mps, commanded.turn_rate_rps, commanded.altitude_m))):
-            # A NaN command from a user controller (flown as returned) was "lost: nan", which
-            # reads as the simulator's failure: the loss names the command that caused it.
+            # A NaN command from a user controller (which the clip lets through) was "lost:
+            # nan", read as the simulator's failure: the loss names the command that caused it.
             note = f" (its python controller commanded {commanded})"
         self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}{note}")
 

@@ -313,7 +313,7 @@ class NanLater:
 
 
 def test_a_non_finite_command_is_named_in_the_loss_it_causes(tmp_path: Path) -> None:
-    """A python controller's commands are flown as returned: a NaN one made JSBSim's state NaN
+    """A python controller's NaN command passes the clip to its limits: it made JSBSim's state NaN
     and the event said only "agent 1 lost: nan", as a failure of the simulator's own would."""
     (tmp_path / "nan.py").write_text(NAN_LATER)
     scenario = _scenario(tmp_path, "nan.py:NanLater")
@@ -456,3 +456,37 @@ def test_a_controller_file_imports_the_modules_beside_it(tmp_path: Path) -> None
     assert proc.returncode == 0, proc.stderr
     log = mcap_check.check_with_python_reader(out)
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {16.5}
+
+
+BEYOND_LIMITS = '''
+from formation.interfaces import Commands, ControllerOutput
+
+class Beyond:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(40.0, -3.0, 5.0), {})
+'''
+
+
+def test_a_user_controllers_commands_are_clipped_to_the_airframes_limits(tmp_path: Path) -> None:
+    """formation fly clips what it sends to the aircraft (as ArduPlane holds its limits); the
+    simulator flew a python controller's 40 m/s, -3 rad/s and 5 m as returned, so one flight
+    flew two ways. ranger_ex: 11-22 m/s, 0.5 rad/s, floor 30 m."""
+    (tmp_path / "beyond.py").write_text(BEYOND_LIMITS)
+    scenario = _scenario(tmp_path, "beyond.py:Beyond", duration_s=1.0)
+    out = tmp_path / "b.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    from formation.airframe import load_airframe
+
+    lim = load_airframe("ranger_ex").gains.limits
+    for agent in (1, 2, 3):
+        assert set(_state_values(log, agent, "cmd_airspeed_mps")) == {lim.airspeed_max_mps}
+        assert set(_state_values(log, agent, "cmd_turn_rate_rps")) == {-lim.turn_rate_max_rps}
+        assert set(_state_values(log, agent, "cmd_altitude_m")) == {lim.altitude_min_m}

@@ -43,7 +43,8 @@ class ControllerContext:
     """What a user controller's factory is told about the agent it is built for.
 
     ``agent_ids``: the fleet in scenario order; ``limits``: what the airframe can be commanded
-    to do (the simulator does not clip a user controller's commands: clip to these);
+    to do (the simulator clips a user controller's commands to these, as ``formation fly``
+    does what it sends);
     ``gains_speed`` / ``gains_turn``: the airframe's PID gains file, for controllers that
     start from them; ``outer_dt_s``: the outer-loop step [s], which ``ControllerInput.dt_s``
     also carries; ``seed``: the run's seed; ``scenario_dir``: the scenario's folder, for the

@@ -5,7 +5,8 @@ Each agent flies toward a point ``lead_s`` seconds of its formation point's moti
 that point: its heading turns toward the chase point at ``k_heading_per_s`` times the heading
 error (plus the point's own turn), its airspeed closes the along-track distance at
 ``k_speed_per_s`` on top of the point's speed, and it holds the point's altitude. Every
-command is clipped to the airframe's limits, which the simulator leaves to the controller.
+command is clipped to the airframe's limits here (the simulator and ``formation fly`` clip
+what they fly too, but a controller that knows its limits does not wind up against them).
 Neighbours (``inp.neighbours``) are not used: a controller that avoids them reads them there.
 """
 
