@@ -1044,3 +1044,29 @@ def test_own_echoes_and_other_companions_are_not_a_second_sender(tmp_path):
     results, radio = _two_flies(tmp_path, (250, 251), {"router": True, "echo": True})
     for rc, out, err in results:
         assert rc == 0 and "fly completed" in out, (out, err)
+
+
+def test_split_mode_flies_a_python_controller_like_the_simulator(tmp_path):
+    """sine_python (the template pursuit.py, a controller of the user's own) with its outer
+    loop moved onto the companion: fly builds it as run does and clips what it sends. Measured
+    over 10 s (twice, the same to 1 mm): per-agent final and steady-state errors within
+    0.15 m of the simulator alone (3.97/4.74/3.96 m final alone, 3.86/4.60/3.85 m split: the
+    10 Hz companion a little ahead), RMS within 0.04 m, minimum separation (29.4 m) within
+    0.01 m, join time within 0.07 s; the tolerances are sine_pid's, three times that and more."""
+    scenario = SCENARIOS / "sine_python.yaml"
+    duration = "10"
+    r = run_cli(["run", str(scenario), "--duration", duration, "--no-log", "--no-progress",
+                 "--summary", str(tmp_path / "inproc.json")], timeout=120)
+    assert r.returncode == 0, r.stderr
+    f, _, b = _split_flight(scenario, duration, tmp_path)
+    a = json.loads((tmp_path / "inproc.json").read_text())
+    _flew_every_step(f, 100)
+    assert f["acks_rejected"] == 0 and f["acks_accepted"] >= f["commands_sent"] - 9
+    assert b["status"] == "completed" and b["min_separation_m"] > 3.0
+    assert abs(a["min_separation_m"] - b["min_separation_m"]) < SEPARATION_TOL_M
+    assert a["join_time_s"] is not None and b["join_time_s"] is not None
+    assert abs(a["join_time_s"] - b["join_time_s"]) < JOIN_TOL_S
+    for aid in ("1", "2", "3"):
+        pa, pb = a["per_agent"][aid], b["per_agent"][aid]
+        for key in ("steady_state_error_m", "rms_error_m", "final_error_m"):
+            assert abs(pa[key] - pb[key]) < ERROR_TOL_M, (aid, key, pa[key], pb[key])
