@@ -1070,3 +1070,57 @@ def test_split_mode_flies_a_python_controller_like_the_simulator(tmp_path):
         pa, pb = a["per_agent"][aid], b["per_agent"][aid]
         for key in ("steady_state_error_m", "rms_error_m", "final_error_m"):
             assert abs(pa[key] - pb[key]) < ERROR_TOL_M, (aid, key, pa[key], pb[key])
+
+
+_NAN_CONTROLLER = '''
+import math
+from formation.interfaces import Commands, ControllerOutput
+
+
+class Straight:
+    """Straight and level at the reference's speed; a NaN turn rate from nan_after_s on."""
+
+    def __init__(self, context, *, nan_after_s=1e9):
+        self.nan_after_s = nan_after_s
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        turn = math.nan if inp.time_s >= self.nan_after_s else 0.0
+        return ControllerOutput(Commands(inp.reference.speed_mps, turn, 100.0), {})
+'''
+
+
+def test_fly_sends_no_target_for_a_nan_command_of_a_python_controller(tmp_path):
+    """Agent 1's python controller commands a NaN turn rate from 2 s on. The simulator loses
+    the aircraft at such a command and names it; fly clipped it inline, where min/max turned
+    the NaN into the full right turn rate, and sent that (accepted: a valid heading), so the
+    aircraft circled hard right and the flight completed. fly now sends nothing for it and
+    ends, exit 1, naming the command (the aircraft's failsafe takes over)."""
+    import yaml
+
+    (tmp_path / "straight.py").write_text(_NAN_CONTROLLER)
+    d = yaml.safe_load((SCENARIOS / "sine_python.yaml").read_text())
+    for a in d["agents"]:
+        a["controller"] = {"type": "python", "factory": str(tmp_path / "straight.py") + ":Straight"}
+    d["agents"][0]["controller"]["options"] = {"nan_after_s": 2.0}
+    scenario = tmp_path / "nan.yaml"
+    scenario.write_text(yaml.safe_dump(d))
+    port = free_udp_port()
+    sim = formation_popen(["run", str(scenario), "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
+                           "--no-progress", "--summary", str(tmp_path / "split.json")])
+    time.sleep(0.5)
+    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
+                     "--summary", str(tmp_path / "fly.json")])
+    rc_fly, out_fly, err_fly = _wait(fly, 60)
+    rc_sim, _, err_sim = _wait(sim, 60)
+    f = json.loads((tmp_path / "fly.json").read_text())
+    assert rc_fly == 1, (rc_fly, out_fly, err_fly)
+    assert "agent 1's python controller commanded" in f["status"] and "nan" in f["status"], f
+    assert "agent 1's python controller commanded" in out_fly, out_fly
+    # 20 steps (0-1.9 s) of 3 aircraft x 3 targets; at 2.0 s none for agent 1 (the others'
+    # of that step may have gone before it)
+    assert 9 * 20 <= f["commands_sent"] <= 9 * 20 + 6, f
+    assert f["acks_rejected"] == 0

@@ -224,12 +224,16 @@ class _Flight:
                                      sc.origin.altitude_msl_m)
         self.controllers = {}
         self.limits = {}
+        self.python_ids: set[int] = set()
+        self.bad_command: str | None = None
         for index, spec in enumerate(sc.agents):
             if spec.id not in self.controlled:
                 continue
             airframe, controller = build_agent_controller(loaded, index)
             self.controllers[spec.id] = controller
             self.limits[spec.id] = airframe.gains.limits
+            if spec.controller.type == "python":
+                self.python_ids.add(spec.id)
         self.leader = VirtualLeader(sc.reference)
         self.geometry = FormationGeometry(sc.formation)
         # The simulator's inter-agent radio, between the aircraft as they report themselves
@@ -608,6 +612,17 @@ class _Flight:
                     self.decpomdp_takeovers += 1
             self.decpomdp_active[aid] = active
             lim = self.limits[aid]
+            if aid in self.python_ids:
+                # The inline min/max below turned a NaN turn rate into the full right turn
+                # (and sent it: a valid heading), where the simulator loses the aircraft at
+                # the command it clips to (FlightLimits.clip lets a NaN through): nothing is
+                # sent for it, the flight ends and the aircraft's failsafe takes over.
+                clipped = lim.clip(cmd)
+                if not all(map(math.isfinite, (clipped.airspeed_mps, clipped.turn_rate_rps,
+                                               clipped.altitude_m))):
+                    self.bad_command = (f"agent {aid}'s python controller commanded {cmd} at "
+                                        f"{time_s:.2f} s: not sent")
+                    return
             speed = min(max(cmd.airspeed_mps, lim.airspeed_min_mps), lim.airspeed_max_mps)
             omega = max(-lim.turn_rate_max_rps, min(lim.turn_rate_max_rps, cmd.turn_rate_rps))
             # param2 travels as float32: 359.99999 would arrive as 360.0, which ArduPlane
@@ -747,6 +762,8 @@ class _Flight:
                 else:
                     use = [v for v in live if now - v.gpi_wall_s <= STALE_SAMPLE_S] or live
                 self.step(t_k, use)
+                if self.bad_command is not None:
+                    return self._finish(self.bad_command, EXIT_FLIGHT_FAILED)
                 step_due_since = None
                 k += 1
                 if args.clock == "vehicle":
