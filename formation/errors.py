@@ -72,8 +72,8 @@ class ModelError(ConfigError):
     """A Dec-POMDP model or policy is malformed or inconsistent."""
 
 
-class ControllerOutputError(FormationError, TypeError):
-    """A controller's first step returned something the simulator cannot fly or log (a user
-    controller, ``type: python``, that breaks the ``Controller`` protocol): bad input, found
-    once the run has started. The log open by then ends with the status ``crashed``;
-    ``formation run`` deletes it, as it writes nothing for any other bad input."""
+class ControllerOutputError(ConfigError, TypeError):
+    """A user controller's (``type: python``) first step returned something the simulator
+    cannot fly or log: bad input, named at the scenario's ``factory``, found once the run has
+    started. The log open by then ends with the status ``crashed``; ``formation run`` deletes
+    it, as it writes nothing for any other bad input."""

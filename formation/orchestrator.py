@@ -20,16 +20,15 @@ from __future__ import annotations
 
 import enum
 import math
-import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Protocol, Sequence
+from typing import Callable, Protocol, Sequence
 
-from formation.errors import ConfigError, ControllerOutputError, TrimError
+from formation.errors import ConfigError, TrimError
 from formation.frames import G_MPS2
-from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
-                                  FormationTargets, GeodeticOrigin, InitialState)
+from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
+                                  InitialState)
 from formation.metrics import RunMetrics, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
@@ -93,9 +92,7 @@ class _Agent:
     lost_time_s: float | None = None
     base_sigma_m: float = 0.0
     engine_failed: bool = False
-    # a user controller's (type: python) airframe limits, which its commands are clipped to;
-    # None for the project's controllers, which clip their own
-    clip_to: FlightLimits | None = None
+    user_controller: bool = False  # type: python (formation.control.plugin.UserController)
     last_output: object | None = None
     extra: dict = field(default_factory=dict)
 
@@ -138,6 +135,7 @@ class Simulation:
         self._scene_hz = r.scene_hz
         self._outer_hz = r.outer_loop_hz
         self._scene_slot = -1
+        self._scene_time_s = -math.inf  # the last /scene's time
         self.n_ticks = int(round(sc.duration_s * r.outer_loop_hz))
         self.origin = GeodeticOrigin(sc.origin.latitude_deg, sc.origin.longitude_deg,
                                      sc.origin.altitude_msl_m)
@@ -175,8 +173,7 @@ class Simulation:
             radios[spec.id] = radio
             self.agents[spec.id] = _Agent(spec.id, aircraft, sensor, radio, controller,
                                           base_sigma_m=sc.sensors.gps.sigma_m,
-                                          clip_to=airframe.gains.limits
-                                          if spec.controller.type == "python" else None)
+                                          user_controller=spec.controller.type == "python")
         self.link = RadioLink(radios, range_m=sc.radio_range_m,
                               loss_probability=sc.radio.loss_probability,
                               latency_s=sc.radio.latency_s, seed=sc.seed)
@@ -220,6 +217,7 @@ class Simulation:
                 self.log = FlightLog(self.log_path, flush_interval_s=None, **common)
         tick = 0
         self._scene_slot = -1
+        self._scene_time_s = -math.inf  # the last /scene's time
         # The handlers stay until the log is closed: a second signal (a sweep's parent
         # SIGTERMs its workers right after the Ctrl-C that ended their runs) must not kill
         # the process while it writes the log's end, which left a .partial file.
@@ -251,7 +249,9 @@ class Simulation:
                     self.log.close(status="crashed", summary={"status": "crashed"})
                 raise
             sim_time_s = tick * self.outer_dt_s
-            if status == RunStatus.AIRCRAFT_LOST and self.log is not None:
+            if self.log is not None and any(
+                    a.lost_time_s is not None and a.lost_time_s > self._scene_time_s + 1e-9
+                    for a in self.agents.values()):
                 self._log_final_scene(sim_time_s)
             try:
                 self._event(sim_time_s, "info" if status == RunStatus.COMPLETED else "error",
@@ -322,14 +322,9 @@ class Simulation:
             if k == 0:
                 a.controller.reset(inp)
             out = a.controller.step(inp)
-            if k == 0:
-                check_controller_output(out, aid)
             outputs[aid] = out
             active[aid] = out.internals.get("decpomdp_active", 0.0) > 0.5
             cmd = out.commands
-            if a.clip_to is not None:
-                # as an autopilot holds them, and as formation fly clips what it sends
-                cmd = a.clip_to.clip(cmd)
             if a.engine_failed:
                 # Engine-out failsafe: with no thrust an altitude hold can only end in a
                 # stall, so the inner loop is told to descend (at its climb-rate limit) and
@@ -350,6 +345,7 @@ class Simulation:
             scene = slot > self._scene_slot
             if scene:
                 self._scene_slot = slot
+                self._scene_time_s = t
             # The fleet's values at the scene rate: the log adds the omniscient observer's
             # discrete state (plotted; 10 Hz resolves every change the 1 s Dec-POMDP decision
             # period can make), from who hears whom and what it logs anyway.
@@ -381,10 +377,10 @@ class Simulation:
 
     # ------------------------------------------------------------------ helpers
     def _log_final_scene(self, t: float) -> None:
-        """The scene at the end of a run a loss ended: the aircraft still flying where the
-        last steps left them, the lost ones deleted (their trails end where they were last
-        drawn). The leader and the aircraft are at ``t`` already: the tick that lost the
-        aircraft advanced them before it ended the run."""
+        """The scene at the end of a run that lost an aircraft after its last scene (the loss
+        ended it, or came in its last scene period): the aircraft still flying where the last
+        steps left them, the lost ones deleted (their trails end where they were last drawn).
+        The leader and the aircraft are at ``t`` already: the last tick advanced them."""
         states = {a.agent_id: a.aircraft.state() for a in self._alive}
         ref = self.leader.state()
         main_pts, alt_pts, main_vel, alt_vel = self.geometry.resolve(ref)
@@ -412,7 +408,7 @@ class Simulation:
         a.lost_time_s = t
         self.link.remove(a.agent_id)
         note = ""
-        if a.clip_to is not None and commanded is not None and not all(map(math.isfinite, (
+        if a.user_controller and commanded is not None and not all(map(math.isfinite, (
                 commanded.airspeed_mps, commanded.turn_rate_rps, commanded.altitude_m))):
             # A NaN command from a user controller (which the clip lets through) was "lost:
             # nan", read as the simulator's failure: the loss names the command that caused it.
@@ -490,8 +486,14 @@ class Simulation:
         return s
 
 
-def build_agent_controller(loaded: LoadedScenario, index: int):
-    """Load agent ``index``'s airframe and build its controller; errors point into the file."""
+def build_agent_controller(loaded: LoadedScenario, index: int, *,
+                           outer_dt_s: float | None = None):
+    """Load agent ``index``'s airframe and build its controller; errors point into the file.
+
+    ``outer_dt_s``: the step the controller will be stepped at, which a user controller's
+    factory is told (default the scenario's outer loop; ``formation fly`` steps at its
+    ``--rate``). A user controller comes wrapped in its
+    :class:`~formation.control.plugin.UserController`."""
     from formation.airframe import load_airframe
     from formation.control.config import make_controller
 
@@ -569,12 +571,19 @@ def build_agent_controller(loaded: LoadedScenario, index: int):
         controller = make_controller(
             spec.controller, agent_id=spec.id, agent_ids=[a.id for a in sc.agents],
             gains_speed=gains.speed, gains_turn=gains.turn, limits=gains.limits,
-            base_dir=loaded.base_dir, seed=sc.seed, outer_dt_s=1.0 / sc.rates.outer_loop_hz)
+            base_dir=loaded.base_dir, seed=sc.seed,
+            outer_dt_s=outer_dt_s or 1.0 / sc.rates.outer_loop_hz)
     except ConfigError as exc:
         path = ("agents", index, "controller") + tuple(
             p for p in (exc.field or "").split(".") if p)
         where = f" ({exc.source})" if exc.source else ""
         raise loaded.doc.error(exc.message + where, path) from None
+    if spec.controller.type == "python":
+        from formation.control.plugin import UserController
+
+        at = loaded.doc.error("", ("agents", index, "controller", "factory"))
+        controller = UserController(controller, spec.id, gains.limits,
+                                    (at.source, at.line, at.field))
     return airframe, controller
 
 
@@ -669,28 +678,6 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
         if lowest is None or point < lowest[0]:
             lowest = (point, t, down, path)
     return lowest
-
-
-def check_controller_output(out, agent_id: int) -> None:
-    """A first step's output, checked once: a user controller returning another type, or a
-    text among its internals, was an AttributeError or a struct.error deep in the tick."""
-    what = None
-    if not isinstance(out, ControllerOutput):
-        what = f"a {type(out).__name__}, not a formation.interfaces.ControllerOutput"
-    elif not isinstance(out.commands, Commands):
-        what = f"commands as a {type(out.commands).__name__}, not a Commands"
-    elif not all(isinstance(x, numbers.Real) for x in (
-            out.commands.airspeed_mps, out.commands.turn_rate_rps, out.commands.altitude_m)):
-        what = f"{out.commands}: commands that are not all numbers"
-    elif not isinstance(out.internals, Mapping):
-        what = f"internals as a {type(out.internals).__name__}, not a mapping of numbers"
-    else:
-        bad = [f"{k!r}: {v!r}" for k, v in out.internals.items()
-               if not (isinstance(k, str) and isinstance(v, numbers.Real))]
-        if bad:
-            what = f"internals that are not name: number ({', '.join(bad[:3])})"
-    if what is not None:
-        raise ControllerOutputError(f"agent {agent_id}'s controller returned {what}")
 
 
 def _aircraft_seed(seed: int, agent_id: int) -> int:

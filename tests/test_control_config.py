@@ -24,7 +24,7 @@ def parse(doc):
 def build(doc, agent_id=1, ids=(1, 2, 3), base_dir=DATA, **kw):
     return make_controller(parse(doc), agent_id=agent_id, agent_ids=list(ids),
                            gains_speed=SPEED_GAINS, gains_turn=TURN_GAINS, limits=LIMITS,
-                           base_dir=base_dir, **kw)
+                           base_dir=base_dir, seed=0, outer_dt_s=0.01, **kw)
 
 
 def test_defaults_cite_the_seed():

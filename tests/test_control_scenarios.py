@@ -30,7 +30,8 @@ def test_scenario_builds_every_controller(name):
         gains = load_airframe(spec.airframe).gains
         c = make_controller(spec.controller, agent_id=spec.id, agent_ids=ids,
                             gains_speed=gains.speed, gains_turn=gains.turn, limits=gains.limits,
-                            base_dir=loaded.base_dir)
+                            base_dir=loaded.base_dir, seed=sc.seed,
+                            outer_dt_s=1.0 / sc.rates.outer_loop_hz)
         assert hasattr(c, "step") and hasattr(c, "reset")
 
 

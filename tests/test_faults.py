@@ -211,3 +211,25 @@ def test_a_run_ended_by_a_loss_ends_its_scene_without_the_lost_aircraft(
     lengths = {e["id"]: len(e["lines"][0]["points"]) for e in trails["entities"]}
     assert set(lengths) == {"trail/uav1", "trail/uav2", "trail/uav3"}
     assert min(lengths.values()) >= 10  # a point a second and the last one drawn
+
+
+def test_a_loss_in_the_last_scene_period_is_drawn_at_the_end(tmp_path: Path) -> None:
+    """With continue_on_aircraft_loss the run completes after a loss; one in its last scene
+    period (10.05 s of 10.08) had no scene after it, and the last one drew agent 3 flying."""
+    import mcap_check
+
+    text = (SCENARIOS / "sine_pid.yaml").read_text().replace("duration_s: 100",
+                                                             "duration_s: 10.08")
+    text += ("faults:\n  - {type: agent_removed, agent: 3, start_s: 10.05}\n"
+             "termination: {continue_on_aircraft_loss: true}\n")
+    scenario = tmp_path / "late.yaml"
+    scenario.write_text(text)
+    out = tmp_path / "late.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    log = mcap_check.check_with_python_reader(out)
+    end_ns = log.messages["/events"][-1][0]
+    scene_ns, scene = log.messages["/scene"][-1]
+    assert scene_ns == end_ns == log.messages["/events"][0][0] + 10_080_000_000
+    assert not any("uav3" in e["id"] for e in scene["entities"])
+    assert "aircraft/uav3" in {d["id"] for d in scene["deletions"]}

@@ -164,8 +164,33 @@ def test_fly_builds_the_scenarios_own_controllers(tmp_path: Path) -> None:
                               f"udpout:{LOOPBACK}:{free_udp_port()}"])
     flight = fly._Flight(args)
     try:
-        assert {type(c).__name__ for c in flight.controllers.values()} == {"PursuitController"}
-        assert flight.controllers[1].k_speed_per_s == 0.2
+        assert {type(c.inner).__name__ for c in flight.controllers.values()} == {
+            "PursuitController"}
+        assert flight.controllers[1].inner.k_speed_per_s == 0.2
+    finally:
+        for tr in flight.transports:
+            tr.close()
+
+
+def test_fly_tells_the_factory_the_step_it_flies_at(tmp_path: Path) -> None:
+    """fly steps at --rate (ControllerInput.dt_s = 1 / rate), but the factory was told the
+    scenario's outer-loop step: a controller deriving its filter constants from
+    context.outer_dt_s was ten times off on the aircraft at the default 10 Hz."""
+    import argparse
+
+    from mavlink_support import LOOPBACK, free_udp_port
+
+    from formation.mavlink import fly
+
+    (tmp_path / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "echo.py:make")
+    parser = argparse.ArgumentParser()
+    fly.configure(parser)
+    args = parser.parse_args([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+                              "--rate", "20"])
+    flight = fly._Flight(args)
+    try:
+        assert {c.inner.c.outer_dt_s for c in flight.controllers.values()} == {0.05}
     finally:
         for tr in flight.transports:
             tr.close()
@@ -227,8 +252,12 @@ def test_a_first_step_that_breaks_the_protocol_is_named_in_one_line(
     proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
+    # the file, the line of agent 1's controller, the field that names the code
+    line = next(i for i, t in enumerate(scenario.read_text().splitlines(), 1)
+                if "type: python" in t)
     assert len(lines) == 1 and lines[0].startswith(
-        "formation run: agent 1's controller returned ") and says in lines[0], proc.stderr
+        f"formation run: {scenario}:{line}: agents[0].controller.factory: agent 1's "
+        "controller returned ") and says in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
     # bad input: nothing of the run is left, the log it had started included
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.py", "user.yaml"]

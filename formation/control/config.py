@@ -214,8 +214,8 @@ def resolve_policy_path(path: Path, base_dir: Path) -> Path:
 
 def make_controller(config: ControllerConfig, *, agent_id: int, agent_ids: Sequence[int],
                     gains_speed: PIDGains, gains_turn: PIDGains, limits: FlightLimits,
-                    base_dir: Path, field_prefix: str | None = None, seed: int = 0,
-                    outer_dt_s: float = 0.01) -> "Controller":
+                    base_dir: Path, seed: int, outer_dt_s: float,
+                    field_prefix: str | None = None) -> "Controller":
     """Build agent ``agent_id``'s controller; ``agent_ids`` is the fleet in scenario order.
 
     The policy file (relative paths resolve against ``base_dir``) must be for

@@ -27,6 +27,7 @@ import copy
 import hashlib
 import importlib
 import importlib.util
+import numbers
 import os
 import re
 import sys
@@ -34,8 +35,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from formation.errors import ConfigError
-from formation.interfaces import FlightLimits, PIDGains
+from formation.errors import ConfigError, ControllerOutputError
+from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
+                                  PIDGains)
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,9 @@ def load_factory(factory: str, base_dir: Path, *, field: str) -> Callable[..., A
     except ConfigError:
         raise
     except ModuleNotFoundError as exc:
-        if path is None and exc.name and target.startswith(exc.name):
+        # the module named itself, or a package on its path: not a module it imports
+        if path is None and exc.name and (target == exc.name
+                                          or target.startswith(exc.name + ".")):
             raise ConfigError(f"no module {target!r} to import (a file is named FILE.py:NAME, "
                               f"relative to the scenario's folder)", field=field) from None
         raise ConfigError(_raised(f"importing {target}", exc), field=field) from None
@@ -178,3 +182,60 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
 
 def _raised(what: str, exc: BaseException) -> str:
     return f"{what} raised {type(exc).__name__}: {exc}"
+
+
+class UserController:
+    """A user controller as the simulator and ``formation fly`` run it: its first output
+    checked against the protocol, its commands clipped to the airframe's limits (as an
+    autopilot holds them). The project's controllers, which clip their own, are not wrapped,
+    so their tick has no step of this. ``inner`` is the user's object.
+
+    ``where``: (source, line, field) of the scenario's ``factory``, which a first output that
+    breaks the protocol is named at."""
+
+    __slots__ = ("inner", "agent_id", "limits", "where", "_checked")
+
+    def __init__(self, inner, agent_id: int, limits: FlightLimits,
+                 where: tuple[str | None, int | None, str | None]) -> None:
+        self.inner = inner
+        self.agent_id = agent_id
+        self.limits = limits
+        self.where = where
+        self._checked = False
+
+    def reset(self, initial: ControllerInput) -> None:
+        self.inner.reset(initial)
+
+    def step(self, inp: ControllerInput) -> ControllerOutput:
+        out = self.inner.step(inp)
+        if not self._checked:
+            # once: a wrong type, or a text among the internals, was an AttributeError or a
+            # struct.error deep in the tick (or in the log writer's process)
+            problem = output_problem(out)
+            if problem is not None:
+                source, line, field = self.where
+                raise ControllerOutputError(
+                    f"agent {self.agent_id}'s controller returned {problem}", source=source,
+                    line=line, field=field)
+            self._checked = True
+        # a NaN passes the clip, so the loss it causes can name it
+        return ControllerOutput(self.limits.clip(out.commands), out.internals)
+
+
+def output_problem(out: Any) -> str | None:
+    """What makes ``out`` no ControllerOutput of numbers the simulator can fly and log."""
+    if not isinstance(out, ControllerOutput):
+        return f"a {type(out).__name__}, not a formation.interfaces.ControllerOutput"
+    if not isinstance(out.commands, Commands):
+        return f"commands as a {type(out.commands).__name__}, not a Commands"
+    c = out.commands
+    if not all(isinstance(x, numbers.Real) for x in (c.airspeed_mps, c.turn_rate_rps,
+                                                      c.altitude_m)):
+        return f"{c}: commands that are not all numbers"
+    if not isinstance(out.internals, Mapping):
+        return f"internals as a {type(out.internals).__name__}, not a mapping of numbers"
+    bad = [f"{k!r}: {v!r}" for k, v in out.internals.items()
+           if not (isinstance(k, str) and isinstance(v, numbers.Real))]
+    if bad:
+        return f"internals that are not name: number ({', '.join(bad[:3])})"
+    return None

@@ -229,7 +229,9 @@ class _Flight:
         for index, spec in enumerate(sc.agents):
             if spec.id not in self.controlled:
                 continue
-            airframe, controller = build_agent_controller(loaded, index)
+            # a user controller's factory is told the step it is flown at, this --rate's
+            airframe, controller = build_agent_controller(loaded, index,
+                                                          outer_dt_s=1.0 / args.rate)
             self.controllers[spec.id] = controller
             self.limits[spec.id] = airframe.gains.limits
             if spec.controller.type == "python":
@@ -529,7 +531,6 @@ class _Flight:
         from formation.frames import geodetic_to_ned, wrap_2pi
         from formation.interfaces import (ControllerInput, Estimate, FormationTargets,
                                           RadioMessage)
-        from formation.orchestrator import check_controller_output
 
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
@@ -598,10 +599,8 @@ class _Flight:
             ctl = self.controllers[aid]
             if not v.started:
                 ctl.reset(inp)
-            out = ctl.step(inp)
-            if not v.started:
-                check_controller_output(out, aid)
                 v.started = True
+            out = ctl.step(inp)
             cmd = out.commands
             active = out.internals.get("decpomdp_active", 0.0) > 0.5
             if active != self.decpomdp_active.get(aid, False):
@@ -612,17 +611,15 @@ class _Flight:
                     self.decpomdp_takeovers += 1
             self.decpomdp_active[aid] = active
             lim = self.limits[aid]
-            if aid in self.python_ids:
+            if aid in self.python_ids and not all(map(math.isfinite, (
+                    cmd.airspeed_mps, cmd.turn_rate_rps, cmd.altitude_m))):
                 # The inline min/max below turned a NaN turn rate into the full right turn
                 # (and sent it: a valid heading), where the simulator loses the aircraft at
-                # the command it clips to (FlightLimits.clip lets a NaN through): nothing is
+                # the command (its clip, UserController's, lets a NaN through): nothing is
                 # sent for it, the flight ends and the aircraft's failsafe takes over.
-                clipped = lim.clip(cmd)
-                if not all(map(math.isfinite, (clipped.airspeed_mps, clipped.turn_rate_rps,
-                                               clipped.altitude_m))):
-                    self.bad_command = (f"agent {aid}'s python controller commanded {cmd} at "
-                                        f"{time_s:.2f} s: not sent")
-                    return
+                self.bad_command = (f"agent {aid}'s python controller commanded {cmd} at "
+                                    f"{time_s:.2f} s: not sent")
+                return
             speed = min(max(cmd.airspeed_mps, lim.airspeed_min_mps), lim.airspeed_max_mps)
             omega = max(-lim.turn_rate_max_rps, min(lim.turn_rate_max_rps, cmd.turn_rate_rps))
             # param2 travels as float32: 359.99999 would arrive as 360.0, which ArduPlane
