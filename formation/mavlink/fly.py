@@ -611,23 +611,23 @@ class _Flight:
                     self.decpomdp_takeovers += 1
             self.decpomdp_active[aid] = active
             lim = self.limits[aid]
-            if aid in self.python_ids and not all(map(math.isfinite, (
-                    cmd.airspeed_mps, cmd.turn_rate_rps, cmd.altitude_m))):
-                # The inline min/max below turned a NaN turn rate into the full right turn
-                # (and sent it: a valid heading), where the simulator loses the aircraft at
-                # the command (its clip, UserController's, lets a NaN through): nothing is
-                # sent for it, the flight ends and the aircraft's failsafe takes over.
-                self.bad_command = (f"agent {aid}'s python controller commanded {cmd} at "
+            clipped = lim.clip(cmd)  # a user controller's is clipped already: no change
+            speed, omega, altitude = (clipped.airspeed_mps, clipped.turn_rate_rps,
+                                      clipped.altitude_m)
+            if not all(map(math.isfinite, (speed, omega, altitude))):
+                # An inline min/max turned a NaN turn rate into the full right turn (and sent
+                # it: a valid heading), where the simulator loses the aircraft at the command
+                # (the clip lets a NaN through): nothing is sent for it, the flight ends and
+                # the aircraft's failsafe takes over.
+                kind = "python controller" if aid in self.python_ids else "controller"
+                self.bad_command = (f"agent {aid}'s {kind} commanded {cmd} at "
                                     f"{time_s:.2f} s: not sent")
                 return
-            speed = min(max(cmd.airspeed_mps, lim.airspeed_min_mps), lim.airspeed_max_mps)
-            omega = max(-lim.turn_rate_max_rps, min(lim.turn_rate_max_rps, cmd.turn_rate_rps))
             # param2 travels as float32: 359.99999 would arrive as 360.0, which ArduPlane
             # rejects ([0, 360) only); 1e-4 deg resolution is far below what a plane can hold
             target_rad = wrap_2pi(v.yaw_rad + omega * HEADING_LEAD_S)
             heading_deg = round(math.degrees(target_rad), 4) % 360.0
             accel_mps2 = max(v.airspeed_mps, lim.airspeed_min_mps) * abs(omega)
-            altitude = max(cmd.altitude_m, lim.altitude_min_m)
             v.targets = (speed, heading_deg, accel_mps2, altitude)
             self._send_targets(v)
             self.commands_sent += 3
