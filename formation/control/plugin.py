@@ -160,10 +160,7 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
         controller = fn(context, **copy.deepcopy(dict(options)))
     except ConfigError as exc:  # a factory that checks its options the project's way
         raise ConfigError(exc.message, field=f"{field_prefix}options") from None
-    except TypeError as exc:  # most often an option the factory does not take
-        raise ConfigError(_raised(f"{factory}(context, **options)", exc),
-                          field=f"{field_prefix}options") from None
-    except Exception as exc:
+    except Exception as exc:  # most often a TypeError: an option the factory does not take
         raise ConfigError(_raised(f"{factory}(context, **options)", exc),
                           field=f"{field_prefix}options") from None
     if isinstance(controller, type):
