@@ -83,12 +83,20 @@ def test_split_mode_flies_sine_pid_like_the_in_process_run(tmp_path):
     assert m, out_fly
     assert int(m[3]) == f["acks_accepted"] <= int(m[1]) + int(m[2] or 0)
     assert b["status"] == "completed" and b["sim_time_s"] == pytest.approx(DURATION_S)
+    _figures_agree(a, b)
+
+
+def _figures_agree(a: dict, b: dict, *, keys=("steady_state_error_m", "rms_error_m",
+                                                "final_error_m"), join: bool = True) -> None:
+    """Summaries ``a`` (the simulator alone) and ``b`` (split) tell the same flight: minimum
+    separation, join time (``join``) and each agent's ``keys``, within the tolerances above."""
     assert abs(a["min_separation_m"] - b["min_separation_m"]) < SEPARATION_TOL_M
-    assert a["join_time_s"] is not None and b["join_time_s"] is not None
-    assert abs(a["join_time_s"] - b["join_time_s"]) < JOIN_TOL_S
+    if join:
+        assert a["join_time_s"] is not None and b["join_time_s"] is not None
+        assert abs(a["join_time_s"] - b["join_time_s"]) < JOIN_TOL_S
     for aid in ("1", "2", "3"):
         pa, pb = a["per_agent"][aid], b["per_agent"][aid]
-        for key in ("steady_state_error_m", "rms_error_m", "final_error_m"):
+        for key in keys:
             assert abs(pa[key] - pb[key]) < ERROR_TOL_M, (aid, key, pa[key], pb[key])
 
 
@@ -835,11 +843,7 @@ def test_one_companion_per_aircraft(tmp_path):
     assert f12["acks_rejected"] == f3["acks_rejected"] == 0
     a = json.loads((tmp_path / "inproc.json").read_text())
     b = json.loads((tmp_path / "split.json").read_text())
-    assert abs(a["min_separation_m"] - b["min_separation_m"]) < SEPARATION_TOL_M
-    for aid in ("1", "2", "3"):
-        for key in ("rms_error_m", "final_error_m"):
-            assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < ERROR_TOL_M, \
-                (aid, key, a["per_agent"][aid][key], b["per_agent"][aid][key])
+    _figures_agree(a, b, keys=("rms_error_m", "final_error_m"), join=False)
 
 
 def test_one_radio_per_aircraft(tmp_path):
@@ -1063,13 +1067,7 @@ def test_split_mode_flies_a_python_controller_like_the_simulator(tmp_path):
     _flew_every_step(f, 100)
     assert f["acks_rejected"] == 0 and f["acks_accepted"] >= f["commands_sent"] - 9
     assert b["status"] == "completed" and b["min_separation_m"] > 3.0
-    assert abs(a["min_separation_m"] - b["min_separation_m"]) < SEPARATION_TOL_M
-    assert a["join_time_s"] is not None and b["join_time_s"] is not None
-    assert abs(a["join_time_s"] - b["join_time_s"]) < JOIN_TOL_S
-    for aid in ("1", "2", "3"):
-        pa, pb = a["per_agent"][aid], b["per_agent"][aid]
-        for key in ("steady_state_error_m", "rms_error_m", "final_error_m"):
-            assert abs(pa[key] - pb[key]) < ERROR_TOL_M, (aid, key, pa[key], pb[key])
+    _figures_agree(a, b)
 
 
 _NAN_CONTROLLER = '''

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -49,6 +48,13 @@ def _scenario(tmp_path: Path, factory: str, options: str = "{}", duration_s: flo
     return path
 
 
+def _flown(scenario: Path, out: Path, *extra: str, **run_kw) -> mcap_check.PythonCheck:
+    """``formation run`` of ``scenario`` into ``out``, which must succeed; its log, read back."""
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out), *extra], **run_kw)
+    assert proc.returncode == 0, proc.stderr
+    return mcap_check.check_with_python_reader(out)
+
+
 def _state_values(log: mcap_check.PythonCheck, agent: int, key: str) -> list[float]:
     return [msg[key] for _, msg in log.messages[f"/uav{agent}/state"]]
 
@@ -83,10 +89,7 @@ def test_the_shipped_template_flies_the_formation(tmp_path: Path) -> None:
 def test_the_factory_is_told_the_agent_the_fleet_the_seed_and_the_step(tmp_path: Path) -> None:
     (tmp_path / "echo.py").write_text(ECHO)
     scenario = _scenario(tmp_path, "echo.py:make", "{speed_mps: 16.0}")
-    out = tmp_path / "echo.mcap"
-    proc = run_cli(["run", str(scenario), "--seed", "7", "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    log = mcap_check.check_with_python_reader(out)
+    log = _flown(scenario, tmp_path / "echo.mcap", "--seed", "7")
     for agent in (1, 2, 3):
         assert set(_state_values(log, agent, "ctx_agent_id")) == {float(agent)}
         assert set(_state_values(log, agent, "ctx_fleet")) == {3.0}
@@ -292,10 +295,7 @@ def test_two_copies_of_one_file_in_two_folders_are_two_modules(tmp_path: Path) -
     text = scenario.read_text()
     first = text.index("lab_a/ctl.py") + 1
     scenario.write_text(text[:first] + text[first:].replace("lab_a/ctl.py", "lab_b/ctl.py", 1))
-    out = tmp_path / "two.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    log = mcap_check.check_with_python_reader(out)
+    log = _flown(scenario, tmp_path / "two.mcap")
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {15.0}
     assert set(_state_values(log, 2, "cmd_airspeed_mps")) == {19.0}
     assert set(_state_values(log, 3, "cmd_airspeed_mps")) == {15.0}  # lab_a's, as agent 1
@@ -418,10 +418,7 @@ def test_a_gain_edited_within_the_second_flies_the_edited_code(tmp_path: Path) -
     assert run_cli(["validate", str(scenario)], env=env).returncode == 0
     ctl.write_text(SPEED_FROM_A_CONSTANT.format(speed="19.0"))
     os.utime(ctl, (1_700_000_000.7, 1_700_000_000.7))  # the same second, the same size
-    out = tmp_path / "edited.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)], env=env)
-    assert proc.returncode == 0, proc.stderr
-    log = mcap_check.check_with_python_reader(out)
+    log = _flown(scenario, tmp_path / "edited.mcap", env=env)
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {19.0}
 
 
@@ -449,14 +446,12 @@ def test_a_factory_consuming_a_list_option_leaves_the_scenarios_alone(tmp_path: 
     (tmp_path / "schedule.py").write_text(CONSUMES_ITS_SCHEDULE)
     scenario = _scenario(tmp_path, "schedule.py:Schedule", "{speeds_mps: [15.0, 16.0, 17.0]}")
     out = tmp_path / "run.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    log = _flown(scenario, out)
     with open(out, "rb") as f:
         logged = [json.loads(a.data) for a in make_reader(f).iter_attachments()
                   if a.name == "scenario.json"][0]
     assert logged["agents"][0]["controller"]["options"] == {"speeds_mps": [15.0, 16.0, 17.0]}
-    assert set(_state_values(mcap_check.check_with_python_reader(out), 2,
-                             "cmd_airspeed_mps")) == {15.0}
+    assert set(_state_values(log, 2, "cmd_airspeed_mps")) == {15.0}
     sweep = tmp_path / "sweep"
     proc = run_cli(["sweep", str(scenario), "--seeds", "1", "--workers", "1", "--keep-logs",
                     "--no-progress", "--out", str(sweep)])
@@ -480,10 +475,7 @@ def test_a_controller_file_imports_the_modules_beside_it(tmp_path: Path) -> None
     scenario = _scenario(lab, "ctl.py:make")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    out = tmp_path / "o.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)], cwd=elsewhere)
-    assert proc.returncode == 0, proc.stderr
-    log = mcap_check.check_with_python_reader(out)
+    log = _flown(scenario, tmp_path / "o.mcap", cwd=elsewhere)
     assert set(_state_values(log, 1, "cmd_airspeed_mps")) == {16.5}
 
 
@@ -508,10 +500,7 @@ def test_a_user_controllers_commands_are_clipped_to_the_airframes_limits(tmp_pat
     flew two ways. ranger_ex: 11-22 m/s, 0.5 rad/s, floor 30 m."""
     (tmp_path / "beyond.py").write_text(BEYOND_LIMITS)
     scenario = _scenario(tmp_path, "beyond.py:Beyond", duration_s=1.0)
-    out = tmp_path / "b.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    log = mcap_check.check_with_python_reader(out)
+    log = _flown(scenario, tmp_path / "b.mcap")
     from formation.airframe import load_airframe
 
     lim = load_airframe("ranger_ex").gains.limits
