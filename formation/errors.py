@@ -72,6 +72,24 @@ class ModelError(ConfigError):
     """A Dec-POMDP model or policy is malformed or inconsistent."""
 
 
+class ControllerFailure(FormationError, RuntimeError):
+    """A user controller (``type: python``) raised, or returned something the simulator cannot
+    fly or log after a first step that could: the flight fails there, with the status
+    ``controller_failed``, and its log and summary are kept (a lab debugging its controller
+    wants the flight up to the failure). ``str()`` is one line: the agent, the time, what
+    went wrong and where in the user's code; ``details`` the user's traceback, for the log."""
+
+    exit_code = EXIT_FLIGHT_FAILED
+
+    def __init__(self, message: str, *, agent_id: int, time_s: float,
+                 details: str = "") -> None:
+        self.message = " ".join(str(message).split())
+        self.agent_id = agent_id
+        self.time_s = time_s
+        self.details = details
+        super().__init__(self.message)
+
+
 class ControllerOutputError(ConfigError, TypeError):
     """A user controller's (``type: python``) first step returned something the simulator
     cannot fly or log: bad input, named at the scenario's ``factory``, found once the run has

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Protocol, Sequence
 
-from formation.errors import ConfigError, TrimError
+from formation.errors import ConfigError, ControllerFailure, TrimError
 from formation.frames import G_MPS2
 from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
                                   InitialState)
@@ -46,6 +46,8 @@ class RunStatus(str, enum.Enum):
     COMPLETED = "completed"
     INTERRUPTED = "interrupted"
     AIRCRAFT_LOST = "aircraft_lost"
+    # a user controller (type: python) raised, or broke the protocol after its first step
+    CONTROLLER_FAILED = "controller_failed"
 
 
 @dataclass
@@ -241,6 +243,14 @@ class Simulation:
                     tick = self.n_ticks
             except KeyboardInterrupt:
                 status = RunStatus.INTERRUPTED
+            except ControllerFailure as exc:
+                # The user's code failed, not the simulator: the flight up to that tick is
+                # the record to debug it with (the tick it failed in was not flown).
+                status = RunStatus.CONTROLLER_FAILED
+                self._event(tick * self.outer_dt_s, "error", "controller_failed", exc.message)
+                if exc.details:
+                    self._event(tick * self.outer_dt_s, "debug", "controller_traceback",
+                                exc.details)
             except BaseException:
                 # A bug must not also cost the record of the flight: close what is open.
                 for obs in self.observers:

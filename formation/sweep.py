@@ -12,8 +12,9 @@ number, seed, parameters, status, and every scalar figure of the summary flatten
 dotted name (``per_agent.1.steady_state_error_m``; list items by number). Rows are in grid
 order then seed order, whatever order the runs finished in, and wall-clock figures are kept
 out of the rows, so the same sweep gives the same table on every backend. A run that fails
-(``aircraft_lost``, or an exception in its worker or the death of that worker: status
-``error``) is a row with its status; the sweep goes on and exits 1 at the end.
+(``aircraft_lost``; ``controller_failed``, its ``error`` the line ``formation run`` prints; or
+an exception in its worker or the death of that worker: status ``error``) is a row with its
+status; the sweep goes on and exits 1 at the end.
 
 For every numeric figure the median and the worst value over the runs are printed and stored
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
@@ -657,7 +658,9 @@ def result_row(job: dict, result: Any) -> dict:
         row["error"] = result.message
         return row
     row["status"] = result["status"]
-    row["error"] = None
+    # a user controller's failure says what failed where, as `formation run` prints it
+    row["error"] = next((e["message"] for e in result.get("events", ())
+                         if e["name"] == "controller_failed"), None)
     row["log"] = job["log_path"]
     row.update(flatten(result))
     return row

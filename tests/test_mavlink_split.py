@@ -1090,20 +1090,18 @@ class Straight:
 '''
 
 
-def test_fly_sends_no_target_for_a_nan_command_of_a_python_controller(tmp_path):
-    """Agent 1's python controller commands a NaN turn rate from 2 s on. The simulator loses
-    the aircraft at such a command and names it; fly clipped it inline, where min/max turned
-    the NaN into the full right turn rate, and sent that (accepted: a valid heading), so the
-    aircraft circled hard right and the flight completed. fly now sends nothing for it and
-    ends, exit 1, naming the command (the aircraft's failsafe takes over)."""
+def _fly_python_controllers(tmp_path, source: str, name: str, agent1_options: dict):
+    """sine_python for 8 s, split: every agent flown by ``name`` from ``source`` (agent 1 with
+    ``agent1_options``) on a fly against the simulator. (fly's exit code, stdout, stderr, its
+    summary)."""
     import yaml
 
-    (tmp_path / "straight.py").write_text(_NAN_CONTROLLER)
+    (tmp_path / "ctl.py").write_text(source)
     d = yaml.safe_load((SCENARIOS / "sine_python.yaml").read_text())
     for a in d["agents"]:
-        a["controller"] = {"type": "python", "factory": str(tmp_path / "straight.py") + ":Straight"}
-    d["agents"][0]["controller"]["options"] = {"nan_after_s": 2.0}
-    scenario = tmp_path / "nan.yaml"
+        a["controller"] = {"type": "python", "factory": f"{tmp_path / 'ctl.py'}:{name}"}
+    d["agents"][0]["controller"]["options"] = agent1_options
+    scenario = tmp_path / "split.yaml"
     scenario.write_text(yaml.safe_dump(d))
     port = free_udp_port()
     sim = formation_popen(["run", str(scenario), "--duration", "8", "--vehicles",
@@ -1113,12 +1111,44 @@ def test_fly_sends_no_target_for_a_nan_command_of_a_python_controller(tmp_path):
     fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
                      "--summary", str(tmp_path / "fly.json")])
     rc_fly, out_fly, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
-    f = json.loads((tmp_path / "fly.json").read_text())
+    _wait(sim, 60)
+    return rc_fly, out_fly, err_fly, json.loads((tmp_path / "fly.json").read_text())
+
+
+def test_fly_sends_no_target_for_a_nan_command_of_a_python_controller(tmp_path):
+    """Agent 1's python controller commands a NaN turn rate from 2 s on. The simulator loses
+    the aircraft at such a command and names it; fly clipped it inline, where min/max turned
+    the NaN into the full right turn rate, and sent that (accepted: a valid heading), so the
+    aircraft circled hard right and the flight completed. fly now sends nothing for it and
+    ends, exit 1, naming the command (the aircraft's failsafe takes over)."""
+    rc_fly, out_fly, err_fly, f = _fly_python_controllers(tmp_path, _NAN_CONTROLLER, "Straight",
+                                                          {"nan_after_s": 2.0})
     assert rc_fly == 1, (rc_fly, out_fly, err_fly)
     assert "agent 1's python controller commanded" in f["status"] and "nan" in f["status"], f
     assert "agent 1's python controller commanded" in out_fly, out_fly
     # 20 steps (0-1.9 s) of 3 aircraft x 3 targets; at 2.0 s none for agent 1 (the others'
     # of that step may have gone before it)
+    assert 9 * 20 <= f["commands_sent"] <= 9 * 20 + 6, f
+    assert f["acks_rejected"] == 0
+
+
+_RAISING_CONTROLLER = _NAN_CONTROLLER.replace(
+    "turn = math.nan if inp.time_s >= self.nan_after_s else 0.0",
+    "turn = 1 / 0 if inp.time_s >= self.nan_after_s else 0.0")
+
+
+def test_fly_ends_with_a_status_when_a_python_controller_raises(tmp_path):
+    """Agent 1's python controller raises from 2 s on: fly ended with the traceback through its
+    own frames, no summary, and the aircraft left on their last targets. Now it ends like a
+    bad command: nothing sent for that step, exit 1, the status naming the agent, the error
+    and the user's line, the user's traceback on stderr."""
+    rc_fly, out_fly, err_fly, f = _fly_python_controllers(tmp_path, _RAISING_CONTROLLER,
+                                                          "Straight", {"nan_after_s": 2.0})
+    assert rc_fly == 1, (rc_fly, out_fly, err_fly)
+    line = next(i for i, t in enumerate(_RAISING_CONTROLLER.splitlines(), 1) if "1 / 0" in t)
+    assert f["status"].startswith("agent 1's python controller raised ZeroDivisionError: "
+                                  f"division by zero at ctl.py:{line} in step, t=2.00 s"), f
+    assert f["status"] in out_fly, out_fly
+    assert "Traceback (most recent call last):" in err_fly and "fly.py" not in err_fly, err_fly
     assert 9 * 20 <= f["commands_sent"] <= 9 * 20 + 6, f
     assert f["acks_rejected"] == 0

@@ -508,3 +508,131 @@ def test_a_user_controllers_commands_are_clipped_to_the_airframes_limits(tmp_pat
         assert set(_state_values(log, agent, "cmd_airspeed_mps")) == {lim.airspeed_max_mps}
         assert set(_state_values(log, agent, "cmd_turn_rate_rps")) == {-lim.turn_rate_max_rps}
         assert set(_state_values(log, agent, "cmd_altitude_m")) == {lim.altitude_min_m}
+
+
+# Flies straight and level, then fails at at_s: raises (its own line, or deep in the standard
+# library's json) or returns None.
+FAILS_LATER = '''
+import json
+from formation.interfaces import Commands, ControllerOutput
+
+class FailsLater:
+    def __init__(self, context, *, at_s=1.0, how="raise"):
+        self.at_s, self.how = at_s, how
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        if inp.time_s >= self.at_s:
+            if self.how == "raise":
+                return 1 / 0
+            if self.how == "json":
+                return json.loads("not json")
+            return None
+        return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 1.0})
+'''
+
+
+def _line_of(text: str, needle: str) -> int:
+    return next(i for i, t in enumerate(text.splitlines(), 1) if needle in t)
+
+
+@pytest.mark.parametrize("how, says", [
+    ("raise", "raised ZeroDivisionError: division by zero at fails.py:{raise} in step"),
+    # located at the user's line, not inside json/decoder.py
+    ("json", "raised JSONDecodeError: Expecting value: line 1 column 1 (char 0) at "
+             "fails.py:{json} in step"),
+    ("none", "returned a NoneType, not a formation.interfaces.ControllerOutput"),
+])
+def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
+        tmp_path: Path, how: str, says: str) -> None:
+    """A python controller that raised at 1 s (or returned None there) ended `formation run`
+    with a traceback through the simulator's own frames, no summary, and the log left as
+    .partial. Now the flight fails there with the status controller_failed, exit 1, one line
+    naming the agent, the time and the user's line, and keeps its log (the user's traceback in
+    its /events) and summary."""
+    (tmp_path / "fails.py").write_text(FAILS_LATER)
+    says = says.format(**{"raise": _line_of(FAILS_LATER, "1 / 0"),
+                          "json": _line_of(FAILS_LATER, "json.loads(")})
+    scenario = _scenario(tmp_path, "fails.py:FailsLater", f"{{how: {how}}}")
+    out, summary = tmp_path / "f.mcap", tmp_path / "f.json"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out),
+                    "--summary", str(summary)])
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"formation run: agent 1's python controller {says}"), proc.stderr
+    assert "t=1.00 s" in lines[0]
+    assert ("traceback in the" in lines[0]) == (how != "none"), lines[0]
+    s = json.loads(summary.read_text())
+    assert s["status"] == "controller_failed" and s["sim_time_s"] == 1.0
+    assert not (tmp_path / "f.mcap.partial").exists()
+    log = mcap_check.check_with_python_reader(out)
+    assert log.metadata["summary"]["status"] == "controller_failed"
+    # flown up to the tick it failed in, not that tick
+    assert max(m["time_s"] for _, m in log.messages["/uav1/state"]) < 1.0
+    events = {m["name"]: m["message"] for _, m in log.messages["/events"]}
+    assert events["controller_failed"] == lines[0].removeprefix("formation run: ").split(
+        " (traceback")[0]
+    if how == "none":
+        assert "controller_traceback" not in events
+    else:
+        tb = events["controller_traceback"]
+        assert tb.startswith("Traceback") and str(tmp_path / "fails.py") in tb
+        assert "orchestrator.py" not in tb and "plugin.py" not in tb  # the user's frames only
+
+
+def test_without_a_log_or_summary_the_traceback_goes_to_the_terminal(tmp_path: Path) -> None:
+    (tmp_path / "fails.py").write_text(FAILS_LATER)
+    scenario = _scenario(tmp_path, "fails.py:FailsLater")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log"])
+    assert proc.returncode == 1, proc.stderr
+    first, *rest = proc.stderr.strip().splitlines()
+    assert first.startswith("formation run: agent 1's python controller raised "
+                            "ZeroDivisionError") and "traceback in" not in first
+    assert rest[0] == "Traceback (most recent call last):" and rest[-1].startswith(
+        "ZeroDivisionError"), proc.stderr
+
+
+def test_a_sweep_tables_a_failing_controllers_runs_with_the_reason(tmp_path: Path) -> None:
+    (tmp_path / "fails.py").write_text(FAILS_LATER)
+    scenario = _scenario(tmp_path, "fails.py:FailsLater")
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--out", str(out), "--workers", "1",
+                    "--no-progress", "--set", "agents.1.controller.options.at_s=0.5,9"])
+    assert proc.returncode == 1, proc.stderr
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [(r["status"], r["sim_time_s"]) for r in rows] == [("controller_failed", 0.5)] * 2 \
+        + [("controller_failed", 1.0)] * 2  # agent 1 fails at 1 s whatever agent 2 does
+    assert all(r["error"].startswith("agent 2's" if r["sim_time_s"] == 0.5 else "agent 1's")
+               and "ZeroDivisionError" in r["error"] for r in rows), rows
+
+
+def test_a_ground_station_hears_the_failure_in_one_line_not_the_traceback(tmp_path: Path) -> None:
+    """Live telemetry (--mavlink): the controller_failed event goes to the GCS as STATUSTEXT,
+    as every event does; the multi-line traceback, which names no agent, went to every
+    aircraft in 50-character chunks."""
+    from pymavlink import mavutil
+
+    from mavlink_support import LOOPBACK, formation_popen, free_udp_port, heard
+
+    (tmp_path / "fails.py").write_text(FAILS_LATER)
+    scenario = _scenario(tmp_path, "fails.py:FailsLater")
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=255)
+    sim = formation_popen(["run", str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}",
+                           "--realtime", "4", "--no-log", "--no-progress"])
+    try:
+        texts = [(m.get_srcSystem(), m.text) for m in heard(gcs, sim, 60.0)
+                 if m.get_type() == "STATUSTEXT"]
+        rc = sim.wait(timeout=30)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        gcs.close()
+    assert rc == 1, sim.stderr.read()
+    assert any(sid == 1 and t.startswith("agent 1's python controller raised ZeroDivision")
+               for sid, t in texts), texts
+    assert not any("Traceback" in t or "fails.py\"" in t for _, t in texts), texts

@@ -209,6 +209,17 @@ def execute(args: argparse.Namespace) -> int:
         print(f"log: {log_path}")
     if summary_path:
         print(f"summary: {summary_path}")
+    if result.status == RunStatus.CONTROLLER_FAILED:
+        # why, where the user's traceback went: the status line alone named no agent or line
+        events = {e["name"]: e["message"] for e in s["events"]}
+        kept = [f"/events of {log_path}"] if log_path else []
+        kept += [f"events of {summary_path}"] if summary_path else []
+        traceback = events.get("controller_traceback")
+        print(f"formation run: {events['controller_failed']}"
+              + (f" (traceback in the {' and the '.join(kept)})" if traceback and kept
+                 else ""), file=sys.stderr)
+        if traceback and not kept:  # nothing else keeps it
+            print(traceback, end="", file=sys.stderr)
     if result.status == RunStatus.COMPLETED:
         return EXIT_OK
     if result.status == RunStatus.INTERRUPTED:

@@ -31,11 +31,13 @@ import numbers
 import os
 import re
 import sys
+import sysconfig
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from formation.errors import ConfigError, ControllerOutputError
+from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
 
@@ -182,13 +184,16 @@ def _raised(what: str, exc: BaseException) -> str:
 
 
 class UserController:
-    """A user controller as the simulator and ``formation fly`` run it: its first output
-    checked against the protocol, its commands clipped to the airframe's limits (as an
-    autopilot holds them). The project's controllers, which clip their own, are not wrapped,
-    so their tick has no step of this. ``inner`` is the user's object.
+    """A user controller as the simulator and ``formation fly`` run it: every output checked
+    against the protocol, its commands clipped to the airframe's limits (as an autopilot holds
+    them), and whatever it raises turned into the flight's failure. The project's controllers,
+    which clip their own, are not wrapped, so their tick has no step of this. ``inner`` is the
+    user's object.
 
-    ``where``: (source, line, field) of the scenario's ``factory``, which a first output that
-    breaks the protocol is named at."""
+    ``where``: (source, line, field) of the scenario's ``factory``. A first output that breaks
+    the protocol is bad input named there (:class:`ControllerOutputError`); a later one, or an
+    exception from ``reset`` or ``step``, is :class:`ControllerFailure`: the flight fails there
+    (status ``controller_failed``) and keeps its log, where the traceback goes."""
 
     __slots__ = ("inner", "agent_id", "limits", "where", "_checked")
 
@@ -201,22 +206,57 @@ class UserController:
         self._checked = False
 
     def reset(self, initial: ControllerInput) -> None:
-        self.inner.reset(initial)
+        try:
+            self.inner.reset(initial)
+        except Exception as exc:
+            raise self._raised(initial.time_s, exc) from exc
 
     def step(self, inp: ControllerInput) -> ControllerOutput:
-        out = self.inner.step(inp)
-        if not self._checked:
-            # once: a wrong type, or a text among the internals, was an AttributeError or a
-            # struct.error deep in the tick (or in the log writer's process)
-            problem = output_problem(out)
-            if problem is not None:
+        try:
+            out = self.inner.step(inp)
+        except Exception as exc:
+            raise self._raised(inp.time_s, exc) from exc
+        # every output: one that broke the protocol later (None on some branch of the user's
+        # code) was an AttributeError or a struct.error deep in the tick, or in the log
+        # writer's process, with a traceback and the log left as .partial
+        problem = output_problem(out)
+        if problem is not None:
+            if not self._checked:
                 source, line, field = self.where
                 raise ControllerOutputError(
                     f"agent {self.agent_id}'s controller returned {problem}", source=source,
                     line=line, field=field)
-            self._checked = True
+            raise ControllerFailure(
+                f"agent {self.agent_id}'s python controller returned {problem} at "
+                f"t={inp.time_s:.2f} s", agent_id=self.agent_id, time_s=inp.time_s)
+        self._checked = True
         # a NaN passes the clip, so the loss it causes can name it
         return ControllerOutput(self.limits.clip(out.commands), out.internals)
+
+    def _raised(self, time_s: float, exc: Exception) -> ControllerFailure:
+        tb = exc.__traceback__.tb_next if exc.__traceback__ is not None else None  # not ours
+        frames = traceback.extract_tb(tb)
+        # where in the user's code: the innermost frame that is not a library's (numpy's, the
+        # standard library's, this package's), else the innermost
+        own = [f for f in frames if not _library_file(f.filename)] or frames
+        at = f" at {Path(own[-1].filename).name}:{own[-1].lineno} in {own[-1].name}" if own else ""
+        what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        return ControllerFailure(
+            f"agent {self.agent_id}'s python controller raised {what}{at}, t={time_s:.2f} s",
+            agent_id=self.agent_id, time_s=time_s,
+            details="".join(traceback.format_exception(type(exc), exc, tb)))
+
+
+def _library_file(filename: str) -> bool:
+    path = os.path.abspath(filename)
+    return path.startswith(_LIBRARY_DIRS) or filename.startswith("<")
+
+
+# the standard library, installed packages, and this package (a controller calling the
+# project's PID is located at its own line, not the PID's)
+_LIBRARY_DIRS = tuple(sorted({os.path.abspath(p) + os.sep for p in (
+    sysconfig.get_paths()["stdlib"], sysconfig.get_paths()["purelib"],
+    sysconfig.get_paths()["platlib"], str(Path(__file__).resolve().parents[1]))}))
 
 
 def output_problem(out: Any) -> str | None:

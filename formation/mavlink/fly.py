@@ -50,7 +50,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from formation.errors import EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError
+from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
+                              ControllerFailure)
 from formation.signals import StopFlag, signals_to_flag
 
 HEADING_LEAD_S = 2.0  # > the vehicle's HEADING_TIME_CONSTANT_S: it turns at omega meanwhile
@@ -597,10 +598,20 @@ class _Flight:
                                   alt_velocity_ned_mps=alt_vel[aid])
             inp = ControllerInput(time_s, self.dt_s, aid, est, ref, tg, neighbours)
             ctl = self.controllers[aid]
-            if not v.started:
-                ctl.reset(inp)
-                v.started = True
-            out = ctl.step(inp)
+            try:
+                if not v.started:
+                    ctl.reset(inp)
+                    v.started = True
+                out = ctl.step(inp)
+            except ControllerFailure as exc:
+                # A python controller raised (or broke the protocol) mid-flight: a traceback
+                # here ended fly with no summary and the aircraft on their last targets.
+                # Nothing is sent for this step; the flight ends as for a bad command, and
+                # the aircraft's failsafe takes over.
+                if exc.details:
+                    print(exc.details, end="", file=sys.stderr)
+                self.bad_command = exc.message
+                return
             cmd = out.commands
             active = out.internals.get("decpomdp_active", 0.0) > 0.5
             if active != self.decpomdp_active.get(aid, False):

@@ -171,6 +171,8 @@ class MavlinkTelemetry:
             self._start_gate(snap)
 
     def on_event(self, time_s: float, level: str, name: str, message: str) -> None:
+        if name == "controller_traceback":
+            return  # lines of a user's code for the log; the GCS has controller_failed's line
         m = _AGENT_IN_TEXT.search(message)
         agent = int(m.group(1)) if m else None
         for link in self.links:
