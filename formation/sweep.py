@@ -626,6 +626,7 @@ def _stale_logs(log_dir: Path, finished: list[dict],
 def run_one(job: dict) -> dict:
     """One run, in a worker: rebuild the scenario from the document, fly it, return its
     summary. JSBSim instances are created here, inside the worker."""
+    from formation.errors import ControllerOutputError
     from formation.fdm import process_trim_cache
     from formation.orchestrator import Simulation
     from formation.signals import held_signals
@@ -643,7 +644,14 @@ def run_one(job: dict) -> dict:
     sim = Simulation(loaded, log_path=partial, log_writer="inline",
                      trim_cache=process_trim_cache())
     with held_signals():  # the parent's SIGTERM after a Ctrl-C must not cut off the rename
-        result = sim.run()
+        try:
+            result = sim.run()
+        except ControllerOutputError:
+            # bad input found at the first tick (a user controller's first output): as
+            # `formation run`, nothing of the run is kept; --keep-logs left its .partial
+            if partial is not None:
+                partial.unlink(missing_ok=True)
+            raise
         if partial is not None:
             os.replace(partial, log_path)
     return result.summary

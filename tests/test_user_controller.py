@@ -266,6 +266,23 @@ def test_a_first_step_that_breaks_the_protocol_is_named_in_one_line(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.py", "user.yaml"]
 
 
+def test_a_sweep_keeps_no_log_of_a_run_whose_first_output_breaks_the_protocol(
+        tmp_path: Path) -> None:
+    """Bad input found at the first tick: `formation run` keeps nothing of such a run, but a
+    sweep with --keep-logs left each run's log as runNNNN-seedS.mcap.partial (closed "crashed")."""
+    (tmp_path / "broken.py").write_text(BROKEN_OUTPUTS)
+    scenario = _scenario(tmp_path, "broken.py:Returns", "{what: tuple}")
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--workers", "1", "--keep-logs",
+                    "--no-progress", "--out", str(out)])
+    assert proc.returncode == 1, proc.stderr
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [r["status"] for r in rows] == ["error", "error"]
+    assert all("returned a tuple, not a formation.interfaces.ControllerOutput" in r["error"]
+               for r in rows), rows
+    assert sorted(p.name for p in (out / "logs").iterdir()) == []
+
+
 # Flies at the airspeed written in the gains.json beside its own file.
 BESIDE_ITS_FILE = '''
 import json
