@@ -89,9 +89,17 @@ class ControllerFailure(FormationError, RuntimeError):
         self.details = details
         super().__init__(self.message)
 
+    def __reduce__(self):  # keyword-only arguments: the default pickling cannot rebuild it
+        return (_controller_failure, (self.message, self.agent_id, self.time_s, self.details))
+
 
 class ControllerOutputError(ConfigError, TypeError):
     """A user controller's (``type: python``) first step returned something the simulator
     cannot fly or log: bad input, named at the scenario's ``factory``, found once the run has
     started. The log open by then ends with the status ``crashed``; ``formation run`` deletes
     it, as it writes nothing for any other bad input."""
+
+
+def _controller_failure(message: str, agent_id: int, time_s: float,
+                        details: str) -> ControllerFailure:
+    return ControllerFailure(message, agent_id=agent_id, time_s=time_s, details=details)

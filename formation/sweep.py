@@ -20,7 +20,8 @@ For every numeric figure the median and the worst value over the runs are printe
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
 packets received, simulated time, agents alive) and the highest for everything else (errors,
 times to join, drop counts); a figure that is missing in a run (a failed run's, the NaN
-``min_separation_m`` of a lone aircraft, every figure of a run ``interrupted`` on its own) is
+``min_separation_m`` of a lone aircraft, every figure of a run ``interrupted`` on its own or
+``controller_failed``) is
 counted as ``missing``. The time of an event that
 may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
 has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
@@ -102,8 +103,9 @@ FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")
 NEVER_IS_WORST = re.compile(r"join_time_s|faults\.(\d+)\.agents\.\d+\.recovery_time_s")
 # Statuses of a run whose figures are of a flight cut short, not an outcome: a worker stopped
 # on its own (SIGTERM of a draining node) returned 1 s of a 10 s flight, whose join time (none
-# yet) was the sweep's worst "never" and its packets the worst packets received.
-CUT_SHORT = ("interrupted",)
+# yet) was the sweep's worst "never" and its packets the worst packets received. A user
+# controller's failure (its code's bug, at whatever time) is no outcome of the flight either.
+CUT_SHORT = ("interrupted", "controller_failed")
 
 
 @dataclass(frozen=True)

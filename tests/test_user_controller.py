@@ -3,6 +3,7 @@ context their factory is told, the log's record of their file, and bad factories
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -527,11 +528,15 @@ def test_a_user_controllers_commands_are_clipped_to_the_airframes_limits(tmp_pat
         assert set(_state_values(log, agent, "cmd_altitude_m")) == {lim.altitude_min_m}
 
 
-# Flies straight and level, then fails at at_s: raises (its own line, or deep in the standard
-# library's json) or returns None.
+# Flies straight and level, then fails at at_s: raises (its own line, deep in the standard
+# library's json, or in the formation package it calls), returns None, or logs an object.
 FAILS_LATER = '''
 import json
+from formation.frames import wrap_pi
 from formation.interfaces import Commands, ControllerOutput
+
+class Gain:
+    pass
 
 class FailsLater:
     def __init__(self, context, *, at_s=1.0, how="raise"):
@@ -546,6 +551,10 @@ class FailsLater:
                 return 1 / 0
             if self.how == "json":
                 return json.loads("not json")
+            if self.how == "formation":
+                wrap_pi("north")
+            if self.how == "object":
+                return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": Gain()})
             return None
         return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 1.0})
 '''
@@ -597,7 +606,7 @@ def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
         assert "controller_traceback" not in events
     else:
         tb = events["controller_traceback"]
-        assert tb.startswith("Traceback") and str(tmp_path / "fails.py") in tb
+        assert tb.startswith("Traceback") and 'File "fails.py", line' in tb
         assert "orchestrator.py" not in tb and "plugin.py" not in tb  # the user's frames only
 
 
@@ -614,17 +623,81 @@ def test_without_a_log_or_summary_the_traceback_goes_to_the_terminal(tmp_path: P
 
 
 def test_a_sweep_tables_a_failing_controllers_runs_with_the_reason(tmp_path: Path) -> None:
+    """Each failed run's row says what failed where; its figures (of a flight its code cut
+    short) stay out of the statistics, as an interrupted run's: a 0.5 s failure was the worst
+    simulated time and packet count, and its join the worst "never"."""
     (tmp_path / "fails.py").write_text(FAILS_LATER)
-    scenario = _scenario(tmp_path, "fails.py:FailsLater")
+    scenario = _scenario(tmp_path, "fails.py:FailsLater", "{at_s: 9}")
     out = tmp_path / "sweep"
     proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--out", str(out), "--workers", "1",
                     "--no-progress", "--set", "agents.1.controller.options.at_s=0.5,9"])
     assert proc.returncode == 1, proc.stderr
-    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    doc = json.loads((out / "sweep.json").read_text())
+    rows = doc["rows"]
     assert [(r["status"], r["sim_time_s"]) for r in rows] == [("controller_failed", 0.5)] * 2 \
-        + [("controller_failed", 1.0)] * 2  # agent 1 fails at 1 s whatever agent 2 does
-    assert all(r["error"].startswith("agent 2's" if r["sim_time_s"] == 0.5 else "agent 1's")
-               and "ZeroDivisionError" in r["error"] for r in rows), rows
+        + [("completed", 2.0)] * 2
+    assert all(r["error"].startswith("agent 2's python controller raised ZeroDivisionError")
+               for r in rows[:2]) and rows[2]["error"] is None, rows
+    stats = doc["statistics"]
+    assert stats["sim_time_s"]["worst"] == 2.0 and stats["sim_time_s"]["missing"] == 2, stats
+    # the completed runs are too short to join; the failed ones are not counted
+    assert stats["join_time_s"]["never"] == 2, stats["join_time_s"]
+
+
+@pytest.mark.parametrize("how", ["raise", "object"])
+def test_a_failed_flights_log_is_the_same_in_any_folder(tmp_path: Path, how: str) -> None:
+    """The traceback kept in the log named the files by their absolute paths, and a logged
+    object's repr held its memory address: the same scenario gave a different log in another
+    folder, or in the same one the next time."""
+    digests = set()
+    for folder in ("a", "b", "b"):
+        d = tmp_path / folder
+        d.mkdir(exist_ok=True)
+        (d / "fails.py").write_text(FAILS_LATER)
+        scenario = _scenario(d, "fails.py:FailsLater", f"{{how: {how}}}")
+        proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(d / "f.mcap")],
+                       cwd=d)
+        assert proc.returncode == 1, proc.stderr
+        digests.add(hashlib.sha256((d / "f.mcap").read_bytes()).hexdigest())
+        log = mcap_check.check_with_python_reader(d / "f.mcap")
+        texts = [m["message"] for _, m in log.messages["/events"]]
+        assert not any(str(tmp_path) in t or "0x" in t for t in texts), texts
+    assert len(digests) == 1
+    if how == "raise":
+        assert 'File "fails.py", line' in next(t for t in texts if t.startswith("Traceback"))
+    else:
+        assert "internals that are not name: number ('x': a Gain)" in texts[1], texts
+
+
+def test_the_users_line_is_found_through_a_symlinked_checkout(tmp_path: Path) -> None:
+    """A controller that fails inside the formation package it calls is located at its own line;
+    with formation imported through a symlink, the package's frames passed for the user's and
+    the line named was formation/frames.py's."""
+    (tmp_path / "fails.py").write_text(FAILS_LATER)
+    scenario = _scenario(tmp_path, "fails.py:FailsLater", "{how: formation}")
+    link = tmp_path / "checkout"
+    link.symlink_to(REPO, target_is_directory=True)
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log"], cwd=tmp_path,
+                   env={"PYTHONPATH": str(link)})
+    assert proc.returncode == 1, proc.stderr
+    line = _line_of(FAILS_LATER, 'wrap_pi("north")')
+    assert f" at fails.py:{line} in step, t=1.00 s" in proc.stderr.splitlines()[0], proc.stderr
+    # the traceback names the package's file by its import path, as it is printed here
+    assert 'File "formation/frames.py"' in proc.stderr, proc.stderr
+
+
+def test_a_controller_failure_survives_pickling() -> None:
+    """A sweep worker's exception travels pickled: keyword-only arguments made this one a
+    TypeError on the way."""
+    import pickle
+
+    from formation.errors import ControllerFailure
+
+    exc = ControllerFailure("agent 1's python controller raised X", agent_id=1, time_s=2.5,
+                            details="Traceback ...")
+    back = pickle.loads(pickle.dumps(exc))
+    assert (type(back), str(back), back.agent_id, back.time_s, back.details) == (
+        ControllerFailure, str(exc), 1, 2.5, "Traceback ...")
 
 
 def test_a_ground_station_hears_the_failure_in_one_line_not_the_traceback(tmp_path: Path) -> None:

@@ -24,12 +24,14 @@ draws as it decides the simulator's own.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import importlib
 import importlib.util
 import numbers
 import os
 import re
+import site
 import sys
 import sysconfig
 import traceback
@@ -236,27 +238,67 @@ class UserController:
     def _raised(self, time_s: float, exc: Exception) -> ControllerFailure:
         tb = exc.__traceback__.tb_next if exc.__traceback__ is not None else None  # not ours
         frames = traceback.extract_tb(tb)
-        # where in the user's code: the innermost frame that is not a library's (numpy's, the
-        # standard library's, this package's), else the innermost
-        own = [f for f in frames if not _library_file(f.filename)] or frames
-        at = f" at {Path(own[-1].filename).name}:{own[-1].lineno} in {own[-1].name}" if own else ""
+        # Where in the user's code: the innermost frame in the folder of the module that
+        # defines the controller's class, else the innermost that is no library's (numpy's, the
+        # standard library's, this package's), else the innermost.
+        code_dir = _code_dir(self.inner)
+        real = [os.path.realpath(f.filename) for f in frames]
+        own = ([f for f, r in zip(frames, real) if code_dir and r.startswith(code_dir)]
+               or [f for f, r in zip(frames, real) if not _library_file(r)] or frames)
+        at = (f" at {_shown_path(own[-1].filename, code_dir)}:{own[-1].lineno} in "
+              f"{own[-1].name}" if own else "")
         what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        # The log keeps the traceback, so its paths are named as the file's own folder or
+        # its import path names them, not where the lab's checkout happens to be: the same
+        # scenario flown in two folders gave two logs, and shared logs showed home folders.
+        shown = traceback.StackSummary.from_list(
+            [traceback.FrameSummary(_shown_path(f.filename, code_dir), f.lineno, f.name,
+                                    line=f.line) for f in frames])
+        details = ("Traceback (most recent call last):\n" + "".join(shown.format())
+                   + "".join(traceback.format_exception_only(type(exc), exc)))
         return ControllerFailure(
             f"agent {self.agent_id}'s python controller raised {what}{at}, t={time_s:.2f} s",
-            agent_id=self.agent_id, time_s=time_s,
-            details="".join(traceback.format_exception(type(exc), exc, tb)))
+            agent_id=self.agent_id, time_s=time_s, details=details)
 
 
-def _library_file(filename: str) -> bool:
-    path = os.path.abspath(filename)
-    return path.startswith(_LIBRARY_DIRS) or filename.startswith("<")
+def _code_dir(controller: Any) -> str | None:
+    """The folder (real path, with a trailing separator) of the module that defines the
+    controller's class: the user's own code and the modules beside it."""
+    module = sys.modules.get(type(controller).__module__)
+    file = getattr(module, "__file__", None)
+    return os.path.join(os.path.dirname(os.path.realpath(file)), "") if file else None
 
 
-# the standard library, installed packages, and this package (a controller calling the
-# project's PID is located at its own line, not the PID's)
-_LIBRARY_DIRS = tuple(sorted({os.path.abspath(p) + os.sep for p in (
-    sysconfig.get_paths()["stdlib"], sysconfig.get_paths()["purelib"],
-    sysconfig.get_paths()["platlib"], str(Path(__file__).resolve().parents[1]))}))
+def _shown_path(filename: str, code_dir: str | None) -> str:
+    """``filename`` relative to the user's code folder, else to the import path entry that
+    holds it (``json/decoder.py``, ``formation/frames.py``), else its name alone."""
+    if filename.startswith("<"):
+        return filename
+    path = os.path.realpath(filename)
+    if code_dir and path.startswith(code_dir):
+        return os.path.relpath(path, code_dir)
+    roots = [os.path.join(os.path.realpath(p), "") for p in sys.path if p]
+    holding = [r for r in roots if path.startswith(r)]
+    return os.path.relpath(path, max(holding, key=len)) if holding else os.path.basename(path)
+
+
+def _library_file(real_path: str) -> bool:
+    return real_path.startswith(_library_dirs()) or real_path.startswith("<")
+
+
+@functools.lru_cache(maxsize=1)
+def _library_dirs() -> tuple[str, ...]:
+    """The standard library, installed packages (a distribution's dist-packages and the user
+    site too, which sysconfig's purelib does not name), and this package (a controller calling
+    the project's PID is located at its own line, not the PID's); real paths, so a symlinked
+    checkout or import path is matched."""
+    paths = [sysconfig.get_paths()[k] for k in ("stdlib", "platstdlib", "purelib", "platlib")]
+    try:
+        paths += site.getsitepackages() + [site.getusersitepackages()]
+    except AttributeError:  # pragma: no cover - a virtualenv's old site module
+        pass
+    paths.append(str(Path(__file__).resolve().parents[1]))
+    return tuple(sorted({os.path.join(os.path.realpath(p), "") for p in paths if p}))
 
 
 def output_problem(out: Any) -> str | None:
@@ -266,13 +308,26 @@ def output_problem(out: Any) -> str | None:
     if not isinstance(out.commands, Commands):
         return f"commands as a {type(out.commands).__name__}, not a Commands"
     c = out.commands
-    if not all(isinstance(x, numbers.Real) for x in (c.airspeed_mps, c.turn_rate_rps,
-                                                      c.altitude_m)):
-        return f"{c}: commands that are not all numbers"
+    bad = [f"{name}={_shown(x)}" for name, x in (("airspeed_mps", c.airspeed_mps),
+                                                  ("turn_rate_rps", c.turn_rate_rps),
+                                                  ("altitude_m", c.altitude_m))
+           if not isinstance(x, numbers.Real)]
+    if bad:
+        return f"commands that are not all numbers ({', '.join(bad)})"
     if not isinstance(out.internals, Mapping):
         return f"internals as a {type(out.internals).__name__}, not a mapping of numbers"
-    bad = [f"{k!r}: {v!r}" for k, v in out.internals.items()
+    bad = [f"{_shown(k)}: {_shown(v)}" for k, v in out.internals.items()
            if not (isinstance(k, str) and isinstance(v, numbers.Real))]
     if bad:
         return f"internals that are not name: number ({', '.join(bad[:3])})"
     return None
+
+
+def _shown(value: Any) -> str:
+    """A value in a message the log keeps: a plain value's repr, else its type's name. An
+    object's repr may hold its memory address (and a user module's name the hash of its path),
+    so the same run logged different bytes every time."""
+    if isinstance(value, (str, bytes, bool, int, float, type(None))):
+        text = repr(value)
+        return text if len(text) <= 40 else text[:37] + "..."
+    return f"a {type(value).__name__}"
