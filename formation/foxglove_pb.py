@@ -283,8 +283,13 @@ def double_message_descriptor(full_name: str, fields: Sequence[str]) -> bytes:
     return len_field(1, file_proto)  # FileDescriptorSet.file
 
 
+# Field numbers this encoder writes with a tag of at most two bytes (wire type 1)
+MAX_DOUBLE_FIELDS = 2047
+
+
 class DoubleRecord:
-    """Encoder of one flat message of ``double`` fields, in a fixed field order."""
+    """Encoder of one flat message of ``double`` fields, in a fixed field order (at most
+    :data:`MAX_DOUBLE_FIELDS`)."""
 
     __slots__ = ("name", "fields", "_struct", "_args", "schema_data")
 

@@ -79,6 +79,12 @@ _AGENT_FIELDS: tuple[str, ...] = (
     "gps_error_m",
 )
 
+def agent_values_limit() -> int:
+    """How many values (a controller's internals) a ``/uavN/state`` message holds beside its
+    own fields."""
+    return pb.MAX_DOUBLE_FIELDS - len(_AGENT_FIELDS)
+
+
 _REFERENCE_FIELDS: tuple[str, ...] = (
     "time_s", "north_m", "east_m", "down_m", "altitude_m",
     "heading_rad", "heading_deg", "speed_mps", "turn_rate_rps",

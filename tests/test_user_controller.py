@@ -129,13 +129,18 @@ def test_a_module_on_the_path_is_a_factory_too(tmp_path: Path) -> None:
     ("echo.py:the_class", "{}", "factory", "returned the class Echo, not an instance of it"),
     ("controllers_pursuit.py:PursuitController", "{lead_s: -1}", "options",
      "raised ValueError: k_speed_per_s >= 0"),
+    # a sys.exit() in the user's code ended the command silently, with its exit code (0 here)
+    ("exits.py:make", "{}", "factory", "importing exits.py raised SystemExit: 0"),
+    ("echo.py:exits", "{}", "options", "echo.py:exits(context, **options) raised SystemExit: 0"),
 ])
 def test_a_factory_that_cannot_build_a_controller_is_bad_input(
         tmp_path: Path, factory: str, options: str, field: str, says: str) -> None:
     (tmp_path / "echo.py").write_text(ECHO + "\nECHO_VALUE = 3\n"
                                       "def not_a_controller(context):\n    return object()\n"
-                                      "def the_class(context):\n    return Echo\n")
+                                      "def the_class(context):\n    return Echo\n"
+                                      "def exits(context):\n    import sys\n    sys.exit(0)\n")
     (tmp_path / "broken.py").write_text("x = 1 / 0\n")
+    (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")
     (tmp_path / "controllers_pursuit.py").write_bytes(
         (SCENARIOS / "controllers" / "pursuit.py").read_bytes())
     scenario = _scenario(tmp_path, factory, options)
@@ -235,7 +240,10 @@ class Returns:
                 "commands": ControllerOutput((17.0, 0.0, 100.0), {}),
                 "text_command": ControllerOutput(Commands("17", 0.0, 100.0), {}),
                 "text_internal": ControllerOutput(ok, {"mode": "orbit"}),
-                "list_internals": ControllerOutput(ok, [1.0])}[self.what]
+                "list_internals": ControllerOutput(ok, [1.0]),
+                "huge_int": ControllerOutput(Commands(17.0, 0.0, 10 ** 400), {}),
+                "many_internals": ControllerOutput(ok, {f"v{i}": 0.0 for i in range(2015)}),
+                }[self.what]
 '''
 
 
@@ -245,6 +253,10 @@ class Returns:
     ("text_command", "commands that are not all numbers"),
     ("text_internal", "internals that are not name: number ('mode': 'orbit')"),
     ("list_internals", "internals as a list, not a mapping of numbers"),
+    # passed for numbers, then OverflowError in JSBSim's setter with a traceback
+    ("huge_int", "commands with a number no double holds (int too large to convert to float)"),
+    # flew unlogged: the log writer refused a state message of 2048 fields
+    ("many_internals", "2015 internals: the log's state message holds at most 2014"),
 ])
 def test_a_first_step_that_breaks_the_protocol_is_named_in_one_line(
         tmp_path: Path, what: str, says: str) -> None:
@@ -555,6 +567,10 @@ class FailsLater:
                 wrap_pi("north")
             if self.how == "object":
                 return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": Gain()})
+            if self.how == "exit":
+                raise SystemExit(0)
+            if self.how == "huge":
+                return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 10 ** 400})
             return None
         return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 1.0})
 '''
@@ -570,6 +586,11 @@ def _line_of(text: str, needle: str) -> int:
     ("json", "raised JSONDecodeError: Expecting value: line 1 column 1 (char 0) at "
              "fails.py:{json} in step"),
     ("none", "returned a NoneType, not a formation.interfaces.ControllerOutput"),
+    # a sys.exit() ended the run silently with exit 0, the log left as .partial
+    ("exit", "raised SystemExit: 0 at fails.py:{exit} in step"),
+    # struct.error in the log writer's packing, with a traceback
+    ("huge", "returned internals with a number no double holds ('x': int too large to "
+             "convert to float)"),
 ])
 def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
         tmp_path: Path, how: str, says: str) -> None:
@@ -580,7 +601,8 @@ def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
     its /events) and summary."""
     (tmp_path / "fails.py").write_text(FAILS_LATER)
     says = says.format(**{"raise": _line_of(FAILS_LATER, "1 / 0"),
-                          "json": _line_of(FAILS_LATER, "json.loads(")})
+                          "json": _line_of(FAILS_LATER, "json.loads("),
+                          "exit": _line_of(FAILS_LATER, "raise SystemExit(0)")})
     scenario = _scenario(tmp_path, "fails.py:FailsLater", f"{{how: {how}}}")
     out, summary = tmp_path / "f.mcap", tmp_path / "f.json"
     proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out),
@@ -591,7 +613,7 @@ def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
     assert len(lines) == 1 and lines[0].startswith(
         f"formation run: agent 1's python controller {says}"), proc.stderr
     assert "t=1.00 s" in lines[0]
-    assert ("traceback in the" in lines[0]) == (how != "none"), lines[0]
+    assert ("traceback in the" in lines[0]) == (how not in ("none", "huge")), lines[0]
     s = json.loads(summary.read_text())
     assert s["status"] == "controller_failed" and s["sim_time_s"] == 1.0
     assert not (tmp_path / "f.mcap.partial").exists()
@@ -602,7 +624,7 @@ def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
     events = {m["name"]: m["message"] for _, m in log.messages["/events"]}
     assert events["controller_failed"] == lines[0].removeprefix("formation run: ").split(
         " (traceback")[0]
-    if how == "none":
+    if how in ("none", "huge"):
         assert "controller_traceback" not in events
     else:
         tb = events["controller_traceback"]
@@ -726,3 +748,39 @@ def test_a_ground_station_hears_the_failure_in_one_line_not_the_traceback(tmp_pa
     assert any(sid == 1 and t.startswith("agent 1's python controller raised ZeroDivision")
                for sid, t in texts), texts
     assert not any("Traceback" in t or "fails.py\"" in t for _, t in texts), texts
+
+
+NUMPY_NUMBERS = '''
+import numpy as np
+from fractions import Fraction
+from formation.interfaces import Commands, ControllerOutput
+
+class NumpyNumbers:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(np.float32(17.0), np.int64(0), Fraction(200, 2)),
+                                {"flag": np.bool_(True), "half": Fraction(1, 2), "b": False})
+'''
+
+
+def test_numpy_and_python_scalars_are_numbers_and_are_logged_as_doubles(tmp_path: Path) -> None:
+    """A numpy boolean (not a numbers.Real) was refused as "a bool"; the docs call every numpy
+    scalar a number."""
+    (tmp_path / "np.py").write_text(NUMPY_NUMBERS)
+    log = _flown(_scenario(tmp_path, "np.py:NumpyNumbers"), tmp_path / "np.mcap")
+    for key, value in (("flag", 1.0), ("half", 0.5), ("b", 0.0), ("cmd_altitude_m", 100.0)):
+        assert set(_state_values(log, 1, key)) == {value}, key
+
+
+def test_options_left_empty_are_no_options(tmp_path: Path) -> None:
+    """`options:` with every option commented out (YAML's null) was refused as "Input should be
+    a valid dictionary"."""
+    (tmp_path / "echo.py").write_text(ECHO)
+    scenario = _scenario(tmp_path, "echo.py:make", "null")
+    proc = run_cli(["validate", str(scenario)])
+    assert proc.returncode == 0, proc.stderr

@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Optional, Sequence, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from formation.errors import ConfigError
 from formation.interfaces import FlightLimits, PIDGains
@@ -198,6 +198,12 @@ class PythonControllerConfig(_Strict):
     type: Literal["python"]
     factory: str = Field(min_length=3)
     options: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("options", mode="before")
+    @classmethod
+    def _no_options(cls, value: Any) -> Any:
+        # `options:` with every option commented out is YAML's null: no options, as omitted
+        return {} if value is None else value
 
 
 ControllerConfig = Annotated[

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+import numpy as np
+
 from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
@@ -96,7 +98,10 @@ def load_factory(factory: str, base_dir: Path, *, field: str) -> Callable[..., A
             raise ConfigError(f"no module {target!r} to import (a file is named FILE.py:NAME, "
                               f"relative to the scenario's folder)", field=field) from None
         raise ConfigError(_raised(f"importing {target}", exc), field=field) from None
-    except Exception as exc:  # the user's module failed to import: its error, on one line
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # the user's module failed to import: its error, on one line
+        # (a sys.exit() in it, a SystemExit, ended the command silently, with its code)
         raise ConfigError(_raised(f"importing {target}", exc), field=field) from None
     obj = getattr(module, name, None)
     if obj is None:
@@ -164,7 +169,9 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
         controller = fn(context, **copy.deepcopy(dict(options)))
     except ConfigError as exc:  # a factory that checks its options the project's way
         raise ConfigError(exc.message, field=f"{field_prefix}options") from None
-    except Exception as exc:  # most often a TypeError: an option the factory does not take
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # most often a TypeError: an option the factory does not take
         raise ConfigError(_raised(f"{factory}(context, **options)", exc),
                           field=f"{field_prefix}options") from None
     if isinstance(controller, type):
@@ -207,21 +214,34 @@ class UserController:
         self.where = where
         self._checked = False
 
+    # A Ctrl-C is the run's to handle (interrupted); anything else the user's code raises is
+    # its failure: a sys.exit() there (SystemExit) ended the command silently, with exit 0 and
+    # the log left as .partial, and a GeneratorExit with the simulator's traceback.
     def reset(self, initial: ControllerInput) -> None:
         try:
             self.inner.reset(initial)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
             raise self._raised(initial.time_s, exc) from exc
 
     def step(self, inp: ControllerInput) -> ControllerOutput:
         try:
             out = self.inner.step(inp)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
             raise self._raised(inp.time_s, exc) from exc
         # every output: one that broke the protocol later (None on some branch of the user's
         # code) was an AttributeError or a struct.error deep in the tick, or in the log
         # writer's process, with a traceback and the log left as .partial
         problem = output_problem(out)
+        if problem is None:
+            # As the doubles the simulator flies and logs: an int past a double's range passed
+            # for a number and then failed in JSBSim's setter or the log writer's packing.
+            out, problem = _as_doubles(out)
+        if problem is None and not self._checked:
+            problem = _too_many_values(out.internals)
         if problem is not None:
             if not self._checked:
                 source, line, field = self.where
@@ -301,6 +321,33 @@ def _library_dirs() -> tuple[str, ...]:
     return tuple(sorted({os.path.join(os.path.realpath(p), "") for p in paths if p}))
 
 
+def _as_doubles(out: ControllerOutput) -> tuple[ControllerOutput, str | None]:
+    """``out`` with every number a float (a copy: the user's objects are left alone), or the
+    problem with a number no double holds."""
+    c = out.commands
+    try:
+        commands = Commands(float(c.airspeed_mps), float(c.turn_rate_rps), float(c.altitude_m))
+    except (OverflowError, ValueError) as exc:
+        return out, f"commands with a number no double holds ({exc})"
+    internals = {}
+    for k, v in out.internals.items():
+        try:
+            internals[k] = float(v)
+        except (OverflowError, ValueError) as exc:
+            return out, f"internals with a number no double holds ({_shown(k)}: {exc})"
+    return ControllerOutput(commands, internals), None
+
+
+def _too_many_values(internals: Mapping[str, float]) -> str | None:
+    from formation.log import agent_values_limit
+
+    limit = agent_values_limit()
+    if len(internals) > limit:
+        return (f"{len(internals)} internals: the log's state message holds at most {limit} "
+                f"beside its own fields")
+    return None
+
+
 def output_problem(out: Any) -> str | None:
     """What makes ``out`` no ControllerOutput of numbers the simulator can fly and log."""
     if not isinstance(out, ControllerOutput):
@@ -311,16 +358,21 @@ def output_problem(out: Any) -> str | None:
     bad = [f"{name}={_shown(x)}" for name, x in (("airspeed_mps", c.airspeed_mps),
                                                   ("turn_rate_rps", c.turn_rate_rps),
                                                   ("altitude_m", c.altitude_m))
-           if not isinstance(x, numbers.Real)]
+           if not isinstance(x, _NUMBERS)]
     if bad:
         return f"commands that are not all numbers ({', '.join(bad)})"
     if not isinstance(out.internals, Mapping):
         return f"internals as a {type(out.internals).__name__}, not a mapping of numbers"
     bad = [f"{_shown(k)}: {_shown(v)}" for k, v in out.internals.items()
-           if not (isinstance(k, str) and isinstance(v, numbers.Real))]
+           if not (isinstance(k, str) and isinstance(v, _NUMBERS))]
     if bad:
         return f"internals that are not name: number ({', '.join(bad[:3])})"
     return None
+
+
+# what a controller may return for a number: Python's and numpy's real scalars (numpy's
+# booleans are not numbers.Real, Python's are)
+_NUMBERS = (numbers.Real, np.bool_)
 
 
 def _shown(value: Any) -> str:
