@@ -23,7 +23,8 @@ a :class:`JobFailure` in that job's slot (kind ``exception`` or ``worker_lost``,
 both backends), and the caller decides what a failed job means.
 
 Interrupts: inside a Runner, SIGTERM is turned into KeyboardInterrupt, so it ends a job
-command as Ctrl-C does (exit 130 through the CLI). Either way the Runner hands out nothing
+command as Ctrl-C does (exit 130 through the CLI); signals within ``INTERRUPT_BURST_S`` of
+the first are the same interrupt (``timeout`` signals the command, then its process group). Either way the Runner hands out nothing
 more, asks every local worker to stop (SIGTERM: a run in progress ends at its next tick with
 its log closed, see ``orchestrator``), kills those still there after ``STOP_GRACE_S``, and
 waits for them, so no worker outlives the command; pending Ray tasks are cancelled.
@@ -32,6 +33,7 @@ waits for them, so no worker outlives the command; pending Ray tasks are cancell
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -216,7 +218,7 @@ class Runner:
         self._local: list[_Worker] = []
         self._ray = None
         self._ray_started_here = False
-        self._previous_sigterm: Any = None
+        self._previous: dict[int, Any] = {}  # the handlers this Runner replaced
 
     def __enter__(self) -> "Runner":
         try:
@@ -260,18 +262,25 @@ class Runner:
         # leave the workers flying; as KeyboardInterrupt it goes through the same cleanup
         # as Ctrl-C. A handler the caller installed is theirs: left alone (one that a Ray
         # start of ours put there is not the caller's).
-        if before != signal.SIG_DFL:
-            return
+        # Both go through one _Interrupts, which takes a burst for one interrupt: timeout(1)
+        # signals the command and then its whole process group, and that second SIGINT,
+        # microseconds later, landed in the cleanup as a "press again": the workers were
+        # killed with their logs unclosed and the table of the finished runs was lost.
+        interrupts = _Interrupts()
         try:
-            signal.signal(signal.SIGTERM, _raise_interrupt)
+            if before == signal.SIG_DFL:
+                signal.signal(signal.SIGTERM, interrupts)
+                self._previous[signal.SIGTERM] = before
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                signal.signal(signal.SIGINT, interrupts)
+                self._previous[signal.SIGINT] = signal.default_int_handler
         except ValueError:  # not the main thread: signals are not ours to handle
             return
-        self._previous_sigterm = before
 
     def _restore_sigterm(self) -> None:
-        if self._previous_sigterm is not None:
-            signal.signal(signal.SIGTERM, self._previous_sigterm)
-            self._previous_sigterm = None
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
 
     # -------------------------------------------------------------- local workers
     def _map_local(self, fn, jobs, progress) -> list[Any]:
@@ -436,8 +445,23 @@ def _second_interrupt_cuts_grace_only(first: BaseException):
             raise
 
 
-def _raise_interrupt(_signum, _frame) -> None:
-    raise KeyboardInterrupt
+# Signals closer together than this are one interrupt (a tool's burst); a person pressing
+# Ctrl-C again is slower.
+INTERRUPT_BURST_S = 0.5
+
+
+class _Interrupts:
+    """SIGINT/SIGTERM handler: KeyboardInterrupt, once per burst of signals."""
+
+    def __init__(self) -> None:
+        self._last_s = -math.inf
+
+    def __call__(self, _signum, _frame) -> None:
+        now = time.monotonic()
+        if now - self._last_s < INTERRUPT_BURST_S:
+            return
+        self._last_s = now
+        raise KeyboardInterrupt
 
 
 _LOST = object()   # what collect() gives for a job whose worker died before answering

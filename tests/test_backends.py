@@ -130,3 +130,34 @@ def test_ray_a_second_interrupt_while_ray_shuts_down_leaves_the_results(monkeypa
         signal.signal(signal.SIGINT, previous)
     assert results == [0.1, None, None]
     assert len(presses) >= 10   # pressed all through Ray's shutdown (a second or more)
+
+
+def test_a_burst_of_interrupts_is_one_interrupt() -> None:
+    """timeout(1) signals the command and then its process group: a second SIGINT a moment
+    after the first landed in the cleanup as a "press again", so a sweep killed its workers
+    with their logs unclosed and lost its table. Within a Runner, signals closer together than
+    INTERRUPT_BURST_S are one KeyboardInterrupt (real signals from another process, 20 ms
+    apart); a later one is the user's second Ctrl-C and still raises."""
+    import subprocess
+
+    seen = []
+    pid = os.getpid()
+    with Runner(BackendSpec("local", 1)):
+        try:
+            try:
+                subprocess.Popen(["sh", "-c", f"kill -INT {pid}; sleep 0.02; kill -INT {pid}"])
+                time.sleep(5)
+            except KeyboardInterrupt:
+                seen.append("interrupted")
+                time.sleep(0.3)   # the cleanup, where the second signal lands
+                seen.append("cleaned up")
+                os.kill(pid, signal.SIGINT)   # > 0.5 s after the first? not yet: absorbed
+                time.sleep(0.1)
+                seen.append("still cleaning up")
+            time.sleep(backends.INTERRUPT_BURST_S)
+            os.kill(pid, signal.SIGINT)
+            time.sleep(1)
+        except KeyboardInterrupt:
+            seen.append("pressed again")
+    assert seen == ["interrupted", "cleaned up", "still cleaning up", "pressed again"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
