@@ -59,6 +59,22 @@ def heard(conn, proc: subprocess.Popen, timeout_s: float) -> Iterator:
             yield m
 
 
+def ground_station_hears(run_args: list[str], timeout_s: float = 60.0) -> tuple[int, str, list]:
+    """``formation run RUN_ARGS`` with its telemetry sent (``--mavlink``) to a ground station
+    listening on loopback: (its exit code, its stderr, every message the station heard)."""
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=255)
+    sim = formation_popen(["run", *run_args, "--mavlink", f"udpout:{LOOPBACK}:{port}"])
+    try:
+        msgs = list(heard(gcs, sim, timeout_s))
+        rc = sim.wait(timeout=30)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        gcs.close()
+    return rc, sim.stderr.read(), msgs
+
+
 def read_tlog(path: Path) -> list:
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
     out = []

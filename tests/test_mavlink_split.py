@@ -279,11 +279,11 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
             assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < 1.5, (aid, key)
 
 
-def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: str = "4",
-                  fly_args: tuple[str, ...] = ()):
+def _fly_against_simulator(scenario: Path, duration_s: str, tmp_path: Path, *,
+                           realtime: str = "4", fly_args: tuple[str, ...] = ()):
     """The simulator's vehicles and one fly for the whole fleet over loopback (with
-    ``fly_args``), flown to the end; both must exit 0. Returns fly's summary, its stderr and
-    the simulator's summary."""
+    ``fly_args``), both given ``duration_s``; their summaries go to ``tmp_path``/split.json
+    and fly.json. Returns (fly's exit code, stdout, stderr), (the simulator's)."""
     port = free_udp_port()
     sim = formation_popen(["run", str(scenario), "--duration", duration_s, "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", realtime, "--no-log",
@@ -291,8 +291,15 @@ def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: 
     time.sleep(0.5)
     fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
                      duration_s, "--summary", str(tmp_path / "fly.json"), *fly_args])
-    rc_fly, _, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
+    return _wait(fly, 60), _wait(sim, 60)
+
+
+def _split_flight(scenario: Path, duration_s: str, tmp_path: Path, *, realtime: str = "4",
+                  fly_args: tuple[str, ...] = ()):
+    """:func:`_fly_against_simulator` flown to the end; both must exit 0. Returns fly's
+    summary, its stderr and the simulator's summary."""
+    (rc_fly, _, err_fly), (rc_sim, _, err_sim) = _fly_against_simulator(
+        scenario, duration_s, tmp_path, realtime=realtime, fly_args=fly_args)
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
     return (json.loads((tmp_path / "fly.json").read_text()), err_fly,
             json.loads((tmp_path / "split.json").read_text()))
@@ -1092,8 +1099,8 @@ class Straight:
 
 def _fly_python_controllers(tmp_path, source: str, name: str, agent1_options: dict):
     """sine_python for 8 s, split: every agent flown by ``name`` from ``source`` (agent 1 with
-    ``agent1_options``) on a fly against the simulator. (fly's exit code, stdout, stderr, its
-    summary)."""
+    ``agent1_options``) on a fly against the simulator (:func:`_fly_against_simulator`). (fly's
+    exit code, stdout, stderr, its summary)."""
     import yaml
 
     (tmp_path / "ctl.py").write_text(source)
@@ -1103,15 +1110,7 @@ def _fly_python_controllers(tmp_path, source: str, name: str, agent1_options: di
     d["agents"][0]["controller"]["options"] = agent1_options
     scenario = tmp_path / "split.yaml"
     scenario.write_text(yaml.safe_dump(d))
-    port = free_udp_port()
-    sim = formation_popen(["run", str(scenario), "--duration", "8", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
-                           "--no-progress", "--summary", str(tmp_path / "split.json")])
-    time.sleep(0.5)
-    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", "8",
-                     "--summary", str(tmp_path / "fly.json")])
-    rc_fly, out_fly, err_fly = _wait(fly, 60)
-    _wait(sim, 60)
+    (rc_fly, out_fly, err_fly), _ = _fly_against_simulator(scenario, "8", tmp_path)
     return rc_fly, out_fly, err_fly, json.loads((tmp_path / "fly.json").read_text())
 
 

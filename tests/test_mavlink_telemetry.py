@@ -25,7 +25,8 @@ from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from conftest import SCENARIOS, run_cli
-from mavlink_support import LOOPBACK, formation_popen, free_udp_port, heard, read_tlog
+from mavlink_support import (LOOPBACK, formation_popen, free_udp_port,
+                             ground_station_hears, heard, read_tlog)
 
 mav = mavutil.mavlink
 AGENTS = (1, 2, 3)
@@ -302,27 +303,19 @@ def test_telemetry_keeps_its_rates_after_the_split_mode_start_gate(tmp_path):
     # pushed the message's next due time one interval further: after a 1 s wait (20 resends)
     # a ground station heard nothing for 2 s of flight and no HEARTBEAT for 20 s, so it
     # declared the link lost; fly, on the vehicles' link, missed the failsafe's mode change.
-    port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=255)
-    sim = formation_popen(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "4",
-                           "--realtime", "4", "--vehicles", f"udpin:{LOOPBACK}:{free_udp_port()}",
-                           "--vehicles-wait", "1", "--mavlink", f"udpout:{LOOPBACK}:{port}",
-                           "--no-log", "--no-progress"])
+    rc, stderr, msgs = ground_station_hears(
+        [str(SCENARIOS / "sine_pid.yaml"), "--duration", "4", "--realtime", "4", "--vehicles",
+         f"udpin:{LOOPBACK}:{free_udp_port()}", "--vehicles-wait", "1", "--no-log",
+         "--no-progress"])
+    assert rc == 0, stderr
     boot_ms = 0  # the simulated time of system 1's latest stamped message
     after_gate = defaultdict(list)  # type -> time_boot_ms of what came after t = 0
-    try:
-        for m in heard(gcs, sim, 60.0):
-            if m.get_srcSystem() != 1:
-                continue
-            boot_ms = getattr(m, "time_boot_ms", boot_ms)
-            if boot_ms > 0:
-                after_gate[m.get_type()].append(boot_ms)
-        rc = sim.wait(timeout=30)
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-        gcs.close()
-    assert rc == 0, sim.stderr.read()
+    for m in msgs:
+        if m.get_srcSystem() != 1:
+            continue
+        boot_ms = getattr(m, "time_boot_ms", boot_ms)
+        if boot_ms > 0:
+            after_gate[m.get_type()].append(boot_ms)
     gpi = after_gate["GLOBAL_POSITION_INT"]
     assert gpi and gpi[0] <= 200, gpi[:3]  # from the first tenth of a second of flight on
     assert max(b - a for a, b in zip(gpi, gpi[1:])) <= 200

@@ -726,25 +726,14 @@ def test_a_ground_station_hears_the_failure_in_one_line_not_the_traceback(tmp_pa
     """Live telemetry (--mavlink): the controller_failed event goes to the GCS as STATUSTEXT,
     as every event does; the multi-line traceback, which names no agent, went to every
     aircraft in 50-character chunks."""
-    from pymavlink import mavutil
-
-    from mavlink_support import LOOPBACK, formation_popen, free_udp_port, heard
+    from mavlink_support import ground_station_hears
 
     (tmp_path / "fails.py").write_text(FAILS_LATER)
     scenario = _scenario(tmp_path, "fails.py:FailsLater")
-    port = free_udp_port()
-    gcs = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{port}", source_system=255)
-    sim = formation_popen(["run", str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}",
-                           "--realtime", "4", "--no-log", "--no-progress"])
-    try:
-        texts = [(m.get_srcSystem(), m.text) for m in heard(gcs, sim, 60.0)
-                 if m.get_type() == "STATUSTEXT"]
-        rc = sim.wait(timeout=30)
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-        gcs.close()
-    assert rc == 1, sim.stderr.read()
+    rc, stderr, msgs = ground_station_hears([str(scenario), "--realtime", "4", "--no-log",
+                                             "--no-progress"])
+    assert rc == 1, stderr
+    texts = [(m.get_srcSystem(), m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
     assert any(sid == 1 and t.startswith("agent 1's python controller raised ZeroDivision")
                for sid, t in texts), texts
     assert not any("Traceback" in t or "fails.py\"" in t for _, t in texts), texts
