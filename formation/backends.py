@@ -24,10 +24,11 @@ both backends), and the caller decides what a failed job means.
 
 Interrupts: inside a Runner, SIGTERM is turned into KeyboardInterrupt, so it ends a job
 command as Ctrl-C does (exit 130 through the CLI); signals within ``INTERRUPT_BURST_S`` of
-the first are the same interrupt (``timeout`` signals the command, then its process group). Either way the Runner hands out nothing
-more, asks every local worker to stop (SIGTERM: a run in progress ends at its next tick with
-its log closed, see ``orchestrator``), kills those still there after ``STOP_GRACE_S``, and
-waits for them, so no worker outlives the command; pending Ray tasks are cancelled.
+the first are the same interrupt (``timeout`` signals the command, then its process group).
+Either way the Runner hands out nothing more, asks every local worker to stop (SIGTERM: a
+run in progress ends at its next tick with its log closed, see ``orchestrator``), kills those
+still there after ``STOP_GRACE_S``, and waits for them, so no worker outlives the command;
+pending Ray tasks are cancelled.
 """
 
 from __future__ import annotations
@@ -227,14 +228,14 @@ class Runner:
             before = None
         if self.spec.name == "ray":
             self._start_ray()   # ray.init replaces the SIGTERM handler with its own exit(1)
-        self._sigterm_as_interrupt(before)
+        self._signals_as_interrupt(before)
         return self
 
     def __exit__(self, *exc) -> None:
         try:
             self.close(interrupted=exc[0] is not None)
         finally:
-            self._restore_sigterm()
+            self._restore_signals()
 
     def close(self, *, interrupted: bool = False) -> None:
         if self._local:
@@ -257,7 +258,7 @@ class Runner:
         return self._map_local(fn, jobs, progress)
 
     # -------------------------------------------------------------- signals
-    def _sigterm_as_interrupt(self, before: Any) -> None:
+    def _signals_as_interrupt(self, before: Any) -> None:
         # Left to its default, SIGTERM would end this process on the spot (exit 143) and
         # leave the workers flying; as KeyboardInterrupt it goes through the same cleanup
         # as Ctrl-C. A handler the caller installed is theirs: left alone (one that a Ray
@@ -277,7 +278,7 @@ class Runner:
         except ValueError:  # not the main thread: signals are not ours to handle
             return
 
-    def _restore_sigterm(self) -> None:
+    def _restore_signals(self) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous = {}

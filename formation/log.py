@@ -79,6 +79,7 @@ _AGENT_FIELDS: tuple[str, ...] = (
     "gps_error_m",
 )
 
+
 def agent_values_limit() -> int:
     """How many values (a controller's internals) a ``/uavN/state`` message holds beside its
     own fields."""

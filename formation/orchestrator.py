@@ -496,6 +496,15 @@ class Simulation:
         return s
 
 
+def controller_failure(summary: dict) -> tuple[str, str | None] | None:
+    """A ``controller_failed`` run's one line and the user's traceback (None if it had none),
+    from its summary's events; None for a run that did not end so."""
+    events = {e["name"]: e["message"] for e in summary.get("events", ())}
+    if "controller_failed" not in events:
+        return None
+    return events["controller_failed"], events.get("controller_traceback")
+
+
 def build_agent_controller(loaded: LoadedScenario, index: int, *,
                            outer_dt_s: float | None = None):
     """Load agent ``index``'s airframe and build its controller; errors point into the file.

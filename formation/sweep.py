@@ -21,9 +21,7 @@ in sweep.json. "Worst" is the lowest value for figures where more is better (sep
 packets received, simulated time, agents alive) and the highest for everything else (errors,
 times to join, drop counts); a figure that is missing in a run (a failed run's, the NaN
 ``min_separation_m`` of a lone aircraft, every figure of a run ``interrupted`` on its own or
-``controller_failed``) is
-counted as ``missing``. The time of an event that
-may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
+``controller_failed``) is counted as ``missing``. The time of an event that may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
 has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
 such runs as ``never``; if any, the worst is ``never`` (``null`` in sweep.json, with
 ``worst_run`` the first such run), and the median counts them as later than any time (``never``
@@ -668,9 +666,11 @@ def result_row(job: dict, result: Any) -> dict:
         row["error"] = result.message
         return row
     row["status"] = result["status"]
+    from formation.orchestrator import controller_failure
+
     # a user controller's failure says what failed where, as `formation run` prints it
-    row["error"] = next((e["message"] for e in result.get("events", ())
-                         if e["name"] == "controller_failed"), None)
+    failure = controller_failure(result)
+    row["error"] = failure[0] if failure else None
     row["log"] = job["log_path"]
     row.update(flatten(result))
     return row

@@ -134,7 +134,7 @@ class _Progress:
 
 def execute(args: argparse.Namespace) -> int:
     from formation.logproc import LogWriterError
-    from formation.orchestrator import RunStatus
+    from formation.orchestrator import RunStatus, controller_failure
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
@@ -209,13 +209,13 @@ def execute(args: argparse.Namespace) -> int:
         print(f"log: {log_path}")
     if summary_path:
         print(f"summary: {summary_path}")
-    if result.status == RunStatus.CONTROLLER_FAILED:
+    failure = controller_failure(s)
+    if failure is not None:
         # why, where the user's traceback went: the status line alone named no agent or line
-        events = {e["name"]: e["message"] for e in s["events"]}
+        line, traceback = failure
         kept = [f"/events of {log_path}"] if log_path else []
         kept += [f"events of {summary_path}"] if summary_path else []
-        traceback = events.get("controller_traceback")
-        print(f"formation run: {events['controller_failed']}"
+        print(f"formation run: {line}"
               + (f" (traceback in the {' and the '.join(kept)})" if traceback and kept
                  else ""), file=sys.stderr)
         if traceback and not kept:  # nothing else keeps it

@@ -255,14 +255,15 @@ class UserController:
         # a NaN passes the clip, so the loss it causes can name it
         return ControllerOutput(self.limits.clip(out.commands), out.internals)
 
-    def _raised(self, time_s: float, exc: Exception) -> ControllerFailure:
+    def _raised(self, time_s: float, exc: BaseException) -> ControllerFailure:
         tb = exc.__traceback__.tb_next if exc.__traceback__ is not None else None  # not ours
         frames = traceback.extract_tb(tb)
         # Where in the user's code: the innermost frame in the folder of the module that
         # defines the controller's class, else the innermost that is no library's (numpy's, the
         # standard library's, this package's), else the innermost.
         code_dir = _code_dir(self.inner)
-        real = [os.path.realpath(f.filename) for f in frames]
+        real = [f.filename if f.filename.startswith("<") else os.path.realpath(f.filename)
+                for f in frames]
         own = ([f for f, r in zip(frames, real) if code_dir and r.startswith(code_dir)]
                or [f for f, r in zip(frames, real) if not _library_file(r)] or frames)
         at = (f" at {_shown_path(own[-1].filename, code_dir)}:{own[-1].lineno} in "

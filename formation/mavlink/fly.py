@@ -606,8 +606,9 @@ class _Flight:
             except ControllerFailure as exc:
                 # A python controller raised (or broke the protocol) mid-flight: a traceback
                 # here ended fly with no summary and the aircraft on their last targets.
-                # Nothing is sent for this step; the flight ends as for a bad command, and
-                # the aircraft's failsafe takes over.
+                # Nothing more is sent for this step (the aircraft whose controllers ran
+                # before it have their targets); the flight ends as for a bad command, and the
+                # aircraft's failsafe takes over.
                 if exc.details:
                     print(exc.details, end="", file=sys.stderr)
                 self.bad_command = exc.message
