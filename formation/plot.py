@@ -12,7 +12,8 @@ Reads only the log (never imports the simulator): the numeric channels ``/uavN/s
 * ``decision.png`` – observation, action and selector of each aircraft, and the global state;
 * ``reference.png`` – reference speed (m/s) and heading (deg).
 
-``--svg`` writes SVG files as well.
+``--svg`` writes SVG files as well. ``formation plot SWEEP`` (a sweep's folder or its
+``sweep.json``) draws a sweep's runs instead: :mod:`formation.sweepplot`.
 """
 
 from __future__ import annotations
@@ -431,9 +432,12 @@ def _pair_distance(a: Series, b: Series) -> tuple[list[float], list[float]]:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", type=Path, help="MCAP log of a flight")
+    parser.add_argument("log", type=Path, metavar="LOG_OR_SWEEP",
+                        help="MCAP log of a flight, or a sweep's --out folder (or its "
+                             "sweep.json): the distributions of its runs")
     parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default: LOG_plots next to the log)")
+                        help="output directory (default: LOG_plots next to the log; a "
+                             "sweep's: plots/ in its folder)")
     parser.add_argument("--svg", action="store_true", help="also write SVG files")
 
 
@@ -441,7 +445,7 @@ def _extensions(svg: bool) -> tuple[str, ...]:
     return ("png", "svg") if svg else ("png",)
 
 
-def check_out_dir(out: Path, *, svg: bool = False) -> None:
+def check_out_dir(out: Path, *, svg: bool = False, figures: tuple[str, ...] = FIGURES) -> None:
     """Refuse, before the log is read, an output directory that cannot be made, or one in
     which a figure's name is taken by something that is not a file."""
     for p in (out, *out.parents):
@@ -451,7 +455,7 @@ def check_out_dir(out: Path, *, svg: bool = False) -> None:
                         else f"--out cannot be created: {p} is not a directory")
                 raise ConfigError(what, source=str(out), field="out")
             break
-    for stem in FIGURES:
+    for stem in figures:
         for ext in _extensions(svg):
             target = out / f"{stem}.{ext}"
             if target.exists() and not target.is_file():
@@ -472,10 +476,24 @@ def require_matplotlib() -> None:
 
 def execute(args: argparse.Namespace) -> int:
     path: Path = args.log
+    if path.is_dir() or path.suffix.lower() == ".json":
+        return _plot_sweep(args)
     out = args.out if args.out is not None else path.with_name(path.stem + "_plots")
     require_matplotlib()
     check_out_dir(out, svg=args.svg)
     data = read_flight(path)
     written = make_figures(data, out, svg=args.svg)
     print(f"{len(written)} figures in {out}")
+    return EXIT_OK
+
+
+def _plot_sweep(args: argparse.Namespace) -> int:
+    from formation import sweepplot
+
+    require_matplotlib()
+    out = args.out if args.out is not None else sweepplot.default_out(args.log)
+    check_out_dir(out, svg=args.svg, figures=sweepplot.FIGURES)
+    data = sweepplot.read_sweep(args.log)
+    written = sweepplot.make_figures(data, out, svg=args.svg)
+    print(f"{len(written)} figures of {sum(s.runs for s in data.sets)} runs in {out}")
     return EXIT_OK

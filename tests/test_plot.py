@@ -199,7 +199,9 @@ def test_without_svg_an_svg_name_taken_by_a_directory_does_not_matter(log_path, 
 
 def test_a_directory_given_as_the_log_is_named_so(tmp_path, capsys):
     code, err = _plot_cli([str(tmp_path), "--out", str(tmp_path / "figs")], capsys)
-    assert code == 2 and err == [f"formation plot: {tmp_path}: is a directory, not a log"], err
+    assert code == 2 and err == [f"formation plot: {tmp_path}: is a directory without "
+                                 "sweep.json: not a flight's log, nor the --out of a sweep "
+                                 "that has ended (its table is written at the end)"], err
 
 
 def test_without_matplotlib_it_is_one_line_exit_2_and_nothing_made(log_path, tmp_path):
