@@ -117,18 +117,111 @@ def _controller_files(loaded) -> tuple[dict[str, str], list[tuple[str, str, byte
         meta[f"controller_agent{spec.id}"] = f"{factory} sha256:{file_sha256(path)}"
         _attach_once(attachments, attached, CONTROLLER_ATTACHMENT_PREFIX, spec.id, path,
                      "text/x-python")
+        folder = path.resolve().parent
+        modules = controller_modules(path)
+        if modules:
+            meta[f"controller_agent{spec.id}_modules"] = ", ".join(
+                f"{m.relative_to(folder).as_posix()} sha256:{file_sha256(m)}" for m in modules)
+        for m in modules:
+            _attach_once(attachments, attached, CONTROLLER_ATTACHMENT_PREFIX, spec.id, m,
+                         "text/x-python", shown=m.relative_to(folder).as_posix())
     return meta, attachments
 
 
+def controller_modules(path: Path) -> list[Path]:
+    """The Python files beside a controller file that it imports, directly or through one
+    another (``import helpers``, ``from lab.filters import Kalman``: ``helpers.py``,
+    ``lab/__init__.py``, ``lab/filters.py``), sorted by path.
+
+    Found by reading the files' import statements, not by what the process has imported: a
+    sweep worker holds the modules of every run it flew, and the same run flown alone must log
+    the same files. An import inside a function counts (it runs when the function does); a
+    name the process has already imported from elsewhere (the standard library's ``json``) is
+    what Python gives, whatever file of that name is beside the controller. ``importlib``
+    calls are not seen."""
+    folder = path.resolve().parent
+    found: set[Path] = set()
+    todo = [path.resolve()]
+    while todo:
+        source = todo.pop()
+        for name in _imported_names(source, folder):
+            for target in _beside(name, folder):
+                if target not in found:
+                    found.add(target)
+                    todo.append(target)
+    found.discard(path.resolve())
+    return sorted(found)
+
+
+def _imported_names(source: Path, folder: Path) -> list[str]:
+    """Dotted module names ``source`` imports (a ``from X import y`` names both ``X`` and
+    ``X.y``: ``y`` may be a submodule). Relative imports are resolved within ``folder``."""
+    import ast
+
+    try:
+        tree = ast.parse(source.read_bytes(), filename=str(source))
+    except (SyntaxError, ValueError, OSError):  # it was imported, so this is a race: skip
+        return []
+    package = source.parent.relative_to(folder).parts  # () for the folder's own files
+    names: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.extend(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                up = len(package) - (node.level - 1)
+                if up < 0:
+                    continue
+                base = ".".join([*package[:up], *(node.module.split(".") if node.module
+                                                   else ())])
+            else:
+                base = node.module or ""
+            if base:
+                names.append(base)
+            names.extend(f"{base}.{alias.name}" if base else alias.name
+                         for alias in node.names if alias.name != "*")
+    return names
+
+
+def _beside(name: str, folder: Path) -> list[Path]:
+    """The files beside the controller that importing ``name`` runs: each package's
+    ``__init__.py`` on the way and the module itself; none if ``name`` is not there or the
+    process has its top package from elsewhere."""
+    parts = name.split(".")
+    loaded = sys.modules.get(parts[0])
+    loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
+    if loaded_file is not None and \
+            not Path(loaded_file).resolve().is_relative_to(folder):
+        return []
+    files: list[Path] = []
+    here = folder
+    for part in parts:
+        package_init = here / part / "__init__.py"
+        module_file = here / f"{part}.py"
+        if package_init.is_file():
+            files.append(package_init.resolve())
+            here = here / part
+        elif module_file.is_file():
+            files.append(module_file.resolve())
+            break
+        elif (here / part).is_dir():  # a namespace package: a folder without __init__.py
+            here = here / part
+        else:
+            break
+    return [f for f in files if f.is_relative_to(folder)]
+
+
 def _attach_once(attachments: list[tuple[str, str, bytes]], attached: dict[Path, str],
-                 prefix: str, agent_id: int, path: Path, media_type: str) -> None:
-    """Attach ``path`` unless already attached: by the name the scenario gives it, numbered by
-    the agent if two files share a name."""
+                 prefix: str, agent_id: int, path: Path, media_type: str,
+                 shown: str | None = None) -> None:
+    """Attach ``path`` unless already attached: by the name the scenario gives it (or
+    ``shown``), numbered by the agent if two files share a name."""
     key = path.resolve()
     if key in attached:
         return
-    name = f"{prefix}{path.name}"
+    shown = shown or path.name
+    name = f"{prefix}{shown}"
     if name in attached.values():
-        name = f"{prefix}agent{agent_id}-{path.name}"
+        name = f"{prefix}agent{agent_id}-{shown}"
     attached[key] = name
     attachments.append((name, media_type, path.read_bytes()))
