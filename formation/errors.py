@@ -77,11 +77,13 @@ class ControllerFailure(FormationError, RuntimeError):
     fly or log after a first step that could: the flight fails there, with the status
     ``controller_failed``, and its log and summary are kept (a lab debugging its controller
     wants the flight up to the failure). ``str()`` is one line: the agent, the time, what
-    went wrong and where in the user's code; ``details`` the user's traceback, for the log."""
+    went wrong and where in the user's code; ``details`` the user's traceback, for the log.
+    A ``close()`` that raised after the flight is recorded as one too (``time_s`` None), not
+    raised: the flight it would fail has happened."""
 
     exit_code = EXIT_FLIGHT_FAILED
 
-    def __init__(self, message: str, *, agent_id: int, time_s: float,
+    def __init__(self, message: str, *, agent_id: int, time_s: float | None = None,
                  details: str = "") -> None:
         self.message = " ".join(str(message).split())
         self.agent_id = agent_id

@@ -145,6 +145,11 @@ class Controller(Protocol):
 
     A controller never sees a JSBSim object, and keeps no clock of its own: time comes in
     ``ControllerInput``.
+
+    A user controller (``type: python``) may also have ``close() -> None``, not part of this
+    protocol since the project's controllers hold nothing to release: if it has one, it is
+    called once when the flight ends, whatever the ending (see
+    ``formation.control.plugin``).
     """
 
     def reset(self, initial: ControllerInput) -> None: ...

@@ -117,8 +117,6 @@ class Simulation:
         if log_writer not in LOG_WRITERS:
             raise ValueError(f"log_writer must be one of {LOG_WRITERS}, got {log_writer!r}")
         self.log_writer = log_writer
-        from formation.fdm import Aircraft
-
         sc: Scenario = loaded.scenario
         self.scenario = sc
         self.loaded = loaded
@@ -150,43 +148,71 @@ class Simulation:
         self.agents: dict[int, _Agent] = {}
         radios = {}
         self.observers = list(observers)
-        for index, spec in enumerate(sc.agents):
-            airframe, controller = build_agent_controller(loaded, index)
-            if controller_factory is not None:
-                controller = controller_factory(spec.id, controller)
-            aircraft = Aircraft(airframe, agent_id=spec.id, origin=self.origin,
-                                integration_rate_hz=r.integration_hz,
-                                seed=_aircraft_seed(sc.seed, spec.id),
-                                wind_ned_mps=sc.environment.wind_ned_mps,
-                                turbulence_severity=sc.environment.turbulence.severity)
-            init = spec.initial
-            try:
-                aircraft.initialise(InitialState(north_m=init.north_m, east_m=init.east_m,
-                                                 altitude_m=init.altitude_m,
-                                                 heading_rad=math.radians(init.heading_deg),
-                                                 airspeed_mps=init.airspeed_mps),
-                                    trim_cache=trim_cache)
-            except TrimError as exc:
-                raise loaded.doc.error(f"agent {spec.id} cannot start here: {exc}",
-                                       ("agents", index, "initial")) from None
-            sensor = GpsSensor(sc.sensors.gps, seed=sc.seed, agent_id=spec.id,
-                               outer_dt_s=self.outer_dt_s)
-            radio = AgentRadio(spec.id, self.origin)
-            radios[spec.id] = radio
-            self.agents[spec.id] = _Agent(spec.id, aircraft, sensor, radio, controller,
-                                          base_sigma_m=sc.sensors.gps.sigma_m,
-                                          user_controller=spec.controller.type == "python")
+        self.events: list[dict] = []
+        self.log = None
+        try:
+            self._build_agents(loaded, controller_factory, trim_cache, radios)
+        except BaseException:
+            # bad input further on (an agent that cannot start where the file puts it): the
+            # user controllers built so far are closed, as a flight's are at its end
+            self.close_controllers()
+            raise
         self.link = RadioLink(radios, range_m=sc.radio_range_m,
                               loss_probability=sc.radio.loss_probability,
                               latency_s=sc.radio.latency_s, seed=sc.seed)
         self.metrics = RunMetrics(agent_ids, m.eps_d_m)
-        self.events: list[dict] = []
         self._faults = FaultSchedule(sc)
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
-        self.log = None
         self._stop_flag = StopFlag()
+
+    def _build_agents(self, loaded: LoadedScenario, controller_factory, trim_cache,
+                      radios: dict) -> None:
+        from formation.control.plugin import close_controllers
+
+        for index, spec in enumerate(self.scenario.agents):
+            airframe, controller = build_agent_controller(loaded, index)
+            if controller_factory is not None:
+                replaced, controller = controller, controller_factory(spec.id, controller)
+                if replaced is not controller:
+                    # split mode flies another process's outer loop: the scenario's own,
+                    # built to check it, holds what its factory opened until closed
+                    close_controllers({spec.id: replaced})
+            try:
+                self._build_agent(loaded, index, airframe, controller, trim_cache, radios)
+            except BaseException:
+                close_controllers({spec.id: controller})  # not yet one of self.agents
+                raise
+
+    def _build_agent(self, loaded: LoadedScenario, index: int, airframe, controller,
+                     trim_cache, radios: dict) -> None:
+        from formation.fdm import Aircraft
+
+        sc, r = self.scenario, self.scenario.rates
+        spec = sc.agents[index]
+        aircraft = Aircraft(airframe, agent_id=spec.id, origin=self.origin,
+                            integration_rate_hz=r.integration_hz,
+                            seed=_aircraft_seed(sc.seed, spec.id),
+                            wind_ned_mps=sc.environment.wind_ned_mps,
+                            turbulence_severity=sc.environment.turbulence.severity)
+        init = spec.initial
+        try:
+            aircraft.initialise(InitialState(north_m=init.north_m, east_m=init.east_m,
+                                             altitude_m=init.altitude_m,
+                                             heading_rad=math.radians(init.heading_deg),
+                                             airspeed_mps=init.airspeed_mps),
+                                trim_cache=trim_cache)
+        except TrimError as exc:
+            raise loaded.doc.error(f"agent {spec.id} cannot start here: {exc}",
+                                   ("agents", index, "initial")) from None
+        sensor = GpsSensor(sc.sensors.gps, seed=sc.seed, agent_id=spec.id,
+                           outer_dt_s=self.outer_dt_s)
+        radio = AgentRadio(spec.id, self.origin)
+        radios[spec.id] = radio
+        self.agents[spec.id] = _Agent(spec.id, aircraft, sensor, radio, controller,
+                                      base_sigma_m=sc.sensors.gps.sigma_m,
+                                      user_controller=spec.controller.type == "python")
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
@@ -253,12 +279,15 @@ class Simulation:
                                 exc.details)
             except BaseException:
                 # A bug must not also cost the record of the flight: close what is open.
+                self.close_controllers(tick * self.outer_dt_s)
                 for obs in self.observers:
                     obs.close()
                 if self.log is not None:
                     self.log.close(status="crashed", summary={"status": "crashed"})
                 raise
             sim_time_s = tick * self.outer_dt_s
+            # Whatever the ending, before the log closes, so a close() that raised is in it.
+            self.close_controllers(sim_time_s)
             if self.log is not None and any(
                     a.lost_time_s is not None and a.lost_time_s > self._scene_time_s + 1e-9
                     for a in self.agents.values()):
@@ -281,6 +310,26 @@ class Simulation:
                     exc.result = result  # only the record failed: the caller keeps the figures
                     raise
         return result
+
+    def close_controllers(self, time_s: float = 0.0) -> list[str]:
+        """Each user controller's ``close()``, once (a later call does nothing): the flight has
+        ended, or was never flown (``formation validate``). One that raised is a warning
+        event (``controller_close_failed``; its traceback ``controller_close_traceback``)
+        at ``time_s``, and does not change the run's status: the flight has happened.
+        Returns those warnings' lines. The project's controllers hold nothing to close, and
+        their runs log no event of it."""
+        from formation.control.plugin import close_controllers
+
+        lines = []
+
+        def failed(failure) -> None:
+            lines.append(failure.message)
+            self._event(time_s, "warning", "controller_close_failed", failure.message)
+            if failure.details:
+                self._event(time_s, "debug", "controller_close_traceback", failure.details)
+
+        close_controllers({aid: a.controller for aid, a in self.agents.items()}, failed)
+        return lines
 
     def _tick(self, k: int) -> bool:
         t = k * self.outer_dt_s
@@ -503,6 +552,13 @@ def controller_failure(summary: dict) -> tuple[str, str | None] | None:
     if "controller_failed" not in events:
         return None
     return events["controller_failed"], events.get("controller_traceback")
+
+
+def controller_close_failures(summary: dict) -> list[str]:
+    """The lines of a run's user controllers whose ``close()`` raised, from its summary's
+    events."""
+    return [e["message"] for e in summary.get("events", ())
+            if e["name"] == "controller_close_failed"]
 
 
 def build_agent_controller(loaded: LoadedScenario, index: int, *,

@@ -1,6 +1,7 @@
 """SIGINT/SIGTERM: one place that installs handlers for them over a block and restores the
 previous ones, used to hold them over a block that must not be cut off halfway
-(:func:`held_signals`) and to turn them into a flag that a loop polls (:func:`signals_to_flag`)."""
+(:func:`held_signals`), to turn them into a flag that a loop polls (:func:`signals_to_flag`) and
+to let them interrupt a call that may block (:func:`signals_interrupt`)."""
 
 from __future__ import annotations
 
@@ -84,4 +85,18 @@ def signals_to_flag(flag: StopFlag) -> Iterator[None]:
             if isinstance(hold, SignalHold) and hold.caught:
                 flag(hold.caught[-1], None)
                 hold.caught.clear()
+        yield
+
+
+def _interrupt(_signum, _frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def signals_interrupt() -> Iterator[None]:
+    """SIGINT/SIGTERM raise KeyboardInterrupt over the block, as a Ctrl-C does by default:
+    for a call of the user's that may block (a controller's ``close()`` joining a thread that
+    never ends) where a flag would be polled by nobody. Outside the main thread nothing is
+    installed."""
+    with _installed(_interrupt):
         yield

@@ -250,6 +250,13 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
         print(f"note: {out_dir / 'logs'}: {len(cut_short)} logs of runs the interrupt cut "
               f"short, not runs of this table: {', '.join(p.name for p in cut_short)}")
     print(f"table: {out_dir / 'sweep.csv'}  (and sweep.json)")
+    from formation.orchestrator import controller_close_failures
+
+    # the flights happened: a close() that raised changes no row, but is told, as run tells it
+    for job, res in zip(jobs, results):
+        if isinstance(res, dict):
+            for line in controller_close_failures(res):
+                print(f"formation sweep: run {job['run']}: {line}", file=sys.stderr)
     if interrupted is not None:
         raise interrupted
     return EXIT_FLIGHT_FAILED if failed else EXIT_OK
@@ -561,14 +568,18 @@ def _quoted(text: str) -> str:
 def validate_document(loaded, data: dict):
     """The checks ``formation run`` makes before flying: schema, semantics, airframes and
     controllers (policy files). Returns the LoadedScenario of ``data``."""
+    from formation.control.plugin import close_controllers
     from formation.orchestrator import build_agent_controller
     from formation.scenario import validate_document as validate_scenario
     from formation.yamlsrc import SourcedDocument
 
     doc = SourcedDocument(data=data, lines=loaded.doc.lines, source=loaded.doc.source)
     new = validate_scenario(doc, loaded.path)
-    for index in range(len(new.scenario.agents)):
-        build_agent_controller(new, index)
+    for index, spec in enumerate(new.scenario.agents):
+        # built to check them, not to fly: a python controller's close() releases what its
+        # factory opened (a thread it started kept the sweep from ever exiting)
+        _, controller = build_agent_controller(new, index)
+        close_controllers({spec.id: controller})
     return new
 
 

@@ -134,7 +134,7 @@ class _Progress:
 
 def execute(args: argparse.Namespace) -> int:
     from formation.logproc import LogWriterError
-    from formation.orchestrator import RunStatus, controller_failure
+    from formation.orchestrator import RunStatus, controller_close_failures, controller_failure
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
@@ -176,6 +176,8 @@ def execute(args: argparse.Namespace) -> int:
                 progress.close()
             if partial is not None:
                 partial.unlink(missing_ok=True)
+            for line in controller_close_failures({"events": sim.events}):
+                print(f"formation run: {line}", file=sys.stderr)
             raise
         except LogWriterError as exc:
             if progress is not None:
@@ -220,6 +222,13 @@ def execute(args: argparse.Namespace) -> int:
                  else ""), file=sys.stderr)
         if traceback and not kept:  # nothing else keeps it
             print(traceback, end="", file=sys.stderr)
+    # After the flight, so the run's status and exit code stand: one line each, the
+    # traceback where the controller_failed one goes
+    kept = [f"/events of {log_path}"] if log_path else []
+    kept += [f"events of {summary_path}"] if summary_path else []
+    for line in controller_close_failures(s):
+        print(f"formation run: {line}" + (f" (traceback in the {' and the '.join(kept)})"
+                                           if kept else ""), file=sys.stderr)
     if result.status == RunStatus.COMPLETED:
         return EXIT_OK
     if result.status == RunStatus.INTERRUPTED:

@@ -26,7 +26,10 @@ def execute(args: argparse.Namespace) -> int:
     # Build the run as `formation run` does, without a log and without flying: airframes,
     # controllers and policy files, and each aircraft's trim at its initial state (an agent
     # that cannot start where the file puts it passed validate and failed run before).
-    build_simulation(loaded, args.overrides, log_path=None)
+    sim = build_simulation(loaded, args.overrides, log_path=None)
+    # not flown: a python controller's close() releases what its factory opened
+    for line in sim.close_controllers():
+        print(f"formation validate: {line}", file=sys.stderr)
     sc = loaded.scenario
     from formation.scenario import late_event_warnings
 

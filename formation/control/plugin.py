@@ -10,8 +10,10 @@ controllers exactly as the simulator does. The scenario names a factory:
 ``NAME`` is called once per agent as ``NAME(context, **options)`` with a
 :class:`ControllerContext` and the scenario's ``options`` mapping, and returns an object with
 the :class:`~formation.interfaces.Controller` methods ``reset(ControllerInput)`` and
-``step(ControllerInput) -> ControllerOutput``. A class whose ``__init__`` takes
-``(context, **options)`` is such a factory. Whatever cannot be built (no such file or name, an
+``step(ControllerInput) -> ControllerOutput``, and optionally ``close()``: called once when
+the flight ends, whatever the ending, to release what the controller holds (a serial port, a
+socket, a thread). A class whose ``__init__`` takes ``(context, **options)`` is such a
+factory. Whatever cannot be built (no such file or name, an
 import that raises, an option the factory does not take, an object without ``step``) is bad
 input, named in one line by the scenario's file, line and field.
 
@@ -202,9 +204,10 @@ class UserController:
     ``where``: (source, line, field) of the scenario's ``factory``. A first output that breaks
     the protocol is bad input named there (:class:`ControllerOutputError`); a later one, or an
     exception from ``reset`` or ``step``, is :class:`ControllerFailure`: the flight fails there
-    (status ``controller_failed``) and keeps its log, where the traceback goes."""
+    (status ``controller_failed``) and keeps its log, where the traceback goes. :meth:`close`
+    calls the user's ``close()``, if it has one, once."""
 
-    __slots__ = ("inner", "agent_id", "limits", "where", "_checked")
+    __slots__ = ("inner", "agent_id", "limits", "where", "_checked", "_closed")
 
     def __init__(self, inner, agent_id: int, limits: FlightLimits,
                  where: tuple[str | None, int | None, str | None]) -> None:
@@ -213,6 +216,7 @@ class UserController:
         self.limits = limits
         self.where = where
         self._checked = False
+        self._closed = False
 
     # A Ctrl-C is the run's to handle (interrupted); anything else the user's code raises is
     # its failure: a sys.exit() there (SystemExit) ended the command silently, with exit 0 and
@@ -255,7 +259,36 @@ class UserController:
         # a NaN passes the clip, so the loss it causes can name it
         return ControllerOutput(self.limits.clip(out.commands), out.internals)
 
+    def close(self) -> ControllerFailure | None:
+        """The user's ``close()``, once (a later call does nothing), if the object has one;
+        what it raised, as the failure a step's would be (its line, the traceback), or None.
+        The flight has happened by then: the caller records the failure and ends as it was
+        going to. A KeyboardInterrupt in it (a Ctrl-C at a close() that blocks) is returned
+        too, so the other controllers are still closed and the log still written."""
+        if self._closed:
+            return None
+        self._closed = True
+        close = getattr(self.inner, "close", None)
+        if not callable(close):
+            return None
+        try:
+            close()
+        except BaseException as exc:  # noqa: BLE001 - whatever it raised is its failure
+            what, at, details = self._located(exc)
+            return ControllerFailure(
+                f"agent {self.agent_id}'s python controller's close() raised {what}{at}",
+                agent_id=self.agent_id, details=details)
+        return None
+
     def _raised(self, time_s: float, exc: BaseException) -> ControllerFailure:
+        what, at, details = self._located(exc)
+        return ControllerFailure(
+            f"agent {self.agent_id}'s python controller raised {what}{at}, t={time_s:.2f} s",
+            agent_id=self.agent_id, time_s=time_s, details=details)
+
+    def _located(self, exc: BaseException) -> tuple[str, str, str]:
+        """What ``exc`` is, where in the user's code (`` at FILE:LINE in NAME``, or empty) and
+        the traceback the log keeps."""
         tb = exc.__traceback__.tb_next if exc.__traceback__ is not None else None  # not ours
         frames = traceback.extract_tb(tb)
         # Where in the user's code: the innermost frame in the folder of the module that
@@ -277,9 +310,29 @@ class UserController:
                                     line=f.line) for f in frames])
         details = ("Traceback (most recent call last):\n" + "".join(shown.format())
                    + "".join(traceback.format_exception_only(type(exc), exc)))
-        return ControllerFailure(
-            f"agent {self.agent_id}'s python controller raised {what}{at}, t={time_s:.2f} s",
-            agent_id=self.agent_id, time_s=time_s, details=details)
+        return what, at, details
+
+
+def close_controllers(controllers: Mapping[int, Any], on_failure: Callable[
+        [ControllerFailure], None] = lambda failure: None) -> None:
+    """Each user controller's :meth:`UserController.close` (the project's controllers hold
+    nothing to release), in agent order, ``on_failure`` told of each that raised. SIGINT and
+    SIGTERM interrupt a close() meanwhile: a flag that the finished tick loop no longer polls
+    would leave a close() that blocks (joining a thread that never ends) unending."""
+    from formation.signals import signals_interrupt
+
+    for aid in sorted(controllers):
+        controller = controllers[aid]
+        if not isinstance(controller, UserController):
+            continue
+        try:
+            with signals_interrupt():
+                failure = controller.close()
+        except KeyboardInterrupt:  # landed outside the user's close(), in ours around it
+            failure = ControllerFailure(
+                f"agent {aid}'s python controller's close() was interrupted", agent_id=aid)
+        if failure is not None:
+            on_failure(failure)
 
 
 def _code_dir(controller: Any) -> str | None:

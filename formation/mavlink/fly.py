@@ -883,7 +883,19 @@ class _Sink:
 
 
 def execute(args: argparse.Namespace) -> int:
+    from formation.control.plugin import close_controllers
+
     flight = _Flight(args)  # bad input raises ConfigError here, before anything is sent
     stop = StopFlag()
     with signals_to_flag(stop):
-        return flight.run(stop)
+        try:
+            return flight.run(stop)
+        finally:
+            # Whatever the ending, as the simulator does; a close() that raised is told and
+            # changes nothing: the flight has happened (the aircraft's failsafe has it now)
+            def failed(failure) -> None:
+                if failure.details:
+                    print(failure.details, end="", file=sys.stderr)
+                print(f"formation fly: {failure.message}", file=sys.stderr)
+
+            close_controllers(flight.controllers, failed)
