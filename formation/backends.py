@@ -42,6 +42,7 @@ import pickle
 import signal
 import socket
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -530,6 +531,29 @@ def _worker_main(conn) -> None:
     # SIGTERMs the workers), so an idle worker must not die of it with a traceback. A run
     # in progress still hears it: the orchestrator installs its own handler while flying.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    before = threading.enumerate()
+    _serve(conn)
+    from formation.control.plugin import (LINGERING_THREADS_WAIT_S, lingering_threads,
+                                          threads_text)
+
+    threads = lingering_threads(before)
+    if threads:
+        # multiprocessing's exit joins every non-daemon thread, so a python controller's
+        # thread that never ends kept the worker alive until the parent killed it, a stop
+        # grace later; its results are sent, its logs closed: nothing is lost by leaving now
+        print(f"formation sweep: worker {os.getpid()} not waiting for thread(s) "
+              f"{threads_text(threads)}, still running {LINGERING_THREADS_WAIT_S:g} s after "
+              f"its last run (a python controller's close() should stop the threads it "
+              f"started)", file=sys.stderr)
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(0)
+
+
+def _serve(conn) -> None:
     while True:
         try:
             message = conn.recv_bytes()

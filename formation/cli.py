@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import os
 import sys
+import threading
+import traceback
 
 from formation import __version__
 from formation.errors import EXIT_BAD_INPUT, FormationError
@@ -53,6 +56,52 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    before = threading.enumerate()
+    try:
+        code = _execute(args)
+    except SystemExit as exc:
+        if _lingering(args.command, before):
+            _exit_now(exc.code if isinstance(exc.code, int) else 1)
+        raise
+    except BaseException:
+        if _lingering(args.command, before):
+            traceback.print_exc()
+            _exit_now(1)
+        raise
+    if _lingering(args.command, before):
+        _exit_now(code)
+    return code
+
+
+def _lingering(command: str, before: list[threading.Thread]) -> bool:
+    """Whether threads the command started (a python controller's, left running after its
+    close()) are still there after a short wait; if so, says which on stderr."""
+    from formation.control.plugin import (LINGERING_THREADS_WAIT_S, lingering_threads,
+                                          threads_text)
+
+    threads = lingering_threads(before)
+    if threads:
+        print(f"formation {command}: not waiting for thread(s) {threads_text(threads)}, "
+              f"still running {LINGERING_THREADS_WAIT_S:g} s after the command ended (a "
+              f"python controller's close() should stop the threads it started)",
+              file=sys.stderr)
+    return bool(threads)
+
+
+def _exit_now(code: int) -> None:
+    # Python's own exit joins every non-daemon thread, so a thread that never ends would
+    # keep the command from ever exiting: os._exit skips that join (and atexit hooks). Every
+    # file is closed by now (the run's log, its summary); only the standard streams are
+    # buffered. Making the threads daemons instead is not possible once they have started.
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def _execute(args: argparse.Namespace) -> int:
     try:
         return int(args._module.execute(args))
     except FormationError as exc:

@@ -1,6 +1,7 @@
 """A python controller's optional ``close()``: called once per agent when the flight ends,
 whatever the ending, in ``run``, ``sweep`` and ``fly``; one that raises is a warning in the
-log, not a failed flight. Real JSBSim flights, the controller files written into tmp_path."""
+log, not a failed flight; and threads a controller leaves running do not keep the command
+from ending. Real JSBSim flights, the controller files written into tmp_path."""
 
 from __future__ import annotations
 
@@ -174,6 +175,49 @@ def test_a_ctrl_c_at_a_close_that_blocks_ends_it_and_keeps_the_log(tmp_path: Pat
     names = [m["name"] for _, m in log.messages["/events"]]
     assert "controller_close_failed" in names and names[-2:] == ["end", "log.close"], names
     assert sorted(a for _, a in _closed(tmp_path)) == [1, 2, 3]
+
+
+def test_a_thread_left_running_does_not_keep_run_from_ending(tmp_path: Path) -> None:
+    """A controller whose non-daemon thread outlived its close() made `formation run` hang
+    forever after the flight (Python's exit joins such threads); now it waits briefly, names
+    the thread, and ends with the run's own exit code."""
+    scenario = _lab(tmp_path, "{thread: left}")
+    out = tmp_path / "t.mcap"
+    t0 = time.monotonic()
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)], timeout=40)
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - t0 < 40
+    line = [t for t in proc.stderr.splitlines() if "not waiting for" in t]
+    assert len(line) == 1 and "'lab-1' at lab.py:" in line[0] and "'lab-3'" in line[0], line
+    assert mcap_check.check_with_python_reader(out).metadata["summary"]["status"] == "completed"
+
+
+def test_a_thread_its_close_stops_ends_with_the_command_and_no_word(tmp_path: Path) -> None:
+    scenario = _lab(tmp_path, "{thread: stopped}")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log"], timeout=40)
+    assert proc.returncode == 0, proc.stderr
+    assert "not waiting for" not in proc.stderr, proc.stderr
+
+
+def test_a_sweep_whose_controllers_leave_threads_ends_with_its_whole_table(
+        tmp_path: Path) -> None:
+    """The sweep's parent (which builds each grid point's controllers to check them) and its
+    workers (multiprocessing's exit joins threads too) hung, or a worker was killed a stop
+    grace later; the table has every run."""
+    scenario = _lab(tmp_path, "{thread: left}")
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--workers", "2", "--no-progress",
+                    "--out", str(out)], timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [r["status"] for r in rows] == ["completed", "completed"]
+    assert "not waiting for thread(s) 'lab-1'" in proc.stderr, proc.stderr
+    # the runs' controllers and those built to check the grid: each closed once
+    closed = _closed(tmp_path)
+    per_agent = Counter()
+    for (_, agent), n in closed.items():
+        per_agent[agent] += n
+    assert per_agent == {1: 3, 2: 3, 3: 3}, closed
 
 
 def test_a_sweep_tells_a_close_that_raised_and_keeps_the_rows_status(tmp_path: Path) -> None:

@@ -36,10 +36,12 @@ import re
 import site
 import sys
 import sysconfig
+import threading
+import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Collection, Mapping
 
 import numpy as np
 
@@ -333,6 +335,50 @@ def close_controllers(controllers: Mapping[int, Any], on_failure: Callable[
                 f"agent {aid}'s python controller's close() was interrupted", agent_id=aid)
         if failure is not None:
             on_failure(failure)
+
+
+# How long, in all, a command waits at its end for the threads that its (user) controllers
+# started and did not stop: a close() that signals its thread to stop may return before the
+# thread has; one that never does must not keep the command from ending.
+LINGERING_THREADS_WAIT_S = 2.0
+
+
+def lingering_threads(before: Collection[threading.Thread], *,
+                      wait_s: float = LINGERING_THREADS_WAIT_S) -> list[threading.Thread]:
+    """Non-daemon threads alive now that were not in ``before``, after waiting up to
+    ``wait_s`` in all for them to end (a Ctrl-C ends the wait). Python's exit joins every
+    non-daemon thread, so one of these would keep the process from ever ending."""
+    known = set(before)
+    deadline = time.monotonic() + wait_s
+    current = threading.current_thread()
+    try:
+        for thread in threading.enumerate():
+            if thread in known or thread is current or thread.daemon:
+                continue
+            thread.join(max(0.0, deadline - time.monotonic()))
+    except KeyboardInterrupt:
+        pass
+    return [t for t in threading.enumerate()
+            if t not in known and t is not current and not t.daemon and t.is_alive()]
+
+
+def threads_text(threads: Collection[threading.Thread]) -> str:
+    """The threads by name and the line of code each is at now (its innermost frame outside
+    the standard library), for the line that says they are left running."""
+    frames = sys._current_frames()
+    parts = []
+    for thread in threads:
+        where = ""
+        frame = frames.get(thread.ident)
+        if frame is not None:
+            stack = traceback.extract_stack(frame)
+            own = [f for f in stack if not _library_file(
+                f.filename if f.filename.startswith("<") else os.path.realpath(f.filename))]
+            f = (own or stack)[-1] if stack else None
+            if f is not None:
+                where = f" at {_shown_path(f.filename, None)}:{f.lineno} in {f.name}"
+        parts.append(f"{thread.name!r}{where}")
+    return ", ".join(parts)
 
 
 def _code_dir(controller: Any) -> str | None:
