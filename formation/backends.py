@@ -199,14 +199,17 @@ def _guarded(fn: Callable[[Any], Any], job: Any) -> Any:
 
 
 def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], spec: BackendSpec, *,
-             progress: Callable[[int, int], None] | None = None) -> list[Any]:
+             progress: Callable[[int, int], None] | None = None,
+             on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
     """``[fn(job) for job in jobs]`` on the backend, in job order; failures as JobFailure.
 
-    ``fn`` must be a module-level function (it is pickled by reference). ``progress(done,
-    total)`` is called in this process as jobs finish.
+    ``fn`` must be a module-level function (it is pickled by reference). ``on_result(index,
+    result)`` and then ``progress(done, total)`` are called in this process as each job
+    finishes (a sweep journals its rows there, so a killed sweep loses only the runs in
+    flight).
     """
     with Runner(spec) as runner:
-        return runner.map(fn, jobs, progress=progress)
+        return runner.map(fn, jobs, progress=progress, on_result=on_result)
 
 
 class Runner:
@@ -251,12 +254,20 @@ class Runner:
         self._ray = None
 
     def map(self, fn: Callable[[Any], Any], jobs: Sequence[Any], *,
-            progress: Callable[[int, int], None] | None = None) -> list[Any]:
+            progress: Callable[[int, int], None] | None = None,
+            on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
         if not jobs:
             return []
+
+        def job_done(i: int, result: Any, done: int) -> None:
+            if on_result is not None:
+                on_result(i, result)
+            if progress is not None:
+                progress(done, len(jobs))
+
         if self.spec.name == "ray":
-            return self._map_ray(fn, jobs, progress)
-        return self._map_local(fn, jobs, progress)
+            return self._map_ray(fn, jobs, job_done)
+        return self._map_local(fn, jobs, job_done)
 
     # -------------------------------------------------------------- signals
     def _signals_as_interrupt(self, before: Any) -> None:
@@ -285,7 +296,7 @@ class Runner:
         self._previous = {}
 
     # -------------------------------------------------------------- local workers
-    def _map_local(self, fn, jobs, progress) -> list[Any]:
+    def _map_local(self, fn, jobs, job_done) -> list[Any]:
         results: list[Any] = [None] * len(jobs)
         todo = deque(range(len(jobs)))
         done = 0
@@ -294,8 +305,7 @@ class Runner:
             nonlocal done
             results[i] = result
             done += 1
-            if progress is not None:
-                progress(done, len(jobs))
+            job_done(i, result, done)
 
         try:
             while todo or any(w.job is not None for w in self._local):
@@ -330,7 +340,7 @@ class Runner:
                                                 f"while running this job ({worker.death()})")
                         finish(i, result)
         except BaseException as exc:
-            # Ctrl-C, SIGTERM (see __enter__) or a failing progress callback: the workers'
+            # Ctrl-C, SIGTERM (see __enter__) or a failing callback: the workers'
             # runs are abandoned, so end them now rather than let them fly on unobserved.
             with _second_interrupt_cuts_grace_only(exc):
                 self._end_workers(interrupted=True)
@@ -401,7 +411,7 @@ class Runner:
                               f"{type(exc).__name__}: {exc}", field="address") from None
         self._ray_started_here = True
 
-    def _map_ray(self, fn, jobs, progress) -> list[Any]:
+    def _map_ray(self, fn, jobs, job_done) -> list[Any]:
         ray = self._ray
         remote = ray.remote(num_cpus=1, max_retries=0)(_guarded)
         refs = [remote.remote(fn, job) for job in jobs]
@@ -419,8 +429,7 @@ class Runner:
                     except Exception as exc:  # noqa: BLE001 - worker died, task cancelled
                         results[i] = JobFailure("worker_lost", _one_line(exc)[:300])
                     done += 1
-                    if progress is not None:
-                        progress(done, len(jobs))
+                    job_done(i, results[i], done)
         except BaseException as exc:
             # On a cluster at --address the tasks would outlive this driver. Not force:
             # a running task gets KeyboardInterrupt, which ends a run with its log closed.

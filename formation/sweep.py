@@ -49,6 +49,17 @@ built. Ctrl-C or SIGTERM stops the sweep (exit 130): nothing more starts and the
 ended and left out. If any run had finished, the table holds those runs and sweep.json's
 ``sweep`` block says ``"interrupted": true`` with ``runs_done`` of ``runs_planned``.
 
+Each finished run's row is also appended to ``DIR/sweep.journal.jsonl`` (a header naming the
+sweep, then a JSON row a line, flushed), which is removed once the table is written: a sweep
+killed outright writes no table, and its journal is what is left of its runs. ``--resume``
+finishes a killed or interrupted sweep (or re-tables a complete one): the rows of its journal,
+else of its sweep.json, are kept (an ``interrupted`` or ``error`` run is flown again), the
+other runs are flown, and the table is the one the sweep flown straight through makes. Only a
+sweep of the same inputs (``sweep_identity``: every file its runs read and the versions, as
+each run's log provenance lists them, the ``--set`` values, the seeds and ``--keep-logs``) is
+resumed; any other is bad input, nothing touched. With nothing earlier in ``--out``,
+``--resume`` flies the whole sweep.
+
 Non-finite numbers (a ``--set radio.range_m=.inf``, the NaN ``min_separation_m`` of a lone
 aircraft) are the strings ``"inf"``, ``"-inf"`` and ``"nan"`` in sweep.json, which has no
 such numbers (strict JSON parsers reject ``Infinity``), and the same text in sweep.csv:
@@ -62,6 +73,7 @@ import contextlib
 import copy
 import csv
 import fcntl
+import hashlib
 import io
 import itertools
 import json
@@ -136,6 +148,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "(interrupted too, once a run has finished); with --keep-logs "
                              "its run logs are removed, without they are named in the report "
                              "as not this table's")
+    parser.add_argument("--resume", action="store_true",
+                        help="finish an earlier sweep of the same inputs and options into "
+                             "--out that was killed or interrupted: its finished runs (and "
+                             "their logs) are kept and only the others are flown; the table "
+                             "is then the one the sweep flown straight through makes. With "
+                             "nothing earlier in --out, the whole sweep is flown")
     parser.add_argument("--keep-logs", action="store_true",
                         help="keep each run's MCAP log in DIR/logs (about 55 kB per "
                              "simulated second of a three-aircraft run: 200 runs of 800 s "
@@ -147,6 +165,9 @@ def execute(args: argparse.Namespace) -> int:
     from formation.scenario import load_scenario
 
     backend = spec_from_args(args)
+    if args.resume and args.force:
+        raise ConfigError("--resume and --force: one keeps the earlier sweep's runs, the "
+                          "other replaces them", field="--resume")
     if args.seeds < 1:
         raise ConfigError("--seeds must be at least 1", field="seeds")
     loaded = load_scenario(args.scenario)
@@ -166,17 +187,25 @@ def execute(args: argparse.Namespace) -> int:
     out_dir = args.out or Path("logs") / f"sweep-{name}"
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
-    if not args.force:   # before the claim, so that a refused sweep writes nothing at all
+    identity = sweep_identity(grid, overrides, seeds, keep_logs=args.keep_logs)
+    # before the claim, so that a refused sweep writes nothing at all
+    if args.resume:
+        earlier_runs(out_dir, identity)
+    elif not args.force:
         _refuse_earlier_sweep(out_dir)
     with claim_out(out_dir):
-        if not args.force:   # an earlier sweep that ended between the check and the claim
+        # again: an earlier sweep may have ended (or been killed) between the check and claim
+        reused = earlier_runs(out_dir, identity) if args.resume else {}
+        if not args.force and not args.resume:
             _refuse_earlier_sweep(out_dir)
-        return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir)
+        return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir, identity, reused)
 
 
 def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
-           grid: list[GridPoint], seeds: list[int], out_dir: Path) -> int:
-    """The runs and the table of a sweep whose input is checked and whose --out is held."""
+           grid: list[GridPoint], seeds: list[int], out_dir: Path, identity: dict,
+           reused: dict[int, dict]) -> int:
+    """The runs and the table of a sweep whose input is checked and whose --out is held;
+    ``reused``: the rows of an earlier sweep of the same inputs (``--resume``), by run."""
     name = loaded.scenario.name
     for line in dict.fromkeys(w for point in grid for w in point.late_events):
         print(f"formation sweep: {line}", file=sys.stderr, flush=True)
@@ -184,30 +213,45 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
     if note:  # before the runs: a long sweep of identical runs can still be stopped
         print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
+    todo = [job for job in jobs if job["run"] not in reused]
     # A cluster at --address runs as many at once as it has CPUs, not this machine's count
     # or --workers (which only sizes a Ray instance started here): not known here, so None.
-    workers = None if backend.address else min(backend.workers or default_workers(), len(jobs))
+    workers = None if backend.address else \
+        min(backend.workers or default_workers(), max(1, len(todo)))
     progress = StderrProgress(f"sweep {name}", enabled=not args.no_progress)
     _prepare_out(out_dir, args.keep_logs)
     before = _log_files(out_dir / "logs")
+    rows_by_run = dict(reused)
+    journal = Journal(out_dir / JOURNAL, identity, [reused[r] for r in sorted(reused)])
+
+    def journalled(i: int, result: Any) -> None:
+        row = result_row(todo[i], result)
+        rows_by_run[row["run"]] = row
+        journal.add(row)
+
     t0 = time.perf_counter()
     interrupted = None
     try:
-        results = run_jobs(run_one, jobs, backend, progress=progress)
+        results = run_jobs(run_one, todo, backend, progress=progress,
+                           on_result=journalled) if todo else []
     except BatchInterrupted as exc:
         # Hours of a long sweep are not thrown away for a Ctrl-C: the runs that finished
         # are tabled (marked as a partial sweep), then the command ends as interrupted.
         interrupted = exc
         results = exc.results
     wall_s = time.perf_counter() - t0
-    rows = [result_row(job, res) for job, res in zip(jobs, results) if res is not None]
+    # in run order, as a sweep flown straight through has them: the table's columns are in
+    # the order the rows first name them
+    rows = [rows_by_run[r] for r in sorted(rows_by_run)]
     if interrupted is not None and not rows:
+        journal.remove()
         raise interrupted
     # The table is replaced, so the logs of an earlier sweep into this folder would sit beside
     # this one's with nothing to tell them apart: removed when this sweep keeps its own logs
     # (a folder of mixed runs), named otherwise (not deleted unasked: they may be all that
-    # is left of a long sweep).
-    finished = [job for job, res in zip(jobs, results) if res is not None]
+    # is left of a long sweep). A resumed sweep's earlier runs are this table's.
+    finished = [jobs[r] for r in sorted(reused)] + \
+        [job for job, res in zip(todo, results) if res is not None]
     earlier, cut_short = _stale_logs(out_dir / "logs", finished, before)
     if args.keep_logs:
         for path in earlier:
@@ -228,14 +272,19 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
                            for o in overrides],
             "backend": backend.name, "address": backend.address, "workers": workers,
             "wall_time_s": wall_s,
-            "runs_planned": len(jobs), "runs_done": len(rows),
+            "runs_planned": len(jobs), "runs_done": len(rows), "runs_reused": len(reused),
             "interrupted": interrupted is not None,
-            "random_sources": [list(point.random_sources) for point in grid]}
+            "random_sources": [list(point.random_sources) for point in grid],
+            "inputs_sha256": identity["inputs_sha256"], "keep_logs": args.keep_logs}
     sets = table.by_set()
     by_set = [{"parameters": params, "runs": len(part.rows), "statistics": part.statistics()}
               for params, part in sets] if len(sets) > 1 else []
     write_outputs(out_dir, table, stats, meta, by_set)
+    journal.remove()   # the table holds every row it had
     failed = [r for r in rows if r["status"] != "completed"]
+    if args.resume:
+        print(f"resumed: {len(reused)} of {len(jobs)} runs from the earlier sweep, "
+              f"{len(todo)} flown now")
     print(format_report(name, table, stats, meta, failed, by_set))
     if note:
         print(f"note: {note}")
@@ -267,16 +316,21 @@ def _refuse_earlier_sweep(out_dir: Path) -> None:
     table was replaced when the new sweep ended, so 2 runs of an interrupted sweep took the
     place of a complete table of 500, and runs in flight replaced same-named logs."""
     held = [name for name in ("sweep.csv", "sweep.json") if (out_dir / name).is_file()]
+    if (out_dir / JOURNAL).is_file():
+        held.append(f"{JOURNAL}, the rows of a sweep killed before its table")
     try:
         logs = _log_files(out_dir / "logs")
     except OSError as exc:   # a logs/ that cannot be listed cannot be checked either
         raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(out_dir / "logs"),
                           field="--out") from None
+    resumable = bool(held)   # a table or journal says which runs were done; logs do not
     if logs:
         held.append(f"{len(logs)} run logs in logs/")
     if held:
+        resume = "--resume to finish it (same inputs and options), " if resumable else ""
         raise ConfigError(f"holds an earlier sweep ({', '.join(held)}): give another --out, "
-                          f"or --force to replace it", source=str(out_dir), field="--out")
+                          f"{resume}or --force to replace it", source=str(out_dir),
+                          field="--out")
 
 
 # The claim of an --out folder by the sweep writing it, beside its table. Locked with flock,
@@ -330,6 +384,144 @@ def _prepare_out(out_dir: Path, keep_logs: bool) -> None:
     except OSError as exc:
         raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(out_dir),
                           field="--out") from None
+
+
+# ----------------------------------------------------------------------------- resume
+
+# The rows of a sweep as its runs finish, one JSON object a line after a header naming the
+# sweep's identity: a sweep killed outright (SIGKILL, a lost node, a power cut) writes no
+# table, and a week of runs was lost with it. Removed once the table is written.
+JOURNAL = "sweep.journal.jsonl"
+# Runs without an outcome, flown again by --resume: cut short by the interrupt, or failed
+# to run (a worker that died under them, a trim that could not be found: the latter fails
+# again, in a second)
+RERUN_STATUSES = ("interrupted", "error")
+
+
+def sweep_identity(grid: list[GridPoint], overrides: list[Override], seeds: list[int], *,
+                   keep_logs: bool) -> dict:
+    """What makes two sweeps the same for ``--resume``: the inputs of every parameter set's
+    runs (files and versions), the --set values, the seeds, and whether logs are kept."""
+    inputs = hashlib.sha256("\n".join(p.inputs_sha256 for p in grid).encode()).hexdigest()
+    identity = {"inputs_sha256": inputs, "seeds": seeds,
+                "parameters": [{"path": ".".join(o.path), "values": list(o.values)}
+                               for o in overrides],
+                "keep_logs": keep_logs}
+    # as a table or journal reads back (tuples as lists, inf as "inf"), to compare with one
+    return json.loads(json.dumps(_finite_json(identity), default=str, allow_nan=False))
+
+
+class Journal:
+    """``DIR/sweep.journal.jsonl``, rewritten whole (header and ``rows``) when the sweep
+    starts, then a line per finished run, flushed: a kill loses only the runs in flight."""
+
+    def __init__(self, path: Path, identity: dict, rows: list[dict]) -> None:
+        self.path = path
+        partial = path.with_name(path.name + ".partial")
+        with open(partial, "w", encoding="utf-8") as f:
+            f.write(json.dumps({"journal": 1, **identity}, allow_nan=False) + "\n")
+            for row in rows:
+                f.write(_journal_line(row))
+        # whole or not at all: a resumed sweep killed while this was written kept nothing
+        os.replace(partial, path)
+        self._file = open(path, "a", encoding="utf-8")
+
+    def add(self, row: dict) -> None:
+        self._file.write(_journal_line(row))
+        self._file.flush()
+
+    def remove(self) -> None:
+        self._file.close()
+        self.path.unlink(missing_ok=True)
+
+
+def _journal_line(row: dict) -> str:
+    return json.dumps(_finite_json(row), default=str, allow_nan=False) + "\n"
+
+
+def earlier_runs(out_dir: Path, identity: dict) -> dict[int, dict]:
+    """The rows of the earlier sweep in ``out_dir`` that ``--resume`` keeps, by run: from its
+    journal (killed) or else its sweep.json (interrupted, or complete); none if neither is
+    there. An earlier sweep of other inputs or options is bad input."""
+    journal, table = out_dir / JOURNAL, out_dir / "sweep.json"
+    if journal.is_file():
+        source = journal
+        try:
+            lines = journal.read_text(encoding="utf-8").splitlines()
+            theirs = json.loads(lines[0]) if lines else {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"cannot read the journal: {exc}", source=str(journal),
+                              line=1, field="--resume") from None
+        rows = []
+        for number, line in enumerate(lines[1:], start=2):
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                if number == len(lines):   # torn by the kill mid-line: that run flies again
+                    break
+                raise ConfigError("a damaged line", source=str(journal), line=number,
+                                  field="--resume") from None
+    elif table.is_file():
+        source = table
+        try:
+            doc = json.loads(table.read_text(encoding="utf-8"))
+            theirs, rows = dict(doc["sweep"]), list(doc["rows"])
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"cannot read the earlier sweep's table: {exc}",
+                              source=str(table), field="--resume") from None
+    else:
+        return {}
+    _same_sweep(theirs, identity, source)
+    return {row["run"]: _decoded(row) for row in rows
+            if isinstance(row, dict) and row.get("status") not in RERUN_STATUSES}
+
+
+def _same_sweep(theirs: dict, ours: dict, source: Path) -> None:
+    def refuse(what: str) -> None:
+        raise ConfigError(f"--resume: the earlier sweep here {what}: give the same options, "
+                          f"another --out, or --force to replace it", source=str(source),
+                          field="--resume")
+
+    if "inputs_sha256" not in theirs:
+        refuse("was written by a formation sweep that did not record its inputs")
+    if theirs.get("keep_logs") != ours["keep_logs"]:
+        refuse("kept its runs' logs (--keep-logs): give --keep-logs again"
+               if theirs.get("keep_logs") else "kept no logs: leave out --keep-logs")
+    if theirs.get("seeds") != ours["seeds"]:
+        refuse(f"flew seeds {_seed_text(theirs.get('seeds'))}, this one "
+               f"{_seed_text(ours['seeds'])} (--seeds, --seed-start)")
+    if theirs.get("parameters") != ours["parameters"]:
+        refuse(f"flew other --set values ({_sets_text(theirs.get('parameters'))}; this one "
+               f"{_sets_text(ours['parameters'])})")
+    if theirs.get("inputs_sha256") != ours["inputs_sha256"]:
+        refuse("flew other inputs (the scenario file, an airframe, a policy or a controller "
+               "file has changed since, or the formation or JSBSim version)")
+
+
+def _seed_text(seeds: Any) -> str:
+    if isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds):
+        return f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) \
+            else _short(seeds)
+    return _short(seeds)
+
+
+def _sets_text(parameters: Any) -> str:
+    try:
+        return " ".join(f"{p['path']}={','.join(_cell(v) for v in p['values'])}"
+                        for p in parameters) or "none"
+    except (TypeError, KeyError):
+        return _short(parameters)
+
+
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _decoded(row: dict) -> dict:
+    """A row as the run made it: sweep.json and the journal write inf and nan as strings
+    (strict JSON has no such numbers); a --set value or a message is text as given."""
+    return {k: _NON_FINITE[v] if isinstance(v, str) and v in _NON_FINITE and
+            not k.startswith("set.") and k not in ("status", "error", "log") else v
+            for k, v in row.items()}
 
 
 # ----------------------------------------------------------------------------- overrides
@@ -494,6 +686,7 @@ class GridPoint:
     data: dict                            # the overridden document
     random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
     late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle faults
+    inputs_sha256: str = ""               # of what its runs read (see sweep_identity)
 
 
 def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
@@ -512,8 +705,23 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
         points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
-                                tuple(late_event_warnings(new))))
+                                tuple(late_event_warnings(new)), _inputs_sha256(new)))
     return points
+
+
+def _inputs_sha256(loaded) -> str:
+    """One SHA-256 of what a run of ``loaded`` reads, as its log's provenance lists it: the
+    scenario file, each airframe's files, policies, a python controller's files, and the
+    formation and JSBSim versions."""
+    from formation.airframe import load_airframe
+    from formation.provenance import run_provenance
+
+    sc = loaded.scenario
+    airframes = {spec.airframe: load_airframe(spec.airframe) for spec in sc.agents}
+    policies = {spec.id: spec.controller.policy for spec in sc.agents
+                if getattr(spec.controller, "policy", None) is not None}
+    meta, _ = run_provenance(loaded, airframes, policies)
+    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()
 
 
 def _same_run_note(name: str, grid: list[GridPoint], n_seeds: int) -> str | None:

@@ -661,8 +661,9 @@ def test_a_sweep_into_the_folder_of_an_earlier_one_is_refused_without_force(
     proc = run_job_cli("sweep", [*base, "--keep-logs"])
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
+    resume = "" if keep == "logs" else "--resume to finish it (same inputs and options), "
     assert lines == [f"formation sweep: {out}: --out: holds an earlier sweep {held}: give "
-                     f"another --out, or --force to replace it"], proc.stderr
+                     f"another --out, {resume}or --force to replace it"], proc.stderr
     assert proc.stdout == "" and _tree(out) == before
 
 

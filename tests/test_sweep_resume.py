@@ -1,0 +1,161 @@
+"""``formation sweep --resume``: a sweep killed (SIGKILL: no table written) or interrupted
+(a table of the runs done) is finished by flying only the runs it lacks, and its table is then
+the table of the same sweep flown straight through, byte for byte; a resume against other
+inputs is refused."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import SCENARIOS
+from job_support import run_job_cli
+from test_sweep import _live_in_group, _sweep_process
+
+SCENARIO = SCENARIOS / "sine_pid.yaml"
+JOURNAL = "sweep.journal.jsonl"
+# 6 runs of 2 s that differ by seed (GPS noise), one at a time so that a kill lands mid-sweep
+SWEEP = ["--seeds", "3", "--set", "duration_s=2", "--set", "sensors.gps.sigma_m=0.5,1.5",
+         "--workers", "1"]
+
+
+def _sweep(out: Path, *extra: str):
+    return run_job_cli("sweep", [str(SCENARIO), *SWEEP, *extra, "--no-progress",
+                                 "--out", str(out)])
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("resume") / "straight"
+    proc = _sweep(out)
+    assert proc.returncode == 0, proc.stderr
+    assert not (out / JOURNAL).exists()          # the table holds every row: no journal left
+    return out
+
+
+def _journal_rows(out: Path) -> int:
+    try:
+        return max(0, len((out / JOURNAL).read_text().splitlines()) - 1)  # the header
+    except FileNotFoundError:
+        return 0
+
+
+def _killed_after(out: Path, rows: int, *, keep_logs: bool = False) -> None:
+    """Start the sweep and SIGKILL its whole group once ``rows`` runs are in its journal."""
+    with _sweep_process(out, *SWEEP, keep_logs=keep_logs) as proc:
+        deadline = time.monotonic() + 120
+        while _journal_rows(out) < rows:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the runs did not finish"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        assert not _live_in_group(proc.pid)
+    assert not (out / "sweep.csv").exists() and 2 <= _journal_rows(out) < 6
+
+
+def test_a_killed_sweep_resumed_is_the_straight_sweep(straight, tmp_path) -> None:
+    out = tmp_path / "killed"
+    _killed_after(out, 2)
+    done = _journal_rows(out)
+    # without --resume the journal is an earlier sweep, like a table
+    refused = _sweep(out)
+    assert refused.returncode == 2 and "--resume" in refused.stderr, refused.stderr
+    proc = _sweep(out, "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert f"resumed: {done} of 6 runs from the earlier sweep, {6 - done} flown now" \
+        in proc.stdout
+    assert (out / "sweep.csv").read_bytes() == (straight / "sweep.csv").read_bytes()
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["rows"] == json.loads((straight / "sweep.json").read_text())["rows"]
+    assert doc["sweep"]["runs_reused"] == done and doc["sweep"]["runs_done"] == 6
+    assert not (out / JOURNAL).exists()
+    # resumed again, nothing is left to fly: the same table
+    again = _sweep(out, "--resume")
+    assert again.returncode == 0 and "resumed: 6 of 6 runs" in again.stdout, again.stderr
+    assert (out / "sweep.csv").read_bytes() == (straight / "sweep.csv").read_bytes()
+
+
+def test_an_interrupted_sweeps_table_is_resumed_too(straight, tmp_path) -> None:
+    out = tmp_path / "interrupted"
+    with _sweep_process(out, *SWEEP, keep_logs=False) as proc:
+        deadline = time.monotonic() + 120
+        while _journal_rows(out) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["sweep"]["interrupted"] and not (out / JOURNAL).exists()
+    proc = _sweep(out, "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "sweep.csv").read_bytes() == (straight / "sweep.csv").read_bytes()
+    assert not json.loads((out / "sweep.json").read_text())["sweep"]["interrupted"]
+
+
+def test_kept_logs_are_kept_and_the_killed_runs_flown_again(straight, tmp_path) -> None:
+    out = tmp_path / "logs_kept"
+    _killed_after(out, 2, keep_logs=True)
+    before = {p.name: p.stat().st_ino for p in (out / "logs").glob("*.mcap")}
+    assert len(before) >= 2
+    refused = _sweep(out, "--resume")    # the earlier sweep kept its logs, this one would not
+    assert refused.returncode == 2 and "--keep-logs" in refused.stderr, refused.stderr
+    proc = _sweep(out, "--resume", "--keep-logs")
+    assert proc.returncode == 0, proc.stderr
+    logs = sorted(p.name for p in (out / "logs").iterdir())
+    assert logs == [f"run{i:04d}-seed{1 + i % 3}.mcap" for i in range(6)], logs
+    # the finished runs' logs are the ones they wrote, not flown again
+    assert all((out / "logs" / n).stat().st_ino == ino for n, ino in before.items())
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    straight_rows = json.loads((straight / "sweep.json").read_text())["rows"]
+    assert [{k: v for k, v in r.items() if k != "log"} for r in rows] == \
+        [{k: v for k, v in r.items() if k != "log"} for r in straight_rows]
+
+
+@pytest.mark.parametrize("change, expected", [
+    (["--seeds", "4"], "seeds"),
+    (["--set", "sensors.gps.sigma_m=0.5,2.5"], "sensors.gps.sigma_m"),
+    (["--force"], "--resume and --force"),
+])
+def test_a_resume_with_other_inputs_is_refused(tmp_path, change, expected) -> None:
+    out = tmp_path / "other"
+    _killed_after(out, 2)
+    journal = (out / JOURNAL).read_bytes()
+    args = [str(SCENARIO), *SWEEP, *change, "--resume", "--no-progress", "--out", str(out)]
+    # a later --seeds or --set replaces the earlier one of SWEEP (argparse: last wins for
+    # --seeds; --set of a key given twice is refused, so rebuild the list)
+    if change[0] == "--set":
+        args = [str(SCENARIO), "--seeds", "3", "--set", "duration_s=2", *change,
+                "--workers", "1", "--resume", "--no-progress", "--out", str(out)]
+    proc = run_job_cli("sweep", args)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
+    assert (out / JOURNAL).read_bytes() == journal and not (out / "sweep.csv").exists()
+
+
+def test_an_edited_scenario_is_not_resumed(tmp_path) -> None:
+    scenario = tmp_path / "mine.yaml"
+    scenario.write_text(SCENARIO.read_text())
+    out = tmp_path / "edited"
+    args = [str(scenario), "--seeds", "2", "--set", "duration_s=1", "--no-progress",
+            "--out", str(out)]
+    # a finished table, then the file changes under it
+    assert run_job_cli("sweep", args).returncode == 0
+    scenario.write_text(SCENARIO.read_text().replace("sigma_m: 0.0", "sigma_m: 0.5"))
+    proc = run_job_cli("sweep", [*args, "--resume"])
+    assert proc.returncode == 2 and "inputs" in proc.stderr, proc.stderr
+
+
+def test_resume_into_an_empty_folder_flies_the_whole_sweep(straight, tmp_path) -> None:
+    proc = _sweep(tmp_path / "fresh", "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "fresh" / "sweep.csv").read_bytes() == \
+        (straight / "sweep.csv").read_bytes()
+
