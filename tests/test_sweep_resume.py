@@ -102,7 +102,11 @@ def test_an_interrupted_sweeps_table_is_resumed_too(straight, tmp_path) -> None:
 def test_kept_logs_are_kept_and_the_killed_runs_flown_again(straight, tmp_path) -> None:
     out = tmp_path / "logs_kept"
     _killed_after(out, 2, keep_logs=True)
-    before = {p.name: p.stat().st_ino for p in (out / "logs").glob("*.mcap")}
+    # the runs in the journal: one whose log was renamed just before the kill, with its row
+    # not yet journalled, is flown again, as a run in flight is
+    journalled = [json.loads(line)["log"] for line in
+                  (out / JOURNAL).read_text().splitlines()[1:] if line.endswith("}")]
+    before = {Path(p).name: Path(p).stat().st_ino for p in journalled}
     assert len(before) >= 2
     refused = _sweep(out, "--resume")    # the earlier sweep kept its logs, this one would not
     assert refused.returncode == 2 and "--keep-logs" in refused.stderr, refused.stderr
