@@ -275,6 +275,9 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
             "runs_planned": len(jobs), "runs_done": len(rows), "runs_reused": len(reused),
             "interrupted": interrupted is not None,
             "random_sources": [list(point.random_sources) for point in grid],
+            # per parameter set, in grid order (run // seeds): a plot's eps_p line, a reader's
+            # count of runs closer than eps_p, without the scenario file
+            "margins_m": [dict(point.margins_m) for point in grid],
             "inputs_sha256": identity["inputs_sha256"], "keep_logs": args.keep_logs}
     sets = table.by_set()
     by_set = [{"parameters": params, "runs": len(part.rows), "statistics": part.statistics()}
@@ -687,6 +690,7 @@ class GridPoint:
     random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
     late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle faults
     inputs_sha256: str = ""               # of what its runs read (see sweep_identity)
+    margins_m: tuple[tuple[str, float], ...] = ()  # eps_d_m ... eps_c_m, as the set flies them
 
 
 def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
@@ -705,7 +709,8 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
         points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
-                                tuple(late_event_warnings(new)), _inputs_sha256(new)))
+                                tuple(late_event_warnings(new)), _inputs_sha256(new),
+                                tuple(new.scenario.formation.margins.model_dump().items())))
     return points
 
 

@@ -5,6 +5,10 @@ A robustness study is read as distributions, not as the report's median and wors
 ``SWEEP`` is the sweep's ``--out`` folder or its ``sweep.json``. Writes, into ``--out``
 (default ``plots/`` in the sweep's folder):
 
+Where sweep.json lists each set's margins (``margins_m``), the minimum separation is drawn
+against eps_p (each set's legend counts its runs closer than eps_p) and the steady-state error
+against eps_d, as dashed lines.
+
 * ``sweep_outcomes.png`` – how the runs ended (completed, aircraft lost, ...), per parameter
   set;
 * ``sweep_distributions.png`` – for the minimum separation, the steady-state error and the join
@@ -59,6 +63,7 @@ class RunSet:
     statuses: dict[str, int] = field(default_factory=dict)
     values: dict[str, list[float]] = field(default_factory=dict)
     never: dict[str, int] = field(default_factory=dict)  # runs in which the event never happened
+    margins_m: dict[str, float] = field(default_factory=dict)  # eps_d_m, eps_p_m, ... it flew
 
     def label(self) -> str:
         """``sigma_m=0.5, loss_probability=0.3``: each parameter by the shortest end of its
@@ -133,11 +138,16 @@ def read_sweep(path: Path) -> SweepData:
     parameters = meta.get("parameters") or []
     varying = [p["path"] for p in parameters
                if isinstance(p, dict) and len(p.get("values") or ()) > 1]
+    seeds = meta.get("seeds")
+    n_seeds = len(seeds) if isinstance(seeds, list) else 0
+    margins = meta.get("margins_m") if isinstance(meta.get("margins_m"), list) else []
     sets: dict[str, RunSet] = {}
     for row in sorted(rows, key=lambda r: r["run"]):
         params = {p: row.get(f"set.{p}") for p in varying}
         key = json.dumps(params, sort_keys=True, default=str)
-        run_set = sets.setdefault(key, RunSet(params))
+        if key not in sets:
+            sets[key] = RunSet(params, margins_m=_margins(margins, row["run"], n_seeds))
+        run_set = sets[key]
         run_set.runs += 1
         status = str(row.get("status"))
         run_set.statuses[status] = run_set.statuses.get(status, 0) + 1
@@ -151,10 +161,19 @@ def read_sweep(path: Path) -> SweepData:
             value = _number(row.get(col))
             if value is not None:
                 values.append(value)
-    seeds = meta.get("seeds")
-    return SweepData(scenario=str(meta.get("scenario", "sweep")),
-                     seeds=len(seeds) if isinstance(seeds, list) else 0,
+    return SweepData(scenario=str(meta.get("scenario", "sweep")), seeds=n_seeds,
                      varying=varying, sets=list(sets.values()))
+
+
+def _margins(margins: list, run: Any, n_seeds: int) -> dict[str, float]:
+    """The margins of ``run``'s parameter set: sweep.json lists them per set in grid order,
+    ``n_seeds`` runs a set (none in a sweep.json from before they were recorded)."""
+    if not n_seeds or not isinstance(run, int) or not 0 <= run // n_seeds < len(margins):
+        return {}
+    entry = margins[run // n_seeds]
+    if not isinstance(entry, dict):
+        return {}
+    return {k: float(v) for k, v in entry.items() if _number(v) is not None}
 
 
 def _number(value: Any) -> float | None:
@@ -246,6 +265,9 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
             text = s.label() if len(data.sets) > 1 else f"{len(xs)} runs"
             if never:
                 text += f" ({never} never)"
+            eps_p = s.margins_m.get("eps_p_m") if col == "min_separation_m" else None
+            if eps_p is not None:
+                text += f" ({sum(x < eps_p for x in xs)} closer than eps_p)"
             if xs:
                 ys = [(i + 1) / total for i in range(len(xs))]
                 # a step up at each run's value, from 0 left of the first
@@ -258,6 +280,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
         if not drew:
             ax.text(0.5, 0.5, "no run has a value", ha="center", va="center",
                     transform=ax.transAxes)
+        _margin_lines(ax, data, col, colour, vertical=True)
         ax.set_xlabel(label + (" (left: worse)" if worse == "lower" else " (right: worse)"))
         ax.set_ylabel("fraction of runs at or below")
         ax.set_ylim(-0.02, 1.02)
@@ -300,6 +323,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
             if not any(s.values.get(col) for s in data.sets):
                 ax.text(0.5, 0.5, "no run has a value", ha="center", va="center",
                         transform=ax.transAxes)
+            _margin_lines(ax, data, col, colour, vertical=False)
             ax.set_ylabel(label)
             ax.grid(True, alpha=0.3)
         fig.suptitle(f"{name}: every run per parameter set (bar: median)")
@@ -311,6 +335,28 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
         p.write_bytes(content)
         written.append(p)
     return written
+
+
+# The margin a figure is read against: a separation under eps_p is a near miss, a formation
+# error under eps_d is in formation (the seed's §3.2)
+MARGIN_OF = {"min_separation_m": "eps_p_m", "steady_state_error_m": "eps_d_m"}
+
+
+def _margin_lines(ax, data: SweepData, col: str, colour: dict, *, vertical: bool) -> None:
+    """The margin of ``col`` as a dashed line: one red line where every set flies the same
+    margin, else one in each set's colour."""
+    key = MARGIN_OF.get(col)
+    values = {id(s): s.margins_m[key] for s in data.sets if key in s.margins_m}
+    if not values:
+        return
+    draw = ax.axvline if vertical else ax.axhline
+    if len(set(values.values())) == 1:   # red, as the flight plots draw their margins
+        value = next(iter(values.values()))
+        draw(value, color="r", ls="--", lw=1.2, label=f"{key[:-2]} = {value:g} m")
+        return
+    for s in data.sets:
+        if id(s) in values:
+            draw(values[id(s)], color=colour[id(s)], ls="--", lw=1.0)
 
 
 def set_median(s: RunSet, col: str) -> float | None:

@@ -12,6 +12,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+import yaml
 
 from conftest import REPO, SCENARIOS, run_cli
 from formation import sweepplot
@@ -74,6 +75,9 @@ def test_the_runs_drawn_are_the_tables_rows(grid_sweep) -> None:
             assert s.values[col] == [float(r[col]) for r in mine if r[col]], col
         assert s.never.get("join_time_s", 0) == sum(r["join_time_s"] == "" for r in mine)
         assert len(s.values["join_time_s"]) + s.never.get("join_time_s", 0) == 2
+    # the margins each set flew, from the scenario file itself
+    margins = yaml.safe_load(SCENARIO.read_text())["formation"]["margins"]
+    assert [s.margins_m for s in data.sets] == [margins, margins]
     # the grounded set lost an aircraft in both runs, the other completed both
     assert data.sets[0].statuses == {"aircraft_lost": 2}
     assert data.sets[1].statuses == {"completed": 2}
@@ -177,3 +181,18 @@ def test_plotting_a_sweep_never_imports_the_simulator(grid_sweep, tmp_path) -> N
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "o").glob("*.png"))) == 3
+
+
+def test_each_set_is_drawn_against_its_own_margins(grid_sweep, tmp_path) -> None:
+    """A grid over eps_p (a near-miss study): sweep.json lists the margins per set in grid
+    order, and each set's runs are read against their own."""
+    doc = json.loads((grid_sweep / "sweep.json").read_text())
+    assert len(doc["sweep"]["margins_m"]) == 2     # one per parameter set
+    doc["sweep"]["margins_m"][1] = {**doc["sweep"]["margins_m"][1], "eps_p_m": 40.0}
+    (tmp_path / "sweep.json").write_text(json.dumps(doc))
+    data = sweepplot.read_sweep(tmp_path)
+    assert [s.margins_m["eps_p_m"] for s in data.sets] == [10.0, 40.0]
+    # a sweep.json from before the margins were recorded is drawn without them
+    del doc["sweep"]["margins_m"]
+    (tmp_path / "sweep.json").write_text(json.dumps(doc))
+    assert [s.margins_m for s in sweepplot.read_sweep(tmp_path).sets] == [{}, {}]
