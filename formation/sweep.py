@@ -213,6 +213,9 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
     if note:  # before the runs: a long sweep of identical runs can still be stopped
         print(f"formation sweep: warning: {note}", file=sys.stderr, flush=True)
     jobs = make_jobs(loaded, grid, seeds, out_dir / "logs" if args.keep_logs else None)
+    # a --set value as the grid has it: the journal and table hold .inf as the text "inf"
+    # (strict JSON), and a reused row's re-fly command said radio.range_m=inf, a string
+    reused = {r: _with_params(row, jobs[r]) for r, row in reused.items()}
     todo = [job for job in jobs if job["run"] not in reused]
     # A cluster at --address runs as many at once as it has CPUs, not this machine's count
     # or --workers (which only sizes a Ray instance started here): not known here, so None.
@@ -455,10 +458,13 @@ def earlier_runs(out_dir: Path, identity: dict) -> dict[int, dict]:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ConfigError(f"cannot read the journal: {exc}", source=str(journal),
                               line=1, field="--resume") from None
+        if not isinstance(theirs, dict):
+            raise ConfigError("not a sweep's journal (its first line is no header)",
+                              source=str(journal), line=1, field="--resume")
         rows = []
         for number, line in enumerate(lines[1:], start=2):
             try:
-                rows.append(json.loads(line))
+                rows.append((json.loads(line), {"line": number}))
             except json.JSONDecodeError:
                 if number == len(lines):   # torn by the kill mid-line: that run flies again
                     break
@@ -468,20 +474,36 @@ def earlier_runs(out_dir: Path, identity: dict) -> dict[int, dict]:
         source = table
         try:
             doc = json.loads(table.read_text(encoding="utf-8"))
-            theirs, rows = dict(doc["sweep"]), list(doc["rows"])
+            theirs = dict(doc["sweep"])
+            rows = [(row, {"field": f"rows.{i}"}) for i, row in enumerate(list(doc["rows"]))]
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"cannot read the earlier sweep's table: {exc}",
                               source=str(table), field="--resume") from None
     else:
         return {}
     _same_sweep(theirs, identity, source)
-    return {row["run"]: _decoded(row) for row in rows
-            if isinstance(row, dict) and row.get("status") not in RERUN_STATUSES}
+    kept: dict[int, dict] = {}
+    seeds = identity["seeds"]
+    n_runs = math.prod(len(p["values"]) for p in identity["parameters"]) * len(seeds)
+    for row, where in rows:
+        # a row is trusted into the table: one without its run, seed or status (a hand
+        # edit, a torn copy) was a traceback, some after the new table had been written
+        run = row.get("run") if isinstance(row, dict) else None
+        if not (isinstance(run, int) and not isinstance(run, bool) and 0 <= run < n_runs
+                and row.get("seed") == seeds[run % len(seeds)]
+                and isinstance(row.get("status"), str)) or run in kept:
+            raise ConfigError("a damaged row (not a run of this sweep with its run, seed and "
+                              "status, or a run given twice)", source=str(source),
+                              line=where.get("line"),
+                              field=where.get("field", "--resume"))
+        if row["status"] not in RERUN_STATUSES:
+            kept[run] = _decoded(row)
+    return kept
 
 
 def _same_sweep(theirs: dict, ours: dict, source: Path) -> None:
     def refuse(what: str) -> None:
-        raise ConfigError(f"--resume: the earlier sweep here {what}: give the same options, "
+        raise ConfigError(f"the earlier sweep here {what}: give the same options, "
                           f"another --out, or --force to replace it", source=str(source),
                           field="--resume")
 
@@ -514,6 +536,14 @@ def _sets_text(parameters: Any) -> str:
                         for p in parameters) or "none"
     except (TypeError, KeyError):
         return _short(parameters)
+
+
+def _with_params(row: dict, job: dict) -> dict:
+    """``row`` with its ``set.*`` values those of ``job``, in result_row's order."""
+    head = {"run": row["run"], "seed": row["seed"]}
+    head.update((f"set.{key}", value) for key, value in job["params"])
+    return {**head, **{k: v for k, v in row.items() if k not in head and
+                       not k.startswith("set.")}}
 
 
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}

@@ -163,3 +163,65 @@ def test_resume_into_an_empty_folder_flies_the_whole_sweep(straight, tmp_path) -
     assert (tmp_path / "fresh" / "sweep.csv").read_bytes() == \
         (straight / "sweep.csv").read_bytes()
 
+
+
+def _damaged(doc: dict) -> list[tuple[str, dict]]:
+    """Hand-edited or torn copies of a finished sweep.json, each with its rows spoiled."""
+    cases = []
+    for what, edit in [("a row not a mapping", lambda rows: rows.__setitem__(0, 5)),
+                       ("a row without its status", lambda rows: rows[0].pop("status")),
+                       ("a run past the sweep's", lambda rows: rows[0].__setitem__("run", 99)),
+                       ("a run as text", lambda rows: rows[0].__setitem__("run", "0")),
+                       ("another run's seed", lambda rows: rows[1].__setitem__("seed", 7)),
+                       ("a run twice", lambda rows: rows.__setitem__(1, dict(rows[0])))]:
+        copy = json.loads(json.dumps(doc))
+        edit(copy["rows"])
+        cases.append((what, copy))
+    return cases
+
+
+def test_a_damaged_earlier_table_or_journal_is_one_line(straight, tmp_path) -> None:
+    doc = json.loads((straight / "sweep.json").read_text())
+    header = {"journal": 1, **{k: doc["sweep"][k] for k in
+                               ("inputs_sha256", "seeds", "parameters", "keep_logs")}}
+    for what, copy in _damaged(doc):
+        for kind in ("sweep.json", JOURNAL):
+            out = tmp_path / f"{len(list(tmp_path.iterdir()))}"
+            out.mkdir()
+            if kind == JOURNAL:
+                text = "".join(json.dumps(x) + "\n" for x in [header, *copy["rows"]])
+            else:
+                text = json.dumps(copy)
+            (out / kind).write_text(text)
+            proc = _sweep(out, "--resume")
+            assert proc.returncode == 2, (what, kind, proc.stderr)
+            lines = proc.stderr.strip().splitlines()
+            assert len(lines) == 1 and "damaged row" in lines[0] and kind in lines[0], \
+                (what, kind, lines)
+            assert sorted(p.name for p in out.iterdir()) == [kind], (what, kind)
+            assert (out / kind).read_text() == text
+    # a journal whose first line is JSON but no header
+    out = tmp_path / "no_header"
+    out.mkdir()
+    for first in ("5", "null", "[1]"):
+        (out / JOURNAL).write_text(first + "\n")
+        proc = _sweep(out, "--resume")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert f"{JOURNAL}:1:" in proc.stderr and len(proc.stderr.splitlines()) == 1
+
+
+def test_a_resumed_inf_set_value_reflies_as_inf(tmp_path) -> None:
+    # the journal and table hold .inf as "inf": a reused row's re-fly command said
+    # radio.range_m=inf, which formation run reads as text and refuses
+    args = [str(SCENARIO), "--seeds", "1", "--set", "duration_s=1",
+            "--set", "radio.range_m=.inf,500", "--no-progress", "--out", str(tmp_path / "s")]
+    first = run_job_cli("sweep", args)
+    assert first.returncode == 0, first.stderr
+    again = run_job_cli("sweep", [*args, "--resume"])
+    assert again.returncode == 0 and "resumed: 2 of 2" in again.stdout, again.stderr
+
+    def refly(out: str) -> str:
+        return next(line for line in out.splitlines() if line.startswith("re-fly"))
+
+    assert "radio.range_m=.inf" in refly(first.stdout)
+    assert refly(again.stdout) == refly(first.stdout)
