@@ -148,7 +148,8 @@ class FlightLog:
                  model_scale: float = 4.0,
                  chunk_size_bytes: int = 1024 * 1024,
                  attachments: Sequence[tuple[str, str, bytes]] = (),
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+                 wall_clock: Callable[[], float] = time.monotonic,
+                 live: tuple[str, int] | None = None) -> None:
         import foxglove  # heavy native module; imported here so `formation --help` stays fast
         from foxglove import messages
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -187,6 +188,19 @@ class FlightLog:
 
         # Own context per file: channels of two open logs never mix (and no global state).
         self._ctx = foxglove.Context()
+        self._server = None
+        if live is not None:
+            # A Foxglove WebSocket server on the log's own context: every message written to
+            # the file goes to the connected Foxglove apps as well, the same bytes on the same
+            # topics, so the shipped layout shows the flight as it flies. Started before the
+            # file is made, so a port that cannot be had leaves nothing written.
+            host, port = live
+            try:
+                self._server = foxglove.start_server(name="formation", host=host, port=port,
+                                                     context=self._ctx)
+            except Exception as exc:  # the SDK raises RuntimeError for a taken port
+                raise ConfigError(f"cannot serve Foxglove on {host}:{port}: {exc}",
+                                  field="--live") from None
         options = MCAPWriteOptions(
             compression=MCAPCompression.Zstd,
             chunk_size=chunk_size_bytes,
@@ -199,6 +213,8 @@ class FlightLog:
             self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=overwrite,
                                               context=self._ctx, writer_options=options)
         except Exception as exc:  # the SDK raises plain RuntimeError/OSError variants
+            if self._server is not None:
+                self._server.stop()
             raise ConfigError(f"cannot open log for writing: {exc}",
                               source=str(self.path)) from exc
 
@@ -585,6 +601,9 @@ class FlightLog:
         self._writer.write_metadata("summary", meta)
         self._closed = True
         self._writer.close()
+        if self._server is not None:   # the apps keep what they were shown
+            self._server.stop()
+            self._server = None
         # Drop the channels so the context (and its sink) can be freed.
         self._tf.clear()
         self._fix.clear()

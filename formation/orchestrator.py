@@ -106,17 +106,24 @@ class Simulation:
                  progress: Callable[[float, float], None] | None = None,
                  observers: Sequence["TickObserver"] = (),
                  controller_factory: Callable[[int, object], object] | None = None,
-                 log_writer: str = "process", trim_cache: object | None = None) -> None:
+                 log_writer: str = "process", trim_cache: object | None = None,
+                 live: tuple[str, int] | None = None) -> None:
         """``observers`` see every tick after logging (live telemetry, pacing); each may
         also receive events. ``controller_factory(agent_id, scenario_controller)`` replaces
         an agent's controller (split mode: the outer loop runs in another process).
         ``log_writer`` "process" encodes the MCAP in a child process (``formation.logproc``:
         the same bytes, off the tick loop's path), "inline" in this one. ``trim_cache``
         (a :class:`formation.fdm.TrimCache`) skips the trim search for an aircraft that starts
-        as one did before; the flight is the same."""
+        as one did before; the flight is the same. ``live`` (host, port): a Foxglove
+        WebSocket server that the log's messages go to as well, as they are written (so the
+        log is written inline)."""
         if log_writer not in LOG_WRITERS:
             raise ValueError(f"log_writer must be one of {LOG_WRITERS}, got {log_writer!r}")
+        if live is not None and (log_writer != "inline" or log_path is None):
+            raise ValueError("live streams the log as it is written: log_path and the inline "
+                             "log writer")
         self.log_writer = log_writer
+        self.live = live
         sc: Scenario = loaded.scenario
         self.scenario = sc
         self.loaded = loaded
@@ -242,7 +249,8 @@ class Simulation:
             else:
                 from formation.log import FlightLog
 
-                self.log = FlightLog(self.log_path, flush_interval_s=None, **common)
+                self.log = FlightLog(self.log_path, flush_interval_s=None, live=self.live,
+                                     **common)
         tick = 0
         self._scene_slot = -1
         self._scene_time_s = -math.inf  # the last /scene's time

@@ -48,6 +48,43 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "(default 30)")
     parser.add_argument("--realtime", type=float, nargs="?", const=1.0, metavar="FACTOR",
                         help="pace simulated time to wall time (x FACTOR, default 1)")
+    parser.add_argument("--live", metavar="[HOST:]PORT",
+                        help="serve the log to Foxglove as it is written (Open connection, "
+                             "Foxglove WebSocket, ws://HOST:PORT; HOST defaults to "
+                             "127.0.0.1, PORT 0 picks a free one); paces the flight to real "
+                             "time unless --realtime says otherwise")
+
+
+def live_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` of ``--live``: (host, port), host 127.0.0.1 if not given (only this
+    machine: a lab network reaches it with ``0.0.0.0``)."""
+    host, sep, port_text = text.rpartition(":")
+    host = host if sep else "127.0.0.1"
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535 or not host:
+        raise ConfigError(f"{text!r} is not [HOST:]PORT (a port 0-65535)", field="--live")
+    return host, port
+
+
+def check_listen(address: tuple[str, int]) -> tuple[str, int]:
+    """``address`` with port 0 made a free port, or bad input, before anything is built or
+    written, if it cannot be listened on (a port in use, a host not of this machine)."""
+    import socket
+
+    host, port = address
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        with socket.socket(infos[0][0], socket.SOCK_STREAM) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(infos[0][4])
+            port = sock.getsockname()[1]
+    except (OSError, IndexError) as exc:
+        raise ConfigError(f"cannot listen on {host}:{port}: "
+                          f"{getattr(exc, 'strerror', None) or exc}", field="--live") from None
+    return host, port
 
 
 def apply_sets(loaded, texts: list[str]):
@@ -138,6 +175,15 @@ def execute(args: argparse.Namespace) -> int:
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
+    live = live_address(args.live) if args.live is not None else None
+    if live is not None:
+        if args.no_log:
+            raise ConfigError("streams the log as it is written: leave out --no-log",
+                              field="--live")
+        live = check_listen(live)
+        if args.realtime is None:   # unpaced, a minute of flight is over in three seconds
+            args.realtime = 1.0
+        args.log_writer = "inline"  # each message goes out as it is logged, not once a second
     loaded = apply_overrides(apply_sets(load_scenario(args.scenario), args.overrides),
                              seed=args.seed, duration_s=args.duration)
     sc = loaded.scenario
@@ -159,12 +205,16 @@ def execute(args: argparse.Namespace) -> int:
                                         vehicles_wait_s=args.vehicles_wait)
     sim = build_simulation(loaded, args.overrides, log_path=partial, progress=progress,
                            observers=observers, controller_factory=factory,
-                           log_writer=args.log_writer)
+                           log_writer=args.log_writer, live=live)
     _prepare_outputs(log_path, summary_path)
     from formation.scenario import late_event_warnings
 
     for line in late_event_warnings(loaded):
         print(line, file=sys.stderr, flush=True)
+    if live is not None:
+        print(f"formation run: live on ws://{live[0]}:{live[1]} (in Foxglove: Open "
+              f"connection, Foxglove WebSocket; layout foxglove/layout.json)",
+              file=sys.stderr, flush=True)
     # A second Ctrl-C (or a SIGTERM) right after the run ended hit no handler of the run's:
     # the log was left as .partial and the summary unwritten. Held, it acts once both are.
     with held_signals():
