@@ -72,7 +72,14 @@ class RunSet:
             return "all runs"
         names = short_names(list(self.parameters))
         text = ", ".join(f"{names[k]}={_value_text(v)}" for k, v in self.parameters.items())
-        return text if len(text) <= MAX_LABEL_CHARS else text[:MAX_LABEL_CHARS - 1] + "…"
+        return _literal(text if len(text) <= MAX_LABEL_CHARS
+                        else text[:MAX_LABEL_CHARS - 1] + "…")
+
+
+def _literal(text: str) -> str:
+    """``text`` drawn as typed: $...$ is mathtext to matplotlib, and a --set value such as
+    ``$\\frac{$`` failed the figure with a traceback from its parser."""
+    return text.replace("$", r"\$")
 
 
 def short_names(paths: list[str]) -> dict[str, str]:
@@ -132,10 +139,17 @@ def read_sweep(path: Path) -> SweepData:
         raise ConfigError("not a sweep.json (no 'sweep' and 'rows'; written by formation "
                           "sweep)", source=str(source))
     meta, rows = doc["sweep"], doc["rows"]
-    if not rows or not all(isinstance(r, dict) and "run" in r for r in rows):
+    # a run number sorts the rows (a text one among numbers was a TypeError)
+    if not rows or not all(isinstance(r, dict) and isinstance(r.get("run"), int) and
+                           not isinstance(r.get("run"), bool) for r in rows):
         raise ConfigError("holds no runs to plot" if not rows else
                           "a row without its run number", source=str(source), field="rows")
     parameters = meta.get("parameters") or []
+    if not isinstance(parameters, list) or not all(
+            isinstance(p, dict) and isinstance(p.get("path"), str) and
+            isinstance(p.get("values"), list) for p in parameters):
+        raise ConfigError("not a list of the --set paths and their values",
+                          source=str(source), field="sweep.parameters")
     varying = [p["path"] for p in parameters
                if isinstance(p, dict) and len(p.get("values") or ()) > 1]
     seeds = meta.get("seeds")
@@ -241,7 +255,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
     bottom = [0] * len(data.sets)
     for st in statuses:
         counts = [s.statuses.get(st, 0) for s in data.sets]
-        ax.bar(positions, counts, bottom=bottom, label=st.replace("_", " "),
+        ax.bar(positions, counts, bottom=bottom, label=_literal(st.replace("_", " ")),
                color=STATUS_COLOURS.get(st, "#f39c12"))
         bottom = [b + c for b, c in zip(bottom, counts)]
     _set_ticks(ax, data)
@@ -285,7 +299,8 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
         ax.set_ylabel("fraction of runs at or below")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="lower right", fontsize=7)
+        if ax.get_legend_handles_labels()[0]:   # no run of any set: matplotlib warned on stderr
+            ax.legend(loc="lower right", fontsize=7)
     fig.suptitle(f"{name}: {n_runs} runs, {data.seeds} seeds"
                  + (f", {len(data.sets)} parameter sets" if len(data.sets) > 1 else ""))
     save(fig, "sweep_distributions")
@@ -316,7 +331,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
                 else:
                     pad = 0.1 * (hi - lo) or 0.5
                     ax.set_xlim(lo - pad, hi + pad)  # a set with no value still has its place
-                ax.set_xlabel(data.varying[0])
+                ax.set_xlabel(_literal(data.varying[0]))
             else:
                 _set_ticks(ax, data)
                 ax.set_xlim(-0.5, len(data.sets) - 0.5)
@@ -371,7 +386,7 @@ def set_median(s: RunSet, col: str) -> float | None:
 
 def _set_ticks(ax, data: SweepData) -> None:
     if data.varying:
-        ax.set_xlabel("parameter set: " + ", ".join(data.varying), fontsize=8)
+        ax.set_xlabel(_literal("parameter set: " + ", ".join(data.varying)), fontsize=8)
     ax.set_xticks(range(len(data.sets)))
     ax.set_xticklabels([s.label() for s in data.sets],
                        rotation=30 if len(data.sets) > 2 else 0, ha="right"

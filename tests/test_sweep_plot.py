@@ -196,3 +196,62 @@ def test_each_set_is_drawn_against_its_own_margins(grid_sweep, tmp_path) -> None
     del doc["sweep"]["margins_m"]
     (tmp_path / "sweep.json").write_text(json.dumps(doc))
     assert [s.margins_m for s in sweepplot.read_sweep(tmp_path).sets] == [{}, {}]
+
+
+def _edited(grid_sweep: Path, folder: Path, edit) -> Path:
+    doc = json.loads((grid_sweep / "sweep.json").read_text())
+    edit(doc)
+    folder.mkdir()
+    (folder / "sweep.json").write_text(json.dumps(doc))
+    return folder
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda d: d["rows"][0].__setitem__("run", "0"), "rows: a row without its run number"),
+    (lambda d: d["rows"][0].__setitem__("run", None), "rows: a row without its run number"),
+    (lambda d: d["sweep"].__setitem__("parameters", [{"values": [1, 2]}]),
+     "sweep.parameters: not a list"),
+    (lambda d: d["sweep"]["parameters"][-1].__setitem__("values", 5),
+     "sweep.parameters: not a list"),
+    (lambda d: d["sweep"].__setitem__("parameters", 5), "sweep.parameters: not a list"),
+])
+def test_a_hand_edited_sweep_json_is_one_line(grid_sweep, tmp_path, edit, expected) -> None:
+    # each was a traceback (TypeError in the rows' sort, KeyError, len() of a number)
+    folder = _edited(grid_sweep, tmp_path / "edited", edit)
+    proc = run_cli(["plot", str(folder)])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
+    assert sorted(p.name for p in folder.iterdir()) == ["sweep.json"]
+
+
+def _set_value(value):
+    def edit(doc: dict) -> None:
+        path = doc["sweep"]["parameters"][-1]["path"]
+        for row in doc["rows"][:2]:
+            row[f"set.{path}"] = value
+    return edit
+
+
+@pytest.mark.parametrize("value", [r"$\frac{$", "$x^$"])
+def test_odd_set_values_are_drawn(grid_sweep, tmp_path, value) -> None:
+    # a string value with $ was parsed as mathtext (a traceback from matplotlib's parser)
+    folder = _edited(grid_sweep, tmp_path / "edited", _set_value(value))
+    proc = run_cli(["plot", str(folder)])
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(list((folder / "plots").glob("*.png"))) == 3
+
+
+def test_a_sweep_of_runs_all_failed_is_drawn_without_warnings(tmp_path) -> None:
+    # a 4 m/s airspeed finds no trim: every run is status error, none has a value, and
+    # matplotlib warned on stderr of a legend with nothing in it
+    out = tmp_path / "failed"
+    proc = run_cli(["sweep", str(SCENARIO), "--seeds", "2", "--set", "duration_s=1",
+                    "--set", "agents.0.initial.airspeed_mps=4", "--no-progress",
+                    "--out", str(out)])
+    assert proc.returncode == 1, proc.stderr
+    proc = run_cli(["plot", str(out)])
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    figures = sorted(p.name for p in (out / "plots").iterdir())
+    assert figures == ["sweep_distributions.png", "sweep_outcomes.png"]
