@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import copy
+import os
+import stat
 import json
 from pathlib import Path
 
@@ -90,3 +92,57 @@ def test_out_writes_the_file_and_refuses_a_folder(tmp_path: Path) -> None:
     proc = run_cli(["schema", "--out", str(tmp_path / "no" / "s.json")])
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     assert not (tmp_path / "no").exists()
+
+
+def test_python_options_null_passes_as_validate_accepts_it(validator, tmp_path) -> None:
+    # `options:` with every option commented out is YAML's null, no options to validate
+    # (a before-validator pydantic's schema did not show): the editor flagged a valid file
+    text = (SCENARIOS / "sine_python.yaml").read_text()
+    doc = yaml.safe_load(text)
+    assert doc["agents"][0]["controller"]["options"]
+    doc["agents"][0]["controller"]["options"] = None
+    assert not [e.message for e in validator.iter_errors(doc)]
+    edited = tmp_path / "sine_python.yaml"   # the factory named where it is
+    edited.write_text(yaml.safe_dump(doc, sort_keys=False).replace(
+        "controllers/pursuit.py", str(SCENARIOS / "controllers" / "pursuit.py")))
+    proc = run_cli(["validate", str(edited)])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def _one_line_refusal(proc, expected: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
+
+
+def test_out_that_cannot_be_written_is_one_line(tmp_path: Path) -> None:
+    # a folder named like the .partial (or any place not writable): was an OSError traceback
+    (tmp_path / "s.json.partial").mkdir()
+    _one_line_refusal(run_cli(["schema", "--out", str(tmp_path / "s.json")]), "cannot write")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json.partial"]
+
+
+def test_out_that_is_a_fifo_is_refused(tmp_path: Path) -> None:
+    # a FIFO (as a device, /dev/null): was replaced by a regular file
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    _one_line_refusal(run_cli(["schema", "--out", str(fifo)]), "not a regular file")
+    assert stat.S_ISFIFO(fifo.lstat().st_mode)
+
+
+def test_out_under_a_file_is_named_so(tmp_path: Path) -> None:
+    # a file where the folder goes: said the folder "does not exist"
+    (tmp_path / "afile").write_text("x")
+    _one_line_refusal(run_cli(["schema", "--out", str(tmp_path / "afile" / "s.json")]),
+                      "is not a folder")
+
+
+def test_out_through_a_symlink_writes_its_file(tmp_path: Path) -> None:
+    # a symlink: the file it names is written, the link stays (it was replaced by a copy)
+    target = tmp_path / "real.json"
+    target.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    proc = run_cli(["schema", "--out", str(link)])
+    assert proc.returncode == 0, proc.stderr
+    assert link.is_symlink() and target.read_text() == SHIPPED.read_text()

@@ -27,6 +27,10 @@ def scenario_schema() -> dict:
     from formation.scenario import Scenario
 
     schema = Scenario.model_json_schema()
+    # `options:` with every option commented out is YAML's null, no options to validate (a
+    # before-validator, which pydantic's schema does not show): the editor flagged it
+    options = schema["$defs"]["PythonControllerConfig"]["properties"]["options"]
+    options["type"] = ["object", "null"]
     return {"$schema": DIALECT, "title": "formation scenario",
             "description": "A formation scenario file (formation validate checks what a "
                            "schema cannot: rates that divide, airframes that exist, ...)",
@@ -50,12 +54,25 @@ def execute(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.is_dir():
         raise ConfigError("--out is a directory, not a file", source=str(out), field="out")
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out's folder {str(out.parent)!r} does not exist", source=str(out),
+    if out.exists() and not out.is_file():   # a device or a pipe would be replaced by a file
+        raise ConfigError("--out exists and is not a regular file (leave --out out to print "
+                          "the schema)", source=str(out), field="out")
+    # through a symlink to its file: replacing the link with a copy left the file it named
+    # as it was
+    target = Path(os.path.realpath(out))
+    if not target.parent.is_dir():
+        what = "is not a folder" if target.parent.exists() else "does not exist"
+        raise ConfigError(f"--out's folder {str(out.parent)!r} {what}", source=str(out),
                           field="out")
     # whole or not at all: an editor reading the file while it is written saw half a schema
-    partial = out.with_name(out.name + ".partial")
-    partial.write_text(text, encoding="utf-8")
-    os.replace(partial, out)
+    partial = target.with_name(target.name + ".partial")
+    try:
+        partial.write_text(text, encoding="utf-8")
+        os.replace(partial, target)
+    except OSError as exc:   # a read-only place, a folder named like the .partial
+        if partial.is_file():
+            partial.unlink()
+        raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(out),
+                          field="out") from None
     print(f"scenario schema: {out}", file=sys.stderr)
     return EXIT_OK
