@@ -33,7 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "row is re-flown with its seed and its set.* values")
     parser.add_argument("--no-log", action="store_true", help="fly without writing an MCAP log")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--log-writer", choices=("process", "inline"), default="process",
+    parser.add_argument("--log-writer", choices=("process", "inline"), default=None,
                         help="encode the MCAP in a child process (default: off the tick "
                              "loop's path, same bytes) or inline in the simulation process")
     parser.add_argument("--mavlink", action="append", metavar="ENDPOINT",
@@ -60,6 +60,12 @@ def live_address(text: str) -> tuple[str, int]:
     machine: a lab network reaches it with ``0.0.0.0``)."""
     host, sep, port_text = text.rpartition(":")
     host = host if sep else "127.0.0.1"
+    if host.startswith("[") and host.endswith("]"):  # an IPv6 address, as in a URL: [::1]
+        host = host[1:-1]
+    elif ":" in host:
+        # unbracketed, "::1" split into host ":" and port 1, or "fe80::1:8765" was a guess
+        raise ConfigError(f"{text!r} is not [HOST:]PORT: an IPv6 host goes in brackets, "
+                          f"[::1]:PORT", field="--live")
     try:
         port = int(port_text)
     except ValueError:
@@ -67,6 +73,12 @@ def live_address(text: str) -> tuple[str, int]:
     if not 0 <= port <= 65535 or not host:
         raise ConfigError(f"{text!r} is not [HOST:]PORT (a port 0-65535)", field="--live")
     return host, port
+
+
+def live_url(address: tuple[str, int]) -> str:
+    """The ``ws://`` URL a Foxglove app opens for ``address`` (an IPv6 host in brackets)."""
+    host, port = address
+    return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
 
 
 def check_listen(address: tuple[str, int]) -> tuple[str, int]:
@@ -183,7 +195,12 @@ def execute(args: argparse.Namespace) -> int:
         live = check_listen(live)
         if args.realtime is None:   # unpaced, a minute of flight is over in three seconds
             args.realtime = 1.0
+        if args.log_writer == "process":   # switched silently, a lab's choice was lost
+            raise ConfigError("writes the log inline, as it streams it: leave out "
+                              "--log-writer process", field="--live")
         args.log_writer = "inline"  # each message goes out as it is logged, not once a second
+    elif args.log_writer is None:
+        args.log_writer = "process"
     loaded = apply_overrides(apply_sets(load_scenario(args.scenario), args.overrides),
                              seed=args.seed, duration_s=args.duration)
     sc = loaded.scenario
@@ -212,7 +229,7 @@ def execute(args: argparse.Namespace) -> int:
     for line in late_event_warnings(loaded):
         print(line, file=sys.stderr, flush=True)
     if live is not None:
-        print(f"formation run: live on ws://{live[0]}:{live[1]} (in Foxglove: Open "
+        print(f"formation run: live on {live_url(live)} (in Foxglove: Open "
               f"connection, Foxglove WebSocket; layout foxglove/layout.json)",
               file=sys.stderr, flush=True)
     # A second Ctrl-C (or a SIGTERM) right after the run ended hit no handler of the run's:
