@@ -208,7 +208,13 @@ def _beside(name: str, folder: Path) -> list[Path]:
             here = here / part
         else:
             break
-    return [f for f in files if f.is_relative_to(folder)]
+    # A controller at the root of this project's checkout has the formation package beside
+    # it: the log names the project's version already, and its every module
+    # (through one another's imports) attached to each log was not the lab's code.
+    return [f for f in files if f.is_relative_to(folder) and not f.is_relative_to(_PROJECT)]
+
+
+_PROJECT = Path(__file__).resolve().parent   # the formation package's own folder
 
 
 def _attach_once(attachments: list[tuple[str, str, bytes]], attached: dict[Path, str],
