@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Iterable
@@ -190,8 +191,10 @@ def _beside(name: str, folder: Path) -> list[Path]:
     parts = name.split(".")
     loaded = sys.modules.get(parts[0])
     loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
+    # as imported, not resolved: a helpers.py beside the controller that links to a shared
+    # copy elsewhere is the lab's file, imported by its name here
     if loaded_file is not None and \
-            not Path(loaded_file).resolve().is_relative_to(folder):
+            not Path(os.path.abspath(loaded_file)).is_relative_to(folder):
         return []
     files: list[Path] = []
     here = folder
@@ -199,10 +202,10 @@ def _beside(name: str, folder: Path) -> list[Path]:
         package_init = here / part / "__init__.py"
         module_file = here / f"{part}.py"
         if package_init.is_file():
-            files.append(package_init.resolve())
+            files.append(package_init)
             here = here / part
         elif module_file.is_file():
-            files.append(module_file.resolve())
+            files.append(module_file)
             break
         elif (here / part).is_dir():  # a namespace package: a folder without __init__.py
             here = here / part
@@ -211,7 +214,7 @@ def _beside(name: str, folder: Path) -> list[Path]:
     # A controller at the root of this project's checkout has the formation package beside
     # it: the log names the project's version already, and its every module
     # (through one another's imports) attached to each log was not the lab's code.
-    return [f for f in files if f.is_relative_to(folder) and not f.is_relative_to(_PROJECT)]
+    return [f for f in files if not f.resolve().is_relative_to(_PROJECT)]
 
 
 _PROJECT = Path(__file__).resolve().parent   # the formation package's own folder

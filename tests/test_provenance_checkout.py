@@ -37,3 +37,23 @@ def test_a_controller_at_a_checkouts_root_attaches_no_formation_module(tmp_path:
     found = [Path(p).relative_to(checkout.resolve()).as_posix()
              for p in json.loads(proc.stdout)]
     assert found == ["lab_gains.py"], found
+
+
+def test_files_beside_it_that_link_elsewhere_are_the_labs_and_travel(tmp_path: Path) -> None:
+    """A helpers.py, or a package folder, beside the controller that is a symlink to a shared
+    copy is what Python imports by that name: it is hashed and attached like a plain file
+    (they were left out, as files outside the controller's folder, once resolved)."""
+    from formation.provenance import controller_modules
+
+    shared, lab = tmp_path / "shared", tmp_path / "lab"
+    (shared / "pkg").mkdir(parents=True)
+    (shared / "helpers.py").write_text("GAIN = 1.0\n")
+    (shared / "pkg" / "__init__.py").write_text("")
+    (shared / "pkg" / "filters.py").write_text("from . import consts\n")
+    (shared / "pkg" / "consts.py").write_text("K = 2\n")
+    lab.mkdir()
+    (lab / "helpers.py").symlink_to(shared / "helpers.py")
+    (lab / "pkg").symlink_to(shared / "pkg", target_is_directory=True)
+    (lab / "ctl.py").write_text("import helpers\nfrom pkg.filters import lowpass\n")
+    found = [p.relative_to(lab.resolve()).as_posix() for p in controller_modules(lab / "ctl.py")]
+    assert found == ["helpers.py", "pkg/__init__.py", "pkg/consts.py", "pkg/filters.py"], found
