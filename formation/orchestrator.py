@@ -228,29 +228,35 @@ class Simulation:
         status = RunStatus.COMPLETED
         sc = self.scenario
         if self.log_path is not None:
-            # Chunks end on simulated time, not wall time, so the same scenario and seed
-            # give the same bytes; at real-time factors above 1 a kill still loses under a
-            # wall second.
-            from formation.provenance import run_provenance
+            try:
+                # Chunks end on simulated time, not wall time, so the same scenario and seed
+                # give the same bytes; at real-time factors above 1 a kill still loses under a
+                # wall second.
+                from formation.provenance import run_provenance
 
-            inputs, attachments = run_provenance(
-                self.loaded, {a.aircraft.airframe.name: a.aircraft.airframe
-                              for a in self.agents.values()},
-                {spec.id: spec.controller.policy for spec in sc.agents
-                 if getattr(spec.controller, "policy", None) is not None})
-            common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
-                          origin=self.origin, metadata={**self._log_metadata(), **inputs},
-                          overwrite=True, flush_interval_sim_s=LOG_FLUSH_SIM_S,
-                          attachments=attachments)
-            if self.log_writer == "process":
-                from formation.logproc import ProcessFlightLog
+                inputs, attachments = run_provenance(
+                    self.loaded, {a.aircraft.airframe.name: a.aircraft.airframe
+                                  for a in self.agents.values()},
+                    {spec.id: spec.controller.policy for spec in sc.agents
+                     if getattr(spec.controller, "policy", None) is not None})
+                common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
+                              origin=self.origin, metadata={**self._log_metadata(), **inputs},
+                              overwrite=True, flush_interval_sim_s=LOG_FLUSH_SIM_S,
+                              attachments=attachments)
+                if self.log_writer == "process":
+                    from formation.logproc import ProcessFlightLog
 
-                self.log = ProcessFlightLog(self.log_path, **common)
-            else:
-                from formation.log import FlightLog
+                    self.log = ProcessFlightLog(self.log_path, **common)
+                else:
+                    from formation.log import FlightLog
 
-                self.log = FlightLog(self.log_path, flush_interval_s=None, live=self.live,
-                                     **common)
+                    self.log = FlightLog(self.log_path, flush_interval_s=None, live=self.live,
+                                         **common)
+            except BaseException:
+                # bad input at the log's opening (its live server's port taken since
+                # run's check): never flown, the controllers are closed as after the build
+                self.close_controllers()
+                raise
         tick = 0
         self._scene_slot = -1
         self._scene_time_s = -math.inf  # the last /scene's time
