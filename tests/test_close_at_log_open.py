@@ -29,3 +29,17 @@ def test_controllers_are_closed_when_the_log_cannot_be_opened(tmp_path: Path) ->
     closed = _closed(tmp_path)
     assert sorted(a for _, a in closed) == [1, 2, 3] and set(closed.values()) == {1}, closed
     assert not out.exists()
+
+
+def test_controllers_are_closed_when_the_summary_cannot_be_written(tmp_path: Path) -> None:
+    """An unwritable --summary is found after the build (the output folders are made only
+    once the scenario is known good): it is bad input, and the controllers built are closed."""
+    from conftest import run_cli
+
+    scenario = _lab(tmp_path, duration_s=1.0)
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(tmp_path / "x.mcap"),
+                    "--summary", "/proc/no-such-folder/x.json"])
+    assert proc.returncode == 2, proc.stderr
+    assert "--summary: cannot write" in proc.stderr and "Traceback" not in proc.stderr
+    closed = _closed(tmp_path)
+    assert sorted(a for _, a in closed) == [1, 2, 3] and set(closed.values()) == {1}, closed

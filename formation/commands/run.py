@@ -223,7 +223,13 @@ def execute(args: argparse.Namespace) -> int:
     sim = build_simulation(loaded, args.overrides, log_path=partial, progress=progress,
                            observers=observers, controller_factory=factory,
                            log_writer=args.log_writer, live=live)
-    _prepare_outputs(log_path, summary_path)
+    try:
+        _prepare_outputs(log_path, summary_path)
+    except ConfigError:
+        # bad input after the build: never flown, the controllers release what they hold
+        for line in sim.close_controllers():
+            print(f"formation run: {line}", file=sys.stderr)
+        raise
     from formation.scenario import late_event_warnings
 
     for line in late_event_warnings(loaded):
