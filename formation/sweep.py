@@ -539,11 +539,17 @@ def _sets_text(parameters: Any) -> str:
 
 
 def _with_params(row: dict, job: dict) -> dict:
-    """``row`` with its ``set.*`` values those of ``job``, in result_row's order."""
+    """``row`` with its ``set.*`` values and log path those of ``job``, in result_row's
+    order: the earlier sweep's log path was as its --out was spelt, relative to its working
+    folder (a resume from elsewhere, or into a link to the folder, tabled paths naming no
+    file)."""
     head = {"run": row["run"], "seed": row["seed"]}
     head.update((f"set.{key}", value) for key, value in job["params"])
-    return {**head, **{k: v for k, v in row.items() if k not in head and
-                       not k.startswith("set.")}}
+    out = {**head, **{k: v for k, v in row.items() if k not in head and
+                      not k.startswith("set.")}}
+    if "log" in out:
+        out["log"] = job["log_path"]
+    return out
 
 
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}

@@ -225,3 +225,22 @@ def test_a_resumed_inf_set_value_reflies_as_inf(tmp_path) -> None:
 
     assert "radio.range_m=.inf" in refly(first.stdout)
     assert refly(again.stdout) == refly(first.stdout)
+
+
+def test_a_resume_from_another_folder_tables_its_own_log_paths(tmp_path) -> None:
+    # the reused rows kept the earlier sweep's log paths, spelt as its --out was and relative
+    # to its working folder: resumed from elsewhere they named no file
+    first_cwd, other_cwd = tmp_path / "a", tmp_path / "b"
+    first_cwd.mkdir()
+    other_cwd.mkdir()
+    args = [str(SCENARIO), "--seeds", "2", "--set", "duration_s=1", "--keep-logs",
+            "--no-progress"]
+    proc = run_job_cli("sweep", [*args, "--out", "s"], cwd=first_cwd)
+    assert proc.returncode == 0, proc.stderr
+    out = os.path.relpath(first_cwd / "s", other_cwd)
+    proc = run_job_cli("sweep", [*args, "--out", out, "--resume"], cwd=other_cwd)
+    assert proc.returncode == 0 and "resumed: 2 of 2" in proc.stdout, proc.stderr
+    rows = json.loads((first_cwd / "s" / "sweep.json").read_text())["rows"]
+    assert [r["log"] for r in rows] == [f"{out}/logs/run0000-seed1.mcap",
+                                        f"{out}/logs/run0001-seed2.mcap"]
+    assert all((other_cwd / r["log"]).is_file() for r in rows)
