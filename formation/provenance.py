@@ -191,10 +191,12 @@ def _beside(name: str, folder: Path) -> list[Path]:
     parts = name.split(".")
     loaded = sys.modules.get(parts[0])
     loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
-    # as imported, not resolved: a helpers.py beside the controller that links to a shared
-    # copy elsewhere is the lab's file, imported by its name here
+    # as imported (a helpers.py beside the controller that links to a shared copy elsewhere
+    # is the lab's file, imported by its name here) or resolved (imported first through a
+    # link to the controller's folder)
     if loaded_file is not None and \
-            not Path(os.path.abspath(loaded_file)).is_relative_to(folder):
+            not Path(os.path.abspath(loaded_file)).is_relative_to(folder) and \
+            not Path(loaded_file).resolve().is_relative_to(folder):
         return []
     files: list[Path] = []
     here = folder

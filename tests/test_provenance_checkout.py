@@ -57,3 +57,26 @@ def test_files_beside_it_that_link_elsewhere_are_the_labs_and_travel(tmp_path: P
     (lab / "ctl.py").write_text("import helpers\nfrom pkg.filters import lowpass\n")
     found = [p.relative_to(lab.resolve()).as_posix() for p in controller_modules(lab / "ctl.py")]
     assert found == ["helpers.py", "pkg/__init__.py", "pkg/consts.py", "pkg/filters.py"], found
+
+
+def test_a_module_imported_first_through_a_link_to_the_folder_is_still_beside_it(
+        tmp_path: Path, monkeypatch) -> None:
+    """The process imported helpers through a symlink to the controller's folder (a shell in
+    that link, its folder on sys.path): it is the file beside the controller all the same."""
+    import importlib
+
+    from formation.provenance import controller_modules
+
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_link_helpers.py").write_text("GAIN = 1.0\n")
+    (lab / "ctl.py").write_text("import lab_link_helpers\n")
+    (tmp_path / "link").symlink_to(lab, target_is_directory=True)
+    monkeypatch.syspath_prepend(str(tmp_path / "link"))
+    monkeypatch.delitem(sys.modules, "lab_link_helpers", raising=False)
+    importlib.import_module("lab_link_helpers")
+    try:
+        found = [p.name for p in controller_modules(lab / "ctl.py")]
+    finally:
+        del sys.modules["lab_link_helpers"]
+    assert found == ["lab_link_helpers.py"], found
