@@ -191,12 +191,15 @@ def execute(args: argparse.Namespace) -> int:
     # before the claim, so that a refused sweep writes nothing at all
     if args.resume:
         earlier_runs(out_dir, identity)
+        _refuse_unresumable(out_dir)
     elif not args.force:
         _refuse_earlier_sweep(out_dir)
     with claim_out(out_dir):
         # again: an earlier sweep may have ended (or been killed) between the check and claim
         reused = earlier_runs(out_dir, identity) if args.resume else {}
-        if not args.force and not args.resume:
+        if args.resume:
+            _refuse_unresumable(out_dir)
+        elif not args.force:
             _refuse_earlier_sweep(out_dir)
         return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir, identity, reused)
 
@@ -337,6 +340,14 @@ def _refuse_earlier_sweep(out_dir: Path) -> None:
         raise ConfigError(f"holds an earlier sweep ({', '.join(held)}): give another --out, "
                           f"{resume}or --force to replace it", source=str(out_dir),
                           field="--out")
+
+
+def _refuse_unresumable(out_dir: Path) -> None:
+    """Run logs with neither a journal nor a table to say whose they are: bad input for
+    --resume as for a new sweep. --resume flew the whole sweep over them, replacing the
+    same-named and, with --keep-logs, deleting the others, where a sweep without it refused."""
+    if not ((out_dir / JOURNAL).is_file() or (out_dir / "sweep.json").is_file()):
+        _refuse_earlier_sweep(out_dir)
 
 
 # The claim of an --out folder by the sweep writing it, beside its table. Locked with flock,

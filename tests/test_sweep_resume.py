@@ -244,3 +244,18 @@ def test_a_resume_from_another_folder_tables_its_own_log_paths(tmp_path) -> None
     assert [r["log"] for r in rows] == [f"{out}/logs/run0000-seed1.mcap",
                                         f"{out}/logs/run0001-seed2.mcap"]
     assert all((other_cwd / r["log"]).is_file() for r in rows)
+
+
+def test_resume_over_run_logs_without_a_table_is_refused(tmp_path) -> None:
+    # nothing says whose the logs are: a sweep without --resume refuses them, and --resume
+    # flew the whole sweep over them, replacing run0000 and deleting the other
+    out = tmp_path / "logs_only"
+    (out / "logs").mkdir(parents=True)
+    for name in ("run0000-seed1.mcap", "run0007-seed9.mcap"):
+        (out / "logs" / name).write_text("not this sweep's")
+    proc = _sweep(out, "--resume", "--keep-logs")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "2 run logs in logs/" in lines[0] and "--force" in lines[0], lines
+    assert sorted(p.name for p in out.iterdir()) == ["logs"]
+    assert all(p.read_text() == "not this sweep's" for p in (out / "logs").iterdir())
