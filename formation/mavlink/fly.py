@@ -117,6 +117,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "off by default: on a real aircraft the pilot selects GUIDED")
     parser.add_argument("--summary", type=Path,
                         help="write counters (commands, acks, rates) as JSON")
+    parser.add_argument("--log", type=Path, metavar="LOG.mcap",
+                        help="log the flight as `formation run` logs one (the aircraft's "
+                             "telemetry for their state, the commands sent, the controllers' "
+                             "internals), for Foxglove, `formation plot` and `formation repair`")
+    parser.add_argument("--live", metavar="[HOST:]PORT",
+                        help="serve that log to Foxglove as it is written (needs --log), as "
+                             "`formation run --live` does")
 
 
 @dataclass
@@ -135,7 +142,11 @@ class _Vehicle:
     gpi_repeat_wall_s: float = -1e9
     attitude_time_s: float = -1.0
     yaw_rad: float | None = None
+    roll_rad: float = math.nan
+    pitch_rad: float = math.nan
+    yawspeed_rps: float = math.nan
     airspeed_mps: float | None = None
+    throttle: float = math.nan  # VFR_HUD's, 0..1
     counts: Counter = field(default_factory=Counter)
     first_wall_s: float | None = None
     intervals_acked: set = field(default_factory=set)  # message ids answered
@@ -211,9 +222,19 @@ class _Flight:
             raise ConfigError(f"{args.source_system} must be 1..255 and not an "
                               f"aircraft's id {self.ids}", field="--source-system")
         # a directory, a path under a file, or the scenario or a policy file it would replace
-        check_outputs(loaded, None, args.summary)
+        check_outputs(loaded, args.log, args.summary)
+        self.live = None
+        if args.live is not None:
+            from formation.commands.run import check_listen, live_address
+
+            if args.log is None:
+                raise ConfigError("serves the flight's log: give --log too", field="--live")
+            self.live = check_listen(live_address(args.live))
         # and one it cannot write is found now, not after the whole flight
-        _prepare_outputs(None, args.summary)
+        _prepare_outputs(args.log, args.summary)
+        self.loaded = loaded
+        self.log = None
+        self._last_time_s = 0.0
         self.controlled = sorted(set(args.agent)) if args.agent else list(self.ids)
         for aid in self.controlled:
             if aid not in self.ids:
@@ -225,6 +246,7 @@ class _Flight:
                                      sc.origin.altitude_msl_m)
         self.controllers = {}
         self.limits = {}
+        self.airframes = {}
         self.python_ids: set[int] = set()
         self.bad_command: str | None = None
         for index, spec in enumerate(sc.agents):
@@ -235,6 +257,7 @@ class _Flight:
                                                           outer_dt_s=1.0 / args.rate)
             self.controllers[spec.id] = controller
             self.limits[spec.id] = airframe.gains.limits
+            self.airframes[airframe.name] = airframe
             if spec.controller.type == "python":
                 self.python_ids.add(spec.id)
         self.leader = VirtualLeader(sc.reference)
@@ -356,10 +379,10 @@ class _Flight:
                 # the aircraft refuses guided targets outside GUIDED: say so, once per change
                 left = m.custom_mode != mavlink.PLANE_MODE_GUIDED
                 v.left_guided += left
-                print(f"aircraft {sysid}: mode {_mode_name(v.custom_mode)} -> "
-                      f"{_mode_name(m.custom_mode)}"
-                      + (": its guided targets are refused until it is back in GUIDED"
-                         if left else ""), file=sys.stderr)
+                self._say(f"aircraft {sysid}: mode {_mode_name(v.custom_mode)} -> "
+                          f"{_mode_name(m.custom_mode)}"
+                          + (": its guided targets are refused until it is back in GUIDED"
+                             if left else ""), "mode", "warning" if left else "info")
             elif sysid in self.controllers and v.custom_mode is None \
                     and m.custom_mode != mavlink.PLANE_MODE_GUIDED and not self.args.engage:
                 # found outside GUIDED (a failsafe LOITER announced before we listened, a
@@ -383,9 +406,11 @@ class _Flight:
             v.gpi_wall_s = now
         elif kind == "ATTITUDE":
             v.yaw_rad = m.yaw
+            v.roll_rad, v.pitch_rad, v.yawspeed_rps = m.roll, m.pitch, m.yawspeed
             v.attitude_time_s = m.time_boot_ms / 1000.0
         elif kind == "VFR_HUD":
             v.airspeed_mps = m.airspeed
+            v.throttle = m.throttle / 100.0
         elif kind == "COMMAND_ACK":
             if getattr(m, "target_system", 0) not in (0, self.args.source_system) or \
                     getattr(m, "target_component", 0) not in (0, COMPANION_COMPONENT):
@@ -420,7 +445,7 @@ class _Flight:
         elif kind == "TIMESYNC":
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
-            print(f"aircraft {sysid}: {m.text}", file=sys.stderr)
+            self._say(f"aircraft {sysid}: {m.text}", "statustext")
             if m.text == SIM_ENDED_TEXT:
                 v.sim_ended = True
             elif (end := _SIM_STATUS.fullmatch(m.text)) is not None:
@@ -536,7 +561,7 @@ class _Flight:
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
         for text in self.geometry.apply_changes(time_s):
-            print(f"t={time_s:.1f} s: {text}", file=sys.stderr)
+            self._say(f"t={time_s:.1f} s: {text}", "formation_change")
         ref = self.leader.state()
         main_pts, alt_pts = self.geometry.points(ref)
         # the formation points' exact velocities, as the simulator hands them to controllers
@@ -584,6 +609,8 @@ class _Flight:
                     velocity_ned_mps=own[o.sysid][2]), positions)
         self.link.deliver(time_s)
         stale_s = self.sc.radio.stale_after_s
+        logged: tuple[dict, ...] = ({}, {}, {}, {}, {})  # states, estimates, commands, ...
+        self._last_time_s = time_s
         for v in live:
             aid = v.sysid
             if aid not in self.controllers:
@@ -612,13 +639,15 @@ class _Flight:
                 if exc.details:
                     print(exc.details, end="", file=sys.stderr)
                 self.bad_command = exc.message
+                self._log_step(time_s, logged, ref)  # those commanded before it in the step
                 return
             cmd = out.commands
             active = out.internals.get("decpomdp_active", 0.0) > 0.5
             if active != self.decpomdp_active.get(aid, False):
                 # the simulator cannot see this controller's internals: say it here
-                print(f"t={time_s:.1f} s: agent {aid} Dec-POMDP avoidance "
-                      f"{'engaged' if active else 'released'}", file=sys.stderr)
+                self._say(f"t={time_s:.1f} s: agent {aid} Dec-POMDP avoidance "
+                          f"{'engaged' if active else 'released'}",
+                          "decpomdp_engaged" if active else "decpomdp_released")
                 if active:
                     self.decpomdp_takeovers += 1
             self.decpomdp_active[aid] = active
@@ -634,6 +663,7 @@ class _Flight:
                 kind = "python controller" if aid in self.python_ids else "controller"
                 self.bad_command = (f"agent {aid}'s {kind} commanded {cmd} at "
                                     f"{time_s:.2f} s: not sent")
+                self._log_step(time_s, logged, ref)
                 return
             # param2 travels as float32: 359.99999 would arrive as 360.0, which ArduPlane
             # rejects ([0, 360) only); 1e-4 deg resolution is far below what a plane can hold
@@ -643,8 +673,42 @@ class _Flight:
             v.targets = (speed, heading_deg, accel_mps2, altitude)
             self._send_targets(v)
             self.commands_sent += 3
+            if self.log is not None:
+                for record, value in zip(logged, (
+                        _telemetry_state(v, time_s, self.origin), est, clipped, tg,
+                        {**out.internals, "target_heading_deg": heading_deg,
+                         "target_accel_mps2": accel_mps2})):
+                    record[aid] = value
+        self._log_step(time_s, logged, ref)
         self.steps += 1
         self.targets_wall_s = time.monotonic()
+
+    def _log_step(self, time_s: float, logged: tuple[dict, ...], ref) -> None:
+        if self.log is not None and logged[0]:
+            self.log.step(time_s, *logged, ref)
+
+    def _say(self, text: str, name: str, level: str = "info") -> None:
+        """A line on stderr, and an event of the flight's log at the last step's time."""
+        print(text, file=sys.stderr)
+        if self.log is not None:
+            self.log.event(self._last_time_s, level, name, text)
+
+    def _open_log(self) -> None:
+        if self.args.log is None:
+            return
+        from formation.mavlink.flightlog import CompanionLog
+
+        policies = {spec.id: spec.controller.policy for spec in self.sc.agents
+                    if spec.id in self.controllers
+                    and getattr(spec.controller, "policy", None) is not None}
+        self.log = CompanionLog(self.args.log, self.loaded, sorted(self.controllers),
+                                self.origin, self.airframes, policies, rate_hz=self.args.rate,
+                                clock=self.args.clock, live=self.live)
+        if self.live is not None:
+            from formation.commands.run import live_url
+
+            print(f"formation fly: live on {live_url(self.live)} (in Foxglove: Open "
+                  f"connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
 
     def _send_targets(self, v: _Vehicle) -> None:
         speed, heading_deg, accel_mps2, altitude = v.targets
@@ -700,6 +764,7 @@ class _Flight:
             self.poll(0.05)
         if args.engage:
             self.engage(time.monotonic())
+        self._open_log()
         # 2. fly
         k = 0
         if args.clock == "vehicle":
@@ -843,16 +908,40 @@ class _Flight:
                 self.args.summary.write_text(json.dumps(summary, indent=2) + "\n")
             except OSError as exc:
                 unwritable = exc
+        if self.log is not None:
+            if code != EXIT_OK:
+                self.log.event(self._last_time_s, "error", "fly_ended", reason)
+            self.log.close(status=reason, summary=summary)
         resent = f" (and {self.targets_resent} resent)" if self.targets_resent else ""
         print(f"{self.sc.name}: fly {reason}; {self.steps} control steps, "
               f"{self.commands_sent} guided commands{resent}, {accepted} accepted, "
               f"{rejected} rejected")
+        if self.log is not None:
+            print(f"log: {self.log.path}")
         for t in self.transports:
             t.close()
         if unwritable is not None:
             raise ConfigError(f"cannot write the summary: {unwritable.strerror or unwritable}",
                               source=str(self.args.summary), field="--summary")
         return code
+
+
+def _telemetry_state(v: _Vehicle, time_s: float, origin):
+    """The aircraft's state as its own telemetry reports it (its autopilot's estimate: the
+    log's true_* fields in a flight, formation.mavlink.flightlog.STATE_SOURCE)."""
+    from formation.frames import geodetic_to_ned, wrap_2pi
+    from formation.interfaces import AgentState
+
+    g = v.gpi
+    lat, lon = g.lat * 1e-7, g.lon * 1e-7
+    n, e, _ = geodetic_to_ned(origin, lat, lon, g.alt * 1e-3)
+    alt_m = g.relative_alt * 1e-3
+    return AgentState(time_s=time_s, position_ned_m=(n, e, -alt_m),
+                      velocity_ned_mps=(g.vx * 0.01, g.vy * 0.01, g.vz * 0.01),
+                      roll_rad=v.roll_rad, pitch_rad=v.pitch_rad, heading_rad=wrap_2pi(v.yaw_rad),
+                      airspeed_mps=v.airspeed_mps, turn_rate_rps=v.yawspeed_rps,
+                      sideslip_rad=math.nan, altitude_m=alt_m, latitude_deg=lat,
+                      longitude_deg=lon, throttle=v.throttle)
 
 
 def _mode_name(custom_mode: int) -> str:

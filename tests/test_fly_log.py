@@ -1,0 +1,82 @@
+"""``formation fly --log``: the companion's flight logged as a simulated run's log. Flown
+against the simulator's split mode (which logs its own true state), the flight's log passes
+the independent readers (pymcap-cli, @mcap/core, the mcap reader), holds every control step
+of every aircraft, and its telemetry positions are the simulator's true positions at the same
+times; `formation plot` draws it. Bad --log/--live input is one line, exit 2."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+import mcap_check
+from conftest import SCENARIOS, run_cli
+from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port
+from test_mavlink_split import _wait
+
+SCENARIO = SCENARIOS / "sine_pid.yaml"
+
+
+def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) -> None:
+    from formation.airframe import load_airframe
+    from formation.plot import read_flight
+
+    port = free_udp_port()
+    sim_log, fly_log = tmp_path / "sim.mcap", tmp_path / "fly.mcap"
+    sim = formation_popen(["run", str(SCENARIO), "--duration", "6", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
+                           "--out", str(sim_log)])
+    time.sleep(0.5)
+    fly = fly_popen([str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
+                     "6", "--log", str(fly_log), "--summary", str(tmp_path / "fly.json"),
+                     "--live", "0"])
+    (rc_fly, out_fly, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    assert f"log: {fly_log}" in out_fly and not fly_log.with_name("fly.mcap.partial").exists()
+    assert "formation fly: live on ws://127.0.0.1:" in err_fly   # served as run --live serves
+    mcap_check.check_all(fly_log)
+    flight, simulated = read_flight(fly_log), read_flight(sim_log)
+    assert flight.metadata["run"]["mode"] == "fly"
+    assert "GLOBAL_POSITION_INT" in flight.metadata["run"]["state_source"]
+    assert flight.eps("eps_p_m") == 10.0
+    limits = load_airframe("ranger_ex").gains.limits
+    steps = json.loads((tmp_path / "fly.json").read_text())["control_steps"]
+    assert 0.95 * 60 <= steps <= 60   # a companion descheduled on a busy machine skips a few
+    for aid in (1, 2, 3):
+        a, b = flight.agents[aid], simulated.agents[aid]
+        # every control step flown, on the 10 Hz grid of the vehicles' clock (simulated time)
+        assert len(a.time_s) == steps and a.time_s == sorted(set(a.time_s))
+        assert all(abs(t * 10 - round(t * 10)) < 1e-6 for t in a.time_s)
+        at = {round(t, 6): i for i, t in enumerate(b.time_s)}
+        for i, t in enumerate(a.time_s):
+            j = at[round(t, 6)]
+            d = math.dist([a.get(c)[i] for c in ("true_north_m", "true_east_m", "true_down_m")],
+                          [b.get(c)[j] for c in ("true_north_m", "true_east_m", "true_down_m")])
+            assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
+            # VFR_HUD comes at its own rate: the airspeed of a sample up to a step older
+            assert abs(a.get("airspeed_mps")[i] - b.get("airspeed_mps")[j]) < 0.5
+        # on the vehicle clock the controller was given the sample itself
+        assert a.get("est_north_m") == a.get("true_north_m")
+        assert all(limits.airspeed_min_mps <= v <= limits.airspeed_max_mps
+                   for v in a.get("cmd_airspeed_mps"))
+        assert len(a.get("target_heading_deg")) == steps
+    proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
+    assert proc.returncode == 0, proc.stderr
+    assert len(list((tmp_path / "figs").glob("*.png"))) == 5
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--live", "0"], "--live: serves the flight's log: give --log too"),
+    (["--log", "DIR"], "is a directory"),
+])
+def test_bad_log_input_is_one_line_exit_2(tmp_path: Path, extra, expected) -> None:
+    extra = [str(tmp_path) if e == "DIR" else e for e in extra]
+    proc = run_cli(["fly", str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+                    "--wait", "1", *extra])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
