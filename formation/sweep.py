@@ -519,7 +519,10 @@ def _same_sweep(theirs: dict, ours: dict, source: Path) -> None:
                           field="--resume")
 
     if "inputs_sha256" not in theirs:
-        refuse("was written by a formation sweep that did not record its inputs")
+        raise ConfigError("the earlier sweep here was written by a formation sweep that did "
+                          "not record its inputs, so it cannot be resumed: give another "
+                          "--out, or --force to replace it", source=str(source),
+                          field="--resume")
     if theirs.get("keep_logs") != ours["keep_logs"]:
         refuse("kept its runs' logs (--keep-logs): give --keep-logs again"
                if theirs.get("keep_logs") else "kept no logs: leave out --keep-logs")
@@ -839,8 +842,14 @@ def validate_document(loaded, data: dict):
         # built to check them, not to fly: a python controller's close() releases what its
         # factory opened (a thread it started kept the sweep from ever exiting)
         _, controller = build_agent_controller(new, index)
-        close_controllers({spec.id: controller})
+        close_controllers({spec.id: controller}, _close_failed_in_check)
     return new
+
+
+def _close_failed_in_check(failure) -> None:
+    # said, not dropped: the same close() will run at the flight's end, and fail there too
+    print(f"formation: warning: {failure.message} (a controller built to check the "
+          f"scenario)", file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------- runs

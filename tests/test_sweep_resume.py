@@ -259,3 +259,20 @@ def test_resume_over_run_logs_without_a_table_is_refused(tmp_path) -> None:
     assert len(lines) == 1 and "2 run logs in logs/" in lines[0] and "--force" in lines[0], lines
     assert sorted(p.name for p in out.iterdir()) == ["logs"]
     assert all(p.read_text() == "not this sweep's" for p in (out / "logs").iterdir())
+
+
+def test_a_table_that_did_not_record_its_inputs_is_not_resumed(straight, tmp_path) -> None:
+    """A sweep.json of a formation sweep from before the inputs were recorded: the same
+    options cannot help, so the message says what can."""
+    import shutil
+
+    out = tmp_path / "old"
+    shutil.copytree(straight, out)
+    doc = json.loads((out / "sweep.json").read_text())
+    del doc["sweep"]["inputs_sha256"]
+    (out / "sweep.json").write_text(json.dumps(doc))
+    proc = _sweep(out, "--resume")
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().endswith(
+        "did not record its inputs, so it cannot be resumed: give another --out, or --force "
+        "to replace it"), proc.stderr

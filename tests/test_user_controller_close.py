@@ -229,9 +229,12 @@ def test_a_sweep_tells_a_close_that_raised_and_keeps_the_rows_status(tmp_path: P
     rows = json.loads((out / "sweep.json").read_text())["rows"]
     assert [(r["status"], r["error"]) for r in rows] == [("completed", None)] * 2
     lines = [t for t in proc.stderr.splitlines() if "close()" in t]
-    assert lines == [f"formation sweep: run {i}: agent 3's python controller's close() raised "
-                     f"ValueError: port busy at lab.py:{_line_of(LAB, 'raise ValueError')} in "
-                     f"close" for i in (0, 1)], proc.stderr
+    raised = (f"agent 3's python controller's close() raised ValueError: port busy at "
+              f"lab.py:{_line_of(LAB, 'raise ValueError')} in close")
+    # the grid's check builds (and closes) the controllers once before the runs: said too
+    assert lines == [f"formation: warning: {raised} (a controller built to check the "
+                     f"scenario)"] + [f"formation sweep: run {i}: {raised}" for i in (0, 1)], \
+        proc.stderr
 
 
 def test_fly_closes_its_controllers_and_tells_a_close_that_raised(tmp_path: Path) -> None:
