@@ -46,6 +46,7 @@ HEADLINE = (("min_separation_m", "minimum separation [m]", "lower"),
 # A numeric parameter spanning at least this ratio (all values > 0) is drawn on a log axis:
 # a grid over sigma 0.1, 1, 10 crowded its first two sets into one column
 LOG_AXIS_RATIO = 100.0
+MAX_LEGEND_INSIDE = 6  # sets whose legend fits over a panel
 MAX_LABEL_CHARS = 40  # a set's tick label beyond this is cut (a list value can be long)
 # Colour of the statuses, fixed so two sweeps' outcome figures compare at a glance
 STATUS_COLOURS = {"completed": "#4c9f38", "aircraft_lost": "#c0392b",
@@ -266,8 +267,10 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
     save(fig, "sweep_outcomes")
 
     # 2. distributions: empirical CDF of each headline figure, one line per set
-    fig, axes = plt.subplots(1, len(HEADLINE), figsize=(5 * len(HEADLINE), 4.5),
-                             layout="constrained")
+    below = len(data.sets) > MAX_LEGEND_INSIDE   # room under the panels for the legends
+    fig, axes = plt.subplots(1, len(HEADLINE), figsize=(
+        5 * len(HEADLINE), 4.5 + (0.12 * math.ceil(len(data.sets) / 2) if below else 0.0)),
+        layout="constrained")
     for ax, (col, label, worse) in zip(axes, HEADLINE):
         drew = False
         for s in data.sets:
@@ -300,8 +303,12 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
         ax.set_ylim(-0.02, 1.02)
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:   # no run of any set: matplotlib warned on stderr
-            ax.legend(loc="lower right", fontsize=7)
-    fig.suptitle(f"{name}: {n_runs} runs, {data.seeds} seeds"
+            # beyond a few sets the legend goes below the axes, where it covers no line
+            if len(data.sets) > MAX_LEGEND_INSIDE:
+                ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=2)
+            else:
+                ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle(f"{name}: {n_runs} runs, {data.seeds} seed{'s' if data.seeds != 1 else ''}"
                  + (f", {len(data.sets)} parameter sets" if len(data.sets) > 1 else ""))
     save(fig, "sweep_distributions")
 

@@ -255,3 +255,33 @@ def test_a_sweep_of_runs_all_failed_is_drawn_without_warnings(tmp_path) -> None:
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     figures = sorted(p.name for p in (out / "plots").iterdir())
     assert figures == ["sweep_distributions.png", "sweep_outcomes.png"]
+
+
+def test_many_sets_put_their_legends_below_the_panels(grid_sweep, tmp_path) -> None:
+    """Nine parameter sets: a legend over the panel covered its lines; below, it covers none."""
+    import matplotlib.pyplot as plt
+
+    doc = json.loads((grid_sweep / "sweep.json").read_text())
+    rows = doc["rows"]
+    doc["rows"] = [{**rows[i % len(rows)], "run": i, "seed": 1,
+                    "set.agents.0.initial.altitude_m": 100 + i} for i in range(9)]
+    doc["sweep"].update(seeds=[1], parameters=[{"path": "agents.0.initial.altitude_m",
+                                                "values": [100 + i for i in range(9)]}])
+    (tmp_path / "sweep.json").write_text(json.dumps(doc))
+    data = sweepplot.read_sweep(tmp_path)
+    assert len(data.sets) == 9
+    figures, close = [], plt.close
+    plt.close = figures.append   # keep each drawn figure to look at it
+    try:
+        sweepplot.make_figures(data, tmp_path / "figs")
+    finally:
+        plt.close = close
+    distributions = figures[1]
+    assert distributions.get_suptitle().endswith("9 runs, 1 seed, 9 parameter sets")
+    distributions.canvas.draw()
+    for ax in distributions.axes:
+        legend = ax.get_legend()
+        assert legend is not None
+        assert legend.get_window_extent().y1 < ax.get_window_extent().y0   # under the axes
+    for fig in figures:
+        plt.close(fig)
