@@ -143,6 +143,10 @@ def test_the_log_is_the_one_written_without_live(tmp_path: Path) -> None:
     ("here:", [], "--live: 'here:' is not [HOST:]PORT"),
     ("8765", ["--no-log"], "--live: streams the log as it is written: leave out --no-log"),
     ("TAKEN", [], "cannot listen on 127.0.0.1:"),
+    ("::1", [], "--live: '::1' is not [HOST:]PORT: an IPv6 host goes in brackets"),
+    ("::1:8765", [], "an IPv6 host goes in brackets, [::1]:PORT"),
+    ("0", ["--log-writer", "process"],
+     "--live: writes the log inline, as it streams it: leave out --log-writer process"),
 ])
 def test_bad_live_input_is_one_line_exit_2_nothing_written(tmp_path, live, extra,
                                                            expected) -> None:

@@ -34,23 +34,6 @@ def test_an_ipv6_host_in_brackets_is_served_and_said_as_a_url(tmp_path: Path) ->
     assert out.is_file()
 
 
-@pytest.mark.parametrize("live, extra, expected", [
-    ("::1", [], "--live: '::1' is not [HOST:]PORT: an IPv6 host goes in brackets"),
-    ("::1:8765", [], "an IPv6 host goes in brackets, [::1]:PORT"),
-    ("0", ["--log-writer", "process"],
-     "--live: writes the log inline, as it streams it: leave out --log-writer process"),
-])
-def test_bad_live_input_is_one_line_exit_2_nothing_written(tmp_path: Path, live, extra,
-                                                           expected) -> None:
-    out = tmp_path / "logs" / "x.mcap"
-    proc = run_cli(["run", str(SCENARIO), "--duration", "0.5", "--live", live, *extra,
-                    "--out", str(out)])
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
-    assert not (tmp_path / "logs").exists()
-
-
 def test_inline_given_with_live_is_taken(tmp_path: Path) -> None:
     proc = run_cli(["run", str(SCENARIO), "--duration", "0.5", "--live", "0",
                     "--log-writer", "inline", "--realtime", "20", "--no-progress",

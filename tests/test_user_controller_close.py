@@ -199,17 +199,22 @@ def test_a_thread_its_close_stops_ends_with_the_command_and_no_word(tmp_path: Pa
     assert "not waiting for" not in proc.stderr, proc.stderr
 
 
+def _lab_sweep(tmp_path: Path, options: str, *, workers: int, timeout_s: float):
+    """A 2-seed sweep of the lab controller with ``options`` that must succeed: (its process,
+    its table's rows)."""
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", str(_lab(tmp_path, options)), "--seeds", "2", "--workers",
+                    str(workers), "--no-progress", "--out", str(out)], timeout=timeout_s)
+    assert proc.returncode == 0, proc.stderr
+    return proc, json.loads((out / "sweep.json").read_text())["rows"]
+
+
 def test_a_sweep_whose_controllers_leave_threads_ends_with_its_whole_table(
         tmp_path: Path) -> None:
     """The sweep's parent (which builds each grid point's controllers to check them) and its
     workers (multiprocessing's exit joins threads too) hung, or a worker was killed a stop
     grace later; the table has every run."""
-    scenario = _lab(tmp_path, "{thread: left}")
-    out = tmp_path / "sweep"
-    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--workers", "2", "--no-progress",
-                    "--out", str(out)], timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    proc, rows = _lab_sweep(tmp_path, "{thread: left}", workers=2, timeout_s=60)
     assert [r["status"] for r in rows] == ["completed", "completed"]
     assert "not waiting for thread(s) 'lab-1'" in proc.stderr, proc.stderr
     # the runs' controllers and those built to check the grid: each closed once
@@ -221,12 +226,7 @@ def test_a_sweep_whose_controllers_leave_threads_ends_with_its_whole_table(
 
 
 def test_a_sweep_tells_a_close_that_raised_and_keeps_the_rows_status(tmp_path: Path) -> None:
-    scenario = _lab(tmp_path, "{close_raises: 3}")
-    out = tmp_path / "sweep"
-    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--workers", "1", "--no-progress",
-                    "--out", str(out)], timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    proc, rows = _lab_sweep(tmp_path, "{close_raises: 3}", workers=1, timeout_s=120)
     assert [(r["status"], r["error"]) for r in rows] == [("completed", None)] * 2
     lines = [t for t in proc.stderr.splitlines() if "close()" in t]
     raised = (f"agent 3's python controller's close() raised ValueError: port busy at "
