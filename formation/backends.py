@@ -542,24 +542,13 @@ def _worker_main(conn) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     before = threading.enumerate()
     _serve(conn)
-    from formation.control.plugin import (LINGERING_THREADS_WAIT_S, lingering_threads,
-                                          threads_text)
+    from formation.control.plugin import exit_leaving_threads, say_lingering_threads
 
-    threads = lingering_threads(before)
-    if threads:
-        # multiprocessing's exit joins every non-daemon thread, so a python controller's
-        # thread that never ends kept the worker alive until the parent killed it, a stop
-        # grace later; its results are sent, its logs closed: nothing is lost by leaving now
-        print(f"formation sweep: worker {os.getpid()} not waiting for thread(s) "
-              f"{threads_text(threads)}, still running {LINGERING_THREADS_WAIT_S:g} s after "
-              f"its last run (a python controller's close() should stop the threads it "
-              f"started)", file=sys.stderr)
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(0)
+    # multiprocessing's exit joins every non-daemon thread, so a python controller's thread
+    # that never ends kept the worker alive until the parent killed it, a stop grace later;
+    # its results are sent, its logs closed: nothing is lost by leaving now
+    if say_lingering_threads(before, f"formation sweep: worker {os.getpid()}", "its last run"):
+        exit_leaving_threads(0)
 
 
 def _serve(conn) -> None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
-import os
 import sys
 import threading
 import traceback
@@ -77,31 +76,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _lingering(command: str, before: list[threading.Thread]) -> bool:
-    """Whether threads the command started (a python controller's, left running after its
-    close()) are still there after a short wait; if so, says which on stderr."""
-    from formation.control.plugin import (LINGERING_THREADS_WAIT_S, lingering_threads,
-                                          threads_text)
+    from formation.control.plugin import say_lingering_threads
 
-    threads = lingering_threads(before)
-    if threads:
-        print(f"formation {command}: not waiting for thread(s) {threads_text(threads)}, "
-              f"still running {LINGERING_THREADS_WAIT_S:g} s after the command ended (a "
-              f"python controller's close() should stop the threads it started)",
-              file=sys.stderr)
-    return bool(threads)
+    return say_lingering_threads(before, f"formation {command}:", "the command ended")
 
 
 def _exit_now(code: int) -> None:
-    # Python's own exit joins every non-daemon thread, so a thread that never ends would
-    # keep the command from ever exiting: os._exit skips that join (and atexit hooks). Every
-    # file is closed by now (the run's log, its summary); only the standard streams are
-    # buffered. Making the threads daemons instead is not possible once they have started.
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
+    from formation.control.plugin import exit_leaving_threads
+
+    exit_leaving_threads(code)
 
 
 def _execute(args: argparse.Namespace) -> int:

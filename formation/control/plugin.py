@@ -362,6 +362,32 @@ def lingering_threads(before: Collection[threading.Thread], *,
             if t not in known and t is not current and not t.daemon and t.is_alive()]
 
 
+def say_lingering_threads(before: Collection[threading.Thread], who: str, after: str) -> bool:
+    """Whether threads started since ``before`` (a python controller's, left running after its
+    close()) are still there after :func:`lingering_threads`' wait; if so, says which on stderr
+    as ``who`` ("formation run:"), still running that long after ``after``."""
+    threads = lingering_threads(before)
+    if threads:
+        print(f"{who} not waiting for thread(s) {threads_text(threads)}, still running "
+              f"{LINGERING_THREADS_WAIT_S:g} s after {after} (a python controller's close() "
+              f"should stop the threads it started)", file=sys.stderr)
+    return bool(threads)
+
+
+def exit_leaving_threads(code: int) -> None:
+    """Ends the process with ``code`` now, without joining its threads."""
+    # Python's own exit joins every non-daemon thread, so a thread that never ends would
+    # keep the process from ever exiting: os._exit skips that join (and atexit hooks). Every
+    # file is closed by now (the run's log, its summary); only the standard streams are
+    # buffered. Making the threads daemons instead is not possible once they have started.
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def threads_text(threads: Collection[threading.Thread]) -> str:
     """The threads by name and the line of code each is at now (its innermost frame outside
     the standard library), for the line that says they are left running."""
