@@ -189,19 +189,23 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
     identity = sweep_identity(grid, overrides, seeds, keep_logs=args.keep_logs)
     # before the claim, so that a refused sweep writes nothing at all
-    if args.resume:
-        earlier_runs(out_dir, identity)
-        _refuse_unresumable(out_dir)
-    elif not args.force:
-        _refuse_earlier_sweep(out_dir)
+    _earlier_sweep(args, out_dir, identity)
     with claim_out(out_dir):
         # again: an earlier sweep may have ended (or been killed) between the check and claim
-        reused = earlier_runs(out_dir, identity) if args.resume else {}
-        if args.resume:
-            _refuse_unresumable(out_dir)
-        elif not args.force:
-            _refuse_earlier_sweep(out_dir)
+        reused = _earlier_sweep(args, out_dir, identity)
         return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir, identity, reused)
+
+
+def _earlier_sweep(args: argparse.Namespace, out_dir: Path, identity: dict) -> dict[int, dict]:
+    """The rows that --resume keeps of the earlier sweep in ``out_dir`` (none without it);
+    bad input if it cannot be resumed, or (without --resume or --force) if there is one."""
+    if args.resume:
+        reused = earlier_runs(out_dir, identity)
+        _refuse_unresumable(out_dir)
+        return reused
+    if not args.force:
+        _refuse_earlier_sweep(out_dir)
+    return {}
 
 
 def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
