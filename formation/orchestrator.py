@@ -232,13 +232,11 @@ class Simulation:
                 # Chunks end on simulated time, not wall time, so the same scenario and seed
                 # give the same bytes; at real-time factors above 1 a kill still loses under a
                 # wall second.
-                from formation.provenance import run_provenance
+                from formation.provenance import policy_paths, run_provenance
 
                 inputs, attachments = run_provenance(
                     self.loaded, {a.aircraft.airframe.name: a.aircraft.airframe
-                                  for a in self.agents.values()},
-                    {spec.id: spec.controller.policy for spec in sc.agents
-                     if getattr(spec.controller, "policy", None) is not None})
+                                  for a in self.agents.values()}, policy_paths(sc))
                 common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
                               origin=self.origin, metadata={**self._log_metadata(), **inputs},
                               overwrite=True, flush_interval_sim_s=LOG_FLUSH_SIM_S,

@@ -57,6 +57,14 @@ def airframe_files(airframe) -> list[Path]:
     return own + shared
 
 
+def policy_paths(scenario, agent_ids=None) -> dict[int, Path]:
+    """Agent id -> the policy path as ``scenario`` gives it, of the agents whose controller
+    has one (of ``agent_ids`` only, if given): :func:`run_provenance`'s ``policies``."""
+    return {spec.id: spec.controller.policy for spec in scenario.agents
+            if (agent_ids is None or spec.id in agent_ids)
+            and getattr(spec.controller, "policy", None) is not None}
+
+
 def run_provenance(loaded, airframes: dict[str, object],
                    policies: dict[int, Path]) -> tuple[dict[str, str], list[tuple[str, str, bytes]]]:
     """(metadata entries, attachments as (name, media type, bytes)) of one run.

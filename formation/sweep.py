@@ -773,13 +773,11 @@ def _inputs_sha256(loaded) -> str:
     scenario file, each airframe's files, policies, a python controller's files, and the
     formation and JSBSim versions."""
     from formation.airframe import load_airframe
-    from formation.provenance import run_provenance
+    from formation.provenance import policy_paths, run_provenance
 
     sc = loaded.scenario
     airframes = {spec.airframe: load_airframe(spec.airframe) for spec in sc.agents}
-    policies = {spec.id: spec.controller.policy for spec in sc.agents
-                if getattr(spec.controller, "policy", None) is not None}
-    meta, _ = run_provenance(loaded, airframes, policies)
+    meta, _ = run_provenance(loaded, airframes, policy_paths(sc))
     return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()
 
 

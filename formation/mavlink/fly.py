@@ -697,10 +697,9 @@ class _Flight:
         if self.args.log is None:
             return
         from formation.mavlink.flightlog import CompanionLog
+        from formation.provenance import policy_paths
 
-        policies = {spec.id: spec.controller.policy for spec in self.sc.agents
-                    if spec.id in self.controllers
-                    and getattr(spec.controller, "policy", None) is not None}
+        policies = policy_paths(self.sc, self.controllers)
         self.log = CompanionLog(self.args.log, self.loaded, sorted(self.controllers),
                                 self.origin, self.airframes, policies, rate_hz=self.args.rate,
                                 clock=self.args.clock, live=self.live)
