@@ -315,7 +315,7 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
     from formation.orchestrator import controller_close_failures
 
     # the flights happened: a close() that raised changes no row, but is told, as run tells it
-    for job, res in zip(jobs, results):
+    for job, res in zip(todo, results):   # results are those of the runs flown now
         if isinstance(res, dict):
             for line in controller_close_failures(res):
                 print(f"formation sweep: run {job['run']}: {line}", file=sys.stderr)

@@ -251,3 +251,21 @@ def test_fly_closes_its_controllers_and_tells_a_close_that_raised(tmp_path: Path
     closed = _closed(tmp_path)
     assert set(closed.values()) == {1} and len({pid for pid, _ in closed}) == 2, closed
     assert sorted(a for _, a in closed) == [1, 1, 2, 2, 3, 3]
+
+
+def test_a_resumed_sweep_tells_a_close_that_raised_by_the_run_it_flew(tmp_path: Path) -> None:
+    """A resumed sweep flies only the runs the earlier one did not finish: its close() lines
+    named the runs by their place among those, run 0 for the re-flown run 1."""
+    _lab_sweep(tmp_path, "{close_raises: 3}", workers=1, timeout_s=120)
+    out = tmp_path / "sweep"
+    table = json.loads((out / "sweep.json").read_text())
+    table["rows"][1]["status"] = "error"   # a run the earlier sweep did not finish: flown again
+    (out / "sweep.json").write_text(json.dumps(table))
+    scenario = _lab(tmp_path, "{close_raises: 3}")   # the same files again: the same sweep
+    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--workers", "1", "--no-progress",
+                    "--out", str(out), "--resume"], timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    raised = (f"agent 3's python controller's close() raised ValueError: port busy at "
+              f"lab.py:{_line_of(LAB, 'raise ValueError')} in close")
+    runs = [t for t in proc.stderr.splitlines() if t.startswith("formation sweep: run ")]
+    assert runs == [f"formation sweep: run 1: {raised}"], proc.stderr
