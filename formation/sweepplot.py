@@ -35,6 +35,7 @@ from typing import Any
 
 from formation.errors import ConfigError
 from formation.palette import agent_hex
+from formation.plot import _extensions
 from formation.sweep import CUT_SHORT, _never
 
 FIGURES = ("sweep_outcomes", "sweep_distributions", "sweep_by_set")
@@ -203,10 +204,6 @@ def _value_text(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value)
 
 
-def figure_names(data: SweepData) -> tuple[str, ...]:
-    return FIGURES if len(data.sets) > 1 else FIGURES[:2]
-
-
 def numeric_axis(data: SweepData) -> list[float] | None:
     """Each set's value of the one varying parameter, if there is one and every value is a
     number (a grid over sigma draws at sigma's values); else None (sets side by side)."""
@@ -235,13 +232,12 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
 
     # every figure is drawn in memory first: one that fails leaves no half-written set behind
     drawn: list[tuple[Path, bytes]] = []
-    name = data.scenario.replace("$", r"\$")  # $...$ is mathtext to matplotlib
+    name = _literal(data.scenario)
     n_runs = sum(s.runs for s in data.sets)
-    extensions = ("png", "svg") if svg else ("png",)
     colour = {id(s): agent_hex(i + 1) for i, s in enumerate(data.sets)}
 
     def save(fig, stem: str) -> None:
-        for ext in extensions:
+        for ext in _extensions(svg):
             buf = io.BytesIO()
             fig.savefig(buf, format=ext, dpi=120)
             drawn.append((out_dir / f"{stem}.{ext}", buf.getvalue()))
@@ -304,7 +300,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:   # no run of any set: matplotlib warned on stderr
             # beyond a few sets the legend goes below the axes, where it covers no line
-            if len(data.sets) > MAX_LEGEND_INSIDE:
+            if below:
                 ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=2)
             else:
                 ax.legend(loc="lower right", fontsize=7)
