@@ -55,50 +55,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "time unless --realtime says otherwise")
 
 
-def live_address(text: str) -> tuple[str, int]:
-    """``[HOST:]PORT`` of ``--live``: (host, port), host 127.0.0.1 if not given (only this
-    machine: a lab network reaches it with ``0.0.0.0``)."""
-    host, sep, port_text = text.rpartition(":")
-    host = host if sep else "127.0.0.1"
-    if host.startswith("[") and host.endswith("]"):  # an IPv6 address, as in a URL: [::1]
-        host = host[1:-1]
-    elif ":" in host:
-        # unbracketed, "::1" split into host ":" and port 1, or "fe80::1:8765" was a guess
-        raise ConfigError(f"{text!r} is not [HOST:]PORT: an IPv6 host goes in brackets, "
-                          f"[::1]:PORT", field="--live")
-    try:
-        port = int(port_text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535 or not host:
-        raise ConfigError(f"{text!r} is not [HOST:]PORT (a port 0-65535)", field="--live")
-    return host, port
-
-
-def live_url(address: tuple[str, int]) -> str:
-    """The ``ws://`` URL a Foxglove app opens for ``address`` (an IPv6 host in brackets)."""
-    host, port = address
-    return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
-
-
-def check_listen(address: tuple[str, int]) -> tuple[str, int]:
-    """``address`` with port 0 made a free port, or bad input, before anything is built or
-    written, if it cannot be listened on (a port in use, a host not of this machine)."""
-    import socket
-
-    host, port = address
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-        with socket.socket(infos[0][0], socket.SOCK_STREAM) as sock:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(infos[0][4])
-            port = sock.getsockname()[1]
-    except (OSError, IndexError) as exc:
-        raise ConfigError(f"cannot listen on {host}:{port}: "
-                          f"{getattr(exc, 'strerror', None) or exc}", field="--live") from None
-    return host, port
-
-
 def apply_sets(loaded, texts: list[str]):
     """``--set PATH=VALUE`` options over the scenario, checked as the file is (the line a
     problem is on, the field path); one value each, so the run is one of a sweep's rows."""
@@ -186,6 +142,8 @@ def execute(args: argparse.Namespace) -> int:
     from formation.orchestrator import RunStatus, controller_close_failures, controller_failure
     from formation.signals import held_signals
     from formation.scenario import load_scenario
+
+    from formation.live import check_listen, live_address, live_url
 
     live = live_address(args.live) if args.live is not None else None
     if live is not None:

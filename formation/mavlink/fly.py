@@ -52,6 +52,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
                               ControllerFailure)
+from formation.frames import geodetic_to_ned, wrap_2pi
+from formation.interfaces import (AgentState, ControllerInput, Estimate, FormationTargets,
+                                  RadioMessage)
 from formation.signals import StopFlag, signals_to_flag
 
 HEADING_LEAD_S = 2.0  # > the vehicle's HEADING_TIME_CONSTANT_S: it turns at omega meanwhile
@@ -225,7 +228,7 @@ class _Flight:
         check_outputs(loaded, args.log, args.summary)
         self.live = None
         if args.live is not None:
-            from formation.commands.run import check_listen, live_address
+            from formation.live import check_listen, live_address
 
             if args.log is None:
                 raise ConfigError("serves the flight's log: give --log too", field="--live")
@@ -554,10 +557,6 @@ class _Flight:
                 self.link.apply_fault(f.agent, f.type, self._faults.open_windows(f.agent, f.type))
 
     def step(self, time_s: float, live: list[_Vehicle]) -> None:
-        from formation.frames import geodetic_to_ned, wrap_2pi
-        from formation.interfaces import (ControllerInput, Estimate, FormationTargets,
-                                          RadioMessage)
-
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
         for text in self.geometry.apply_changes(time_s):
@@ -704,7 +703,7 @@ class _Flight:
                                 self.origin, self.airframes, policies, rate_hz=self.args.rate,
                                 clock=self.args.clock, live=self.live)
         if self.live is not None:
-            from formation.commands.run import live_url
+            from formation.live import live_url
 
             print(f"formation fly: live on {live_url(self.live)} (in Foxglove: Open "
                   f"connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
@@ -928,9 +927,6 @@ class _Flight:
 def _telemetry_state(v: _Vehicle, time_s: float, origin):
     """The aircraft's state as its own telemetry reports it (its autopilot's estimate: the
     log's true_* fields in a flight, formation.mavlink.flightlog.STATE_SOURCE)."""
-    from formation.frames import geodetic_to_ned, wrap_2pi
-    from formation.interfaces import AgentState
-
     g = v.gpi
     lat, lon = g.lat * 1e-7, g.lon * 1e-7
     n, e, _ = geodetic_to_ned(origin, lat, lon, g.alt * 1e-3)
