@@ -96,15 +96,38 @@ def _execute(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"formation {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader left (`formation sweep ... | head`): nothing more to tell it. (Listed
+        # after OSError, its base, this never ran: a traceback.)
+        _drop_stdout()
+        return 0
     except OSError as exc:
         # A path argument no file system takes fails in whichever stat() meets it first
         # (every command checks its paths differently); it is bad input, not a crash.
-        if exc.errno != errno.ENAMETOOLONG:
-            raise
-        print(f"formation {args.command}: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except BrokenPipeError:
-        return 0
+        if exc.errno == errno.ENAMETOOLONG:
+            print(f"formation {args.command}: {exc.filename}: {exc.strerror}",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):   # a full disk, or stdout on one
+            where = f" {exc.filename}" if exc.filename else ""
+            print(f"formation {args.command}: cannot write{where}: {exc.strerror}",
+                  file=sys.stderr)
+            _drop_stdout()
+            return 1
+        raise
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null: what it still buffers cannot be written either, and Python's
+    exit would print a second error flushing it."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):   # no stdout to point anywhere
+        pass
 
 
 if __name__ == "__main__":

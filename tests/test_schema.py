@@ -146,3 +146,18 @@ def test_out_through_a_symlink_writes_its_file(tmp_path: Path) -> None:
     proc = run_cli(["schema", "--out", str(link)])
     assert proc.returncode == 0, proc.stderr
     assert link.is_symlink() and target.read_text() == SHIPPED.read_text()
+
+
+def test_a_full_disk_under_stdout_is_one_line(tmp_path: Path) -> None:
+    """`formation schema > /dev/full` was an OSError traceback (any command's output on a
+    full disk is written the same way)."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "formation", "schema"], cwd=REPO,
+                              stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr == "formation schema: cannot write: No space left on device\n"
