@@ -35,17 +35,29 @@ def live_url(address: tuple[str, int]) -> str:
 
 def check_listen(address: tuple[str, int]) -> tuple[str, int]:
     """``address`` with port 0 made a free port, or bad input, before anything is built or
-    written, if it cannot be listened on (a port in use, a host not of this machine)."""
+    written, if it cannot be listened on (a port in use, a host not of this machine).
+
+    Tried as the Foxglove SDK's server binds it (``TcpListener::bind("HOST:PORT")``): each
+    address the host resolves to, in getaddrinfo's order, SO_REUSEADDR set, the first that
+    binds taken. Only the first was tried, so for a host of two addresses (``localhost`` as
+    ::1 and 127.0.0.1, as most hosts files have it) a port taken on, or an address missing
+    from, the first was refused though the SDK would have served on the second."""
     import socket
 
     host, port = address
+    error: OSError | None = None
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-        with socket.socket(infos[0][0], socket.SOCK_STREAM) as sock:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(infos[0][4])
-            port = sock.getsockname()[1]
-    except (OSError, IndexError) as exc:
-        raise ConfigError(f"cannot listen on {host}:{port}: "
-                          f"{getattr(exc, 'strerror', None) or exc}", field="--live") from None
-    return host, port
+    except OSError as exc:
+        infos, error = [], exc
+    for family, _, _, _, sockaddr in infos:
+        try:
+            with socket.socket(family, socket.SOCK_STREAM) as sock:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind(sockaddr)
+                return host, sock.getsockname()[1]
+        except OSError as exc:
+            error = exc  # the SDK says the last address's error, when none binds
+    raise ConfigError(f"cannot listen on {host}:{port}: "
+                      f"{getattr(error, 'strerror', None) or error or 'no address'}",
+                      field="--live")
