@@ -220,7 +220,7 @@ def make_figures(data: FlightData, out_dir: Path, *, svg: bool = False) -> list[
 
     def save(fig, stem: str, rect: tuple[float, ...] | None = None) -> None:
         fig.tight_layout(rect=rect)
-        for ext in _extensions(svg):
+        for ext in figure_extensions(svg):
             buf = io.BytesIO()
             fig.savefig(buf, format=ext, dpi=120)
             drawn.append((out_dir / f"{stem}.{ext}", buf.getvalue()))
@@ -441,7 +441,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--svg", action="store_true", help="also write SVG files")
 
 
-def _extensions(svg: bool) -> tuple[str, ...]:
+def figure_extensions(svg: bool) -> tuple[str, ...]:
+    """The file extensions (no dot) each figure is written as: PNG, and SVG too if ``svg``
+    (--svg)."""
     return ("png", "svg") if svg else ("png",)
 
 
@@ -456,7 +458,7 @@ def check_out_dir(out: Path, *, svg: bool = False, figures: tuple[str, ...] = FI
                 raise ConfigError(what, source=str(out), field="out")
             break
     for stem in figures:
-        for ext in _extensions(svg):
+        for ext in figure_extensions(svg):
             target = out / f"{stem}.{ext}"
             if target.exists() and not target.is_file():
                 raise ConfigError("a figure's name is taken by something that is not a file",

@@ -1008,13 +1008,12 @@ class Table:
                     any(n in col for n in NOT_MEASURES) or FAULT_FIELDS.fullmatch(col):
                 continue
             values = [None if r.get("status") in CUT_SHORT else r.get(col) for r in self.rows]
-            numbers = [v for v in values if isinstance(v, (int, float)) and
-                       not isinstance(v, bool) and math.isfinite(v)]
+            numbers = [v for v in values if finite_number(v) is not None]
             if not numbers and any(v is not None and not isinstance(v, float)
                                    for v in values):
                 continue      # text (a cause, a kind): not a measure; NaN and inf are numbers
             lower_worse = any(n in col for n in LOWER_IS_WORSE)
-            never_runs = [r["run"] for r in self.rows if _never(col, r)]
+            never_runs = [r["run"] for r in self.rows if never_happened(col, r)]
             entry = {"median": None, "worst": None, "worst_run": None,
                      "worse_is": "lower" if lower_worse else "higher",
                      "missing": len(values) - len(numbers) - len(never_runs)}
@@ -1053,14 +1052,26 @@ class Table:
         return buf.getvalue()
 
 
-def _never(col: str, row: dict) -> bool:
-    """Whether the event ``col`` times never happened in ``row``'s run. A run that failed
-    (status error) has no figures at all: its value is missing, not never."""
+def never_happened(col: str, row: dict) -> bool:
+    """Whether the event whose time (s) column ``col`` is (a NEVER_IS_WORST column, e.g. a
+    join time) never happened in ``row``'s run: its value is None though the run flew to the
+    end (and, for a fault's recovery, the fault ended). A run that failed has no figures at
+    all, and one cut short (CUT_SHORT) those of a flight not flown out: missing, not never."""
     match = NEVER_IS_WORST.fullmatch(col)
     if match is None or col not in row or row[col] is not None or \
             row.get("status") in CUT_SHORT:
         return False
     return match.group(1) is None or row.get(f"faults.{match.group(1)}.end_s") is not None
+
+
+def finite_number(value: Any) -> float | None:
+    """``value`` as a float if it is a finite number (in the unit of its column), else None:
+    a bool, text, None, NaN or an infinity is no figure (sweep.json writes inf and nan as
+    strings, strict JSON having no such numbers; an infinite separation, one aircraft left,
+    has no place in a median or on an axis)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return float(value) if math.isfinite(value) else None
 
 
 def _cell(value: Any) -> str:

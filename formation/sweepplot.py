@@ -35,8 +35,8 @@ from typing import Any
 
 from formation.errors import ConfigError
 from formation.palette import agent_hex
-from formation.plot import _extensions
-from formation.sweep import CUT_SHORT, _never
+from formation.plot import figure_extensions
+from formation.sweep import CUT_SHORT, finite_number, never_happened
 
 FIGURES = ("sweep_outcomes", "sweep_distributions", "sweep_by_set")
 SWEEP_FILE = "sweep.json"
@@ -169,12 +169,12 @@ def read_sweep(path: Path) -> SweepData:
         run_set.statuses[status] = run_set.statuses.get(status, 0) + 1
         for col, _, _ in HEADLINE:
             values = run_set.values.setdefault(col, [])
-            if _never(col, row):
+            if never_happened(col, row):
                 run_set.never[col] = run_set.never.get(col, 0) + 1
                 continue
             if status in CUT_SHORT:
                 continue
-            value = _number(row.get(col))
+            value = finite_number(row.get(col))
             if value is not None:
                 values.append(value)
     return SweepData(scenario=str(meta.get("scenario", "sweep")), seeds=n_seeds,
@@ -189,15 +189,7 @@ def _margins(margins: list, run: Any, n_seeds: int) -> dict[str, float]:
     entry = margins[run // n_seeds]
     if not isinstance(entry, dict):
         return {}
-    return {k: float(v) for k, v in entry.items() if _number(v) is not None}
-
-
-def _number(value: Any) -> float | None:
-    """A finite figure, or None: sweep.json writes inf and nan as strings (strict JSON has no
-    such numbers); an infinite separation (one aircraft left) has no place on an axis."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return None
-    return float(value) if math.isfinite(value) else None
+    return {k: float(v) for k, v in entry.items() if finite_number(v) is not None}
 
 
 def _value_text(value: Any) -> str:
@@ -210,7 +202,7 @@ def numeric_axis(data: SweepData) -> list[float] | None:
     if len(data.varying) != 1:
         return None
     values = [s.parameters[data.varying[0]] for s in data.sets]
-    if all(_number(v) is not None for v in values):
+    if all(finite_number(v) is not None for v in values):
         return [float(v) for v in values]
     return None
 
@@ -237,7 +229,7 @@ def make_figures(data: SweepData, out_dir: Path, *, svg: bool = False) -> list[P
     colour = {id(s): agent_hex(i + 1) for i, s in enumerate(data.sets)}
 
     def save(fig, stem: str) -> None:
-        for ext in _extensions(svg):
+        for ext in figure_extensions(svg):
             buf = io.BytesIO()
             fig.savefig(buf, format=ext, dpi=120)
             drawn.append((out_dir / f"{stem}.{ext}", buf.getvalue()))
