@@ -130,3 +130,28 @@ def rotate_ned_by_heading(offset_fwd_right_down_m: Vec3, heading_rad: float) -> 
     c, s = math.cos(heading_rad), math.sin(heading_rad)
     f, r, d = offset_fwd_right_down_m
     return f * c - r * s, f * s + r * c, d
+
+
+def body_rates_frd_from_euler_rates(roll_rad: float, pitch_rad: float, roll_rate_rps: float,
+                                    pitch_rate_rps: float,
+                                    heading_rate_rps: float) -> tuple[float, float, float]:
+    """Body angular rates (p, q, r) about FRD axes [rad/s] from the Euler angles' rates
+    (aerospace yaw-pitch-roll): what an autopilot's gyros, and MAVLink's ATTITUDE
+    rollspeed/pitchspeed/yawspeed, report. In a banked turn r is the heading rate times
+    cos(roll) cos(pitch), not the heading rate."""
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
+    return (roll_rate_rps - heading_rate_rps * sp,
+            pitch_rate_rps * cr + heading_rate_rps * sr * cp,
+            -pitch_rate_rps * sr + heading_rate_rps * cr * cp)
+
+
+def heading_rate_from_body_rates(roll_rad: float, pitch_rad: float, q_rps: float,
+                                 r_rps: float) -> float:
+    """The heading's rate of change [rad/s] from body rates q, r about FRD axes (the inverse
+    of :func:`body_rates_frd_from_euler_rates` for the yaw angle); NaN within 1e-6 of
+    pitch +-90 deg, where heading is undefined."""
+    cp = math.cos(pitch_rad)
+    if abs(cp) < 1e-6:
+        return math.nan
+    return (q_rps * math.sin(roll_rad) + r_rps * math.cos(roll_rad)) / cp

@@ -46,6 +46,7 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     limits = load_airframe("ranger_ex").gains.limits
     steps = json.loads((tmp_path / "fly.json").read_text())["control_steps"]
     assert 0.95 * 60 <= steps <= 60   # a companion descheduled on a busy machine skips a few
+    turn_errors = []
     for aid in (1, 2, 3):
         a, b = flight.agents[aid], simulated.agents[aid]
         # every control step flown, on the 10 Hz grid of the vehicles' clock (simulated time)
@@ -59,11 +60,15 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
             assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
             # VFR_HUD comes at its own rate: the airspeed of a sample up to a step older
             assert abs(a.get("airspeed_mps")[i] - b.get("airspeed_mps")[j]) < 0.5
+            # the heading's rate, from ATTITUDE's body rates (yawspeed alone reads it low in
+            # a bank), is the simulator's own to ATTITUDE's float32 precision
+            turn_errors.append(abs(a.get("turn_rate_rps")[i] - b.get("turn_rate_rps")[j]))
         # on the vehicle clock the controller was given the sample itself
         assert a.get("est_north_m") == a.get("true_north_m")
         assert all(limits.airspeed_min_mps <= v <= limits.airspeed_max_mps
                    for v in a.get("cmd_airspeed_mps"))
         assert len(a.get("target_heading_deg")) == steps
+    assert max(turn_errors) < 1e-6, max(turn_errors)
     proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5

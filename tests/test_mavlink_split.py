@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import re
 import time
 from collections import defaultdict
@@ -24,6 +25,7 @@ import pytest
 from pymavlink import mavutil
 
 from conftest import SCENARIOS, run_cli
+from formation.frames import heading_rate_from_body_rates, wrap_pi
 from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port, heard
 
 mav = mavutil.mavlink
@@ -171,6 +173,15 @@ def test_failsafe_loiter_when_the_companion_stops(tmp_path):
         att = [x for x in seq[i_loiter:i_guided] if x.get_type() == "ATTITUDE"]
         circling = [x.yawspeed for x in att if x.time_boot_ms > att[0].time_boot_ms + 1000]
         assert len(circling) > 10 and all(0.15 < w < 0.5 for w in circling), circling
+        # ATTITUDE's rates are body rates, as ArduPlane's gyros: banked ~25 deg, the yaw
+        # rate r is below the heading's rate (~cos(roll) of it), which comes back from q and
+        # r (the yaw angles' differences between messages say what it is)
+        steady = [x for x in att if x.time_boot_ms > att[0].time_boot_ms + 1000]
+        for a, b in zip(steady, steady[1:]):
+            heading_rate = wrap_pi(b.yaw - a.yaw) / ((b.time_boot_ms - a.time_boot_ms) / 1e3)
+            from_gyros = heading_rate_from_body_rates(b.roll, b.pitch, b.pitchspeed, b.yawspeed)
+            assert from_gyros == pytest.approx(heading_rate, rel=0.03), (a, b)
+            assert b.yawspeed < 0.95 * from_gyros, b   # the bank is real, not a level turn
         speeds = [h.airspeed for h in v["VFR_HUD"]]
         assert speeds and all(12.5 < s < 23.0 for s in speeds), speeds  # none heard: no check
 

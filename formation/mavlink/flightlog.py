@@ -25,8 +25,8 @@ from formation.interfaces import (AgentState, Commands, Estimate, FormationTarge
                                   GeodeticOrigin, ReferenceState)
 
 STATE_SOURCE = ("aircraft telemetry: GLOBAL_POSITION_INT (position, velocity, latitude, "
-                "longitude), ATTITUDE (roll, pitch, yaw; yawspeed as the turn rate), VFR_HUD "
-                "(airspeed, throttle); sideslip unknown (NaN)")
+                "longitude), ATTITUDE (roll, pitch, yaw; the turn rate from its body rates), "
+                "VFR_HUD (airspeed, throttle); sideslip unknown (NaN)")
 
 
 class CompanionLog:

@@ -52,7 +52,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
                               ControllerFailure)
-from formation.frames import geodetic_to_ned, wrap_2pi
+from formation.frames import geodetic_to_ned, heading_rate_from_body_rates, wrap_2pi
 from formation.interfaces import (AgentState, ControllerInput, Estimate, FormationTargets,
                                   RadioMessage)
 from formation.signals import StopFlag, signals_to_flag
@@ -147,6 +147,8 @@ class _Vehicle:
     yaw_rad: float | None = None
     roll_rad: float = math.nan
     pitch_rad: float = math.nan
+    # ATTITUDE's body rates about the pitch and yaw axes (ArduPlane's gyros)
+    pitchspeed_rps: float = math.nan
     yawspeed_rps: float = math.nan
     airspeed_mps: float | None = None
     throttle: float = math.nan  # VFR_HUD's, 0..1
@@ -409,7 +411,8 @@ class _Flight:
             v.gpi_wall_s = now
         elif kind == "ATTITUDE":
             v.yaw_rad = m.yaw
-            v.roll_rad, v.pitch_rad, v.yawspeed_rps = m.roll, m.pitch, m.yawspeed
+            v.roll_rad, v.pitch_rad = m.roll, m.pitch
+            v.pitchspeed_rps, v.yawspeed_rps = m.pitchspeed, m.yawspeed
             v.attitude_time_s = m.time_boot_ms / 1000.0
         elif kind == "VFR_HUD":
             v.airspeed_mps = m.airspeed
@@ -934,7 +937,10 @@ def _telemetry_state(v: _Vehicle, time_s: float, origin):
     return AgentState(time_s=time_s, position_ned_m=(n, e, -alt_m),
                       velocity_ned_mps=(g.vx * 0.01, g.vy * 0.01, g.vz * 0.01),
                       roll_rad=v.roll_rad, pitch_rad=v.pitch_rad, heading_rad=wrap_2pi(v.yaw_rad),
-                      airspeed_mps=v.airspeed_mps, turn_rate_rps=v.yawspeed_rps,
+                      airspeed_mps=v.airspeed_mps,
+                      turn_rate_rps=heading_rate_from_body_rates(v.roll_rad, v.pitch_rad,
+                                                                 v.pitchspeed_rps,
+                                                                 v.yawspeed_rps),
                       sideslip_rad=math.nan, altitude_m=alt_m, latitude_deg=lat,
                       longitude_deg=lon, throttle=v.throttle)
 

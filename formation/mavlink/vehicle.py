@@ -56,7 +56,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from formation.frames import ned_to_geodetic, wrap_2pi, wrap_pi
+from formation.frames import (body_rates_frd_from_euler_rates, ned_to_geodetic, wrap_2pi,
+                              wrap_pi)
 from formation.interfaces import (AgentState, Commands, ControllerInput, ControllerOutput,
                                   Estimate, FlightLimits, GeodeticOrigin)
 from formation.radio import sat_cm_int16, sat_int32
@@ -313,6 +314,10 @@ class SimVehicle:
         self.comm_errors = 0
         self._state: AgentState | None = None
         self._estimate: Estimate | None = None
+        # roll and pitch rates [rad/s], backward differences over the last outer-loop tick:
+        # AgentState carries the heading's rate only, and ATTITUDE sends body rates
+        self._roll_rate_rps = 0.0
+        self._pitch_rate_rps = 0.0
         self._time_s = 0.0
         self._statustext_id = 0
         self._param_list_until_s = -1.0
@@ -341,6 +346,11 @@ class SimVehicle:
         """Queue the messages due at ``time_s``; ``state`` None once the aircraft is lost."""
         self._time_s = time_s
         if state is not None:
+            prev = self._state
+            if prev is not None and state.time_s > prev.time_s:
+                dt = state.time_s - prev.time_s
+                self._roll_rate_rps = wrap_pi(state.roll_rad - prev.roll_rad) / dt
+                self._pitch_rate_rps = (state.pitch_rad - prev.pitch_rad) / dt
             self._state, self._estimate = state, estimate
         eps = 0.5 * self._outer_dt_s
         for mid, interval in self.intervals_s.items():
@@ -398,9 +408,13 @@ class SimVehicle:
                                          sat_cm_int16(evn), sat_cm_int16(eve), sat_cm_int16(evd),
                                          int(round(heading_deg * 100.0)) % 36000)
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            # AgentState has no body rates; d(heading)/dt stands in for the yaw rate
+            # body rates, as ArduPlane sends its gyros': in a bank the yaw rate is not the
+            # heading's (a companion that took yawspeed for the turn rate read it low)
+            p, q, r = body_rates_frd_from_euler_rates(st.roll_rad, st.pitch_rad,
+                                                      self._roll_rate_rps, self._pitch_rate_rps,
+                                                      st.turn_rate_rps)
             mav.attitude_send(boot_ms, st.roll_rad, st.pitch_rad, wrap_pi(st.heading_rad),
-                              0.0, 0.0, st.turn_rate_rps)
+                              p, q, r)
         elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             mav.vfr_hud_send(st.airspeed_mps, math.hypot(vn, ve), int(heading_deg) % 360,
                              int(round(_clip(st.throttle, 0.0, 1.0) * 100.0)), alt_msl, -vd)
