@@ -45,6 +45,7 @@ from typing import Any, Callable, Collection, Mapping
 
 import numpy as np
 
+from formation.control.folderimport import folder_builtins
 from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
@@ -147,9 +148,10 @@ def _load_file(path: Path, field: str):
         # seconds match, so an edit of a gain within the second flew the old code under the
         # new file's hash and attachment.
         code = compile(source, str(resolved), "exec", dont_inherit=True)
-        # Its folder leads the import path while it runs, as a script's does: a lab's
-        # controller in several files imports its own modules beside it by name (`import
-        # helpers` found them only when the run happened to start in that folder).
+        # A lab's controller in several files imports its own modules beside it by name
+        # (`import helpers`), each folder its own (folderimport). The folder also leads the
+        # import path while the file runs, as a script's does, for importlib calls.
+        module.__dict__["__builtins__"] = folder_builtins(resolved.parent)
         folder = str(resolved.parent)
         sys.path.insert(0, folder)
         try:

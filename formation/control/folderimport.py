@@ -1,0 +1,150 @@
+"""The modules beside a user's controller file, imported for that file's folder alone.
+
+A lab's controller in several files imports its own modules by name (``import helpers``,
+``from lab.filters import Kalman``), as a script does. Python keeps one module per name in a
+process, so two controller folders of one scenario (or of one sweep worker's runs), each with
+its own ``helpers.py``, used to share whichever was imported first, silently, and the second
+folder's log named neither file.
+
+Here each folder's modules are imported under names of their own
+(``formation_user_modules_<folder digest>_helpers``): the controller file, and every module
+imported through it, runs with an ``__import__`` that maps a top-level name found beside the
+controller to that folder's module, at any time (an import inside ``step`` too, and a
+package's relative imports). A name the process already has (the standard library's
+``json``, a package installed in the environment) is Python's, whatever file of that name is
+beside the controller, as :func:`formation.provenance.controller_modules` assumes when it
+lists the files a log carries.
+"""
+
+from __future__ import annotations
+
+import builtins
+import hashlib
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+PREFIX = "formation_user_modules_"
+
+
+def folder_builtins(folder: Path) -> dict[str, Any]:
+    """The builtins a module of ``folder`` (the controller file or a module beside it) runs
+    with: Python's, with an ``__import__`` that resolves the folder's own modules."""
+    _install_finder()
+    return dict(builtins.__dict__, __import__=_FolderImport(folder))
+
+
+class _FolderImport:
+    """``__import__`` for the code of one controller folder."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        real = os.path.realpath(folder)
+        self.prefix = f"{PREFIX}{hashlib.sha256(os.fsencode(real)).hexdigest()[:16]}_"
+        self._beside_cache: dict[str, bool] = {}  # an import inside step runs every tick
+
+    def __call__(self, name: str, globals: Any = None, locals: Any = None,
+                 fromlist: Any = (), level: int = 0) -> ModuleType:
+        if level == 0 and name:
+            top = name.partition(".")[0]
+            # once the folder's module is imported it stays the folder's, whatever the
+            # process imports later under the plain name
+            if self.prefix + top in sys.modules or (top not in sys.modules
+                                                    and self._beside(top)):
+                return self._import(name, top, fromlist)
+        return builtins.__import__(name, globals, locals, fromlist, level)
+
+    def _beside(self, top: str) -> bool:
+        found = self._beside_cache.get(top)
+        if found is None:
+            f = self.folder
+            found = self._beside_cache[top] = (f / f"{top}.py").is_file() or (f / top).is_dir()
+        return found
+
+    def _import(self, name: str, top: str, fromlist: Any) -> ModuleType:
+        top_module = self._top_module(top)
+        target = importlib.import_module(self.prefix + name) if name != top else top_module
+        if not fromlist:
+            return top_module
+        for item in fromlist:
+            # `from lab import filters`: a submodule not imported yet is imported, as Python's
+            # own handling of a from-list does
+            if item != "*" and not hasattr(target, item) and hasattr(target, "__path__"):
+                sub = f"{target.__name__}.{item}"
+                try:
+                    importlib.import_module(sub)
+                except ModuleNotFoundError as exc:
+                    if exc.name != sub:
+                        raise
+        return target
+
+    def _top_module(self, top: str) -> ModuleType:
+        real = self.prefix + top
+        module = sys.modules.get(real)
+        if module is not None:
+            return module
+        f = self.folder
+        if (f / top / "__init__.py").is_file():
+            spec = importlib.util.spec_from_file_location(
+                real, f / top / "__init__.py", submodule_search_locations=[str(f / top)])
+        elif (f / f"{top}.py").is_file():
+            spec = importlib.util.spec_from_file_location(real, f / f"{top}.py")
+        else:  # a namespace package: a folder without __init__.py
+            spec = importlib.machinery.ModuleSpec(real, None, is_package=True)
+            spec.submodule_search_locations = [str(f / top)]
+        module = importlib.util.module_from_spec(spec)
+        module.__builtins__ = folder_builtins(self.folder)
+        sys.modules[real] = module
+        try:
+            if spec.loader is not None:
+                spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[real]
+            raise
+        return module
+
+
+class _SubmoduleFinder(importlib.abc.MetaPathFinder):
+    """Finds the submodules of a folder's packages (``formation_user_modules_..._lab.filters``)
+    where Python would, in the package's ``__path__``, and runs them with the package's
+    builtins, so their own imports resolve in the same folder."""
+
+    def find_spec(self, fullname: str, path: Any, target: Any = None):
+        if not fullname.startswith(PREFIX) or "." not in fullname or path is None:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None:
+            return spec
+        parent = sys.modules.get(fullname.rpartition(".")[0])
+        spec.loader = _WithBuiltins(spec.loader, getattr(parent, "__builtins__", None))
+        return spec
+
+
+class _WithBuiltins(importlib.abc.Loader):
+    def __init__(self, loader: Any, module_builtins: Any) -> None:
+        self.loader = loader
+        self.module_builtins = module_builtins
+
+    def create_module(self, spec):
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module: ModuleType) -> None:
+        if isinstance(self.module_builtins, dict):
+            module.__builtins__ = self.module_builtins
+        self.loader.exec_module(module)
+
+    def __getattr__(self, name: str) -> Any:  # get_source, get_filename, ... for tracebacks
+        return getattr(self.loader, name)
+
+
+def _install_finder() -> None:
+    # The import system is the process's; one finder serves every folder (it keeps nothing:
+    # a package's __path__ and builtins say which folder a submodule belongs to).
+    if not any(isinstance(f, _SubmoduleFinder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _SubmoduleFinder())
