@@ -196,9 +196,15 @@ def _beside(name: str, folder: Path) -> list[Path]:
     """The files beside the controller that importing ``name`` runs: each package's
     ``__init__.py`` on the way and the module itself; none if ``name`` is not there or the
     process has its top package from elsewhere."""
+    from formation.control.folderimport import module_prefix
+
     parts = name.split(".")
     loaded = sys.modules.get(parts[0])
     loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
+    # The folder's own module, imported before the process had the name (a lab's wave.py):
+    # the controller flies it even once a library imports the standard library's wave
+    if module_prefix(folder) + parts[0] in sys.modules:
+        loaded_file = None
     # as imported (a helpers.py beside the controller that links to a shared copy elsewhere
     # is the lab's file, imported by its name here) or resolved (imported first through a
     # link to the controller's folder)

@@ -75,3 +75,129 @@ def test_each_controller_folder_flies_and_logs_its_own_modules(tmp_path: Path) -
 
     assert meta["controller_agent1_modules"] == listed("a")
     assert meta["controller_agent3_modules"] == listed("b")
+
+
+PLAIN = '''
+import importlib
+plain = importlib.import_module('helpers')   # at the file's top: the folder on the path
+import helpers
+from formation.interfaces import Commands, ControllerOutput
+
+class Ctl:
+    def __init__(self, context):
+        assert plain is helpers, (plain, helpers)
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(helpers.SPEED_MPS, 0.0, 100.0), {})
+'''
+
+
+def _scenario(root: Path, folders: tuple[str, ...]) -> Path:
+    text = (SCENARIOS / "sine_pid.yaml").read_text().replace("duration_s: 100", "duration_s: 1")
+    for folder in folders:
+        text = text.replace("controller: {type: pid}",
+                            f"controller: {{type: python, factory: '{folder}/ctl.py:Ctl'}}", 1)
+    (root / "s.yaml").write_text(text)
+    return root / "s.yaml"
+
+
+def _run_meta(root: Path, scenario: Path) -> tuple[object, dict[str, str]]:
+    from mcap.reader import make_reader
+
+    from formation.plot import read_flight
+
+    log = root / "s.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(log)], cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    with open(log, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}["run"]
+    return read_flight(log), meta
+
+
+def test_importlib_at_the_top_keeps_a_second_folders_helpers_its_own(tmp_path: Path) -> None:
+    # importlib.import_module('helpers') found a.py's folder on the path and left a plain
+    # `helpers` in sys.modules: b's `import helpers` took it as the process's, flew a's
+    # 15 m/s and logged no module for agent 2
+    for folder, speed_mps, code in (("a", 15.0, PLAIN), ("b", 17.0, CONTROLLER)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "ctl.py").write_text(code)
+        (tmp_path / folder / "helpers.py").write_text(f"SPEED_MPS = {speed_mps}\n")
+    (tmp_path / "b" / "lab").mkdir()
+    (tmp_path / "b" / "lab" / "__init__.py").write_text("")
+    (tmp_path / "b" / "lab" / "speeds.py").write_text("def trim():\n    return 0.0\n")
+    flight, meta = _run_meta(tmp_path, _scenario(tmp_path, ("a", "b")))
+    assert set(flight.agents[1].get("cmd_airspeed_mps")) == {15.0}
+    assert set(flight.agents[2].get("cmd_airspeed_mps")) == {17.0}
+    digest = hashlib.sha256((tmp_path / "b" / "helpers.py").read_bytes()).hexdigest()
+    assert f"helpers.py sha256:{digest}" in meta["controller_agent2_modules"]
+
+
+RELOAD = '''
+import importlib
+import helpers
+import lab.filters
+helpers.SPEED_MPS = 0.0
+assert importlib.reload(helpers) is helpers and helpers.SPEED_MPS == 16.0
+assert importlib.reload(lab.filters) is lab.filters
+assert importlib.reload(lab) is lab
+from formation.interfaces import Commands, ControllerOutput
+
+class Ctl:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(helpers.SPEED_MPS, 0.0, 100.0), {})
+'''
+
+
+def test_importlib_reload_of_a_module_beside_the_controller(tmp_path: Path) -> None:
+    # reload looks the module's name up again; no finder knew the folder's names, so it
+    # raised "spec not found for the module 'formation_user_modules_..._helpers'", exit 2
+    (tmp_path / "c" / "lab").mkdir(parents=True)
+    (tmp_path / "c" / "ctl.py").write_text(RELOAD)
+    (tmp_path / "c" / "helpers.py").write_text("SPEED_MPS = 16.0\n")
+    (tmp_path / "c" / "lab" / "__init__.py").write_text("")
+    (tmp_path / "c" / "lab" / "filters.py").write_text("import helpers\n")
+    flight, _ = _run_meta(tmp_path, _scenario(tmp_path, ("c",)))
+    assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}
+
+
+STDLIB_NAMED = '''
+import builtins
+import sys
+assert "wave" not in sys.modules, "pick a standard module the run has not imported"
+import wave                                  # the lab's wave.py beside this file
+from formation.interfaces import Commands, ControllerOutput
+
+class Ctl:
+    def __init__(self, context):
+        # a library importing the standard wave, with Python's own import
+        exec("import wave", {"__builtins__": builtins})
+        assert sys.modules["wave"] is not wave
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(wave.SPEED_MPS, 0.0, 100.0), {})
+'''
+
+
+def test_a_module_named_like_the_standard_librarys_is_logged_once_both_are_imported(
+        tmp_path: Path) -> None:
+    # provenance took the process's `wave` (the standard one, imported by a library after
+    # the controller's) for what the controller flew, and logged no wave.py
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "ctl.py").write_text(STDLIB_NAMED)
+    (tmp_path / "c" / "wave.py").write_text("SPEED_MPS = 16.0\n")
+    flight, meta = _run_meta(tmp_path, _scenario(tmp_path, ("c",)))
+    assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}
+    digest = hashlib.sha256((tmp_path / "c" / "wave.py").read_bytes()).hexdigest()
+    assert meta.get("controller_agent1_modules") == f"wave.py sha256:{digest}"

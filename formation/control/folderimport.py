@@ -19,6 +19,7 @@ lists the files a log carries.
 from __future__ import annotations
 
 import builtins
+import contextlib
 import hashlib
 import importlib
 import importlib.abc
@@ -28,7 +29,7 @@ import os
 import sys
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Iterator
 
 PREFIX = "formation_user_modules_"
 
@@ -40,25 +41,35 @@ def folder_builtins(folder: Path) -> dict[str, Any]:
     return dict(builtins.__dict__, __import__=_FolderImport(folder))
 
 
+def module_prefix(folder: Path) -> str:
+    """The start of the names ``folder``'s modules are imported under (``helpers`` is
+    ``module_prefix(folder) + "helpers"`` in ``sys.modules``)."""
+    real = os.path.realpath(folder)
+    return f"{PREFIX}{hashlib.sha256(os.fsencode(real)).hexdigest()[:16]}_"
+
+
 class _FolderImport:
     """``__import__`` for the code of one controller folder."""
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
-        real = os.path.realpath(folder)
-        self.prefix = f"{PREFIX}{hashlib.sha256(os.fsencode(real)).hexdigest()[:16]}_"
+        self.prefix = module_prefix(folder)
         self._beside_cache: dict[str, bool] = {}  # an import inside step runs every tick
 
     def __call__(self, name: str, globals: Any = None, locals: Any = None,
                  fromlist: Any = (), level: int = 0) -> ModuleType:
         if level == 0 and name:
             top = name.partition(".")[0]
-            # once the folder's module is imported it stays the folder's, whatever the
-            # process imports later under the plain name
-            if self.prefix + top in sys.modules or (top not in sys.modules
-                                                    and self._beside(top)):
+            if self.owns(top):
                 return self._import(name, top, fromlist)
         return builtins.__import__(name, globals, locals, fromlist, level)
+
+    def owns(self, top: str) -> bool:
+        """Whether the top-level name ``top`` is this folder's module."""
+        # once the folder's module is imported it stays the folder's, whatever the process
+        # imports later under the plain name
+        return self.prefix + top in sys.modules or (top not in sys.modules
+                                                    and self._beside(top))
 
     def _beside(self, top: str) -> bool:
         found = self._beside_cache.get(top)
@@ -116,7 +127,23 @@ class _SubmoduleFinder(importlib.abc.MetaPathFinder):
     builtins, so their own imports resolve in the same folder."""
 
     def find_spec(self, fullname: str, path: Any, target: Any = None):
-        if not fullname.startswith(PREFIX) or "." not in fullname or path is None:
+        if not fullname.startswith(PREFIX):
+            return None
+        if path is None:
+            # importlib.reload of a folder's top module (`importlib.reload(helpers)`) looks
+            # its name up again, which no path entry holds: it is the same file, rerun
+            old = getattr(target, "__spec__", None)
+            if "." in fullname or old is None or old.name != fullname:
+                return None
+            if old.origin is None or old.loader is None:  # a namespace package
+                return old
+            spec = importlib.util.spec_from_file_location(
+                fullname, old.origin, submodule_search_locations=old.submodule_search_locations)
+            if spec is None or spec.loader is None:
+                return None
+            spec.loader = _WithBuiltins(spec.loader, getattr(target, "__builtins__", None))
+            return spec
+        if "." not in fullname:
             return None
         spec = importlib.machinery.PathFinder.find_spec(fullname, path)
         if spec is None or spec.loader is None:
@@ -141,6 +168,55 @@ class _WithBuiltins(importlib.abc.Loader):
 
     def __getattr__(self, name: str) -> Any:  # get_source, get_filename, ... for tracebacks
         return getattr(self.loader, name)
+
+
+@contextlib.contextmanager
+def plain_names(folder: Path) -> Iterator[None]:
+    """While the controller file runs, ``importlib.import_module('helpers')`` is the folder's
+    module, the one ``import helpers`` gives. The folder on the import path alone imported a
+    second copy under the plain name, which then stayed in ``sys.modules``: a second
+    controller folder's ``import helpers`` took it as the process's and flew the first
+    folder's helpers, unlogged."""
+    finder = _PlainNames(_FolderImport(folder))
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)
+        for name, module in finder.aliased.items():
+            if sys.modules.get(name) is module:
+                del sys.modules[name]
+
+
+class _PlainNames(importlib.abc.MetaPathFinder):
+    def __init__(self, folder_import: _FolderImport) -> None:
+        self.folder_import = folder_import
+        self.aliased: dict[str, ModuleType] = {}
+
+    def find_spec(self, fullname: str, path: Any, target: Any = None):
+        top = fullname.partition(".")[0]
+        if fullname.startswith(PREFIX) or not self.folder_import.owns(top):
+            return None
+        module = self.folder_import._top_module(top)
+        if fullname != top:
+            module = importlib.import_module(self.folder_import.prefix + fullname)
+        self.aliased[fullname] = module
+        return importlib.util.spec_from_loader(fullname, _Existing(module),
+                                               is_package=hasattr(module, "__path__"))
+
+
+class _Existing(importlib.abc.Loader):
+    """Loads a module already imported, under a second name."""
+
+    def __init__(self, module: ModuleType) -> None:
+        self.module = module
+        self.spec = module.__spec__
+
+    def create_module(self, spec):
+        return self.module
+
+    def exec_module(self, module: ModuleType) -> None:
+        module.__spec__ = self.spec  # the import set the alias's, which reload would follow
 
 
 def _install_finder() -> None:

@@ -45,7 +45,7 @@ from typing import Any, Callable, Collection, Mapping
 
 import numpy as np
 
-from formation.control.folderimport import folder_builtins
+from formation.control.folderimport import folder_builtins, plain_names
 from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
@@ -155,7 +155,8 @@ def _load_file(path: Path, field: str):
         folder = str(resolved.parent)
         sys.path.insert(0, folder)
         try:
-            exec(code, module.__dict__)
+            with plain_names(resolved.parent):
+                exec(code, module.__dict__)
         finally:
             sys.path.remove(folder)
     except BaseException:
