@@ -201,3 +201,31 @@ def test_a_module_named_like_the_standard_librarys_is_logged_once_both_are_impor
     assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}
     digest = hashlib.sha256((tmp_path / "c" / "wave.py").read_bytes()).hexdigest()
     assert meta.get("controller_agent1_modules") == f"wave.py sha256:{digest}"
+
+
+STAR = '''
+from lab import *                            # __all__ names a submodule __init__ leaves
+from formation.interfaces import Commands, ControllerOutput
+
+class Ctl:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return ControllerOutput(Commands(speeds.SPEED_MPS, 0.0, 100.0), {})
+'''
+
+
+def test_a_star_import_of_a_package_beside_imports_the_submodules_of_its_all(
+        tmp_path: Path) -> None:
+    # the folder's __import__ skipped `*` in the from-list, where Python imports each
+    # submodule __all__ names: AttributeError "...lab has no attribute 'speeds'", exit 2
+    (tmp_path / "c" / "lab").mkdir(parents=True)
+    (tmp_path / "c" / "ctl.py").write_text(STAR)
+    (tmp_path / "c" / "lab" / "__init__.py").write_text("__all__ = ['speeds']\n")
+    (tmp_path / "c" / "lab" / "speeds.py").write_text("SPEED_MPS = 16.0\n")
+    flight, _ = _run_meta(tmp_path, _scenario(tmp_path, ("c",)))
+    assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}

@@ -83,7 +83,10 @@ class _FolderImport:
         target = importlib.import_module(self.prefix + name) if name != top else top_module
         if not fromlist:
             return top_module
-        for item in fromlist:
+        items = list(fromlist)
+        if "*" in items:  # `from lab import *` imports the submodules its __all__ names
+            items.extend(getattr(target, "__all__", ()))
+        for item in items:
             # `from lab import filters`: a submodule not imported yet is imported, as Python's
             # own handling of a from-list does
             if item != "*" and not hasattr(target, item) and hasattr(target, "__path__"):
