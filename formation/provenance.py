@@ -154,7 +154,13 @@ def controller_modules(path: Path) -> list[Path]:
     while todo:
         source = todo.pop()
         for name in _imported_names(source, folder):
-            for target in _beside(name, folder):
+            names = [name]
+            if name.endswith(".*"):  # `from lab import *`: the submodules __all__ names
+                package = name[:-2]
+                files = _beside(package, folder)
+                init = files[-1] if files and files[-1].name == "__init__.py" else None
+                names = [f"{package}.{sub}" for sub in _all_names(init)] if init else []
+            for target in (t for n in names for t in _beside(n, folder)):
                 if target not in found:
                     found.add(target)
                     todo.append(target)
@@ -187,8 +193,30 @@ def _imported_names(source: Path, folder: Path) -> list[str]:
                 base = node.module or ""
             if base:
                 names.append(base)
-            names.extend(f"{base}.{alias.name}" if base else alias.name
-                         for alias in node.names if alias.name != "*")
+            names.extend((f"{base}.{alias.name}" if base else alias.name)
+                         if alias.name != "*" else f"{base}.*"
+                         for alias in node.names if base or alias.name != "*")
+    return names
+
+
+def _all_names(init: Path) -> list[str]:
+    """The names a package's ``__init__.py`` lists in a literal ``__all__``."""
+    import ast
+
+    try:
+        tree = ast.parse(init.read_bytes(), filename=str(init))
+    except (SyntaxError, ValueError, OSError):
+        return []
+    names: list[str] = []
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__all__"
+                                                for t in node.targets):
+            try:
+                value = ast.literal_eval(node.value)
+            except ValueError:
+                continue
+            names = [n for n in value if isinstance(n, str)] if isinstance(
+                value, (list, tuple)) else names
     return names
 
 

@@ -227,5 +227,9 @@ def test_a_star_import_of_a_package_beside_imports_the_submodules_of_its_all(
     (tmp_path / "c" / "ctl.py").write_text(STAR)
     (tmp_path / "c" / "lab" / "__init__.py").write_text("__all__ = ['speeds']\n")
     (tmp_path / "c" / "lab" / "speeds.py").write_text("SPEED_MPS = 16.0\n")
-    flight, _ = _run_meta(tmp_path, _scenario(tmp_path, ("c",)))
+    flight, meta = _run_meta(tmp_path, _scenario(tmp_path, ("c",)))
     assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}
+    # and the log names the submodule that flew (it named lab/__init__.py alone)
+    assert meta["controller_agent1_modules"] == ", ".join(
+        f"{n} sha256:{hashlib.sha256((tmp_path / 'c' / n).read_bytes()).hexdigest()}"
+        for n in ("lab/__init__.py", "lab/speeds.py"))
