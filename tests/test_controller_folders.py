@@ -77,22 +77,31 @@ def test_each_controller_folder_flies_and_logs_its_own_modules(tmp_path: Path) -
     assert meta["controller_agent3_modules"] == listed("b")
 
 
-PLAIN = '''
-import importlib
-plain = importlib.import_module('helpers')   # at the file's top: the folder on the path
-import helpers
-from formation.interfaces import Commands, ControllerOutput
+
+
+def _ctl(head: str, speed_expr: str, *init: str) -> str:
+    """A controller file: ``head`` (its imports and checks), then a class whose ``__init__``
+    runs the ``init`` lines and which flies ``speed_expr`` m/s."""
+    body = "\n        ".join(init or ("pass",))
+    return f"""{head}from formation.interfaces import Commands, ControllerOutput
 
 class Ctl:
     def __init__(self, context):
-        assert plain is helpers, (plain, helpers)
+        {body}
 
     def reset(self, initial):
         pass
 
     def step(self, inp):
-        return ControllerOutput(Commands(helpers.SPEED_MPS, 0.0, 100.0), {})
-'''
+        return ControllerOutput(Commands({speed_expr}, 0.0, 100.0), {{}})
+"""
+
+
+PLAIN = _ctl('''
+import importlib
+plain = importlib.import_module('helpers')   # at the file's top: the folder on the path
+import helpers
+''', "helpers.SPEED_MPS", "assert plain is helpers, (plain, helpers)")
 
 
 def _scenario(root: Path, folders: tuple[str, ...]) -> Path:
@@ -135,7 +144,7 @@ def test_importlib_at_the_top_keeps_a_second_folders_helpers_its_own(tmp_path: P
     assert f"helpers.py sha256:{digest}" in meta["controller_agent2_modules"]
 
 
-RELOAD = '''
+RELOAD = _ctl('''
 import importlib
 import helpers
 import lab.filters
@@ -143,18 +152,7 @@ helpers.SPEED_MPS = 0.0
 assert importlib.reload(helpers) is helpers and helpers.SPEED_MPS == 16.0
 assert importlib.reload(lab.filters) is lab.filters
 assert importlib.reload(lab) is lab
-from formation.interfaces import Commands, ControllerOutput
-
-class Ctl:
-    def __init__(self, context):
-        pass
-
-    def reset(self, initial):
-        pass
-
-    def step(self, inp):
-        return ControllerOutput(Commands(helpers.SPEED_MPS, 0.0, 100.0), {})
-'''
+''', "helpers.SPEED_MPS")
 
 
 def test_importlib_reload_of_a_module_beside_the_controller(tmp_path: Path) -> None:
@@ -169,25 +167,15 @@ def test_importlib_reload_of_a_module_beside_the_controller(tmp_path: Path) -> N
     assert set(flight.agents[1].get("cmd_airspeed_mps")) == {16.0}
 
 
-STDLIB_NAMED = '''
+STDLIB_NAMED = _ctl('''
 import builtins
 import sys
 assert "wave" not in sys.modules, "pick a standard module the run has not imported"
 import wave                                  # the lab's wave.py beside this file
-from formation.interfaces import Commands, ControllerOutput
-
-class Ctl:
-    def __init__(self, context):
-        # a library importing the standard wave, with Python's own import
-        exec("import wave", {"__builtins__": builtins})
-        assert sys.modules["wave"] is not wave
-
-    def reset(self, initial):
-        pass
-
-    def step(self, inp):
-        return ControllerOutput(Commands(wave.SPEED_MPS, 0.0, 100.0), {})
-'''
+''', "wave.SPEED_MPS",
+              "# a library importing the standard wave, with Python's own import",
+              'exec("import wave", {"__builtins__": builtins})',
+              'assert sys.modules["wave"] is not wave')
 
 
 def test_a_module_named_like_the_standard_librarys_is_logged_once_both_are_imported(
@@ -203,20 +191,9 @@ def test_a_module_named_like_the_standard_librarys_is_logged_once_both_are_impor
     assert meta.get("controller_agent1_modules") == f"wave.py sha256:{digest}"
 
 
-STAR = '''
+STAR = _ctl('''
 from lab import *                            # __all__ names a submodule __init__ leaves
-from formation.interfaces import Commands, ControllerOutput
-
-class Ctl:
-    def __init__(self, context):
-        pass
-
-    def reset(self, initial):
-        pass
-
-    def step(self, inp):
-        return ControllerOutput(Commands(speeds.SPEED_MPS, 0.0, 100.0), {})
-'''
+''', "speeds.SPEED_MPS")
 
 
 def test_a_star_import_of_a_package_beside_imports_the_submodules_of_its_all(
