@@ -16,7 +16,7 @@ import pytest
 import mcap_check
 from conftest import SCENARIOS, run_cli
 from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port
-from test_mavlink_split import _wait
+from test_mavlink_split import _stepped_enough, _wait
 
 SCENARIO = SCENARIOS / "sine_pid.yaml"
 
@@ -44,8 +44,9 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     assert "GLOBAL_POSITION_INT" in flight.metadata["run"]["state_source"]
     assert flight.eps("eps_p_m") == 10.0
     limits = load_airframe("ranger_ex").gains.limits
-    steps = json.loads((tmp_path / "fly.json").read_text())["control_steps"]
-    assert 0.95 * 60 <= steps <= 60   # a companion descheduled on a busy machine skips a few
+    summary = json.loads((tmp_path / "fly.json").read_text())
+    _stepped_enough(summary, 60)   # a companion descheduled on a busy machine skips a few
+    steps = summary["control_steps"]
     turn_errors = []
     for aid in (1, 2, 3):
         a, b = flight.agents[aid], simulated.agents[aid]
@@ -61,14 +62,19 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
             # VFR_HUD comes at its own rate: the airspeed of a sample up to a step older
             assert abs(a.get("airspeed_mps")[i] - b.get("airspeed_mps")[j]) < 0.5
             # the heading's rate, from ATTITUDE's body rates (yawspeed alone reads it low in
-            # a bank), is the simulator's own to ATTITUDE's float32 precision
-            turn_errors.append(abs(a.get("turn_rate_rps")[i] - b.get("turn_rate_rps")[j]))
+            # a bank), is the simulator's own to ATTITUDE's float32 precision, where the
+            # step's ATTITUDE is the simulator's sample of that time (its roll and pitch are;
+            # on a loaded host one a step older or newer may be the latest at a step)
+            if abs(a.get("roll_rad")[i] - b.get("roll_rad")[j]) < 1e-6 and \
+                    abs(a.get("pitch_rad")[i] - b.get("pitch_rad")[j]) < 1e-6:
+                turn_errors.append(abs(a.get("turn_rate_rps")[i] - b.get("turn_rate_rps")[j]))
         # on the vehicle clock the controller was given the sample itself
         assert a.get("est_north_m") == a.get("true_north_m")
         assert all(limits.airspeed_min_mps <= v <= limits.airspeed_max_mps
                    for v in a.get("cmd_airspeed_mps"))
         assert len(a.get("target_heading_deg")) == steps
-    assert max(turn_errors) < 1e-6, max(turn_errors)
+    assert len(turn_errors) >= 3 and max(turn_errors) < 1e-6, (len(turn_errors),
+                                                              max(turn_errors))
     proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5
