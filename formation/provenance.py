@@ -19,6 +19,10 @@ import sys
 from pathlib import Path
 from typing import Iterable
 
+# stdlib alone, no cycle: the import's own resolution of a name beside the controller, so
+# the log lists the files the import ran
+from formation.control.folderimport import module_files, module_prefix
+
 SCENARIO_ATTACHMENT = "scenario.json"
 POLICY_ATTACHMENT_PREFIX = "policies/"
 CONTROLLER_ATTACHMENT_PREFIX = "controllers/"
@@ -224,8 +228,6 @@ def _beside(name: str, folder: Path) -> list[Path]:
     """The files beside the controller that importing ``name`` runs: each package's
     ``__init__.py`` on the way and the module itself; none if ``name`` is not there or the
     process has its top package from elsewhere."""
-    from formation.control.folderimport import module_prefix
-
     parts = name.split(".")
     loaded = sys.modules.get(parts[0])
     loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
@@ -240,21 +242,7 @@ def _beside(name: str, folder: Path) -> list[Path]:
             not Path(os.path.abspath(loaded_file)).is_relative_to(folder) and \
             not Path(loaded_file).resolve().is_relative_to(folder):
         return []
-    files: list[Path] = []
-    here = folder
-    for part in parts:
-        package_init = here / part / "__init__.py"
-        module_file = here / f"{part}.py"
-        if package_init.is_file():
-            files.append(package_init)
-            here = here / part
-        elif module_file.is_file():
-            files.append(module_file)
-            break
-        elif (here / part).is_dir():  # a namespace package: a folder without __init__.py
-            here = here / part
-        else:
-            break
+    files = module_files(folder, name)
     # A controller at the root of this project's checkout has the formation package beside
     # it: the log names the project's version already, and its every module
     # (through one another's imports) attached to each log was not the lab's code.

@@ -210,3 +210,52 @@ def test_a_star_import_of_a_package_beside_imports_the_submodules_of_its_all(
     assert meta["controller_agent1_modules"] == ", ".join(
         f"{n} sha256:{hashlib.sha256((tmp_path / 'c' / n).read_bytes()).hexdigest()}"
         for n in ("lab/__init__.py", "lab/speeds.py"))
+
+
+def _load(path: Path):
+    """The module of the controller file ``path``, as the simulator loads it, in this process."""
+    import sys
+
+    from formation.control.plugin import load_factory
+
+    return sys.modules[load_factory(f"{path.name}:Ctl", path.parent, field="factory").__module__]
+
+
+PRECEDENCE = _ctl('''
+import prec_pkg                              # prec_pkg/__init__.py, not prec_pkg.py
+import prec_mod                              # prec_mod.py, not the folder prec_mod/
+import prec_ns.deep                          # a folder without __init__.py
+''', "prec_pkg.SPEED_MPS + prec_mod.SPEED_MPS + prec_ns.deep.SPEED_MPS")
+
+
+def test_the_import_and_the_log_resolve_a_name_beside_as_python_does(tmp_path: Path) -> None:
+    # Python's order in a folder on the path: a package beats a module of the same name,
+    # which beats a namespace folder. The log's list of files and the import resolve a name
+    # with one helper (folderimport.locate): a log naming another file than the one that
+    # flew would fail here as the import's choice would.
+    import importlib.machinery
+
+    from formation.provenance import controller_modules
+
+    c = tmp_path / "c"
+    files = {"ctl.py": PRECEDENCE,
+             "prec_pkg/__init__.py": "SPEED_MPS = 10.0\n",
+             "prec_pkg.py": "raise RuntimeError('the package prec_pkg/ comes first')\n",
+             "prec_mod.py": "SPEED_MPS = 5.0\n",
+             "prec_mod/deep.py": "raise RuntimeError('the module prec_mod.py comes first')\n",
+             "prec_ns/deep.py": "SPEED_MPS = 1.0\n"}
+    for name, text in files.items():
+        (c / name).parent.mkdir(parents=True, exist_ok=True)
+        (c / name).write_text(text)
+    module = _load(c / "ctl.py")
+    assert (module.prec_pkg.SPEED_MPS, module.prec_mod.SPEED_MPS,
+            module.prec_ns.deep.SPEED_MPS) == (10.0, 5.0, 1.0)
+    flew = ["prec_mod.py", "prec_ns/deep.py", "prec_pkg/__init__.py"]
+    assert [p.relative_to(c).as_posix() for p in controller_modules(c / "ctl.py")] == flew
+    # and Python's own finder, for the folder on the path, picks the same files
+    found = [importlib.machinery.PathFinder.find_spec(n, [str(c)]) for n in ("prec_pkg",
+                                                                             "prec_mod")]
+    assert [Path(s.origin).relative_to(c).as_posix() for s in found] == \
+        ["prec_pkg/__init__.py", "prec_mod.py"]
+    assert importlib.machinery.PathFinder.find_spec("prec_ns", [str(c)]).origin is None
+

@@ -41,6 +41,40 @@ def folder_builtins(folder: Path) -> dict[str, Any]:
     return dict(builtins.__dict__, __import__=_FolderImport(folder))
 
 
+def locate(directory: Path, name: str) -> tuple[Path | None, Path | None] | None:
+    """Where the module ``name`` (one part of a dotted name) is in ``directory``, in Python's
+    precedence for a folder on the import path: a package ``name/__init__.py`` is
+    (its ``__init__.py``, its folder), else a module ``name.py`` is (the file, None), else a
+    namespace package, a folder ``name/`` without ``__init__.py``, is (None, the folder);
+    None if none is there. The folder's import and the log's list of the files it ran
+    (:func:`module_files`) both resolve a name here, so they cannot disagree on which file a
+    name is."""
+    package = directory / name
+    if (package / "__init__.py").is_file():
+        return package / "__init__.py", package
+    if (directory / f"{name}.py").is_file():
+        return directory / f"{name}.py", None
+    if package.is_dir():
+        return None, package
+    return None
+
+
+def module_files(folder: Path, dotted_name: str) -> list[Path]:
+    """The files in ``folder`` that importing ``dotted_name`` from it runs: each package's
+    ``__init__.py`` on the way and the module itself (:func:`locate`), as far as the name
+    is there."""
+    files: list[Path] = []
+    here: Path | None = folder
+    for part in dotted_name.split("."):
+        found = locate(here, part) if here is not None else None
+        if found is None:
+            break
+        file, here = found
+        if file is not None:
+            files.append(file)
+    return files
+
+
 def module_prefix(folder: Path) -> str:
     """The start of the names ``folder``'s modules are imported under (``helpers`` is
     ``module_prefix(folder) + "helpers"`` in ``sys.modules``)."""
@@ -74,8 +108,7 @@ class _FolderImport:
     def _beside(self, top: str) -> bool:
         found = self._beside_cache.get(top)
         if found is None:
-            f = self.folder
-            found = self._beside_cache[top] = (f / f"{top}.py").is_file() or (f / top).is_dir()
+            found = self._beside_cache[top] = locate(self.folder, top) is not None
         return found
 
     def _import(self, name: str, top: str, fromlist: Any) -> ModuleType:
@@ -103,15 +136,15 @@ class _FolderImport:
         module = sys.modules.get(real)
         if module is not None:
             return module
-        f = self.folder
-        if (f / top / "__init__.py").is_file():
-            spec = importlib.util.spec_from_file_location(
-                real, f / top / "__init__.py", submodule_search_locations=[str(f / top)])
-        elif (f / f"{top}.py").is_file():
-            spec = importlib.util.spec_from_file_location(real, f / f"{top}.py")
-        else:  # a namespace package: a folder without __init__.py
+        # None: found beside once (owns caches it) and removed since
+        file, package = locate(self.folder, top) or (None, self.folder / top)
+        if file is None:  # a namespace package: a folder without __init__.py
             spec = importlib.machinery.ModuleSpec(real, None, is_package=True)
-            spec.submodule_search_locations = [str(f / top)]
+            spec.submodule_search_locations = [str(package)]
+        else:
+            spec = importlib.util.spec_from_file_location(
+                real, file,
+                submodule_search_locations=None if package is None else [str(package)])
         module = importlib.util.module_from_spec(spec)
         module.__builtins__ = folder_builtins(self.folder)
         sys.modules[real] = module
