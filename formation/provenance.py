@@ -228,20 +228,23 @@ def _beside(name: str, folder: Path) -> list[Path]:
     """The files beside the controller that importing ``name`` runs: each package's
     ``__init__.py`` on the way and the module itself; none if ``name`` is not there or the
     process has its top package from elsewhere."""
-    parts = name.split(".")
-    loaded = sys.modules.get(parts[0])
-    loaded_file = getattr(loaded, "__file__", None) if loaded is not None else None
+    top = name.partition(".")[0]
+    loaded = sys.modules.get(top)
     # The folder's own module, imported before the process had the name (a lab's wave.py):
     # the controller flies it even once a library imports the standard library's wave
-    if module_prefix(folder) + parts[0] in sys.modules:
-        loaded_file = None
-    # as imported (a helpers.py beside the controller that links to a shared copy elsewhere
-    # is the lab's file, imported by its name here) or resolved (imported first through a
-    # link to the controller's folder)
-    if loaded_file is not None and \
-            not Path(os.path.abspath(loaded_file)).is_relative_to(folder) and \
-            not Path(loaded_file).resolve().is_relative_to(folder):
-        return []
+    if loaded is not None and module_prefix(folder) + top not in sys.modules:
+        # The process's module flies, as folderimport gives it, unless it is the folder's
+        # file under its plain name. Where it came from is its file or, for a namespace
+        # package, its folders; a built-in module (time, sys) has neither and is not the
+        # lab's time.py, which was listed as if the process had no time.
+        file = getattr(loaded, "__file__", None)
+        places = [file] if file else list(getattr(loaded, "__path__", None) or ())
+        # as imported (a helpers.py beside the controller that links to a shared copy
+        # elsewhere is the lab's file, imported by its name here) or resolved (imported
+        # first through a link to the controller's folder)
+        if not any(Path(os.path.abspath(p)).is_relative_to(folder)
+                   or Path(p).resolve().is_relative_to(folder) for p in places):
+            return []
     files = module_files(folder, name)
     # A controller at the root of this project's checkout has the formation package beside
     # it: the log names the project's version already, and its every module

@@ -259,3 +259,21 @@ def test_the_import_and_the_log_resolve_a_name_beside_as_python_does(tmp_path: P
         ["prec_pkg/__init__.py", "prec_mod.py"]
     assert importlib.machinery.PathFinder.find_spec("prec_ns", [str(c)]).origin is None
 
+
+
+BUILTIN_NAMED = _ctl('''
+import time                                  # Python's built-in time, not the lab's time.py
+LAB_TIME = hasattr(time, "SPEED_MPS")
+''', "16.0")
+
+
+def test_a_file_named_like_a_builtin_module_is_not_logged(tmp_path: Path) -> None:
+    # the process has `time` (built in, no __file__): the import gives Python's, which the
+    # log took for a module of no file, not from elsewhere, and listed the lab's time.py
+    from formation.provenance import controller_modules
+
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "ctl.py").write_text(BUILTIN_NAMED)
+    (tmp_path / "c" / "time.py").write_text("SPEED_MPS = 16.0\n")
+    assert _load(tmp_path / "c" / "ctl.py").LAB_TIME is False
+    assert controller_modules(tmp_path / "c" / "ctl.py") == []
