@@ -277,3 +277,61 @@ def test_a_file_named_like_a_builtin_module_is_not_logged(tmp_path: Path) -> Non
     (tmp_path / "c" / "time.py").write_text("SPEED_MPS = 16.0\n")
     assert _load(tmp_path / "c" / "ctl.py").LAB_TIME is False
     assert controller_modules(tmp_path / "c" / "ctl.py") == []
+
+
+ON_THE_PATH = _ctl('''
+import importlib
+import os
+import sys
+FOLDER = os.path.dirname(os.path.abspath(__file__))
+by_importlib = importlib.import_module('helpers')
+import helpers
+ON_PATH = FOLDER in sys.path
+''', "helpers.SPEED_MPS", "assert by_importlib is helpers, (by_importlib, helpers)")
+
+
+def test_a_module_beside_imports_at_the_files_top_from_any_working_folder(
+        tmp_path: Path, monkeypatch) -> None:
+    # importlib.import_module and `import` of a helpers.py beside the controller need no
+    # folder on the path (folderimport answers both), and the folder does not stay on it
+    import sys
+
+    assert "helpers" not in sys.modules, "a plain helpers would be Python's, not the folder's"
+    (tmp_path / "c").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "c" / "ctl.py").write_text(ON_THE_PATH)
+    (tmp_path / "c" / "helpers.py").write_text("SPEED_MPS = 16.0\n")
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    module = _load(Path("../c/ctl.py"))
+    assert module.helpers.SPEED_MPS == 16.0
+    assert module.helpers.__file__ == str((tmp_path / "c" / "helpers.py").resolve())
+    assert "helpers" not in sys.modules
+    assert module.FOLDER not in sys.path
+
+
+SOURCELESS = _ctl('''
+import compiled_helpers                      # compiled_helpers.pyc, no .py beside it
+''', "compiled_helpers.SPEED_MPS")
+
+
+def test_a_module_beside_without_a_py_file_imports_at_the_files_top(tmp_path: Path,
+                                                                      monkeypatch) -> None:
+    # a module beside the controller that is not a .py file (a sourceless .pyc, as an
+    # extension module built in place, which cannot be imported under a second name) is
+    # Python's to find: the folder on the path while the file runs finds it
+    import py_compile
+    import sys
+
+    c = tmp_path / "c"
+    c.mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (c / "ctl.py").write_text(SOURCELESS)
+    (tmp_path / "compiled_helpers.py").write_text("SPEED_MPS = 16.0\n")
+    py_compile.compile(str(tmp_path / "compiled_helpers.py"),
+                       cfile=str(c / "compiled_helpers.pyc"), doraise=True)
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    try:
+        assert _load(c / "ctl.py").compiled_helpers.SPEED_MPS == 16.0
+    finally:
+        sys.modules.pop("compiled_helpers", None)
+    assert str(c.resolve()) not in sys.path

@@ -149,8 +149,11 @@ def _load_file(path: Path, field: str):
         # new file's hash and attachment.
         code = compile(source, str(resolved), "exec", dont_inherit=True)
         # A lab's controller in several files imports its own modules beside it by name
-        # (`import helpers`), each folder its own (folderimport). The folder also leads the
-        # import path while the file runs, as a script's does, for importlib calls.
+        # (`import helpers`, importlib.import_module('helpers')), each folder its own
+        # (folderimport, plain_names): those need no path. The folder leads the import path
+        # while the file runs for a module beside it that is not a .py file (an extension
+        # module built in place, a sourceless .pyc), which folderimport does not resolve and
+        # an extension module could not be imported under the folder's name for it.
         module.__dict__["__builtins__"] = folder_builtins(resolved.parent)
         folder = str(resolved.parent)
         sys.path.insert(0, folder)
