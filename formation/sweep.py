@@ -747,10 +747,16 @@ class GridPoint:
     margins_m: tuple[tuple[str, float], ...] = ()  # eps_d_m ... eps_c_m, as the set flies them
 
 
-def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
-    """Every combination of override values, each document validated like ``formation run``."""
+def build_grid(loaded, overrides: list[Override],
+               airframes: dict[str, Any] | None = None) -> list[GridPoint]:
+    """Every combination of override values, each document validated like ``formation run``.
+
+    ``airframes``: the sweep's loaded airframes by name, filled here (a new one if None)."""
     from formation.scenario import late_event_warnings, random_sources
 
+    # One load per airframe for the whole grid: loading one (its gains.yaml parsed) was
+    # 96 % of a point's inputs hash, once per agent of every point (200 points: 11.6 s).
+    airframes = {} if airframes is None else airframes
     points = []
     for combo in itertools.product(*(o.values for o in overrides)):
         data = copy.deepcopy(loaded.doc.data)
@@ -763,21 +769,29 @@ def build_grid(loaded, overrides: list[Override]) -> list[GridPoint]:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
         points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
-                                tuple(late_event_warnings(new)), _inputs_sha256(new),
+                                tuple(late_event_warnings(new)),
+                                _inputs_sha256(new, airframes),
                                 tuple(new.scenario.formation.margins.model_dump().items())))
     return points
 
 
-def _inputs_sha256(loaded) -> str:
+def _inputs_sha256(loaded, airframes: dict[str, Any]) -> str:
     """One SHA-256 of what a run of ``loaded`` reads, as its log's provenance lists it: the
     scenario file, each airframe's files, policies, a python controller's files, and the
-    formation and JSBSim versions."""
+    formation and JSBSim versions. ``airframes``: loaded airframes by name, added to here.
+
+    Keyed by name: a sweep's airframes are found under one aircraft root (the environment
+    it started in). The cache holds what was parsed, not hashes: run_provenance reads and
+    hashes the files for each point, as each run's log does."""
     from formation.airframe import load_airframe
     from formation.provenance import policy_paths, run_provenance
 
     sc = loaded.scenario
-    airframes = {spec.airframe: load_airframe(spec.airframe) for spec in sc.agents}
-    meta, _ = run_provenance(loaded, airframes, policy_paths(sc))
+    for spec in sc.agents:
+        if spec.airframe not in airframes:
+            airframes[spec.airframe] = load_airframe(spec.airframe)
+    flown = {spec.airframe: airframes[spec.airframe] for spec in sc.agents}
+    meta, _ = run_provenance(loaded, flown, policy_paths(sc))
     return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()
 
 

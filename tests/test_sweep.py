@@ -1149,3 +1149,29 @@ def test_validate_checks_the_run_that_set_options_make(tmp_path) -> None:
         "(4.99 s of 5 s)" in late.stderr, late.stderr
     bad = run_job_cli("validate", [str(SCENARIO), "--seed", "-1"])
     assert bad.returncode == 2 and "--seed" in bad.stderr, bad.stderr
+
+
+def test_a_grid_loads_each_airframe_once_and_hashes_its_inputs_as_before() -> None:
+    # every grid point loaded (parsed) each agent's airframe again to hash its inputs: 200
+    # points of a 3-aircraft scenario spent 11.6 s there
+    import hashlib
+
+    from formation.airframe import load_airframe
+    from formation.provenance import policy_paths, run_provenance
+    from formation.scenario import load_scenario
+    from formation.sweep import build_grid, parse_override, validate_document
+
+    loaded = load_scenario(SCENARIO)
+    airframes: dict = {}
+    grid = build_grid(loaded, [parse_override("agents.0.airframe=ranger_ex,aerosonde"),
+                               parse_override("duration_s=1,2")], airframes)
+    assert len(grid) == 4 and sorted(airframes) == ["aerosonde", "ranger_ex"]
+    for point in grid:
+        # the hash as each point computed it before the cache: its airframes loaded afresh
+        new = validate_document(loaded, point.data)
+        fresh = {spec.airframe: load_airframe(spec.airframe) for spec in new.scenario.agents}
+        meta, _ = run_provenance(new, fresh, policy_paths(new.scenario))
+        assert point.inputs_sha256 == hashlib.sha256(
+            json.dumps(meta, sort_keys=True).encode()).hexdigest(), point.params
+    by_airframe = {dict(p.params)["agents.0.airframe"]: p.inputs_sha256 for p in grid}
+    assert by_airframe["aerosonde"] != by_airframe["ranger_ex"]
