@@ -193,7 +193,7 @@ def execute(args: argparse.Namespace) -> int:
     with claim_out(out_dir):
         # again: an earlier sweep may have ended (or been killed) between the check and claim
         reused = _earlier_sweep(args, out_dir, identity)
-        return _sweep(args, backend, loaded, overrides, grid, seeds, out_dir, identity, reused)
+        return _sweep(args, backend, loaded, grid, seeds, out_dir, identity, reused)
 
 
 def _earlier_sweep(args: argparse.Namespace, out_dir: Path, identity: dict) -> dict[int, dict]:
@@ -208,9 +208,8 @@ def _earlier_sweep(args: argparse.Namespace, out_dir: Path, identity: dict) -> d
     return {}
 
 
-def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
-           grid: list[GridPoint], seeds: list[int], out_dir: Path, identity: dict,
-           reused: dict[int, dict]) -> int:
+def _sweep(args: argparse.Namespace, backend, loaded, grid: list[GridPoint],
+           seeds: list[int], out_dir: Path, identity: dict, reused: dict[int, dict]) -> int:
     """The runs and the table of a sweep whose input is checked and whose --out is held;
     ``reused``: the rows of an earlier sweep of the same inputs (``--resume``), by run."""
     name = loaded.scenario.name
@@ -274,12 +273,13 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
     from formation.provenance import file_sha256
 
     # what the table was made from, for a table read after the file was edited (each run's
-    # log, with --keep-logs, records its airframes and policies too)
+    # log, with --keep-logs, records its airframes and policies too). The seeds, --set values,
+    # inputs and --keep-logs are the identity's own: --resume from this table compares them
+    # with a new sweep's identity, so a second spelling of them could refuse the same sweep.
     meta = {"scenario": name, "source": str(loaded.path),
             "source_sha256": file_sha256(loaded.path), "formation_version": __version__,
-            "jsbsim_version": jsbsim.__version__, "seeds": seeds,
-            "parameters": [{"path": ".".join(o.path), "values": list(o.values)}
-                           for o in overrides],
+            "jsbsim_version": jsbsim.__version__, "seeds": identity["seeds"],
+            "parameters": identity["parameters"],
             "backend": backend.name, "address": backend.address, "workers": workers,
             "wall_time_s": wall_s,
             "runs_planned": len(jobs), "runs_done": len(rows), "runs_reused": len(reused),
@@ -288,7 +288,7 @@ def _sweep(args: argparse.Namespace, backend, loaded, overrides: list[Override],
             # per parameter set, in grid order (run // seeds): a plot's eps_p line, a reader's
             # count of runs closer than eps_p, without the scenario file
             "margins_m": [dict(point.margins_m) for point in grid],
-            "inputs_sha256": identity["inputs_sha256"], "keep_logs": args.keep_logs}
+            "inputs_sha256": identity["inputs_sha256"], "keep_logs": identity["keep_logs"]}
     sets = table.by_set()
     by_set = [{"parameters": params, "runs": len(part.rows), "statistics": part.statistics()}
               for params, part in sets] if len(sets) > 1 else []

@@ -1175,3 +1175,25 @@ def test_a_grid_loads_each_airframe_once_and_hashes_its_inputs_as_before() -> No
             json.dumps(meta, sort_keys=True).encode()).hexdigest(), point.params
     by_airframe = {dict(p.params)["agents.0.airframe"]: p.inputs_sha256 for p in grid}
     assert by_airframe["aerosonde"] != by_airframe["ranger_ex"]
+
+
+def test_the_table_records_the_identity_that_resume_compares(tmp_path) -> None:
+    # sweep.json's seeds, --set values, inputs and --keep-logs are what --resume from it
+    # compares with the new sweep's identity: the two were built by separate code, and a
+    # spelling of one (1e-1, .inf) that the other did not share would refuse the same sweep
+    from formation.scenario import load_scenario
+    from formation.sweep import build_grid, parse_override, sweep_identity
+
+    sets = ["duration_s=1", "radio.latency_s=1e-1", "radio.range_m=1e3,.inf"]
+    _, rows, doc = _sweep_ok(SCENARIO, tmp_path / "out", "--seeds", "2", "--seed-start", "5",
+                             "--workers", "2", "--no-progress",
+                             *[w for s in sets for w in ("--set", s)])
+    assert len(rows) == 4
+    overrides = [parse_override(s) for s in sets]
+    identity = sweep_identity(build_grid(load_scenario(SCENARIO), overrides), overrides,
+                              [5, 6], keep_logs=False)
+    assert {k: doc["sweep"][k] for k in identity} == identity
+    assert identity["parameters"] == [
+        {"path": "duration_s", "values": [1]},
+        {"path": "radio.latency_s", "values": [0.1]},
+        {"path": "radio.range_m", "values": [1000.0, "inf"]}]
