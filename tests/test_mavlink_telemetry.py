@@ -336,3 +336,42 @@ def test_the_split_mode_start_gate_says_what_it_waits_for(tmp_path):
     assert any("waiting up to 1.5 s" in line and "aircraft [1, 2, 3]" in line
                for line in lines), r.stderr
     assert any("no guided target from aircraft [1, 2, 3]" in line for line in lines), r.stderr
+
+
+def test_a_stream_requested_mid_flight_goes_out_with_the_others_of_its_interval():
+    # A SET_MESSAGE_INTERVAL started its stream at the tick the request came: fly asks for
+    # GLOBAL_POSITION_INT, ATTITUDE and VFR_HUD one at a time, so VFR_HUD (asked for a few
+    # ticks later) came that much off the others, and fly, which builds a step from one time's
+    # three messages, flew each step on an airspeed 0.04-0.06 s old. Streams of one interval
+    # now share its grid from boot, as ArduPilot's deferred-message buckets send them.
+    from formation.airframe import load_airframe
+    from formation.interfaces import AgentState, Estimate, GeodeticOrigin
+    from formation.mavlink.vehicle import SimVehicle
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    v = SimVehicle(1, origin=GeodeticOrigin(47.0, 8.0, 400.0),
+                   limits=load_airframe("ranger_ex").gains.limits, start_time_unix_us=0,
+                   guided=None, outer_dt_s=0.01)
+    gcs = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
+    sent = defaultdict(list)  # message type -> ticks it went out at
+    for k in range(61):
+        t = k * 0.01
+        if k in (5, 23):  # (after the ticks at 0.04 and 0.22 went out)
+            mid = (mavlink.MAVLINK_MSG_ID_VFR_HUD if k == 5
+                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)
+            request = gcs.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                              mid, 1e5, 0, 0, 0, 0, 0)
+            (parsed,) = mavlink.MAVLink(None).parse_buffer(request.pack(gcs))
+            v.handle(parsed, t)
+        state = AgentState(t, (20.0 * t, 0.0, -100.0), (20.0, 0.0, 0.0), 0.1, 0.02, 0.0,
+                           20.0 + t, 0.0, 0.0, 100.0, 47.0, 8.0, 0.5)
+        v.tick(t, state, Estimate((20.0 * t, 0.0, -100.0), 0.0, 20.0 + t, 100.0))
+        parser = mavlink.MAVLink(None)
+        for data in v.take():
+            for m in parser.parse_buffer(data) or []:
+                sent[m.get_type()].append(k)
+    gpi = sent["GLOBAL_POSITION_INT"]
+    assert gpi == list(range(0, 61, 10)), gpi
+    # the first after each request is the grid's next, then every tenth tick with the rest
+    assert [k for k in sent["VFR_HUD"] if k >= 5] == [10, 20, 30, 40, 50, 60], sent["VFR_HUD"]
+    assert [k for k in sent["ATTITUDE"] if k >= 23] == [30, 40, 50, 60], sent["ATTITUDE"]

@@ -555,7 +555,14 @@ class SimVehicle:
             self.intervals_s[mid] = 0.0
         else:
             self.intervals_s[mid] = _clip(interval_us * 1e-6, MIN_INTERVAL_S, MAX_INTERVAL_S)
-        self._next_due_s[mid] = self._time_s
+        # On the interval's grid from boot, not from the request's arrival: the messages of one
+        # interval then go out in the same tick, as ArduPilot's deferred-message buckets send
+        # them, and fly builds each step from one time's GLOBAL_POSITION_INT, ATTITUDE and
+        # VFR_HUD (which has no time of its own: one requested later carried older airspeeds).
+        # The first is the grid's next after the last tick, whose messages are already out.
+        interval = self.intervals_s[mid]
+        self._next_due_s[mid] = ((math.floor(self._time_s / interval + 1e-6) + 1) * interval
+                                 if interval > 0.0 else self._time_s)
         return _ACCEPTED
 
     def _ack(self, msg, result: int) -> None:
