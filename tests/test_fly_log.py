@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -91,3 +92,50 @@ def test_bad_log_input_is_one_line_exit_2(tmp_path: Path, extra, expected) -> No
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
+
+
+def test_a_companion_that_falls_behind_flies_each_step_on_its_own_times_samples(
+        tmp_path: Path) -> None:
+    """fly stopped for a while (descheduled on a loaded companion computer) finds several
+    steps' telemetry waiting. Each step it flies, and logs, is built from the samples of that
+    step's time: the position, attitude and airspeed logged at t are the simulator's at t, not
+    the newest sample's (which it used to fly and log as t, a step's travel or more off)."""
+    from formation.plot import read_flight
+
+    port = free_udp_port()
+    sim_log, fly_log = tmp_path / "sim.mcap", tmp_path / "fly.mcap"
+    sim = formation_popen(["run", str(SCENARIO), "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
+                           "--out", str(sim_log)])
+    time.sleep(0.5)
+    fly = fly_popen([str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
+                     "8", "--log", str(fly_log), "--summary", str(tmp_path / "fly.json")])
+    # once the flight is under way, stop fly three times for 0.3 s of wall time (1.2 s of
+    # simulated time at --realtime 4: a dozen steps' telemetry queued in its socket)
+    deadline = time.monotonic() + 60
+    while not fly_log.with_name("fly.mcap.partial").exists() and time.monotonic() < deadline \
+            and fly.poll() is None:
+        time.sleep(0.05)
+    for _ in range(3):
+        time.sleep(0.25)
+        fly.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)
+        fly.send_signal(signal.SIGCONT)
+    (rc_fly, _, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    summary = json.loads((tmp_path / "fly.json").read_text())
+    assert summary["skipped_steps"] >= 10, summary   # it did fall behind
+    flight, simulated = read_flight(fly_log), read_flight(sim_log)
+    for aid in (1, 2, 3):
+        a, b = flight.agents[aid], simulated.agents[aid]
+        assert len(a.time_s) == summary["control_steps"] and a.time_s == sorted(set(a.time_s))
+        at = {round(t, 6): i for i, t in enumerate(b.time_s)}
+        for i, t in enumerate(a.time_s):
+            j = at[round(t, 6)]
+            d = math.dist([a.get(c)[i] for c in ("true_north_m", "true_east_m", "true_down_m")],
+                          [b.get(c)[j] for c in ("true_north_m", "true_east_m", "true_down_m")])
+            assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
+            # ATTITUDE and VFR_HUD of the same time: float32 of the simulator's values
+            for column, tol in (("roll_rad", 1e-6), ("pitch_rad", 1e-6),
+                                ("turn_rate_rps", 1e-6), ("airspeed_mps", 1e-4)):
+                assert abs(a.get(column)[i] - b.get(column)[j]) < tol, (aid, t, column)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import re
 import time
 from collections import defaultdict
@@ -414,13 +413,9 @@ def test_fly_on_its_own_clock_dates_neighbours_on_that_clock():
     for aid, (n, e) in {1: (0.0, 0.0), 2: (30.0, 0.0), 3: (0.0, 30.0)}.items():
         lat, lon, alt = ned_to_geodetic(origin, (n, e, -100.0))
         v = fly._Vehicle(aid, 0)
-        v.gpi = mav.MAVLink_global_position_int_message(
-            int((uptime_s + t) * 1000), int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000)), 100000, 1700, 0, 0, 0)
-        v.gpi_time_s = v.gpi.time_boot_ms / 1000.0
+        _heard(v, int((uptime_s + t) * 1000), lat, lon, alt)
         # TIMESYNC put this sample 50 ms in our past
         v.clock_offset_ns = v.gpi.time_boot_ms * 1e6 - (now_ns - 50e6)
-        v.yaw_rad, v.airspeed_mps = 0.0, 17.0
         vehicles.append(v)
     flight.step(t, vehicles)
     heard = flight.link.radios[1].radio.neighbours(t, load_scenario(scenario).scenario
@@ -432,6 +427,16 @@ def test_fly_on_its_own_clock_dates_neighbours_on_that_clock():
         assert 0.5 < m.position_ned_m[0] - {2: 30.0, 3: 0.0}[m.sender_id] < 1.5, m
     for tr in flight.transports:
         tr.close()
+
+
+def _heard(v, time_boot_ms: int, lat: float, lon: float, alt: float) -> None:
+    """fly's vehicle ``v`` hears one tick's telemetry: at (lat, lon, alt), flying north at
+    17 m/s."""
+    v.keep_position(mav.MAVLink_global_position_int_message(
+        time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+        100000, 1700, 0, 0, 0))
+    v.keep_attitude(mav.MAVLink_attitude_message(time_boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    v.keep_hud(mav.MAVLink_vfr_hud_message(17.0, 17.0, 0, 50, alt, 0.0))
 
 
 def _radio_sends(tmp_path: Path, radio_hz: int, rate_hz: float, duration_s: float) -> int:
@@ -460,11 +465,7 @@ def _radio_sends(tmp_path: Path, radio_hz: int, rate_hz: float, duration_s: floa
         t = round(k / rate_hz + next(jitter_s), 3)
         for v in vehicles:
             lat, lon, alt = ned_to_geodetic(flight.origin, (17.0 * t, 30.0 * v.sysid, -100.0))
-            v.gpi = mav.MAVLink_global_position_int_message(
-                int(round(t * 1000)), int(round(lat * 1e7)), int(round(lon * 1e7)),
-                int(round(alt * 1000)), 100000, 1700, 0, 0, 0)
-            v.gpi_time_s = v.gpi.time_boot_ms / 1000.0
-            v.yaw_rad, v.airspeed_mps = 0.0, 17.0
+            _heard(v, int(round(t * 1000)), lat, lon, alt)
         flight.step(t, vehicles)
     for tr in flight.transports:
         tr.close()

@@ -29,10 +29,12 @@ Per control step (``--rate`` Hz, default 10), for each flown aircraft with fresh
 Clock (``--clock``): ``vehicle`` (default, for the simulator) takes scenario time from the
 vehicles' time_boot_ms, which the simulator sets to simulated time, and steps when every live
 aircraft has reported a sample at or after the step's time, so latency and pacing do not
-shift the reference against the aircraft. ``local`` (real aircraft, whose time_boot_ms counts
-from their own power-on) runs on this computer's monotonic clock, t = 0 when every flown
-aircraft has been heard, and uses the latest sample of each, carried forward on its velocity by
-its age, which TIMESYNC round trips (once a second per link) put on our clock.
+shift the reference against the aircraft; each step is built from each aircraft's samples of
+that step's time, kept by time, however many newer ones came meanwhile. ``local`` (real
+aircraft, whose time_boot_ms counts from their own power-on) runs on this computer's
+monotonic clock, t = 0 when every flown aircraft has been heard, and uses the latest sample
+of each, carried forward on its velocity by its age, which TIMESYNC round trips (once a
+second per link) put on our clock.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import re
 import select
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,6 +93,35 @@ GUIDED_COMMANDS = frozenset((mavlink.MAV_CMD_GUIDED_CHANGE_SPEED,
 _SIM_STATUS = re.compile(r"status (\w+) at (\d+(?:\.\d*)?) s")
 _TELEMETRY = (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
               mavlink.MAVLINK_MSG_ID_VFR_HUD)
+# Each aircraft's recent samples of each message, by time: a fly descheduled for a while finds
+# several steps' telemetry waiting, and on the vehicle clock each step is built from its own
+# time's (25 s at 10 Hz, 5 s at the 50 Hz most an interval request gets)
+SAMPLES_KEPT = 256
+
+
+@dataclass(frozen=True, slots=True)
+class _Sample:
+    """One aircraft's telemetry of one time: its GLOBAL_POSITION_INT, and the ATTITUDE and
+    VFR_HUD of that time, or of the newest before it that came."""
+
+    time_s: float  # the GLOBAL_POSITION_INT's time_boot_ms
+    gpi: object
+    yaw_rad: float
+    roll_rad: float
+    pitch_rad: float
+    pitchspeed_rps: float  # ATTITUDE's body rates about the pitch and yaw axes
+    yawspeed_rps: float
+    airspeed_mps: float
+    throttle: float  # VFR_HUD's, 0..1
+
+
+def _kept_at(kept: deque, until_s: float):
+    """The value of the newest (stamp, value) in ``kept`` stamped before ``until_s``, else
+    the oldest kept (the step is older than anything still kept)."""
+    for stamp_s, value in reversed(kept):
+        if stamp_s < until_s:
+            return value
+    return kept[0][1]
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -180,9 +211,42 @@ class _Vehicle:
     acks_to_us: int = 0  # its COMMAND_ACKs addressed to our system id, duplicates not counted
     recent_acks: list = field(default_factory=list)  # their bytes, newest last
     sim_ended: bool = False
+    # (time_boot_ms [s], sample) of each telemetry message, oldest first; a VFR_HUD, which
+    # has no time of its own, is stamped with the newest time heard before it (the simulator
+    # sends each tick's GLOBAL_POSITION_INT, ATTITUDE and VFR_HUD in that order)
+    gpi_kept: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
+    attitude_kept: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
+    hud_kept: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
 
     def ready(self) -> bool:
         return self.gpi is not None and self.yaw_rad is not None and self.airspeed_mps is not None
+
+    def keep_position(self, m) -> None:
+        self.gpi = m
+        self.gpi_time_s = m.time_boot_ms / 1000.0
+        self.gpi_kept.append((self.gpi_time_s, m))
+
+    def keep_attitude(self, m) -> None:
+        self.yaw_rad = m.yaw
+        self.roll_rad, self.pitch_rad = m.roll, m.pitch
+        self.pitchspeed_rps, self.yawspeed_rps = m.pitchspeed, m.yawspeed
+        self.attitude_time_s = m.time_boot_ms / 1000.0
+        self.attitude_kept.append((self.attitude_time_s,
+                                   (m.yaw, m.roll, m.pitch, m.pitchspeed, m.yawspeed)))
+
+    def keep_hud(self, m) -> None:
+        self.airspeed_mps = m.airspeed
+        self.throttle = m.throttle / 100.0
+        self.hud_kept.append((max(self.gpi_time_s, self.attitude_time_s),
+                              (self.airspeed_mps, self.throttle)))
+
+    def sample_at(self, until_s: float) -> _Sample:
+        """Of each message, the newest stamped before ``until_s`` (math.inf: the newest)."""
+        gpi = _kept_at(self.gpi_kept, until_s)
+        yaw, roll, pitch, q, r = _kept_at(self.attitude_kept, until_s)
+        airspeed, throttle = _kept_at(self.hud_kept, until_s)
+        return _Sample(gpi.time_boot_ms / 1000.0, gpi, yaw, roll, pitch, q, r, airspeed,
+                       throttle)
 
 
 class _Companion:
@@ -406,17 +470,12 @@ class _Flight:
                 self.clock_went_back = (sysid, v.gpi_time_s, t)
             if t == v.gpi_time_s:
                 v.gpi_repeat_wall_s = now
-            v.gpi = m
-            v.gpi_time_s = t
+            v.keep_position(m)
             v.gpi_wall_s = now
         elif kind == "ATTITUDE":
-            v.yaw_rad = m.yaw
-            v.roll_rad, v.pitch_rad = m.roll, m.pitch
-            v.pitchspeed_rps, v.yawspeed_rps = m.pitchspeed, m.yawspeed
-            v.attitude_time_s = m.time_boot_ms / 1000.0
+            v.keep_attitude(m)
         elif kind == "VFR_HUD":
-            v.airspeed_mps = m.airspeed
-            v.throttle = m.throttle / 100.0
+            v.keep_hud(m)
         elif kind == "COMMAND_ACK":
             if getattr(m, "target_system", 0) not in (0, self.args.source_system) or \
                     getattr(m, "target_component", 0) not in (0, COMPANION_COMPONENT):
@@ -573,12 +632,19 @@ class _Flight:
         all_alt = tuple(alt_pts[a] for a in self.ids)
         own: dict[int, tuple] = {}
         now_ns = time.monotonic_ns()
+        local = self.args.clock == "local"
+        # On the vehicle clock, the samples of the step's time, though newer ones may have
+        # come while fly was descheduled (a vehicle's stamps may jitter about the step grid:
+        # a sample is the step's up to half a step after it); on ours, the newest, carried
+        # forward below.
+        until_s = math.inf if local else time_s + 0.5 * self.dt_s
+        samples = {v.sysid: v.sample_at(until_s) for v in live}
         for v in live:
-            g = v.gpi
+            g = samples[v.sysid].gpi
             n, e, _ = geodetic_to_ned(self.origin, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
             rel_alt_m = g.relative_alt * 1e-3
             vel = (g.vx * 0.01, g.vy * 0.01, g.vz * 0.01)
-            if self.args.clock == "local":
+            if local:
                 # on our own clock a sample is as old as the radio made it: carry it forward
                 # to now on its own velocity (the vehicle clock needs none: the step's time is
                 # the sample's)
@@ -595,19 +661,19 @@ class _Flight:
         # is on the step's clock: the sample's own on the vehicle clock; on ours, the step's,
         # to which its position was carried (time_boot_ms counts from the autopilot's
         # power-on, and controllers extrapolate a neighbour by time_s - sent_time_s).
-        local = self.args.clock == "local"
         positions = {aid: o[0] for aid, o in own.items()}
         radio_hz = self.sc.rates.radio_hz
         # samples come stamped with the vehicle's own times, which jitter by milliseconds about
         # the grid: a slot is reached up to half a step (or radio period) early
         early_s = 0.5 * min(self.dt_s, 1.0 / radio_hz)
         for o in live:
-            if o.gpi_time_s != o.on_air_gpi_time_s and time_s + early_s >= o.next_on_air_s:
-                o.on_air_gpi_time_s = o.gpi_time_s
+            s = samples[o.sysid]
+            if s.time_s != o.on_air_gpi_time_s and time_s + early_s >= o.next_on_air_s:
+                o.on_air_gpi_time_s = s.time_s
                 o.next_on_air_s = (math.floor((time_s + early_s) * radio_hz) + 1) / radio_hz
                 self.link.broadcast(time_s, o.sysid, RadioMessage(
-                    sender_id=o.sysid, sent_time_s=time_s if local else o.gpi_time_s,
-                    position_ned_m=own[o.sysid][0], heading_rad=_neighbour_heading_rad(o),
+                    sender_id=o.sysid, sent_time_s=time_s if local else s.time_s,
+                    position_ned_m=own[o.sysid][0], heading_rad=_neighbour_heading_rad(s),
                     velocity_ned_mps=own[o.sysid][2]), positions)
         self.link.deliver(time_s)
         stale_s = self.sc.radio.stale_after_s
@@ -618,8 +684,9 @@ class _Flight:
             if aid not in self.controllers:
                 continue  # another companion flies it; here it is a neighbour only
             pos, alt_m, vel = own[aid]
-            est = Estimate(position_ned_m=pos, heading_rad=v.yaw_rad,
-                           airspeed_mps=v.airspeed_mps, altitude_m=alt_m, velocity_ned_mps=vel)
+            s = samples[aid]
+            est = Estimate(position_ned_m=pos, heading_rad=s.yaw_rad,
+                           airspeed_mps=s.airspeed_mps, altitude_m=alt_m, velocity_ned_mps=vel)
             neighbours = self.link.radios[aid].radio.neighbours(time_s, stale_s)
             tg = FormationTargets(main_pts[aid], alt_pts[aid], all_main, all_alt,
                                   m.eps_d_m, m.eps_p_m, m.eps_r_m, m.eps_c_m,
@@ -669,15 +736,15 @@ class _Flight:
                 return
             # param2 travels as float32: 359.99999 would arrive as 360.0, which ArduPlane
             # rejects ([0, 360) only); 1e-4 deg resolution is far below what a plane can hold
-            target_rad = wrap_2pi(v.yaw_rad + omega * HEADING_LEAD_S)
+            target_rad = wrap_2pi(s.yaw_rad + omega * HEADING_LEAD_S)
             heading_deg = round(math.degrees(target_rad), 4) % 360.0
-            accel_mps2 = max(v.airspeed_mps, lim.airspeed_min_mps) * abs(omega)
+            accel_mps2 = max(s.airspeed_mps, lim.airspeed_min_mps) * abs(omega)
             v.targets = (speed, heading_deg, accel_mps2, altitude)
             self._send_targets(v)
             self.commands_sent += 3
             if self.log is not None:
                 for record, value in zip(logged, (
-                        _telemetry_state(v, time_s, self.origin), est, clipped, tg,
+                        _telemetry_state(s, time_s, self.origin), est, clipped, tg,
                         {**out.internals, "target_heading_deg": heading_deg,
                          "target_accel_mps2": accel_mps2})):
                     record[aid] = value
@@ -830,6 +897,17 @@ class _Flight:
                 if not due and not any(fresh) and self.steps and still:
                     self.resend_targets(live)
                 wait_s = 0.02
+            if due and args.clock == "vehicle" and all(fresh):
+                # descheduled past several steps: fly the newest one every aircraft has sent
+                # the samples of, not the first (whose targets would be stale on arrival)
+                ready_s = min(min(v.gpi_time_s, v.attitude_time_s) for v in flying)
+                ready_k = int(math.floor(ready_s / self.dt_s + 1e-6))
+                if ready_k > k:
+                    self.skipped_steps += ready_k - k
+                    k = ready_k
+                    t_k = k * self.dt_s
+                    if t_k > duration_s - 0.5 * self.dt_s:
+                        return self._finish("completed", EXIT_OK)
             if due:
                 # command only aircraft whose position is current (a lost one's stops)
                 if args.clock == "vehicle":
@@ -927,7 +1005,7 @@ class _Flight:
         return code
 
 
-def _telemetry_state(v: _Vehicle, time_s: float, origin):
+def _telemetry_state(v: _Sample, time_s: float, origin):
     """The aircraft's state as its own telemetry reports it (its autopilot's estimate: the
     log's true_* fields in a flight, formation.mavlink.flightlog.STATE_SOURCE)."""
     g = v.gpi
@@ -956,7 +1034,7 @@ def _peer_text(peer) -> str:
     return "the TCP peer" if peer == "server" else str(peer)
 
 
-def _neighbour_heading_rad(v: _Vehicle) -> float:
+def _neighbour_heading_rad(v: _Sample) -> float:
     # GLOBAL_POSITION_INT.hdg is UINT16_MAX when the autopilot does not know it
     hdg = v.gpi.hdg
     return math.radians(hdg / 100.0) if hdg != 65535 else v.yaw_rad
