@@ -48,34 +48,16 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     summary = json.loads((tmp_path / "fly.json").read_text())
     _stepped_enough(summary, 60)   # a companion descheduled on a busy machine skips a few
     steps = summary["control_steps"]
-    turn_errors = []
+    _rows_are_the_simulators(flight, simulated, steps)
     for aid in (1, 2, 3):
-        a, b = flight.agents[aid], simulated.agents[aid]
+        a = flight.agents[aid]
         # every control step flown, on the 10 Hz grid of the vehicles' clock (simulated time)
-        assert len(a.time_s) == steps and a.time_s == sorted(set(a.time_s))
         assert all(abs(t * 10 - round(t * 10)) < 1e-6 for t in a.time_s)
-        at = {round(t, 6): i for i, t in enumerate(b.time_s)}
-        for i, t in enumerate(a.time_s):
-            j = at[round(t, 6)]
-            d = math.dist([a.get(c)[i] for c in ("true_north_m", "true_east_m", "true_down_m")],
-                          [b.get(c)[j] for c in ("true_north_m", "true_east_m", "true_down_m")])
-            assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
-            # VFR_HUD comes at its own rate: the airspeed of a sample up to a step older
-            assert abs(a.get("airspeed_mps")[i] - b.get("airspeed_mps")[j]) < 0.5
-            # the heading's rate, from ATTITUDE's body rates (yawspeed alone reads it low in
-            # a bank), is the simulator's own to ATTITUDE's float32 precision, where the
-            # step's ATTITUDE is the simulator's sample of that time (its roll and pitch are;
-            # on a loaded host one a step older or newer may be the latest at a step)
-            if abs(a.get("roll_rad")[i] - b.get("roll_rad")[j]) < 1e-6 and \
-                    abs(a.get("pitch_rad")[i] - b.get("pitch_rad")[j]) < 1e-6:
-                turn_errors.append(abs(a.get("turn_rate_rps")[i] - b.get("turn_rate_rps")[j]))
         # on the vehicle clock the controller was given the sample itself
         assert a.get("est_north_m") == a.get("true_north_m")
         assert all(limits.airspeed_min_mps <= v <= limits.airspeed_max_mps
                    for v in a.get("cmd_airspeed_mps"))
         assert len(a.get("target_heading_deg")) == steps
-    assert len(turn_errors) >= 3 and max(turn_errors) < 1e-6, (len(turn_errors),
-                                                              max(turn_errors))
     proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5
@@ -125,17 +107,24 @@ def test_a_companion_that_falls_behind_flies_each_step_on_its_own_times_samples(
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
     summary = json.loads((tmp_path / "fly.json").read_text())
     assert summary["skipped_steps"] >= 10, summary   # it did fall behind
-    flight, simulated = read_flight(fly_log), read_flight(sim_log)
+    _rows_are_the_simulators(read_flight(fly_log), read_flight(sim_log),
+                             summary["control_steps"])
+
+
+def _rows_are_the_simulators(flight, simulated, steps: int) -> None:
+    """Every step in the fly log, once each, holds the simulator's true state at the step's
+    time, as its telemetry of that time carries it."""
     for aid in (1, 2, 3):
         a, b = flight.agents[aid], simulated.agents[aid]
-        assert len(a.time_s) == summary["control_steps"] and a.time_s == sorted(set(a.time_s))
+        assert len(a.time_s) == steps and a.time_s == sorted(set(a.time_s))
         at = {round(t, 6): i for i, t in enumerate(b.time_s)}
         for i, t in enumerate(a.time_s):
             j = at[round(t, 6)]
             d = math.dist([a.get(c)[i] for c in ("true_north_m", "true_east_m", "true_down_m")],
                           [b.get(c)[j] for c in ("true_north_m", "true_east_m", "true_down_m")])
             assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
-            # ATTITUDE and VFR_HUD of the same time: float32 of the simulator's values
+            # ATTITUDE and VFR_HUD of the same time, to their float32 precision; the heading's
+            # rate comes from ATTITUDE's body rates (yawspeed alone reads it low in a bank)
             for column, tol in (("roll_rad", 1e-6), ("pitch_rad", 1e-6),
                                 ("turn_rate_rps", 1e-6), ("airspeed_mps", 1e-4)):
                 assert abs(a.get(column)[i] - b.get(column)[j]) < tol, (aid, t, column)
