@@ -222,6 +222,13 @@ def _sweep(args: argparse.Namespace, backend, loaded, grid: list[GridPoint],
     # a --set value as the grid has it: the journal and table hold .inf as the text "inf"
     # (strict JSON), and a reused row's re-fly command said radio.range_m=inf, a string
     reused = {r: _with_params(row, jobs[r]) for r, row in reused.items()}
+    for r in [r for r in sorted(reused) if jobs[r]["log_path"] and
+              not Path(jobs[r]["cwd"], jobs[r]["log_path"]).is_file()]:
+        # deleted since (space made by hand, moved away to open elsewhere): its row would
+        # name a log that is not there
+        print(f"formation sweep: run {r}'s log {Path(jobs[r]['log_path']).name} is not "
+              "there: it flies again", file=sys.stderr, flush=True)
+        del reused[r]
     todo = [job for job in jobs if job["run"] not in reused]
     # A cluster at --address runs as many at once as it has CPUs, not this machine's count
     # or --workers (which only sizes a Ray instance started here): not known here, so None.

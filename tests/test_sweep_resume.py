@@ -276,3 +276,27 @@ def test_a_table_that_did_not_record_its_inputs_is_not_resumed(straight, tmp_pat
     assert proc.stderr.strip().endswith(
         "did not record its inputs, so it cannot be resumed: give another --out, or --force "
         "to replace it"), proc.stderr
+
+
+def test_a_kept_run_whose_log_was_deleted_is_flown_again(tmp_path) -> None:
+    # --resume kept every finished row, so a run whose log had been deleted since (space made
+    # by hand, a log moved away to open it elsewhere) stayed in the table, naming a log that
+    # was not there, and nothing said so.
+    out = tmp_path / "deleted"
+    proc = _sweep(out, "--keep-logs")
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    gone = Path(rows[1]["log"])
+    gone = gone if gone.is_absolute() else Path.cwd() / gone
+    assert gone.is_file(), gone
+    kept = {p.name: p.stat().st_ino for p in (out / "logs").iterdir() if p != gone}
+    gone.unlink()
+    proc = _sweep(out, "--resume", "--keep-logs")
+    assert proc.returncode == 0, proc.stderr
+    assert "resumed: 5 of 6 runs from the earlier sweep, 1 flown now" in proc.stdout, proc.stdout
+    assert f"{gone.name} is not there" in proc.stderr, proc.stderr
+    assert gone.is_file()
+    # the others are the logs they were, not flown again; the table is the same
+    assert all((out / "logs" / n).stat().st_ino == ino for n, ino in kept.items())
+    again = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [{k: v for k, v in r.items()} for r in again] == rows
