@@ -157,40 +157,41 @@ class Simulation:
         self.observers = list(observers)
         self.events: list[dict] = []
         self.log = None
-        try:
-            self._build_agents(loaded, controller_factory, trim_cache, radios)
-        except BaseException:
-            # bad input further on (an agent that cannot start where the file puts it): the
-            # user controllers built so far are closed, as a flight's are at its end
-            self.close_controllers()
-            raise
-        self.link = RadioLink(radios, range_m=sc.radio_range_m,
-                              loss_probability=sc.radio.loss_probability,
-                              latency_s=sc.radio.latency_s, seed=sc.seed)
-        self.metrics = RunMetrics(agent_ids, m.eps_d_m)
-        self._faults = FaultSchedule(sc)
+        from formation.control.plugin import closed_if_raises
+
+        # Every controller the build makes (the scenario's, also one split mode replaces) is
+        # registered here as it is made: bad input further on (an agent that cannot start
+        # where the file puts it, a later agent's options, a split-mode outer loop that could
+        # not be set up) closes them all, as a flight's are at its end.
+        with closed_if_raises({}) as built:
+            self._build_agents(loaded, controller_factory, trim_cache, radios, built)
+            self.link = RadioLink(radios, range_m=sc.radio_range_m,
+                                  loss_probability=sc.radio.loss_probability,
+                                  latency_s=sc.radio.latency_s, seed=sc.seed)
+            self.metrics = RunMetrics(agent_ids, m.eps_d_m)
+            self._faults = FaultSchedule(sc)
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
         self._stale_after_s = sc.radio.stale_after_s
         self._stop_flag = StopFlag()
 
     def _build_agents(self, loaded: LoadedScenario, controller_factory, trim_cache,
-                      radios: dict) -> None:
+                      radios: dict, built: dict) -> None:
+        """Each agent; ``built`` is told of each controller as soon as it exists (the
+        caller closes them all if the build fails)."""
         from formation.control.plugin import close_controllers
 
         for index, spec in enumerate(self.scenario.agents):
             airframe, controller = build_agent_controller(loaded, index)
+            built[spec.id] = controller
             if controller_factory is not None:
                 replaced, controller = controller, controller_factory(spec.id, controller)
                 if replaced is not controller:
                     # split mode flies another process's outer loop: the scenario's own,
                     # built to check it, holds what its factory opened until closed
                     close_controllers({spec.id: replaced})
-            try:
-                self._build_agent(loaded, index, airframe, controller, trim_cache, radios)
-            except BaseException:
-                close_controllers({spec.id: controller})  # not yet one of self.agents
-                raise
+                    built[spec.id] = controller
+            self._build_agent(loaded, index, airframe, controller, trim_cache, radios)
 
     def _build_agent(self, loaded: LoadedScenario, index: int, airframe, controller,
                      trim_cache, radios: dict) -> None:

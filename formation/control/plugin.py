@@ -39,9 +39,10 @@ import sysconfig
 import threading
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Collection, Mapping
+from typing import Any, Callable, Collection, Iterator, Mapping
 
 import numpy as np
 
@@ -341,6 +342,21 @@ def close_controllers(controllers: Mapping[int, Any], on_failure: Callable[
                 f"agent {aid}'s python controller's close() was interrupted", agent_id=aid)
         if failure is not None:
             on_failure(failure)
+
+
+@contextmanager
+def closed_if_raises(controllers: Mapping[int, Any]) -> Iterator[Mapping[int, Any]]:
+    """A block that builds ``controllers`` (filling the mapping as it goes): if it raises,
+    whatever it has built by then is closed (:func:`close_controllers`) before the exception
+    leaves. The one owner of a build's controllers: a close called by hand on each way out of
+    it missed some (a later agent's bad options, a port in use, a split-mode outer loop that
+    could not be set up), and what the factories opened stayed open. A close() that raises
+    meanwhile is dropped: the build's own error is the one to tell."""
+    try:
+        yield controllers
+    except BaseException:
+        close_controllers(controllers)
+        raise
 
 
 # How long, in all, a command waits at its end for the threads that its (user) controllers

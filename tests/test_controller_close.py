@@ -1,0 +1,79 @@
+"""A python controller's close() on the paths that end before (or without) a flight: bad input
+found while building a later agent, a run never flown (``formation validate``), and a
+split-mode outer loop that cannot be set up. Each controller built is closed exactly once. Real JSBSim and airframe
+files; the controller files written into tmp_path (close() appends "PID AGENT" to closed.txt)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from conftest import run_cli
+from formation.orchestrator import Simulation
+from formation.scenario import load_scenario
+from test_user_controller_close import _closed, _lab
+
+
+def _last_agent(scenario: Path, old: str, new: str) -> Path:
+    """``scenario`` with the last agent's ``old`` (its controller's options, its initial
+    state) replaced by ``new``."""
+    text = scenario.read_text()
+    head, sep, tail = text.rpartition(old)
+    assert sep, old
+    scenario.write_text(head + new + tail)
+    return scenario
+
+
+def _once_each(tmp_path: Path, agents: list[int]) -> None:
+    closed = _closed(tmp_path)
+    assert sorted(a for _, a in closed) == agents and set(closed.values()) <= {1}, closed
+
+
+def test_validate_closes_each_controller_it_built_once(tmp_path: Path) -> None:
+    """validate builds the run without flying it: what the factories opened is released."""
+    proc = run_cli(["validate", str(_lab(tmp_path))])
+    assert proc.returncode == 0, proc.stderr
+    _once_each(tmp_path, [1, 2, 3])
+
+
+@pytest.mark.parametrize("command", ["validate", "run"])
+def test_a_later_agents_controller_that_cannot_be_built_closes_the_earlier_ones(
+        tmp_path: Path, command: str) -> None:
+    scenario = _last_agent(_lab(tmp_path), "options: {}", "options: {bogus: 1}")
+    args = [command, str(scenario)] + (["--no-progress", "--no-log"] if command == "run" else [])
+    proc = run_cli(args)
+    assert proc.returncode == 2, proc.stderr
+    assert "agents[2].controller.options" in proc.stderr and "Traceback" not in proc.stderr
+    _once_each(tmp_path, [1, 2])
+
+
+def test_a_later_agent_that_cannot_start_closes_every_controller_built(tmp_path: Path) -> None:
+    """Agent 3's controller is built before its aircraft is trimmed, which fails: all three."""
+    scenario = _last_agent(_lab(tmp_path), "airspeed_mps: 17.0}", "airspeed_mps: 2.0}")
+    proc = run_cli(["run", str(scenario), "--no-progress", "--no-log"])
+    assert proc.returncode == 2, proc.stderr
+    assert "agent 3 cannot start here" in proc.stderr, proc.stderr
+    _once_each(tmp_path, [1, 2, 3])
+
+
+class _NoOuterLoop(RuntimeError):
+    pass
+
+
+def test_a_split_mode_factory_that_raises_closes_the_scenarios_controller_it_was_given(
+        tmp_path: Path) -> None:
+    """Split mode replaces each agent's controller with another process's outer loop; when
+    that could not be set up for agent 2 (a Ctrl-C while waiting for its vehicle), agent 2's
+    own controller, built to check it and handed to the factory, was closed by no one: it was
+    neither one of the simulation's agents yet nor closed by the build."""
+    loaded = load_scenario(_lab(tmp_path, duration_s=1.0))
+
+    def factory(agent_id: int, controller):
+        if agent_id == 2:
+            raise _NoOuterLoop("vehicle 2 not heard")
+        return controller
+
+    with pytest.raises(_NoOuterLoop):
+        Simulation(loaded, log_path=None, controller_factory=factory)
+    _once_each(tmp_path, [1, 2])
