@@ -1,10 +1,12 @@
 """A python controller's close() on the paths that end before (or without) a flight: bad input
-found while building a later agent, a run never flown (``formation validate``), and a
-split-mode outer loop that cannot be set up. Each controller built is closed exactly once. Real JSBSim and airframe
+found while building a later agent, a run never flown (``formation validate``), ``formation
+fly`` refusing its input after building the controllers, and a split-mode outer loop that
+cannot be set up. Each controller built is closed exactly once. Real JSBSim and airframe
 files; the controller files written into tmp_path (close() appends "PID AGENT" to closed.txt)."""
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
@@ -54,6 +56,34 @@ def test_a_later_agent_that_cannot_start_closes_every_controller_built(tmp_path:
     proc = run_cli(["run", str(scenario), "--no-progress", "--no-log"])
     assert proc.returncode == 2, proc.stderr
     assert "agent 3 cannot start here" in proc.stderr, proc.stderr
+    _once_each(tmp_path, [1, 2, 3])
+
+
+def test_fly_closes_the_earlier_controllers_when_a_later_one_cannot_be_built(
+        tmp_path: Path) -> None:
+    """fly built agents 1 and 2's controllers, then refused agent 3's options: the two were
+    never closed (fly's close came only around the flight), a lab's serial port held."""
+    from mavlink_support import LOOPBACK, free_udp_port
+
+    scenario = _last_agent(_lab(tmp_path), "options: {}", "options: {bogus: 1}")
+    proc = run_cli(["fly", str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}"])
+    assert proc.returncode == 2, proc.stderr
+    assert "agents[2].controller.options" in proc.stderr and "Traceback" not in proc.stderr
+    _once_each(tmp_path, [1, 2])
+
+
+def test_fly_closes_its_controllers_when_its_mavlink_port_is_taken(tmp_path: Path) -> None:
+    """The endpoints are opened after the controllers are built; a port in use is bad input
+    that left every controller unclosed."""
+    from mavlink_support import LOOPBACK
+
+    scenario = _lab(tmp_path)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind((LOOPBACK, 0))
+        port = taken.getsockname()[1]
+        proc = run_cli(["fly", str(scenario), "--mavlink", f"udpin:{LOOPBACK}:{port}"])
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
     _once_each(tmp_path, [1, 2, 3])
 
 

@@ -269,6 +269,7 @@ class _Flight:
     def __init__(self, args: argparse.Namespace) -> None:
         from formation.commands.run import _prepare_outputs, apply_overrides, check_outputs
         from formation.interfaces import GeodeticOrigin
+        from formation.control.plugin import closed_if_raises
         from formation.mavlink.transport import open_transports, parse_endpoint
         from formation.orchestrator import build_agent_controller
         from formation.radio import RadioLink
@@ -318,29 +319,33 @@ class _Flight:
         self.airframes = {}
         self.python_ids: set[int] = set()
         self.bad_command: str | None = None
-        for index, spec in enumerate(sc.agents):
-            if spec.id not in self.controlled:
-                continue
-            # a user controller's factory is told the step it is flown at, this --rate's
-            airframe, controller = build_agent_controller(loaded, index,
-                                                          outer_dt_s=1.0 / args.rate)
-            self.controllers[spec.id] = controller
-            self.limits[spec.id] = airframe.gains.limits
-            self.airframes[airframe.name] = airframe
-            if spec.controller.type == "python":
-                self.python_ids.add(spec.id)
-        self.leader = VirtualLeader(sc.reference)
-        self.geometry = FormationGeometry(sc.formation)
-        # The simulator's inter-agent radio, between the aircraft as they report themselves
-        self.link = RadioLink({aid: _Companion(aid, self.origin) for aid in self.controlled},
-                              range_m=sc.radio_range_m,
-                              loss_probability=sc.radio.loss_probability,
-                              latency_s=sc.radio.latency_s, seed=sc.seed)
-        self._faults = FaultSchedule(sc)
-        self.outer_dt_s = 1.0 / sc.rates.outer_loop_hz
-        self.leader_steps = 0
-        self.dt_s = 1.0 / args.rate
-        self.transports = open_transports([(e, "--mavlink") for e in endpoints])
+        # Each controller is registered as it is built: bad input after it (a later agent's
+        # options, a --mavlink port in use) closes those built, as the flight's end does;
+        # fly's close around the flight came too late for them.
+        with closed_if_raises(self.controllers):
+            for index, spec in enumerate(sc.agents):
+                if spec.id not in self.controlled:
+                    continue
+                # a user controller's factory is told the step it is flown at, this --rate's
+                airframe, controller = build_agent_controller(loaded, index,
+                                                              outer_dt_s=1.0 / args.rate)
+                self.controllers[spec.id] = controller
+                self.limits[spec.id] = airframe.gains.limits
+                self.airframes[airframe.name] = airframe
+                if spec.controller.type == "python":
+                    self.python_ids.add(spec.id)
+            self.leader = VirtualLeader(sc.reference)
+            self.geometry = FormationGeometry(sc.formation)
+            # The simulator's inter-agent radio, between the aircraft as they report themselves
+            self.link = RadioLink({aid: _Companion(aid, self.origin) for aid in self.controlled},
+                                  range_m=sc.radio_range_m,
+                                  loss_probability=sc.radio.loss_probability,
+                                  latency_s=sc.radio.latency_s, seed=sc.seed)
+            self._faults = FaultSchedule(sc)
+            self.outer_dt_s = 1.0 / sc.rates.outer_loop_hz
+            self.leader_steps = 0
+            self.dt_s = 1.0 / args.rate
+            self.transports = open_transports([(e, "--mavlink") for e in endpoints])
         self.mav = [mavlink.MAVLink(_Sink(t), srcSystem=args.source_system,
                                     srcComponent=COMPANION_COMPONENT) for t in self.transports]
         self.parsers: dict[tuple[int, object], mavlink.MAVLink] = {}
