@@ -80,6 +80,29 @@ _AGENT_FIELDS: tuple[str, ...] = (
 )
 
 
+def run_metadata(scenario, agent_ids: Sequence[int], *, outer_loop_hz: float) -> dict[str, str]:
+    """The ``run`` metadata a simulated run's log and a flight's (``formation fly --log``)
+    share: what was flown and by which aircraft, ``agent_ids`` (a subset of ``scenario``'s,
+    in the log's order) with each one's airframe and controller type at the same position;
+    ``outer_loop_hz`` is the rate the controllers were stepped at. Each caller adds only what
+    is its own (a run its integration rate; a flight its mode, state source and clock), then
+    the provenance (:func:`formation.provenance.run_provenance`); :class:`FlightLog` adds the
+    time base, origin and frames."""
+    m = scenario.formation.margins
+    spec = {a.id: a for a in scenario.agents}
+    flown = [spec[int(a)] for a in agent_ids]
+    hz = float(outer_loop_hz)
+    return {"scenario": scenario.name, "seed": str(scenario.seed),
+            "duration_s": repr(scenario.duration_s),
+            "eps_d_m": repr(m.eps_d_m), "eps_p_m": repr(m.eps_p_m),
+            "eps_r_m": repr(m.eps_r_m), "eps_c_m": repr(m.eps_c_m),
+            "agents": ",".join(str(a.id) for a in flown),
+            "airframes": ",".join(a.airframe for a in flown),
+            "controllers": ",".join(a.controller.type for a in flown),
+            # an integer rate as the scenario spells it (100), so a run's bytes stay as they were
+            "outer_loop_hz": str(int(hz)) if hz.is_integer() else repr(hz)}
+
+
 def agent_values_limit() -> int:
     """How many values (a controller's internals) a ``/uavN/state`` message holds beside its
     own fields."""

@@ -531,15 +531,10 @@ class Simulation:
             obs.on_event(t, level, name, message)
 
     def _log_metadata(self) -> dict[str, str]:
+        from formation.log import run_metadata
+
         sc = self.scenario
-        m = sc.formation.margins
-        return {"scenario": sc.name, "seed": str(sc.seed), "duration_s": repr(sc.duration_s),
-                "eps_d_m": repr(m.eps_d_m), "eps_p_m": repr(m.eps_p_m),
-                "eps_r_m": repr(m.eps_r_m), "eps_c_m": repr(m.eps_c_m),
-                "agents": ",".join(str(a) for a in self.agents),
-                "airframes": ",".join(a.airframe for a in sc.agents),
-                "controllers": ",".join(a.controller.type for a in sc.agents),
-                "outer_loop_hz": str(sc.rates.outer_loop_hz),
+        return {**run_metadata(sc, list(self.agents), outer_loop_hz=sc.rates.outer_loop_hz),
                 "integration_hz": str(sc.rates.integration_hz)}
 
     def _summary(self, status: RunStatus, sim_time_s: float, wall_s: float) -> dict:
