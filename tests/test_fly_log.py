@@ -17,6 +17,7 @@ import pytest
 import mcap_check
 from conftest import SCENARIOS, run_cli
 from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port
+from test_log_metadata import assert_same_run_metadata
 from test_mavlink_split import _stepped_enough, _wait
 
 SCENARIO = SCENARIOS / "sine_pid.yaml"
@@ -44,6 +45,8 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     assert flight.metadata["run"]["mode"] == "fly"
     assert "GLOBAL_POSITION_INT" in flight.metadata["run"]["state_source"]
     assert flight.eps("eps_p_m") == 10.0
+    # the simulator's own log of the same flight: one run metadata format, but for fly's own
+    assert_same_run_metadata(simulated.metadata["run"], flight.metadata["run"])
     limits = load_airframe("ranger_ex").gains.limits
     summary = json.loads((tmp_path / "fly.json").read_text())
     _stepped_enough(summary, 60)   # a companion descheduled on a busy machine skips a few

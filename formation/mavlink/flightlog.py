@@ -29,29 +29,29 @@ STATE_SOURCE = ("aircraft telemetry: GLOBAL_POSITION_INT (position, velocity, la
                 "VFR_HUD (airspeed, throttle); sideslip unknown (NaN)")
 
 
+def fly_metadata(clock: str) -> dict[str, str]:
+    """A flight log's own ``run`` metadata, the keys a simulated run's log has not; every
+    other key is both logs' and spelt by :func:`formation.log.run_metadata` (the outer loop's
+    rate, ``--rate``, is its ``outer_loop_hz``). tests/test_log_metadata.py holds the two
+    logs to this."""
+    return {"mode": "fly", "state_source": STATE_SOURCE, "clock": clock}
+
+
 class CompanionLog:
     """``path`` written as ``path.partial`` while the flight flies (see the module doc)."""
 
     def __init__(self, path: Path, loaded, agent_ids: Sequence[int], origin: GeodeticOrigin,
                  airframes: Mapping[str, Any], policies: Mapping[int, Any], *, rate_hz: float,
                  clock: str, live: tuple[str, int] | None = None) -> None:
-        from formation.log import FlightLog
+        from formation.log import FlightLog, run_metadata
         from formation.provenance import run_provenance
 
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         inputs, attachments = run_provenance(loaded, dict(airframes), dict(policies))
         sc = loaded.scenario
-        m = sc.formation.margins
-        metadata = {"scenario": sc.name, "seed": str(sc.seed), "duration_s": repr(sc.duration_s),
-                    "mode": "fly", "state_source": STATE_SOURCE,
-                    "eps_d_m": repr(m.eps_d_m), "eps_p_m": repr(m.eps_p_m),
-                    "eps_r_m": repr(m.eps_r_m), "eps_c_m": repr(m.eps_c_m),
-                    "agents": ",".join(str(a) for a in agent_ids),
-                    "airframes": ",".join(a.airframe for a in sc.agents if a.id in agent_ids),
-                    "controllers": ",".join(a.controller.type for a in sc.agents
-                                            if a.id in agent_ids),
-                    "control_rate_hz": repr(rate_hz), "clock": clock, **inputs}
+        metadata = {**run_metadata(sc, agent_ids, outer_loop_hz=rate_hz),
+                    **fly_metadata(clock), **inputs}
         self.log = FlightLog(self.partial, start_time_ns=sc.start_time_ns,
                              agent_ids=list(agent_ids), origin=origin, metadata=metadata,
                              overwrite=True, attachments=attachments, live=live)
