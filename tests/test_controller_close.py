@@ -107,3 +107,41 @@ def test_a_split_mode_factory_that_raises_closes_the_scenarios_controller_it_was
     with pytest.raises(_NoOuterLoop):
         Simulation(loaded, log_path=None, controller_factory=factory)
     _once_each(tmp_path, [1, 2])
+
+
+# Agent 2's first output is no ControllerOutput: bad input found at the first tick.
+BAD_FIRST = '''
+import os
+from formation.interfaces import Commands, ControllerOutput
+
+
+class BadFirst:
+    def __init__(self, context):
+        self.agent_id, self.folder = context.agent_id, context.scenario_dir
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        return None if self.agent_id == 2 else ControllerOutput(Commands(17.0, 0.0, 100.0), {})
+
+    def close(self):
+        with open(self.folder / "closed.txt", "a") as f:
+            f.write(f"{os.getpid()} {self.agent_id}\\n")
+'''
+
+
+def test_a_first_output_that_breaks_the_protocol_closes_every_controller_once(
+        tmp_path: Path) -> None:
+    """The run has started (its log open) when the first tick finds the bad output: it ends as
+    bad input, nothing kept, and each controller is still closed once."""
+    from test_user_controller import _scenario
+
+    (tmp_path / "bad_first.py").write_text(BAD_FIRST)
+    scenario = _scenario(tmp_path, "bad_first.py:BadFirst", duration_s=1.0)
+    out = tmp_path / "x.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 2, proc.stderr
+    assert "agent 2's controller returned a NoneType" in proc.stderr, proc.stderr
+    assert not out.exists() and not (tmp_path / "x.mcap.partial").exists()
+    _once_each(tmp_path, [1, 2, 3])
