@@ -23,7 +23,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from formation.errors import ConfigError, ControllerFailure, TrimError
 from formation.frames import G_MPS2
@@ -570,24 +570,31 @@ def controller_close_failures(summary: dict) -> list[str]:
 
 
 def build_agent_controller(loaded: LoadedScenario, index: int, *,
-                           outer_dt_s: float | None = None):
+                           outer_dt_s: float | None = None,
+                           airframes: dict[str, Any] | None = None):
     """Load agent ``index``'s airframe and build its controller; errors point into the file.
 
     ``outer_dt_s``: the step the controller will be stepped at, which a user controller's
     factory is told (default the scenario's outer loop; ``formation fly`` steps at its
-    ``--rate``). A user controller comes wrapped in its
+    ``--rate``). ``airframes``: airframes already loaded, by name, added to here (a sweep
+    checks every grid point's agents, and loading one, its gains.yaml parsed, was half of a
+    point's check). A user controller comes wrapped in its
     :class:`~formation.control.plugin.UserController`."""
     from formation.airframe import load_airframe
     from formation.control.config import make_controller
 
     sc = loaded.scenario
     spec = sc.agents[index]
-    try:
-        airframe = load_airframe(spec.airframe)
-    except ConfigError as exc:
-        if exc.source:
-            raise
-        raise loaded.doc.error(exc.message, ("agents", index, "airframe")) from None
+    airframe = airframes.get(spec.airframe) if airframes is not None else None
+    if airframe is None:
+        try:
+            airframe = load_airframe(spec.airframe)
+        except ConfigError as exc:
+            if exc.source:
+                raise
+            raise loaded.doc.error(exc.message, ("agents", index, "airframe")) from None
+        if airframes is not None:
+            airframes[spec.airframe] = airframe
     gains = airframe.gains
     # A turn rate written in deg/s in the _rps field flew, the formation points whirling
     # round a reference no agent could follow

@@ -771,7 +771,7 @@ def build_grid(loaded, overrides: list[Override],
             set_path(data, o, value)
         params = tuple((".".join(o.path), v) for o, v in zip(overrides, combo))
         try:
-            new = validate_document(loaded, data)
+            new = validate_document(loaded, data, airframes)
         except ConfigError as exc:
             which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
             raise ConfigError(f"--set {which}: {exc}") from None
@@ -851,9 +851,10 @@ def _quoted(text: str) -> str:
     return repr(text) if len(text) <= 80 else f"{_short(text)!r}"
 
 
-def validate_document(loaded, data: dict):
+def validate_document(loaded, data: dict, airframes: dict[str, Any] | None = None):
     """The checks ``formation run`` makes before flying: schema, semantics, airframes and
-    controllers (policy files). Returns the LoadedScenario of ``data``."""
+    controllers (policy files). Returns the LoadedScenario of ``data``. ``airframes``: the
+    sweep's loaded airframes by name, added to here."""
     from formation.control.plugin import close_controllers
     from formation.orchestrator import build_agent_controller
     from formation.scenario import validate_document as validate_scenario
@@ -864,7 +865,7 @@ def validate_document(loaded, data: dict):
     for index, spec in enumerate(new.scenario.agents):
         # built to check them, not to fly: a python controller's close() releases what its
         # factory opened (a thread it started kept the sweep from ever exiting)
-        _, controller = build_agent_controller(new, index)
+        _, controller = build_agent_controller(new, index, airframes=airframes)
         close_controllers({spec.id: controller}, _close_failed_in_check)
     return new
 

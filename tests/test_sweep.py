@@ -1177,6 +1177,29 @@ def test_a_grid_loads_each_airframe_once_and_hashes_its_inputs_as_before() -> No
     assert by_airframe["aerosonde"] != by_airframe["ranger_ex"]
 
 
+def test_building_a_grid_loads_each_airframe_once(monkeypatch) -> None:
+    # the check of every grid point, as formation run checks a scenario, loaded each agent's
+    # airframe again (12 ms each, its gains.yaml parsed): half of a point's check, 200 points
+    # of a 3-aircraft grid 7 s before the first run
+    import formation.airframe
+    from formation.scenario import load_scenario
+    from formation.sweep import build_grid, parse_override
+
+    real = formation.airframe.load_airframe
+    loads: list[str] = []
+
+    def counted(name, **kw):
+        loads.append(name)
+        return real(name, **kw)
+
+    monkeypatch.setattr(formation.airframe, "load_airframe", counted)
+    grid = build_grid(load_scenario(SCENARIO),
+                      [parse_override("agents.0.airframe=ranger_ex,aerosonde"),
+                       parse_override("radio.range_m=400,800,1600")])
+    assert len(grid) == 6
+    assert sorted(loads) == ["aerosonde", "ranger_ex"], loads
+
+
 def test_the_table_records_the_identity_that_resume_compares(tmp_path) -> None:
     # sweep.json's seeds, --set values, inputs and --keep-logs are what --resume from it
     # compares with the new sweep's identity: the two were built by separate code, and a
