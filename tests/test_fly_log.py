@@ -23,19 +23,27 @@ from test_mavlink_split import _stepped_enough, _wait
 SCENARIO = SCENARIOS / "sine_pid.yaml"
 
 
-def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) -> None:
-    from formation.airframe import load_airframe
-    from formation.plot import read_flight
-
+def _fly_against_split_mode(tmp_path: Path, duration_s: int, *fly_extra: str):
+    """``formation run`` in split mode at --realtime 4 and a ``formation fly --log`` flying
+    it, both for ``duration_s``: (their processes, the simulator's log, the flight's log);
+    fly's summary goes to tmp_path / fly.json."""
     port = free_udp_port()
     sim_log, fly_log = tmp_path / "sim.mcap", tmp_path / "fly.mcap"
-    sim = formation_popen(["run", str(SCENARIO), "--duration", "6", "--vehicles",
+    sim = formation_popen(["run", str(SCENARIO), "--duration", str(duration_s), "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
                            "--out", str(sim_log)])
     time.sleep(0.5)
     fly = fly_popen([str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
-                     "6", "--log", str(fly_log), "--summary", str(tmp_path / "fly.json"),
-                     "--live", "0"])
+                     str(duration_s), "--log", str(fly_log), "--summary",
+                     str(tmp_path / "fly.json"), *fly_extra])
+    return sim, fly, sim_log, fly_log
+
+
+def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) -> None:
+    from formation.airframe import load_airframe
+    from formation.plot import read_flight
+
+    sim, fly, sim_log, fly_log = _fly_against_split_mode(tmp_path, 6, "--live", "0")
     (rc_fly, out_fly, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
     assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
     assert f"log: {fly_log}" in out_fly and not fly_log.with_name("fly.mcap.partial").exists()
@@ -87,14 +95,7 @@ def test_a_companion_that_falls_behind_flies_each_step_on_its_own_times_samples(
     the newest sample's (which it used to fly and log as t, a step's travel or more off)."""
     from formation.plot import read_flight
 
-    port = free_udp_port()
-    sim_log, fly_log = tmp_path / "sim.mcap", tmp_path / "fly.mcap"
-    sim = formation_popen(["run", str(SCENARIO), "--duration", "8", "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
-                           "--out", str(sim_log)])
-    time.sleep(0.5)
-    fly = fly_popen([str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
-                     "8", "--log", str(fly_log), "--summary", str(tmp_path / "fly.json")])
+    sim, fly, sim_log, fly_log = _fly_against_split_mode(tmp_path, 8)
     # once the flight is under way, stop fly three times for 0.3 s of wall time (1.2 s of
     # simulated time at --realtime 4: a dozen steps' telemetry queued in its socket)
     deadline = time.monotonic() + 60
