@@ -175,14 +175,6 @@ class _Vehicle:
     # vehicle's clock stands still (the simulator's start gate resends t = 0 every 50 ms)
     gpi_repeat_wall_s: float = -1e9
     attitude_time_s: float = -1.0
-    yaw_rad: float | None = None
-    roll_rad: float = math.nan
-    pitch_rad: float = math.nan
-    # ATTITUDE's body rates about the pitch and yaw axes (ArduPlane's gyros)
-    pitchspeed_rps: float = math.nan
-    yawspeed_rps: float = math.nan
-    airspeed_mps: float | None = None
-    throttle: float = math.nan  # VFR_HUD's, 0..1
     counts: Counter = field(default_factory=Counter)
     first_wall_s: float | None = None
     intervals_acked: set = field(default_factory=set)  # message ids answered
@@ -219,7 +211,7 @@ class _Vehicle:
     hud_kept: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
 
     def ready(self) -> bool:
-        return self.gpi is not None and self.yaw_rad is not None and self.airspeed_mps is not None
+        return bool(self.gpi_kept and self.attitude_kept and self.hud_kept)
 
     def keep_position(self, m) -> None:
         self.gpi = m
@@ -227,18 +219,13 @@ class _Vehicle:
         self.gpi_kept.append((self.gpi_time_s, m))
 
     def keep_attitude(self, m) -> None:
-        self.yaw_rad = m.yaw
-        self.roll_rad, self.pitch_rad = m.roll, m.pitch
-        self.pitchspeed_rps, self.yawspeed_rps = m.pitchspeed, m.yawspeed
         self.attitude_time_s = m.time_boot_ms / 1000.0
         self.attitude_kept.append((self.attitude_time_s,
                                    (m.yaw, m.roll, m.pitch, m.pitchspeed, m.yawspeed)))
 
     def keep_hud(self, m) -> None:
-        self.airspeed_mps = m.airspeed
-        self.throttle = m.throttle / 100.0
         self.hud_kept.append((max(self.gpi_time_s, self.attitude_time_s),
-                              (self.airspeed_mps, self.throttle)))
+                              (m.airspeed, m.throttle / 100.0)))
 
     def sample_at(self, until_s: float) -> _Sample:
         """Of each message, the newest stamped before ``until_s`` (math.inf: the newest)."""
