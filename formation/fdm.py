@@ -157,7 +157,10 @@ class TrimCache:
 
     def __init__(self, max_entries: int = 4096) -> None:
         self.max_entries = max_entries
-        self._solutions: dict[tuple, tuple[tuple[float, ...], int]] = {}
+        # a solution and its iterations, or the message of the TrimError the search ended in
+        # (the same key fails the same way: a sweep's every seed of a set that cannot start
+        # searched again to fail again)
+        self._solutions: dict[tuple, tuple[tuple[float, ...], int] | str] = {}
         self.hits = 0
         self.misses = 0
 
@@ -165,15 +168,25 @@ class TrimCache:
         return len(self._solutions)
 
     def get(self, key: tuple) -> tuple[tuple[float, ...], int] | None:
+        """The solution found for ``key`` before, None if none was searched; raises the
+        TrimError a search for it ended in."""
         found = self._solutions.get(key)
         if found is None:
             self.misses += 1
-        else:
-            self.hits += 1
+            return None
+        self.hits += 1
+        if isinstance(found, str):
+            raise TrimError(found)
         return found
 
     def put(self, key: tuple, x, iterations: int) -> None:
-        self._solutions[key] = (tuple(float(v) for v in x), int(iterations))
+        self._keep(key, (tuple(float(v) for v in x), int(iterations)))
+
+    def put_failure(self, key: tuple, error: TrimError) -> None:
+        self._keep(key, str(error))
+
+    def _keep(self, key: tuple, entry) -> None:
+        self._solutions[key] = entry
         while len(self._solutions) > self.max_entries:
             del self._solutions[next(iter(self._solutions))]
 
@@ -311,7 +324,12 @@ class Aircraft:
         solution = trim_cache.get(key) if key is not None else None
         if solution is None:
             self._place(initial)
-            x, iterations = _Trimmer(self).solve(initial.airspeed_mps)
+            try:
+                x, iterations = _Trimmer(self).solve(initial.airspeed_mps)
+            except TrimError as exc:
+                if key is not None:
+                    trim_cache.put_failure(key, exc)
+                raise
             if key is not None:
                 trim_cache.put(key, x, iterations)
         else:

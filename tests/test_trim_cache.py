@@ -214,3 +214,28 @@ def test_an_edited_engine_file_in_engines_makes_a_new_entry(tmp_path):
     assert hash_after != hash_before
     assert fresh.throttle > before.throttle + 0.01
     assert cached == fresh and (cache.hits, cache.misses) == (0, 2)
+
+
+def test_a_start_that_cannot_be_trimmed_is_not_searched_again():
+    """A sweep's every seed of a set whose aircraft cannot start (below the stall speed)
+    searched the trim again, to fail again the same way: the cache now keeps the failure,
+    and a second aircraft starting alike fails at once with the same words."""
+    from formation.errors import TrimError
+
+    af = load_airframe("ranger_ex")
+    cache = TrimCache()
+    too_slow = InitialState(-40.0, -25.0, 100.0, 0.2, 9.0)
+    errors = []
+    for _ in range(2):
+        ac = Aircraft(af, agent_id=1, origin=ORIGIN, integration_rate_hz=500, seed=3)
+        with pytest.raises(TrimError) as caught:
+            ac.initialise(too_slow, trim_cache=cache)
+        errors.append(str(caught.value))
+    assert "cannot trim level flight at 9.00 m/s" in errors[0], errors[0]
+    assert errors[1] == errors[0]
+    assert (cache.hits, cache.misses) == (1, 1)
+    # and without a cache, the same failure, searched
+    ac = Aircraft(af, agent_id=1, origin=ORIGIN, integration_rate_hz=500, seed=3)
+    with pytest.raises(TrimError) as caught:
+        ac.initialise(too_slow)
+    assert str(caught.value) == errors[0]
