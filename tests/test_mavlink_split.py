@@ -269,22 +269,36 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
     the simulator paced at 1x, positions carried forward by their TIMESYNC-measured age (on
     average 50 ms: fly's steps are not aligned with the samples). Wall-clock jitter reaches
     the controllers, so the tolerance is looser than with the vehicles' clock (measured over
-    12 s: within 0.5 m, 1.4 m without the age correction)."""
+    12 s: within 0.5 m, 1.4 m without the age correction; over 8 s, idle or with both cores
+    busy: within 0.4 m).
+
+    A simulator stalled by the host falls behind the wall clock for good, so fly's reference
+    runs that far ahead of the aircraft (a 1.5 s stall: 7.8 m off; a CI run's 2.8 m is about
+    a 0.5 s one): the comparison then holds nothing about fly, and the flight is flown again,
+    up to three times in all. The simulator's ``realtime_behind_s`` tells it."""
     scenario = str(SCENARIOS / "sine_pid.yaml")
     duration = "8"
     r = run_cli(["run", scenario, "--duration", duration, "--no-log", "--no-progress",
                  "--summary", str(tmp_path / "inproc.json")], timeout=120)
     assert r.returncode == 0, r.stderr
-    port = free_udp_port()
-    sim = formation_popen(["run", scenario, "--duration", duration, "--vehicles",
-                           f"udpin:{LOOPBACK}:{port}", "--realtime", "1", "--no-log",
-                           "--no-progress", "--summary", str(tmp_path / "split.json")])
-    time.sleep(0.5)
-    fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration", duration,
-                     "--clock", "local", "--summary", str(tmp_path / "fly.json")])
-    rc_fly, out_fly, err_fly = _wait(fly, 60)
-    rc_sim, _, err_sim = _wait(sim, 60)
-    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    behind = []
+    for attempt in range(3):
+        port = free_udp_port()
+        sim = formation_popen(["run", scenario, "--duration", duration, "--vehicles",
+                               f"udpin:{LOOPBACK}:{port}", "--realtime", "1", "--no-log",
+                               "--no-progress", "--summary", str(tmp_path / "split.json")])
+        time.sleep(0.5)
+        fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
+                         duration, "--clock", "local", "--summary", str(tmp_path / "fly.json")])
+        rc_fly, out_fly, err_fly = _wait(fly, 60)
+        rc_sim, _, err_sim = _wait(sim, 60)
+        assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+        b = json.loads((tmp_path / "split.json").read_text())
+        if b["realtime_behind_s"] == 0.0:
+            break
+        behind.append(b["realtime_behind_s"])
+    else:
+        pytest.fail(f"the simulator fell behind real time in every flight: {behind} s")
     f = json.loads((tmp_path / "fly.json").read_text())
     _flew_every_step(f, 80)
     assert f["acks_rejected"] == 0

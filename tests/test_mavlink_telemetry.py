@@ -375,3 +375,62 @@ def test_a_stream_requested_mid_flight_goes_out_with_the_others_of_its_interval(
     # the first after each request is the grid's next, then every tenth tick with the rest
     assert [k for k in sent["VFR_HUD"] if k >= 5] == [10, 20, 30, 40, 50, 60], sent["VFR_HUD"]
     assert [k for k in sent["ATTITUDE"] if k >= 23] == [30, 40, 50, 60], sent["ATTITUDE"]
+
+
+def test_a_paced_run_says_how_far_it_fell_behind_real_time(tmp_path):
+    # A stalled host (the simulator descheduled for a second) made --realtime re-anchor its
+    # schedule, silently: the vehicles' clock stayed that far behind the wall clock for the
+    # rest of the flight, and a companion flying on its own clock (fly --clock local) flew
+    # its reference that far ahead of the aircraft (a 1.5 s stall turned sine_pid's final
+    # error at 8 s from 9.3 m to 1.9 m). The summary and stderr now say so.
+    summary = tmp_path / "paced.json"
+    sim = formation_popen(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "4",
+                           "--realtime", "1", "--no-log", "--no-progress",
+                           "--summary", str(summary)])
+    try:
+        time.sleep(2.0)  # past the build and into the paced flight (1 s of it at least)
+        sim.send_signal(signal.SIGSTOP)
+        time.sleep(1.2)
+        sim.send_signal(signal.SIGCONT)
+        _, err = sim.communicate(timeout=60)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.communicate()
+    assert sim.returncode == 0, err
+    s = json.loads(summary.read_text())
+    # dropped: the stall less what the pacer had slept ahead of it (at most one tick)
+    assert 1.0 <= s["realtime_behind_s"] <= 4.0, s["realtime_behind_s"]
+    assert s["sim_time_s"] == pytest.approx(4.0)
+    lines = [line for line in err.splitlines() if "fell behind real time" in line]
+    assert len(lines) == 1 and f"{s['realtime_behind_s']:.2f} s in all" in lines[0], err
+    # unpaced, there is no schedule to fall behind
+    r = run_cli(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "1", "--no-log",
+                 "--no-progress", "--summary", str(tmp_path / "unpaced.json")], timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "realtime_behind_s" not in json.loads((tmp_path / "unpaced.json").read_text())
+
+
+def test_the_pacer_keeps_the_wall_time_it_dropped():
+    from formation.mavlink.pacing import MAX_LAG_S, RealtimePacer
+    from formation.orchestrator import TickSnapshot
+
+    def snap(k):
+        return TickSnapshot(time_s=k * 0.01, tick=k, states={}, estimates={}, outputs={},
+                            reference=None, targets={})
+
+    p = RealtimePacer(1.0, 0.01)
+    p.on_tick(snap(0))  # the start
+    p.on_tick(snap(1))  # on schedule: sleeps to it
+    assert (p.reanchors, p.behind_s) == (0, 0.0)
+    time.sleep(MAX_LAG_S / 2)  # behind, but within the lag it catches up on
+    p.on_tick(snap(2))
+    assert (p.reanchors, p.behind_s) == (0, 0.0)
+    k = 3
+    for k in range(3, 3 + int(MAX_LAG_S / 2 / 0.01) + 2):
+        p.on_tick(snap(k))  # caught up without sleeping: still no re-anchor
+    assert p.reanchors == 0
+    time.sleep(MAX_LAG_S + 0.3)
+    p.on_tick(snap(k + 1))
+    assert p.reanchors == 1
+    assert MAX_LAG_S + 0.3 - 0.05 <= p.behind_s <= MAX_LAG_S + 0.3 + 0.5, p.behind_s

@@ -178,6 +178,9 @@ def execute(args: argparse.Namespace) -> int:
                                         vehicles_endpoint=args.vehicles,
                                         realtime_factor=args.realtime,
                                         vehicles_wait_s=args.vehicles_wait)
+    from formation.mavlink.pacing import RealtimePacer
+
+    pacer = next((o for o in observers if isinstance(o, RealtimePacer)), None)
     sim = build_simulation(loaded, args.overrides, log_path=partial, progress=progress,
                            observers=observers, controller_factory=factory,
                            log_writer=args.log_writer, live=live)
@@ -217,7 +220,7 @@ def execute(args: argparse.Namespace) -> int:
                 raise
             # The writer died (or stuck) mid-flight and the flight flew on unlogged: keep its
             # figures, and say where the log written until then is and how to recover it.
-            summary = dict(exc.result.summary)
+            summary = _with_pacing(dict(exc.result.summary), pacer)
             summary["log"] = None
             summary["log_error"] = str(exc)
             _write_summary(summary_path, summary)
@@ -229,7 +232,7 @@ def execute(args: argparse.Namespace) -> int:
             progress.close()
         if partial is not None:
             os.replace(partial, log_path)
-        summary = dict(result.summary)
+        summary = _with_pacing(dict(result.summary), pacer)
         summary["log"] = str(log_path) if log_path else None
         _write_summary(summary_path, summary)
     s = summary
@@ -238,6 +241,14 @@ def execute(args: argparse.Namespace) -> int:
           f"min separation {_fmt(s['min_separation_m'], 'm')}, "
           f"join {_fmt(s['join_time_s'], 's')}, "
           f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}")
+    if pacer is not None and pacer.reanchors:
+        # a host stall is invisible in the figures, yet a companion on its own clock flew
+        # against a reference that far ahead of these aircraft
+        print(f"formation run: fell behind real time {pacer.reanchors} time(s), "
+              f"{pacer.behind_s:.2f} s in all (a stalled host?), and was paced on from "
+              f"there: the vehicles' clock is that far behind the wall clock (a companion "
+              f"on its own clock, fly --clock local, flew that far ahead of the aircraft)",
+              file=sys.stderr)
     if log_path:
         print(f"log: {log_path}")
     if summary_path:
@@ -265,6 +276,14 @@ def execute(args: argparse.Namespace) -> int:
     if result.status == RunStatus.INTERRUPTED:
         return EXIT_INTERRUPTED
     return EXIT_FLIGHT_FAILED
+
+
+def _with_pacing(summary: dict, pacer) -> dict:
+    """``realtime_behind_s`` with ``--realtime``: the wall time the paced run fell behind
+    and did not catch up (0 when it kept pace)."""
+    if pacer is not None:
+        summary["realtime_behind_s"] = round(pacer.behind_s, 3)
+    return summary
 
 
 def _write_summary(summary_path: Path | None, summary: dict) -> None:

@@ -4,6 +4,9 @@ After tick k the simulation stands at (k + 1) * dt; the pacer sleeps until the w
 reaches start + (k + 1) * dt / FACTOR. A run that cannot keep up is not made to catch up in
 a burst: once it is more than ``MAX_LAG_S`` of wall time behind, the schedule is re-anchored
 at the present (a ground station would otherwise see seconds of telemetry arrive at once).
+The wall time so dropped is kept (``behind_s``, the summary's ``realtime_behind_s``): from
+then on the vehicles' clock is that far behind the wall clock, which a companion flying on
+its own clock (``fly --clock local``) sees as its aircraft falling behind its reference.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ class RealtimePacer:
         self._anchor_wall_s: float | None = None
         self._anchor_sim_s = 0.0
         self.reanchors = 0
+        self.behind_s = 0.0  # wall time dropped by re-anchoring, s
         self.slept_s = 0.0
 
     def on_tick(self, snap) -> None:
@@ -45,6 +49,7 @@ class RealtimePacer:
         elif -wait > MAX_LAG_S:
             self._anchor_wall_s, self._anchor_sim_s = now, sim_s
             self.reanchors += 1
+            self.behind_s += -wait
 
     def on_event(self, time_s: float, level: str, name: str, message: str) -> None:
         pass
