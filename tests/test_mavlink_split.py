@@ -307,10 +307,10 @@ def test_split_mode_on_the_companions_own_clock(tmp_path):
     assert sorted(f["sample_age_ms"]) == ["1", "2", "3"], f["sample_age_ms"]
     assert all(0.0 < age < 150.0 for age in f["sample_age_ms"].values()), f["sample_age_ms"]
     a = json.loads((tmp_path / "inproc.json").read_text())
-    b = json.loads((tmp_path / "split.json").read_text())
     for aid in ("1", "2", "3"):
         for key in ("rms_error_m", "final_error_m"):
-            assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < 1.5, (aid, key)
+            assert abs(a["per_agent"][aid][key] - b["per_agent"][aid][key]) < 1.5, (
+                aid, key, behind)
 
 
 def _fly_against_simulator(scenario: Path, duration_s: str, tmp_path: Path, *,
@@ -786,12 +786,16 @@ def _interval_request(m, target=None) -> bool:
 
 
 def _flight_over_relay(tmp_path, **relay) -> "_LossyRadio":
-    """sine_pid's simulator for 8 s and one fly over a relay that loses aircraft 1's first
+    """sine_pid's simulator for 16 s and one fly over a relay that loses aircraft 1's first
     ATTITUDE interval request (and, with ``relay``'s options, delays a reply); both must
-    exit 0. Returns the relay, which has seen everything fly sent."""
+    exit 0. Returns the relay, which has seen everything fly sent.
+
+    16 s at 4x is 4 s of wall time: with a reply delayed 1.5 s and the 1 s resends, the
+    three requests take 2-2.5 s, and 8 s (2 s of wall time) ended a flight here before
+    fly had asked for VFR_HUD."""
     scenario = str(SCENARIOS / "sine_pid.yaml")
     port = free_udp_port()
-    sim = formation_popen(["run", scenario, "--duration", "8", "--vehicles",
+    sim = formation_popen(["run", scenario, "--duration", "16", "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-log",
                            "--no-progress"])
     time.sleep(0.5)
@@ -800,7 +804,7 @@ def _flight_over_relay(tmp_path, **relay) -> "_LossyRadio":
     fly = None
     try:
         fly = fly_popen([scenario, "--mavlink", f"udpout:{LOOPBACK}:{radio.port}",
-                         "--duration", "8", "--summary", str(tmp_path / "fly.json")])
+                         "--duration", "16", "--summary", str(tmp_path / "fly.json")])
         rc_fly, out_fly, err_fly = _wait(fly, 60)
         rc_sim, _, err_sim = _wait(sim, 60)
     finally:
