@@ -145,3 +145,21 @@ def test_a_first_output_that_breaks_the_protocol_closes_every_controller_once(
     assert "agent 2's controller returned a NoneType" in proc.stderr, proc.stderr
     assert not out.exists() and not (tmp_path / "x.mcap.partial").exists()
     _once_each(tmp_path, [1, 2, 3])
+
+
+def test_a_run_that_ends_before_its_flight_starts_closes_every_controller_once(
+        tmp_path: Path) -> None:
+    """Between the build and the flight, ``formation run`` prints the scenario's late-event
+    warnings: a stderr nobody reads any more (``formation run ... 2>&1 | head -1``) raised
+    there, and the three controllers built were never closed (a Ctrl-C there the same)."""
+    from test_user_controller_close import _popen
+
+    scenario = _lab(tmp_path)
+    with open(scenario, "a") as f:  # a fault after the run's end: one warning line
+        f.write("faults:\n  - {type: radio_silent, agent: 1, start_s: 50.0, end_s: 60.0}\n")
+    out = tmp_path / "x.mcap"
+    proc = _popen(["run", str(scenario), "--no-progress", "--out", str(out)])
+    proc.stderr.close()  # before the child writes its first line to it
+    proc.communicate(timeout=120)
+    assert not out.exists() and not (tmp_path / "x.mcap.partial").exists()
+    _once_each(tmp_path, [1, 2, 3])

@@ -186,19 +186,24 @@ def execute(args: argparse.Namespace) -> int:
                            log_writer=args.log_writer, live=live)
     try:
         _prepare_outputs(log_path, summary_path)
-    except ConfigError:
-        # bad input after the build: never flown, the controllers release what they hold
-        for line in sim.close_controllers():
-            print(f"formation run: {line}", file=sys.stderr)
-        raise
-    from formation.scenario import late_event_warnings
+        from formation.scenario import late_event_warnings
 
-    for line in late_event_warnings(loaded):
-        print(line, file=sys.stderr, flush=True)
-    if live is not None:
-        print(f"formation run: live on {live_url(live)} (in Foxglove: Open "
-              f"connection, Foxglove WebSocket; layout foxglove/layout.json)",
-              file=sys.stderr, flush=True)
+        for line in late_event_warnings(loaded):
+            print(line, file=sys.stderr, flush=True)
+        if live is not None:
+            print(f"formation run: live on {live_url(live)} (in Foxglove: Open "
+                  f"connection, Foxglove WebSocket; layout foxglove/layout.json)",
+                  file=sys.stderr, flush=True)
+    except BaseException:
+        # never flown (bad input after the build, a Ctrl-C, a stderr nobody reads): the
+        # controllers release what they hold, as run() would have had them do
+        lines = sim.close_controllers()
+        try:
+            for line in lines:
+                print(f"formation run: {line}", file=sys.stderr)
+        except OSError:
+            pass  # the stderr that failed above: the first error is the one to raise
+        raise
     # A second Ctrl-C (or a SIGTERM) right after the run ended hit no handler of the run's:
     # the log was left as .partial and the summary unwritten. Held, it acts once both are.
     with held_signals():
