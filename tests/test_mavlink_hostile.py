@@ -186,12 +186,24 @@ class Attacker(threading.Thread):
                 data = good[:rng.randrange(1, len(good))]
             self.send(data)
         self.pause(0.3)
+        # A datagram can end inside a message, and our parser (like ArduPilot's) reads a link
+        # as one byte stream: it takes the next datagram's bytes for the rest of it. Which of
+        # step 2's messages that swallowed hung on which of the 400 the socket buffer kept (a
+        # loaded run answered the broadcast, which failed step 3's record). 300 zero bytes end
+        # any message begun (a bad CRC) and are skipped between messages; sent once the
+        # simulator has read the 400, so that they are not lost with those it could not keep.
+        self.send(bytes(300))
+        self.pause(0.1)
         # 2. wrong and spoofed system ids
         for target in (0, 4, 7, 255):
             self.command_int(target, mav.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 21.0)
         self.command_int(2, mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE, z=40.0, src=2)  # claims to be 2
         self.send(self.pack(mav.MAVLink_set_mode_message(0, 1, 12)))  # broadcast mode change
+        self.pause_until(lambda: all(self.acks[(t, mav.MAV_CMD_GUIDED_CHANGE_SPEED)]
+                                     for t in (1, 2, 3)), 20.0)
         self.pause(0.3)
+        self.phase2_acks = {k: list(v) for k, v in self.acks.items()}
+        self.acks.clear()
         # 3. out-of-range and non-finite targets, for aircraft 1 (every one must be DENIED)
         S, H, A = (mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_CMD_GUIDED_CHANGE_HEADING,
                    mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE)
@@ -314,8 +326,12 @@ def test_hostile_traffic_never_crashes_or_escapes_the_limits():
     g1 = telemetry.guided[1]
     assert g1.rejected >= len(attacker.bad)
     # aircraft 1 flew the legal extremes: 22 m/s, floor altitude, the reversal at <= 0.5 rad/s
-    acks = attacker.phase3_acks
     ok, no = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
+    # the broadcast target denied by each aircraft (not addressed to it), the absent ones
+    # (4, 7, 255) unanswered, nothing from the sender that claimed to be aircraft 2
+    assert attacker.phase2_acks == {(t, mav.MAV_CMD_GUIDED_CHANGE_SPEED): [no]
+                                    for t in (1, 2, 3)}, attacker.phase2_acks
+    acks = attacker.phase3_acks
     assert acks[(1, mav.MAV_CMD_GUIDED_CHANGE_SPEED)] == [ok] + [no] * 6 + [ok]
     assert acks[(1, mav.MAV_CMD_GUIDED_CHANGE_HEADING)] == [no] * 6 + [ok]
     assert acks[(1, mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE)] == [no] * 7 + [ok]
