@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import time
 from pathlib import Path
@@ -52,6 +53,9 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     flight, simulated = read_flight(fly_log), read_flight(sim_log)
     assert flight.metadata["run"]["mode"] == "fly"
     assert "GLOBAL_POSITION_INT" in flight.metadata["run"]["state_source"]
+    # what it flew, and as whom
+    assert re.fullmatch(rf"udpout:{LOOPBACK}:\d+", flight.metadata["run"]["mavlink"])
+    assert flight.metadata["run"]["source_system"] == "250"  # the default --source-system
     assert flight.eps("eps_p_m") == 10.0
     # the simulator's own log of the same flight: one run metadata format, but for fly's own
     assert_same_run_metadata(simulated.metadata["run"], flight.metadata["run"])

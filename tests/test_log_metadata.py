@@ -15,6 +15,8 @@ FLY_ONLY_KEYS = {
     "mode",           # "fly": a run's log is told apart by having none
     "state_source",   # where the true_* fields come from (the aircraft's telemetry)
     "clock",          # --clock: the vehicles' time_boot_ms or this computer's
+    "mavlink",        # --mavlink: the radios or autopilots flown
+    "source_system",  # --source-system: the companion's MAVLink id
 }
 RUN_ONLY_KEYS = {
     "integration_hz",  # JSBSim's integration rate: a flight integrates nothing
@@ -49,7 +51,9 @@ def _flight_log(tmp_path: Path, scenario: Path, agent_ids=None, rate_hz: float =
                             sc.origin.altitude_msl_m)
     airframes = {a.airframe: load_airframe(a.airframe) for a in sc.agents if a.id in ids}
     log = CompanionLog(tmp_path / "fly.mcap", loaded, ids, origin, airframes,
-                       policy_paths(sc, ids), rate_hz=rate_hz, clock="vehicle")
+                       policy_paths(sc, ids), rate_hz=rate_hz, clock="vehicle",
+                       mavlink=["udpout:127.0.0.1:14551", "tcp:127.0.0.1:5760"],
+                       source_system=101)
     log.close("completed", {})
     return log.path
 
@@ -76,6 +80,8 @@ def test_a_flight_logs_run_metadata_is_a_run_logs(tmp_path: Path) -> None:
     for key in ("scenario", "seed", "eps_p_m", "agents", "airframes",
                 "controllers", "scenario_file_sha256", "airframe_ranger_ex_sha256"):
         assert fly[key] == run[key], key
+    assert (fly["mavlink"], fly["source_system"]) == (
+        "udpout:127.0.0.1:14551 tcp:127.0.0.1:5760", "101")
 
 
 def test_airframes_and_controllers_line_up_with_agents_in_any_scenario_order(

@@ -763,7 +763,9 @@ class _Flight:
         policies = policy_paths(self.sc, self.controllers)
         self.log = CompanionLog(self.args.log, self.loaded, sorted(self.controllers),
                                 self.origin, self.airframes, policies, rate_hz=self.args.rate,
-                                clock=self.args.clock, live=self.live)
+                                clock=self.args.clock, live=self.live,
+                                mavlink=self.args.mavlink,
+                                source_system=self.args.source_system)
         if self.live is not None:
             from formation.live import live_url
 
