@@ -189,7 +189,13 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--out exists and is not a folder", source=str(out_dir))
     identity = sweep_identity(grid, overrides, seeds, keep_logs=args.keep_logs)
     # before the claim, so that a refused sweep writes nothing at all
-    _earlier_sweep(args, out_dir, identity)
+    try:
+        _earlier_sweep(args, out_dir, identity)
+    except ConfigError:
+        # what a sweep in flight has written so far (its journal, its logs) is not an
+        # earlier sweep to --resume or --force: it is still being written
+        _refuse_claimed(out_dir)
+        raise
     with claim_out(out_dir):
         # again: an earlier sweep may have ended (or been killed) between the check and claim
         reused = _earlier_sweep(args, out_dir, identity)
@@ -384,10 +390,7 @@ def claim_out(out_dir: Path) -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
-            who = f" (pid {holder})" if holder.isdigit() else ""
-            raise ConfigError(f"another sweep{who} is writing it: wait for it to end, or give "
-                              f"another --out", source=str(out_dir), field="--out") from None
+            raise _claimed_error(fd, out_dir) from None
         except OSError as exc:   # a file system without locks: no way to hold the folder
             raise ConfigError(f"cannot lock {CLAIM_FILE}: {exc.strerror or exc}",
                               source=str(out_dir), field="--out") from None
@@ -395,6 +398,33 @@ def claim_out(out_dir: Path) -> Iterator[None]:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
+    finally:
+        os.close(fd)
+
+
+def _claimed_error(fd: int, out_dir: Path) -> ConfigError:
+    holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    who = f" (pid {holder})" if holder.isdigit() else ""
+    return ConfigError(f"another sweep{who} is writing it: wait for it to end, or give "
+                       f"another --out", source=str(out_dir), field="--out")
+
+
+def _refuse_claimed(out_dir: Path) -> None:
+    """Bad input if another sweep holds ``out_dir`` (see :func:`claim_out`); creates nothing.
+    Probed only on the way to refusing the folder anyway: the probe's moment of lock could
+    make a sweep claiming it just then take it for held."""
+    try:
+        fd = os.open(out_dir / CLAIM_FILE, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return   # never claimed (or unreadable: the refusal under way says enough)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise _claimed_error(fd, out_dir) from None
+        except OSError:
+            return
+        fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)
 

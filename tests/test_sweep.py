@@ -718,6 +718,38 @@ def test_two_sweeps_started_together_into_one_folder_the_second_is_refused(tmp_p
     assert f"table: {out / 'sweep.csv'}" in outs
 
 
+@pytest.mark.parametrize("second", [[], ["--resume"]], ids=["new", "resume"])
+def test_a_sweep_meeting_one_in_flight_says_so_not_that_an_earlier_one_is_there(
+        tmp_path, second) -> None:
+    """A sweep in flight has written its journal (and logs) by the time a second one looks
+    at the folder: that was refused as "holds an earlier sweep: --resume to finish it, or
+    --force to replace it" (the tests on a loaded machine), of a sweep still being written. The first is
+    stopped once its journal is there; the second must be told it is in flight."""
+    from formation.sweep import JOURNAL
+
+    out = tmp_path / "busy"
+    with _sweep_process(out, *TWO_SEEDS, "--workers", "1") as first:
+        deadline = time.monotonic() + 90
+        while not (out / JOURNAL).is_file():
+            assert first.poll() is None, first.communicate()
+            assert time.monotonic() < deadline, "no journal within 90 s"
+            time.sleep(0.02)
+        os.killpg(first.pid, signal.SIGSTOP)
+        try:
+            before = _tree(out)
+            other = run_job_cli("sweep", [str(SCENARIO), *TWO_SEEDS, "--no-progress", "--keep-logs",
+                                          "--out", str(out), *second], timeout=120)
+            after = _tree(out)
+        finally:
+            os.killpg(first.pid, signal.SIGCONT)
+        _, err = first.communicate(timeout=120)
+    assert (first.returncode, other.returncode) == (0, 2), (err, other.stderr)
+    assert other.stderr.splitlines() == [
+        f"formation sweep: {out}: --out: another sweep (pid {first.pid}) is writing it: wait "
+        f"for it to end, or give another --out"], other.stderr
+    assert other.stdout == "" and after == before
+
+
 def test_a_sweep_s_claim_on_its_folder_ends_with_the_sweep_in_process(tmp_path) -> None:
     """In one process, as an open claim would be refused by the next (flock is per open
     file): the claim ends with a sweep that ended, and with one that a Ctrl-C or bad input
