@@ -697,20 +697,11 @@ def test_two_sweeps_started_together_into_one_folder_the_second_is_refused(tmp_p
     out = tmp_path / "together"
     with _sweep_process(out, *TWO_SEEDS, keep_logs=False) as first:
         _wait_for_the_warning(first)
-        os.killpg(first.pid, signal.SIGSTOP)
-        try:
-            before = _tree(out) if out.is_dir() else None
-            second = run_job_cli("sweep", [str(SCENARIO), *TWO_SEEDS, "--no-progress",
-                                           "--out", str(out), *force], timeout=120)
-            after = _tree(out) if out.is_dir() else None
-        finally:
-            os.killpg(first.pid, signal.SIGCONT)
+        second, before, after = _second_sweep_while_stopped(first, out, *force)
         outs, err = first.communicate(timeout=120)
     assert (first.returncode, second.returncode) == (0, 2), (err, second.stderr)
     # --force or not: replacing a table is one thing, writing beside a sweep in flight another
-    assert second.stderr.splitlines() == [
-        f"formation sweep: {out}: --out: another sweep (pid {first.pid}) is writing it: wait "
-        f"for it to end, or give another --out"], second.stderr
+    assert second.stderr.splitlines() == _in_use(out, first.pid), second.stderr
     assert second.stdout == "" and after == before
     rows, doc = _read(out)
     assert [(r["run"], r["seed"]) for r in rows] == [("0", "1"), ("1", "2")]
@@ -723,8 +714,8 @@ def test_a_sweep_meeting_one_in_flight_says_so_not_that_an_earlier_one_is_there(
         tmp_path, second) -> None:
     """A sweep in flight has written its journal (and logs) by the time a second one looks
     at the folder: that was refused as "holds an earlier sweep: --resume to finish it, or
-    --force to replace it" (the tests on a loaded machine), of a sweep still being written. The first is
-    stopped once its journal is there; the second must be told it is in flight."""
+    --force to replace it" (the tests on a loaded machine), of a sweep still being written.
+    The first is stopped once its journal is there; the second must be told it is in flight."""
     from formation.sweep import JOURNAL
 
     out = tmp_path / "busy"
@@ -734,20 +725,31 @@ def test_a_sweep_meeting_one_in_flight_says_so_not_that_an_earlier_one_is_there(
             assert first.poll() is None, first.communicate()
             assert time.monotonic() < deadline, "no journal within 90 s"
             time.sleep(0.02)
-        os.killpg(first.pid, signal.SIGSTOP)
-        try:
-            before = _tree(out)
-            other = run_job_cli("sweep", [str(SCENARIO), *TWO_SEEDS, "--no-progress", "--keep-logs",
-                                          "--out", str(out), *second], timeout=120)
-            after = _tree(out)
-        finally:
-            os.killpg(first.pid, signal.SIGCONT)
+        other, before, after = _second_sweep_while_stopped(first, out, "--keep-logs", *second)
         _, err = first.communicate(timeout=120)
     assert (first.returncode, other.returncode) == (0, 2), (err, other.stderr)
-    assert other.stderr.splitlines() == [
-        f"formation sweep: {out}: --out: another sweep (pid {first.pid}) is writing it: wait "
-        f"for it to end, or give another --out"], other.stderr
+    assert other.stderr.splitlines() == _in_use(out, first.pid), other.stderr
     assert other.stdout == "" and after == before
+
+
+def _second_sweep_while_stopped(first: subprocess.Popen, out: Path, *args: str):
+    """A second sweep of TWO_SEEDS into ``out`` (with ``args``) while ``first`` is stopped
+    (SIGSTOP, resumed after): (its process, ``out``'s tree before it and after it)."""
+    os.killpg(first.pid, signal.SIGSTOP)
+    try:
+        before = _tree(out) if out.is_dir() else None
+        second = run_job_cli("sweep", [str(SCENARIO), *TWO_SEEDS, "--no-progress",
+                                       "--out", str(out), *args], timeout=120)
+        after = _tree(out) if out.is_dir() else None
+    finally:
+        os.killpg(first.pid, signal.SIGCONT)
+    return second, before, after
+
+
+def _in_use(out: Path, pid: int) -> list[str]:
+    """What a sweep refused an --out that sweep ``pid`` is writing prints."""
+    return [f"formation sweep: {out}: --out: another sweep (pid {pid}) is writing it: wait "
+            f"for it to end, or give another --out"]
 
 
 def test_a_sweep_s_claim_on_its_folder_ends_with_the_sweep_in_process(tmp_path) -> None:
