@@ -29,19 +29,15 @@ STATE_SOURCE = ("aircraft telemetry: GLOBAL_POSITION_INT (position, velocity, la
                 "VFR_HUD (airspeed, throttle); sideslip unknown (NaN)")
 
 
-def fly_metadata(clock: str, mavlink: Sequence[str] = (),
-                 source_system: int | None = None) -> dict[str, str]:
+def fly_metadata(clock: str, mavlink: Sequence[str], source_system: int) -> dict[str, str]:
     """A flight log's own ``run`` metadata, the keys a simulated run's log has not; every
     other key is both logs' and spelt by :func:`formation.log.run_metadata` (the outer loop's
     rate, ``--rate``, is its ``outer_loop_hz``). tests/test_log_metadata.py holds the two
     logs to this. ``mavlink``: the ``--mavlink`` endpoints as given (space-separated in the
     log), so a flight log says which radios or autopilots it flew; ``source_system``: the
     companion's MAVLink system id (``--source-system``)."""
-    meta = {"mode": "fly", "state_source": STATE_SOURCE, "clock": clock,
-            "mavlink": " ".join(mavlink)}
-    if source_system is not None:
-        meta["source_system"] = str(source_system)
-    return meta
+    return {"mode": "fly", "state_source": STATE_SOURCE, "clock": clock,
+            "mavlink": " ".join(mavlink), "source_system": str(source_system)}
 
 
 class CompanionLog:
@@ -49,8 +45,8 @@ class CompanionLog:
 
     def __init__(self, path: Path, loaded, agent_ids: Sequence[int], origin: GeodeticOrigin,
                  airframes: Mapping[str, Any], policies: Mapping[int, Any], *, rate_hz: float,
-                 clock: str, live: tuple[str, int] | None = None,
-                 mavlink: Sequence[str] = (), source_system: int | None = None) -> None:
+                 clock: str, mavlink: Sequence[str], source_system: int,
+                 live: tuple[str, int] | None = None) -> None:
         from formation.log import FlightLog, run_metadata
         from formation.provenance import run_provenance
 
