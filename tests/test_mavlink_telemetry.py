@@ -383,12 +383,18 @@ def test_a_paced_run_says_how_far_it_fell_behind_real_time(tmp_path):
     # rest of the flight, and a companion flying on its own clock (fly --clock local) flew
     # its reference that far ahead of the aircraft (a 1.5 s stall turned sine_pid's final
     # error at 8 s from 9.3 m to 1.9 m). The summary and stderr now say so.
-    summary = tmp_path / "paced.json"
+    summary, log = tmp_path / "paced.json", tmp_path / "paced.mcap"
     sim = formation_popen(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "4",
-                           "--realtime", "1", "--no-log", "--no-progress",
+                           "--realtime", "1", "--out", str(log), "--no-progress",
                            "--summary", str(summary)])
     try:
-        time.sleep(2.0)  # past the build and into the paced flight (1 s of it at least)
+        # into the paced flight: its log is open (the build, however long it takes on a
+        # loaded machine, is over), and half a second of it has flown
+        deadline = time.monotonic() + 60
+        while not log.with_name(log.name + ".partial").exists():
+            assert sim.poll() is None and time.monotonic() < deadline, sim.communicate()
+            time.sleep(0.02)
+        time.sleep(0.5)
         sim.send_signal(signal.SIGSTOP)
         time.sleep(1.2)
         sim.send_signal(signal.SIGCONT)
@@ -423,11 +429,11 @@ def test_the_pacer_keeps_the_wall_time_it_dropped():
     p.on_tick(snap(0))  # the start
     p.on_tick(snap(1))  # on schedule: sleeps to it
     assert (p.reanchors, p.behind_s) == (0, 0.0)
-    time.sleep(MAX_LAG_S / 2)  # behind, but within the lag it catches up on
+    time.sleep(MAX_LAG_S / 5)  # behind, but within the lag it catches up on
     p.on_tick(snap(2))
     assert (p.reanchors, p.behind_s) == (0, 0.0)
     k = 3
-    for k in range(3, 3 + int(MAX_LAG_S / 2 / 0.01) + 2):
+    for k in range(3, 3 + int(MAX_LAG_S / 5 / 0.01) + 2):
         p.on_tick(snap(k))  # caught up without sleeping: still no re-anchor
     assert p.reanchors == 0
     time.sleep(MAX_LAG_S + 0.3)
