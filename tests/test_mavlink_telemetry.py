@@ -378,6 +378,8 @@ def test_a_stream_requested_mid_flight_goes_out_with_the_others_of_its_interval(
 
 
 def test_a_paced_run_says_how_far_it_fell_behind_real_time(tmp_path):
+    from test_user_controller_close import _wait_for
+
     # A stalled host (the simulator descheduled for a second) made --realtime re-anchor its
     # schedule, silently: the vehicles' clock stayed that far behind the wall clock for the
     # rest of the flight, and a companion flying on its own clock (fly --clock local) flew
@@ -390,10 +392,7 @@ def test_a_paced_run_says_how_far_it_fell_behind_real_time(tmp_path):
     try:
         # into the paced flight: its log is open (the build, however long it takes on a
         # loaded machine, is over), and half a second of it has flown
-        deadline = time.monotonic() + 60
-        while not log.with_name(log.name + ".partial").exists():
-            assert sim.poll() is None and time.monotonic() < deadline, sim.communicate()
-            time.sleep(0.02)
+        _wait_for(log.with_name(log.name + ".partial"), sim)
         time.sleep(0.5)
         sim.send_signal(signal.SIGSTOP)
         time.sleep(1.2)

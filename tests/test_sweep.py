@@ -717,14 +717,11 @@ def test_a_sweep_meeting_one_in_flight_says_so_not_that_an_earlier_one_is_there(
     --force to replace it" (the tests on a loaded machine), of a sweep still being written.
     The first is stopped once its journal is there; the second must be told it is in flight."""
     from formation.sweep import JOURNAL
+    from test_user_controller_close import _wait_for
 
     out = tmp_path / "busy"
     with _sweep_process(out, *TWO_SEEDS, "--workers", "1") as first:
-        deadline = time.monotonic() + 90
-        while not (out / JOURNAL).is_file():
-            assert first.poll() is None, first.communicate()
-            assert time.monotonic() < deadline, "no journal within 90 s"
-            time.sleep(0.02)
+        _wait_for(out / JOURNAL, first, timeout_s=90)
         other, before, after = _second_sweep_while_stopped(first, out, "--keep-logs", *second)
         _, err = first.communicate(timeout=120)
     assert (first.returncode, other.returncode) == (0, 2), (err, other.stderr)
