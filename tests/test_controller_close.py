@@ -6,6 +6,7 @@ files; the controller files written into tmp_path (close() appends "PID AGENT" t
 
 from __future__ import annotations
 
+import json
 import socket
 from pathlib import Path
 
@@ -149,17 +150,36 @@ def test_a_first_output_that_breaks_the_protocol_closes_every_controller_once(
 
 def test_a_run_that_ends_before_its_flight_starts_closes_every_controller_once(
         tmp_path: Path) -> None:
-    """Between the build and the flight, ``formation run`` prints the scenario's late-event
-    warnings: a stderr nobody reads any more (``formation run ... 2>&1 | head -1``) raised
-    there, and the three controllers built were never closed (a Ctrl-C there the same)."""
+    """Between the build and the flight, ``formation run`` finds a summary path it cannot
+    write: bad input, nothing flown, and the three controllers built were closed (they were
+    not; a Ctrl-C there the same)."""
+    scenario = _lab(tmp_path)
+    out = tmp_path / "x.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out),
+                    "--summary", "/proc/no-such-folder/x.json"])
+    assert proc.returncode == 2, proc.stderr
+    assert "--summary: cannot write" in proc.stderr, proc.stderr
+    assert not out.exists() and not (tmp_path / "x.mcap.partial").exists()
+    _once_each(tmp_path, [1, 2, 3])
+
+
+def test_a_run_whose_messages_nobody_reads_still_flies(tmp_path: Path) -> None:
+    """``formation run ... 2>&1 | head -1``: the reader leaves after the first of the
+    late-event warnings printed before the flight. The next line raised BrokenPipeError and
+    the run exited 0 without flying, no log written; the log is the run's output, its
+    messages only tell of it, so it flies and exits with its flight's status."""
     from test_user_controller_close import _popen
 
     scenario = _lab(tmp_path)
-    with open(scenario, "a") as f:  # a fault after the run's end: one warning line
-        f.write("faults:\n  - {type: radio_silent, agent: 1, start_s: 50.0, end_s: 60.0}\n")
+    with open(scenario, "a") as f:  # faults after the run's end: two warning lines
+        f.write("faults:\n  - {type: radio_silent, agent: 1, start_s: 50.0, end_s: 60.0}\n"
+                "  - {type: radio_silent, agent: 2, start_s: 50.0, end_s: 60.0}\n")
     out = tmp_path / "x.mcap"
     proc = _popen(["run", str(scenario), "--no-progress", "--out", str(out)])
-    proc.stderr.close()  # before the child writes its first line to it
-    proc.communicate(timeout=120)
-    assert not out.exists() and not (tmp_path / "x.mcap.partial").exists()
+    proc.stdout.close()
+    proc.stderr.close()  # before the child writes its first line to either
+    assert proc.wait(timeout=120) == 0
+    assert out.exists() and not (tmp_path / "x.mcap.partial").exists()
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["status"] == "completed" and summary["log"] == str(out), summary
     _once_each(tmp_path, [1, 2, 3])

@@ -324,3 +324,20 @@ def test_the_log_says_what_it_was_made_from(tmp_path) -> None:
     expected = load_scenario(scenario).scenario.model_dump(mode="json")
     expected.update(seed=7, duration_s=2.0)
     assert flew == expected
+
+
+def test_a_failed_flight_whose_output_nobody_reads_still_exits_1(tmp_path: Path) -> None:
+    """``formation run ... | head -0``: the flight ended in a loss, then printing its status
+    line raised BrokenPipeError, and the command exited 0 as for a good run."""
+    scenario = tmp_path / "removed.yaml"
+    scenario.write_text(SCENARIO.read_text().replace("duration_s: 100", "duration_s: 3")
+                        + "faults:\n  - {type: agent_removed, agent: 3, start_s: 1.0}\n")
+    out = tmp_path / "removed.mcap"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "formation", "run", str(scenario),
+                             "--no-progress", "--out", str(out)], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 1
+    assert json.loads(out.with_suffix(".json").read_text())["status"] != "completed"

@@ -137,6 +137,22 @@ class _Progress:
         sys.stderr.write("\n")
 
 
+def _say(text: str, stream, end: str = "\n") -> None:
+    """One message of the run's. A reader that left (``formation run ... 2>&1 | head -1``)
+    must not end the flight before it starts, nor turn a failed flight's exit code into 0:
+    the log and the summary are the run's output, these lines only tell of them. The stream
+    then points at /dev/null, so what it still buffers cannot fail again at exit."""
+    try:
+        print(text, file=stream, end=end, flush=True)
+    except BrokenPipeError:
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+
+
 def execute(args: argparse.Namespace) -> int:
     from formation.logproc import LogWriterError
     from formation.orchestrator import RunStatus, controller_close_failures, controller_failure
@@ -189,14 +205,13 @@ def execute(args: argparse.Namespace) -> int:
         from formation.scenario import late_event_warnings
 
         for line in late_event_warnings(loaded):
-            print(line, file=sys.stderr, flush=True)
+            _say(line, sys.stderr)
         if live is not None:
-            print(f"formation run: live on {live_url(live)} (in Foxglove: Open "
-                  f"connection, Foxglove WebSocket; layout foxglove/layout.json)",
-                  file=sys.stderr, flush=True)
+            _say(f"formation run: live on {live_url(live)} (in Foxglove: Open "
+                 f"connection, Foxglove WebSocket; layout foxglove/layout.json)", sys.stderr)
     except BaseException:
-        # never flown (bad input after the build, a Ctrl-C, a stderr nobody reads): the
-        # controllers release what they hold, as run() would have had them do
+        # never flown (bad input after the build, a Ctrl-C): the controllers release what
+        # they hold, as run() would have had them do
         lines = sim.close_controllers()
         try:
             for line in lines:
@@ -216,7 +231,7 @@ def execute(args: argparse.Namespace) -> int:
             if partial is not None:
                 partial.unlink(missing_ok=True)
             for line in controller_close_failures({"events": sim.events}):
-                print(f"formation run: {line}", file=sys.stderr)
+                _say(f"formation run: {line}", sys.stderr)
             raise
         except LogWriterError as exc:
             if progress is not None:
@@ -241,41 +256,41 @@ def execute(args: argparse.Namespace) -> int:
         summary["log"] = str(log_path) if log_path else None
         _write_summary(summary_path, summary)
     s = summary
-    print(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
-          f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
-          f"min separation {_fmt(s['min_separation_m'], 'm')}, "
-          f"join {_fmt(s['join_time_s'], 's')}, "
-          f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}")
+    _say(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
+         f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
+         f"min separation {_fmt(s['min_separation_m'], 'm')}, "
+         f"join {_fmt(s['join_time_s'], 's')}, "
+         f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}", sys.stdout)
     if pacer is not None and pacer.reanchors:
         # a host stall is invisible in the figures, yet a companion on its own clock flew
         # against a reference that far ahead of these aircraft
-        print(f"formation run: fell behind real time {pacer.reanchors} time(s), "
-              f"{pacer.behind_s:.2f} s in all (a stalled host?), and was paced on from "
-              f"there: the vehicles' clock is that far behind the wall clock (a companion "
-              f"on its own clock, fly --clock local, flew that far ahead of the aircraft)",
-              file=sys.stderr)
+        _say(f"formation run: fell behind real time {pacer.reanchors} time(s), "
+             f"{pacer.behind_s:.2f} s in all (a stalled host?), and was paced on from "
+             f"there: the vehicles' clock is that far behind the wall clock (a companion "
+             f"on its own clock, fly --clock local, flew that far ahead of the aircraft)",
+             sys.stderr)
     if log_path:
-        print(f"log: {log_path}")
+        _say(f"log: {log_path}", sys.stdout)
     if summary_path:
-        print(f"summary: {summary_path}")
+        _say(f"summary: {summary_path}", sys.stdout)
     failure = controller_failure(s)
     if failure is not None:
         # why, where the user's traceback went: the status line alone named no agent or line
         line, traceback = failure
         kept = [f"/events of {log_path}"] if log_path else []
         kept += [f"events of {summary_path}"] if summary_path else []
-        print(f"formation run: {line}"
-              + (f" (traceback in the {' and the '.join(kept)})" if traceback and kept
-                 else ""), file=sys.stderr)
+        _say(f"formation run: {line}"
+             + (f" (traceback in the {' and the '.join(kept)})" if traceback and kept
+                else ""), sys.stderr)
         if traceback and not kept:  # nothing else keeps it
-            print(traceback, end="", file=sys.stderr)
+            _say(traceback, sys.stderr, end="")
     # After the flight, so the run's status and exit code stand: one line each, the
     # traceback where the controller_failed one goes
     kept = [f"/events of {log_path}"] if log_path else []
     kept += [f"events of {summary_path}"] if summary_path else []
     for line in controller_close_failures(s):
-        print(f"formation run: {line}" + (f" (traceback in the {' and the '.join(kept)})"
-                                           if kept else ""), file=sys.stderr)
+        _say(f"formation run: {line}" + (f" (traceback in the {' and the '.join(kept)})"
+                                          if kept else ""), sys.stderr)
     if result.status == RunStatus.COMPLETED:
         return EXIT_OK
     if result.status == RunStatus.INTERRUPTED:
