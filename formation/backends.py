@@ -28,12 +28,15 @@ the first are the same interrupt (``timeout`` signals the command, then its proc
 Either way the Runner hands out nothing more, asks every local worker to stop (SIGTERM: a
 run in progress ends at its next tick with its log closed, see ``orchestrator``), kills those
 still there after ``STOP_GRACE_S``, and waits for them, so no worker outlives the command;
-pending Ray tasks are cancelled.
+pending Ray tasks are cancelled. A parent killed outright (SIGKILL) takes its local workers
+with it (Linux): a worker that flew its run on would write that run's log while a
+``--resume`` of the sweep, free to start once the parent's claim was gone, wrote the same.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -483,7 +486,7 @@ class _Worker:
 
     def __init__(self, ctx) -> None:
         self.conn, self._child_conn = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=_worker_main, args=(self._child_conn,),
+        self.process = ctx.Process(target=_worker_main, args=(self._child_conn, os.getpid()),
                                    name="formation-worker")
         self.job: int | None = None
         self.jobs_done = 0
@@ -533,9 +536,11 @@ class _Worker:
         return f"{name}{why}"
 
 
-def _worker_main(conn) -> None:
+def _worker_main(conn, parent_pid: int) -> None:
     """A worker's loop: one pickled (fn, job) in, one pickled result out, until told to
     stop (an empty message) or its parent is gone."""
+    if not _end_with_parent(parent_pid):
+        return
     # Ctrl-C reaches the whole process group; the parent decides what it means (and
     # SIGTERMs the workers), so an idle worker must not die of it with a traceback. A run
     # in progress still hears it: the orchestrator installs its own handler while flying.
@@ -549,6 +554,26 @@ def _worker_main(conn) -> None:
     # its results are sent, its logs closed: nothing is lost by leaving now
     if say_lingering_threads(before, f"formation sweep: worker {os.getpid()}", "its last run"):
         exit_leaving_threads(0)
+
+
+_PR_SET_PDEATHSIG = 1   # prctl(2)
+
+
+def _end_with_parent(parent_pid: int) -> bool:
+    """Have the kernel SIGKILL this worker when its parent dies (Linux; elsewhere the worker
+    stops at its next job, as it always did). False if the parent is gone already.
+
+    Not a stop after the current run: with no parent its result has nowhere to go, the run
+    is flown again by a ``--resume``, and its log, written meanwhile under the same name,
+    raced the resumed run's (a resume's row came out ``error``, FileNotFoundError renaming
+    the log). The run's log writer, a child of the worker, still finishes that log."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    return os.getppid() == parent_pid
 
 
 def _serve(conn) -> None:

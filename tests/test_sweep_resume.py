@@ -5,6 +5,7 @@ inputs is refused."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -300,3 +301,57 @@ def test_a_kept_run_whose_log_was_deleted_is_flown_again(tmp_path) -> None:
     assert all((out / "logs" / n).stat().st_ino == ino for n, ino in kept.items())
     again = json.loads((out / "sweep.json").read_text())["rows"]
     assert [{k: v for k, v in r.items()} for r in again] == rows
+
+
+def _workers_of(pid: int) -> list[int]:
+    """The local backend's worker processes of sweep ``pid`` (spawned: spawn_main)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rpartition(")")[2].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_sweep_killed_alone_takes_its_workers_with_it(tmp_path) -> None:
+    """SIGKILL of the sweep's process alone (an out-of-memory kill, ``kill -9 PID``), not of
+    its group: its workers flew their runs on, orphans writing those runs' logs, while a
+    ``--resume`` (the claim dropped with the parent) flew the same runs into the same names:
+    its row came out ``error`` (FileNotFoundError renaming the log). The workers now die
+    with the parent, and the resume flies the sweep."""
+    out = tmp_path / "alone"
+    args = ["--seeds", "2", "--set", "duration_s=300", "--set", "sensors.gps.sigma_m=1.5",
+            "--workers", "2"]
+    with _sweep_process(out, *args) as proc:
+        deadline = time.monotonic() + 120
+        while len(list(out.rglob("*.mcap.partial"))) < 2:   # both workers flying
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the runs did not start"
+            time.sleep(0.05)
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2, workers
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 3.0   # a run of 300 s flies for several seconds more
+        while any(_running(w) for w in workers):
+            assert time.monotonic() < deadline, "the workers outlived their sweep"
+            time.sleep(0.02)
+    with _sweep_process(out, *args, "--resume") as proc:
+        stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"] for r in rows] == ["completed", "completed"], rows
