@@ -427,6 +427,19 @@ def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
     return late
 
 
+def unended_faults(sc: Scenario) -> list[tuple[tuple, str]]:
+    """The faults that start within the run but end after its last tick: ``(field path,
+    what)`` each. Such a fault lasts to the end of the flight, and no recovery from it is
+    measured (a sweep scored its recovery "never", the worst, for a 40-70 s fault flown 45 s).
+    Faults that never start are :func:`late_events`'."""
+    hz = sc.rates.outer_loop_hz
+    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    return [(("faults", i, "end_s"), f"{f.type} for agent {f.agent} ends at {f.end_s:g} s")
+            for i, f in enumerate(sc.faults)
+            if getattr(f, "end_s", None) is not None and f.start_s <= last_tick_s + 1e-9
+            and f.end_s > last_tick_s + 1e-9]
+
+
 def first_tick(time_s: float, outer_loop_hz: int) -> int:
     """The outer-loop tick at which an event timed at ``time_s`` acts: the first k whose time
     k * (1 / hz) is at or after it, 1e-9 s early counting, as the orchestrator's tick clock,
@@ -474,7 +487,8 @@ def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
 def late_event_warnings(loaded) -> list[str]:
     """One line per scheduled event that never acts, naming file, line and field: the late
     ones (see :func:`late_events`) and the radio faults between broadcasts
-    (:func:`idle_radio_faults`)."""
+    (:func:`idle_radio_faults`); and one per fault the run never sees end
+    (:func:`unended_faults`)."""
     sc = loaded.scenario
     # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
     # a contradiction; a 10 s run at 100 Hz flies its last tick at 9.99 s
@@ -486,6 +500,10 @@ def late_event_warnings(loaded) -> list[str]:
              for path, what in late_events(sc)]
     lines += [str(loaded.doc.error(f"warning: {what}: it changes nothing", path))
               for path, what in idle_radio_faults(sc)]
+    lines += [str(loaded.doc.error(f"warning: {what}, after the run's last tick "
+                                  f"({last_tick_s:g} s of {sc.duration_s:g} s): it lasts to "
+                                  f"the end, and no recovery from it is measured", path))
+              for path, what in unended_faults(sc)]
     return lines
 
 

@@ -21,8 +21,8 @@ in sweep.json. "Worst" is the lowest value for figures where more is better (sep
 packets received, simulated time, agents alive) and the highest for everything else (errors,
 times to join, drop counts); a figure that is missing in a run (a failed run's, the NaN
 ``min_separation_m`` of a lone aircraft, every figure of a run ``interrupted`` on its own or
-``controller_failed``) is counted as ``missing``. The time of an event that may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault has an end)
-has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
+``controller_failed``) is counted as ``missing``. The time of an event that may never happen (``join_time_s``; a fault's ``recovery_time_s``, where the fault ended
+within the run) has no value in a run where it never did: the worst outcome, not a gap. Its statistics count
 such runs as ``never``; if any, the worst is ``never`` (``null`` in sweep.json, with
 ``worst_run`` the first such run), and the median counts them as later than any time (``never``
 or ``null`` when it falls on one). Its cell in the table stays empty (``null``), as in the
@@ -110,7 +110,7 @@ FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")
 # Times of an event that may never happen: no value in a run that flew means it never did,
 # the worst outcome, not a gap (the report said "worst 7.1 s" of join times while a run never
 # joined). A fault's recovery only where the fault has an end to recover from (group 1).
-NEVER_IS_WORST = re.compile(r"join_time_s|faults\.(\d+)\.agents\.\d+\.recovery_time_s")
+NEVER_IS_WORST = re.compile(r"join_time_s|faults\.(\d+)\.agents\.(\d+)\.recovery_time_s")
 # Statuses of a run whose figures are of a flight cut short, not an outcome: a worker stopped
 # on its own (SIGTERM of a draining node) returned 1 s of a 10 s flight, whose join time (none
 # yet) was the sweep's worst "never" and its packets the worst packets received. A user
@@ -1107,13 +1107,19 @@ class Table:
 def never_happened(col: str, row: dict) -> bool:
     """Whether the event whose time (s) column ``col`` is (a NEVER_IS_WORST column, e.g. a
     join time) never happened in ``row``'s run: its value is None though the run flew to the
-    end (and, for a fault's recovery, the fault ended). A run that failed has no figures at
-    all, and one cut short (CUT_SHORT) those of a flight not flown out: missing, not never."""
+    end (and, for a fault's recovery, the agent flew on after the fault ended: its
+    ``mean_error_after_m`` is a figure). A run that failed has no figures at all, one cut
+    short (CUT_SHORT) those of a flight not flown out, and a fault that ends after the run's
+    last tick (or an agent lost before its end) no recovery to measure: missing, not never."""
     match = NEVER_IS_WORST.fullmatch(col)
     if match is None or col not in row or row[col] is not None or \
             row.get("status") in CUT_SHORT:
         return False
-    return match.group(1) is None or row.get(f"faults.{match.group(1)}.end_s") is not None
+    if match.group(1) is None:
+        return True
+    fault, agent = match.group(1), match.group(2)
+    return (row.get(f"faults.{fault}.end_s") is not None
+            and row.get(f"faults.{fault}.agents.{agent}.mean_error_after_m") is not None)
 
 
 def finite_number(value: Any) -> float | None:

@@ -224,10 +224,15 @@ def test_faults_and_changes_after_the_run_end_are_named_not_dropped(tmp_path: Pa
     proc = run_cli(["validate", str(scenario)])
     assert proc.returncode == 0, proc.stderr
     warnings = proc.stderr.splitlines()
-    assert len(warnings) == 4, warnings   # the second fault and the three changes at 50 s
+    # the second fault and the three changes at 50 s never happen; the first fault happens
+    # and never ends, so a sweep has no recovery from it to score (it scored "never")
+    assert len(warnings) == 5, warnings
     assert warnings[0].startswith(f"{scenario}:") and "faults[1].start_s: warning: " \
         "gps_dropout at 9.995 s comes after the run's last tick (9.99 s of 10 s)" in warnings[0]
-    assert all("formation.changes[" in w and "at 50 s" in w for w in warnings[1:])
+    assert all("formation.changes[" in w and "at 50 s" in w for w in warnings[1:4])
+    assert warnings[4].startswith(f"{scenario}:") and "faults[0].end_s: warning: gps_dropout " \
+        "for agent 1 ends at 20 s, after the run's last tick (9.99 s of 10 s): it lasts to " \
+        "the end, and no recovery from it is measured" in warnings[4], warnings[4]
     assert "ok" in proc.stdout
 
 

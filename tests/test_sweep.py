@@ -424,24 +424,28 @@ def test_a_run_that_never_joined_is_the_worst_join_time(tmp_path) -> None:
 
 def test_never_is_the_worst_only_of_an_event_that_could_have_happened() -> None:
     """A failed run has no join time because it has no figures (missing, not never); a
-    fault without an end has no recovery to time in any run (missing, not never)."""
+    fault without an end has no recovery to time in any run, nor one that ends after the
+    run's last tick (no error after its end: missing, not never; a 40-70 s fault flown 45 s
+    was scored never, the worst, in every run)."""
     from formation.sweep import Table, format_report
 
-    def row(run, status, join, end_s, recovery):
+    def row(run, status, join, end_s, recovery, after=3.0):
         r = {"run": run, "seed": 1, "status": status, "error": None}
         if status != "error":
             r.update({"join_time_s": join, "faults.0.end_s": end_s,
+                      "faults.0.agents.1.mean_error_after_m": after if end_s else None,
                       "faults.0.agents.1.recovery_time_s": recovery})
         return r
 
     stats = Table.from_rows([row(0, "completed", 5.0, 30.0, 2.0),
                              row(1, "error", None, None, None),
                              row(2, "aircraft_lost", None, 30.0, None),
-                             row(3, "completed", 6.0, None, None)]).statistics()
+                             row(3, "completed", 6.0, None, None),
+                             row(4, "completed", 6.0, 30.0, None, after=None)]).statistics()
     assert stats["join_time_s"] == {"median": 6.0, "worst": None, "worst_run": 2,
                                     "worse_is": "higher", "missing": 1, "never": 1}
     assert stats["faults.0.agents.1.recovery_time_s"] == {
-        "median": None, "worst": None, "worst_run": 2, "worse_is": "higher", "missing": 2,
+        "median": None, "worst": None, "worst_run": 2, "worse_is": "higher", "missing": 3,
         "never": 1}   # median of 2.0 and never: never
     lines = format_report("x", Table.from_rows([row(0, "completed", 5.0, 30.0, 2.0),
                                                 row(1, "completed", None, 30.0, None)]),
@@ -449,7 +453,7 @@ def test_never_is_the_worst_only_of_an_event_that_could_have_happened() -> None:
                                   "wall_time_s": 1.0}, []).splitlines()
     line = next(ln for ln in lines if ln.startswith("faults.0.agents.1.recovery_time_s"))
     assert line.split()[1:] == ["never", "never", "2", "(higher", "is", "worse,", "never",
-                                "in", "1,", "missing", "in", "2)"], line
+                                "in", "1,", "missing", "in", "3)"], line
 
 
 def test_a_figure_that_is_nan_in_every_run_is_a_missing_measure_not_text() -> None:
