@@ -88,9 +88,9 @@ def read_flight(path: Path) -> FlightData:
 
     from formation.foxglove_pb import DoubleRecordDecoder
 
-    if not path.is_file():
-        raise ConfigError("is a directory, not a log" if path.is_dir() else "no such file",
-                          source=str(path))
+    from formation.repair import check_readable_log
+
+    check_readable_log(path)
     with open(path, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise ConfigError("not an MCAP file", source=str(path))

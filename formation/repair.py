@@ -153,9 +153,7 @@ def check_input(path_in: Path) -> None:
     """Refuse, before anything is written, an input from which nothing can be recovered."""
     from mcap.opcode import Opcode
 
-    if not path_in.is_file():
-        raise ConfigError("is a directory, not a log" if path_in.is_dir() else "no such file",
-                          source=str(path_in))
+    check_readable_log(path_in)
     with open(path_in, "rb") as f:
         magic = f.read(len(MCAP_MAGIC))
         head = f.read(9)
@@ -181,12 +179,33 @@ def check_input(path_in: Path) -> None:
                           "nothing to recover", source=str(path_in))
 
 
+def check_readable_log(path_in: Path) -> None:
+    """A log that is not there, not a regular file (a pipe: "no such file" was the wrong
+    reason) or that this user may not read (a PermissionError traceback): bad input."""
+    try:
+        if str(path_in) == "" or path_in.is_dir():
+            raise ConfigError("is a directory, not a log", source=str(path_in))
+        if not path_in.exists():
+            raise ConfigError("no such file", source=str(path_in))
+        if not path_in.is_file():
+            raise ConfigError("is not a regular file (a device or a pipe), not a log",
+                              source=str(path_in))
+        with open(path_in, "rb"):
+            pass
+    except OSError as exc:  # a folder on the way this user may not enter, too
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(path_in)) from None
+
+
 def check_output(path_out: Path) -> None:
+    from formation.outputs import check_output_file
+
     if path_out.is_dir():
         raise ConfigError("output is a directory", source=str(path_out))
     if not path_out.parent.is_dir():
         problem = "is not a directory" if path_out.parent.exists() else "does not exist"
         raise ConfigError(f"output directory {path_out.parent} {problem}", source=str(path_out))
+    # a device or a pipe (as root, --out /dev/null made /dev/null a regular file)
+    check_output_file(path_out, "--out")
 
 
 def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
@@ -746,8 +765,8 @@ def execute(args: argparse.Namespace) -> int:
     if args.in_place:
         report = repair(path_in, path_in, in_place=True)
     else:
-        out = args.out if args.out is not None else default_output(path_in)
         check_input(path_in)  # a missing input is the error to report, not the output
+        out = args.out if args.out is not None else default_output(path_in)
         check_output(out)
         if out.exists() and not args.force:
             raise ConfigError("output exists (use --force to overwrite)", source=str(out))

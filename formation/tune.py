@@ -1024,9 +1024,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_arguments(parser)
 
 
-def check_png(png: Path) -> None:
+def check_png(png: Path, airframe=None) -> None:
     """Refuse, before any flight, a --png that cannot be written: found only after minutes of
-    flying, and after --write has changed the gains file, it would lose the run's figure."""
+    flying, and after --write has changed the gains file, it would lose the run's figure.
+    Nor a device, a pipe or a file of the airframe tuned (``--png .../gains.yaml``)."""
+    from formation.outputs import airframe_inputs, check_output_file
+
     if png.is_dir():
         raise ConfigError("--png is a directory, not a file", source=str(png), field="png")
     for parent in png.parents:
@@ -1037,7 +1040,8 @@ def check_png(png: Path) -> None:
             if not os.access(parent, os.W_OK | os.X_OK):
                 raise ConfigError(f"--png cannot be written: {parent} is not writable",
                                   source=str(png), field="png")
-            return
+            break
+    check_output_file(png, "--png", airframe_inputs([airframe]) if airframe is not None else ())
 
 
 def check_trims(airframe, rate_hz: float) -> None:
@@ -1085,7 +1089,7 @@ def execute(args: argparse.Namespace) -> int:
         raise ConfigError("--loop outer needs the outer-loop manoeuvres (drop --no-outer)")
     chosen = choose_gains(airframe, args.gains, args.loop) if args.auto else {}
     png = args.png or Path("logs") / f"tune-{airframe.name}.png"
-    check_png(png)
+    check_png(png, airframe)
     check_trims(airframe, args.rate)
     # the file write_gains replaces: through links, as it writes
     gains_dir = (airframe.directory / "gains.yaml").resolve().parent

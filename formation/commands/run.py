@@ -18,6 +18,7 @@ from pathlib import Path
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
                               ControllerOutputError)
+from formation.outputs import airframe_inputs, check_output_file, same_file
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -89,7 +90,7 @@ def build_simulation(loaded, sets: list[str], **kwargs):
     try:
         return Simulation(loaded, **kwargs)
     except ConfigError as exc:
-        if sets and exc.source and _same_file(Path(exc.source), Path(loaded.path)):
+        if sets and exc.source and same_file(Path(exc.source), Path(loaded.path)):
             raise ConfigError(f"with --set {_sets_text(sets)}: {exc}") from None
         raise
 
@@ -178,6 +179,9 @@ def execute(args: argparse.Namespace) -> int:
     loaded = apply_overrides(apply_sets(load_scenario(args.scenario), args.overrides),
                              seed=args.seed, duration_s=args.duration)
     sc = loaded.scenario
+    if args.out is not None and (str(args.out) == "" or args.out.name in ("", ".", "..")):
+        # before the summary's default name is made from it (a ValueError traceback)
+        raise ConfigError("is a directory, not a file", source=str(args.out), field="--out")
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
     summary_path = args.summary or (log_path.with_suffix(".json") if log_path else None)
@@ -330,16 +334,11 @@ def _inputs(loaded) -> list[tuple[Path, str]]:
             path = factory_file(agent.controller.factory, loaded.base_dir)
             if path is not None:
                 files.append((path, f"agents[{i}]'s controller file"))
-    return files
+    from formation.airframe import load_airframe
 
-
-def _same_file(a: Path, b: Path) -> bool:
-    try:
-        if a.exists() and b.exists():
-            return os.path.samefile(a, b)
-    except OSError:
-        pass
-    return os.path.abspath(a) == os.path.abspath(b)
+    # a log over gains.yaml flew this run and failed the next one's load
+    names = dict.fromkeys(agent.airframe for agent in loaded.scenario.agents)
+    return files + airframe_inputs(load_airframe(name) for name in names)
 
 
 def check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> None:
@@ -357,25 +356,14 @@ def check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> N
         except OSError as exc:  # e.g. a name too long: stat() itself fails
             raise ConfigError(f"cannot use: {exc.strerror or exc}", source=str(path),
                               field=option) from None
-    if len(outputs) == 2 and _same_file(outputs[0][0], outputs[1][0]):
+    if len(outputs) == 2 and same_file(outputs[0][0], outputs[1][0]):
         raise ConfigError("the summary and the log would be the same file (give --summary "
                           "another path)",
                           source=str(summary_path), field="--summary")
 
 
 def _check_output(loaded, path: Path, option: str) -> None:
-    if path.is_dir():
-        raise ConfigError("is a directory", source=str(path), field=option)
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ConfigError(f"{parent} is not a directory", source=str(path),
-                                  field=option)
-            break
-    for source, what in _inputs(loaded):
-        if _same_file(path, source):
-            raise ConfigError(f"is {what}: refusing to overwrite it", source=str(path),
-                              field=option)
+    check_output_file(path, option, _inputs(loaded))
 
 
 def _prepare_outputs(log_path: Path | None, summary_path: Path | None) -> None:

@@ -105,11 +105,17 @@ def _parse_horizon(text: str, solver: str) -> int | None:
     return h
 
 
-def _check_out(out: Path) -> None:
-    """Refuse an output path that cannot be written before spending time on the solve."""
+def _check_out(out: Path, model_spec: str) -> None:
+    """Refuse an output path that cannot be written before spending time on the solve: nor
+    a device, a pipe, or the model file solved (``--out m.dpomdp`` replaced it)."""
+    from formation.outputs import check_output_file
+
+    inputs = [] if model_spec in BUILDERS else [(Path(model_spec), "the model solved")]
     try:
-        if out.is_dir() or out.name in ("", ".", ".."):
-            raise ConfigError("cannot write policy: Is a directory", source=str(out))
+        check_output_file(out, None, inputs)
+    except ConfigError as exc:
+        raise ConfigError(f"cannot write policy: {exc.message}", source=str(out)) from None
+    try:
         if not out.parent.is_dir():
             raise ConfigError(f"cannot write policy: no such directory {str(out.parent)!r}",
                               source=str(out))
@@ -151,7 +157,7 @@ def execute(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     horizon = _parse_horizon(args.horizon, args.solver)
     if args.out is not None:
-        _check_out(args.out)
+        _check_out(args.out, args.model)
     model = load_model_spec(args.model, args.agents)
     loaded = time.perf_counter()
     result = solve(model, args.solver, horizon, args.discount, args.restarts, args.seed,
