@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Iterator, Literal, Union
 
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
-                      model_validator)
+from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError,
+                      field_validator, model_validator)
 
 from formation.control.config import ControllerConfig
 from formation.errors import ConfigError
@@ -312,9 +313,12 @@ Fault = Annotated[Union[RadioSilentFault, RadioLossyFault, GpsDegradedFault, Gps
 class Termination(Strict):
     # With True, a lost aircraft is recorded and the others fly on; the run's status then
     # says so only if fewer than two aircraft remain.
-    continue_on_aircraft_loss: bool = False
+    continue_on_aircraft_loss: StrictBool = False  # why strict: formation.control.config
 
 
+# A date, 'T' (or a space, as ISO 8601 and RFC 3339 allow) and a time: what pydantic parses
+# then decides the rest (seconds, fractions, the zone).
+_ISO_DATE_TIME = re.compile(r"\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}")
 _EARLIEST_START = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
 _LATEST_START = dt.datetime(2100, 1, 1, tzinfo=dt.timezone.utc)
 
@@ -345,6 +349,17 @@ class Scenario(Strict):
             raise ValueError("a name must not start with '.' or a space, nor contain '/', "
                              "'\\' or control characters: it names the log file")
         return v
+
+    @field_validator("start_time_utc", mode="before")
+    @classmethod
+    def _iso_text(cls, v: Any) -> Any:
+        # pydantic's datetime also takes a number, or a text of digits, as Unix time:
+        # start_time_utc: 12345 validated as 1970-01-01T03:25:45Z where the schema says a
+        # date-time text. A YAML timestamp written without quotes is read as a datetime.
+        if isinstance(v, dt.datetime) or isinstance(v, str) and _ISO_DATE_TIME.match(v):
+            return v
+        raise ValueError("expected an ISO 8601 date and time with a time zone, e.g. "
+                         "\"2026-01-01T00:00:00Z\"")
 
     @field_validator("start_time_utc")
     @classmethod

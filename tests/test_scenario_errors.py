@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import re
 from pathlib import Path
 
@@ -96,6 +97,24 @@ CASES = {
                                           "agents:\n"), 30,
                                   "formation.changes[0].main_m: agents 2 and 3 have the same "
                                   "formation point from 20 s"),
+    # a boolean given as text or a number validated (pydantic's bool takes "yes", "off", 0,
+    # 1.0), where a quoted number is refused and the JSON Schema says "type": "boolean"
+    "boolean_as_text": (BASE + 'termination: {continue_on_aircraft_loss: "yes"}\n', 45,
+                        "termination.continue_on_aircraft_loss: Input should be a valid boolean"),
+    "boolean_as_number": (BASE + "termination: {continue_on_aircraft_loss: 1}\n", 45,
+                          "termination.continue_on_aircraft_loss: Input should be a valid "
+                          "boolean"),
+    "controller_boolean_as_text": (_mutate("    controller: {type: pid}",
+                                           '    controller: {type: pid, orbit: {enabled: "off"}}'),
+                                   33, "agents[0].controller.orbit.enabled: Input should be a "
+                                       "valid boolean"),
+    # a number (or a text of digits) was taken as Unix time, where the schema says a date-time
+    "start_time_as_unix_time": (_mutate('start_time_utc: "2026-01-01T12:00:00Z"',
+                                        "start_time_utc: 12345"), 14,
+                                "start_time_utc: expected an ISO 8601 date and time"),
+    "start_time_as_digits": (_mutate('start_time_utc: "2026-01-01T12:00:00Z"',
+                                     'start_time_utc: "1767268800"'), 14,
+                             "start_time_utc: expected an ISO 8601 date and time"),
 }
 
 
@@ -187,3 +206,44 @@ def test_minutes_and_seconds_are_not_a_number(tmp_path: Path) -> None:
         load_scenario(bad)
     assert str(err.value) == (f"{bad}:12: duration_s: Input should be a valid number, unable "
                               "to parse string as a number (got '1:30')")
+
+
+@pytest.mark.parametrize("value", ['"no"', "0", "1", "1.0", '"off"', '"t"', '"true"'])
+def test_a_set_boolean_must_be_a_boolean(value: str) -> None:
+    """--set ...reference_is_obstacle='"no"' (or 0, 1.0, "off") validated with exit 0:
+    pydantic read "no" as false and 1.0 as true."""
+    scenario = SCENARIOS / "sine_hybrid.yaml"
+    proc = run_cli(["validate", str(scenario),
+                    "--set", f"agents.0.controller.reference_is_obstacle={value}"])
+    assert proc.returncode == 2, (value, proc.stdout, proc.stderr)
+    err = proc.stderr.strip()
+    assert "Traceback" not in proc.stderr
+    assert len(err.splitlines()) == 1, err
+    assert re.search(rf"{re.escape(str(scenario))}:\d+: agents\[0\]\.controller\."
+                     r"reference_is_obstacle: Input should be a valid boolean", err), err
+
+
+@pytest.mark.parametrize("value", ["true", "false"])
+def test_a_set_yaml_boolean_stays_a_boolean(value: str) -> None:
+    proc = run_cli(["validate", str(SCENARIOS / "sine_hybrid.yaml"),
+                    "--set", f"agents.0.controller.reference_is_obstacle={value}",
+                    "--set", f"termination.continue_on_aircraft_loss={value}"])
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_yaml_booleans_and_date_times_stay_accepted(tmp_path: Path) -> None:
+    """YAML's own booleans, and a start time quoted or not (PyYAML reads it unquoted as a
+    timestamp), with a 'T' or a space, in any zone."""
+    good = tmp_path / "good.yaml"
+    good.write_text(_mutate('start_time_utc: "2026-01-01T12:00:00Z"',
+                            "start_time_utc: 2026-01-01T14:00:00+02:00")
+                    + "termination: {continue_on_aircraft_loss: true}\n")
+    sc = load_scenario(good).scenario
+    assert sc.start_time_utc == dt.datetime(2026, 1, 1, 12, tzinfo=dt.timezone.utc)
+    assert sc.termination.continue_on_aircraft_loss is True
+    good.write_text(_mutate('start_time_utc: "2026-01-01T12:00:00Z"',
+                            'start_time_utc: "2026-01-01 12:00:00.5+00:00"')
+                    + "termination: {continue_on_aircraft_loss: false}\n")
+    sc = load_scenario(good).scenario
+    assert sc.start_time_utc == dt.datetime(2026, 1, 1, 12, 0, 0, 500000, tzinfo=dt.timezone.utc)
+    assert sc.termination.continue_on_aircraft_loss is False

@@ -61,12 +61,27 @@ def _edit_bad_controller(doc):
     doc["agents"][0]["controller"] = {"type": "pid", "gain": 1}
 
 
+def _edit_boolean_as_text(doc):
+    doc["termination"] = {"continue_on_aircraft_loss": "yes"}
+
+
+def _edit_controller_boolean_as_number(doc):
+    doc["agents"][0]["controller"] = {"type": "pid", "feed_forward": 1}
+
+
+def _edit_start_time_as_number(doc):
+    doc["start_time_utc"] = 12345
+
+
 @pytest.mark.parametrize("edit, path", [
     (_edit_unknown_key, ["agents", 0, "initial"]),
     (_edit_wrong_type, ["duration_s"]),
     (_edit_missing_key, ["agents", 1]),
     (_edit_negative, ["duration_s"]),
     (_edit_bad_controller, ["agents", 0, "controller"]),
+    (_edit_boolean_as_text, ["termination", "continue_on_aircraft_loss"]),
+    (_edit_controller_boolean_as_number, ["agents", 0, "controller"]),
+    (_edit_start_time_as_number, ["start_time_utc"]),
 ])
 def test_it_refuses_what_validate_refuses(validator, tmp_path, edit, path) -> None:
     doc = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())

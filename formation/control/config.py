@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Optional, Sequence, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
 from formation.errors import ConfigError
 from formation.interfaces import FlightLimits, PIDGains
@@ -36,6 +36,10 @@ DETACHED_N_ACTIONS = 2
 DETACHED_N_OBSERVATIONS = 4
 
 
+# Booleans are StrictBool: pydantic's bool also takes the texts "no", "off", "t" and the
+# numbers 0, 1, 1.0, mistakes in a file as a quoted number is one where a number belongs
+# (formation.scenario._check_numbers_are_numbers), and the JSON Schema says "type": "boolean".
+# YAML's true and false (and YAML 1.1's yes, no, on, off) are read as booleans.
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -65,7 +69,7 @@ class OrbitConfig(_Strict):
     the orbit airspeed to the orbit airspeed + ``blend_band_mps``.
     """
 
-    enabled: bool = True
+    enabled: StrictBool = True
     airspeed_margin_mps: float = Field(default=0.5, ge=0.0)
     turn_rate_fraction: float = Field(default=0.5, gt=0.0, le=1.0)
     blend_band_mps: float = Field(default=1.5, gt=0.0)
@@ -94,7 +98,7 @@ class _TrackingConfig(_Strict):
     # Algorithm 2's last branch reports a collision (z = 0) when the agent is within eps_p of the
     # *virtual* leader. True = the seed. False: 1/2 instead (the model's state 0 is about pairs
     # of agents); for scenarios whose agents must pass the reference point to reach their points.
-    reference_is_obstacle: bool = True
+    reference_is_obstacle: StrictBool = True
     # Project extension, 0 = the seed. Collision observation z = 0 also when the straight-line
     # closest approach to a neighbour (own inertial velocity, the neighbour's radio velocity)
     # within this horizon is <= eps_p. The seed's "distance <= eps_p now" fires ~0.4 s before
@@ -106,7 +110,7 @@ class _TrackingConfig(_Strict):
     # psi_r. In a turning formation the points off the reference track fly faster or slower
     # than v_r (v_r + omega_r x f_i) and on another course; without this the PIDs need a
     # standing error to supply the difference (sine_hybrid: 1.4 m).
-    feed_forward: bool = False
+    feed_forward: StrictBool = False
     # Project extension, 0 = off (the behaviour before it). With feed_forward, the speed
     # feed-forward becomes the *airspeed* that gives the point's ground velocity in the wind the
     # agent estimates, |v_point - w|, instead of the point's ground speed |v_point|: a head- or
@@ -157,7 +161,7 @@ class HybridControllerConfig(_TrackingConfig):
     # true: the Dec-POMDP keeps it while the threat's *horizontal* predicted closest approach is
     # still <= eps_p; the vertical separation the avoidance created does not count, because the
     # PIDs' altitude target (the formation point) would undo it while the pair still converges.
-    hold_until_clear: bool = False
+    hold_until_clear: StrictBool = False
 
 
 class DecPomdpControllerConfig(_Strict):
