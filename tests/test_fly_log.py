@@ -80,7 +80,9 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
 
 @pytest.mark.parametrize("extra, expected", [
     (["--live", "0"], "--live: serves the flight's log: give --log too"),
-    (["--log", "DIR"], "is a directory"),
+    # named --out, an option fly does not have
+    (["--log", "DIR"], "--log: is a directory"),
+    (["--log", ""], ".: --log: is a directory"),
 ])
 def test_bad_log_input_is_one_line_exit_2(tmp_path: Path, extra, expected) -> None:
     extra = [str(tmp_path) if e == "DIR" else e for e in extra]

@@ -341,14 +341,16 @@ def _inputs(loaded) -> list[tuple[Path, str]]:
     return files + airframe_inputs(load_airframe(name) for name in names)
 
 
-def check_outputs(loaded, log_path: Path | None, summary_path: Path | None) -> None:
+def check_outputs(loaded, log_path: Path | None, summary_path: Path | None, *,
+                  log_option: str = "--out") -> None:
     """Before flying: every output can be written where asked and replaces no input.
+    ``log_option``: the log's option as the messages name it (fly's is ``--log``).
 
     ``--out`` naming the scenario file used to overwrite it with the MCAP log, ``--summary``
     naming the log (or ``--out x.json``, whose default summary is x.json too) replaced the log
     by the summary, and a summary under a path whose parent is a file raised a traceback
     after the whole flight."""
-    outputs = [(p, opt) for p, opt in ((log_path, "--out"), (summary_path, "--summary"))
+    outputs = [(p, opt) for p, opt in ((log_path, log_option), (summary_path, "--summary"))
                if p is not None]
     for path, option in outputs:
         try:
@@ -366,10 +368,11 @@ def _check_output(loaded, path: Path, option: str) -> None:
     check_output_file(path, option, _inputs(loaded))
 
 
-def _prepare_outputs(log_path: Path | None, summary_path: Path | None) -> None:
+def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
+                     log_option: str = "--out") -> None:
     """Create the output folders and make sure the summary can be written, before flying,
     so an unwritable summary path is bad input now, not a traceback after the flight."""
-    for path, option in ((log_path, "--out"), (summary_path, "--summary")):
+    for path, option in ((log_path, log_option), (summary_path, "--summary")):
         if path is None:
             continue
         try:

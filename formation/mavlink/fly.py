@@ -279,7 +279,7 @@ class _Flight:
             raise ConfigError(f"{args.source_system} must be 1..255 and not an "
                               f"aircraft's id {self.ids}", field="--source-system")
         # a directory, a path under a file, or the scenario or a policy file it would replace
-        check_outputs(loaded, args.log, args.summary)
+        check_outputs(loaded, args.log, args.summary, log_option="--log")
         self.live = None
         if args.live is not None:
             from formation.live import check_listen, live_address
@@ -288,7 +288,7 @@ class _Flight:
                 raise ConfigError("serves the flight's log: give --log too", field="--live")
             self.live = check_listen(live_address(args.live))
         # and one it cannot write is found now, not after the whole flight
-        _prepare_outputs(args.log, args.summary)
+        _prepare_outputs(args.log, args.summary, log_option="--log")
         self.loaded = loaded
         self.log = None
         self._last_time_s = 0.0
