@@ -6,6 +6,8 @@ traceback, and nothing written (an existing log is left untouched).
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -138,6 +140,18 @@ def test_outputs_that_would_replace_an_input_or_cannot_be_written(case: str,
         else "--out"
     _assert_bad_input(proc, needle, option)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+@pytest.mark.parametrize("option", ["--out", "--summary"])
+def test_outputs_that_are_not_regular_files_are_refused(option: str, tmp_path: Path) -> None:
+    # each output is renamed over its path: the FIFO was replaced by the log or the summary
+    (tmp_path / "s.yaml").write_text(BASE)
+    os.mkfifo(tmp_path / "pipe")
+    proc = run_cli(["run", "s.yaml", "--duration", "1", "--no-progress", option, "pipe"],
+                   cwd=tmp_path)
+    _assert_bad_input(proc, f"pipe: {option}: exists and is not a regular file")
+    assert stat.S_ISFIFO((tmp_path / "pipe").lstat().st_mode)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe", "s.yaml"]
 
 
 def test_summary_may_not_replace_a_policy_file(tmp_path: Path) -> None:

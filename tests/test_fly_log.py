@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import signal
 import time
@@ -91,6 +92,79 @@ def test_bad_log_input_is_one_line_exit_2(tmp_path: Path, extra, expected) -> No
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
+
+
+def _read_only_folder(tmp_path: Path) -> Path:
+    """A folder this process cannot create files in: a mode 555 one, or for root (whom the
+    mode does not stop) sysfs's top, which refuses new files to everyone."""
+    if os.geteuid() != 0:
+        folder = tmp_path / "ro"
+        folder.mkdir(mode=0o555)
+        return folder
+    if not Path("/sys/kernel").is_dir():
+        pytest.skip("root, and no sysfs to be refused by")
+    return Path("/sys")
+
+
+BAD_LOG_PATHS = {
+    # the log is renamed over the path at the end: a device or a FIFO would be replaced (a
+    # FIFO stands for the device: a failing test must not replace the machine's /dev/null)
+    "a_fifo": lambda tmp: _fifo(tmp / "pipe"),
+    "under_a_file": lambda tmp: _file(tmp / "afile") / "f.mcap",
+    "in_a_read_only_folder": lambda tmp: _read_only_folder(tmp) / "new" / "f.mcap",
+    # the log is written as LOG.partial while flying
+    "its_partial_is_a_folder": lambda tmp: _folder(tmp / "f.mcap.partial").with_suffix(""),
+}
+
+
+def _fifo(path: Path) -> Path:
+    os.mkfifo(path)
+    return path
+
+
+def _file(path: Path) -> Path:
+    path.write_text("x")
+    return path
+
+
+def _folder(path: Path) -> Path:
+    path.mkdir()
+    return path
+
+
+@pytest.mark.parametrize("case", sorted(BAD_LOG_PATHS))
+def test_a_log_that_cannot_be_written_is_refused_before_waiting_for_telemetry(
+        tmp_path: Path, case: str) -> None:
+    """No aircraft answers: the bad --log was never told (exit 1, no telemetry), and with
+    aircraft it was told only once they had answered, the pilot waiting on the runway."""
+    log = BAD_LOG_PATHS[case](tmp_path)
+    before = _tree(tmp_path)
+    proc = run_cli(["fly", str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{free_udp_port()}",
+                    "--wait", "1", "--log", str(log)])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{log}: --log: " in lines[0], lines
+    assert "Traceback" not in proc.stderr and "no telemetry" not in proc.stdout
+    assert _tree(tmp_path) == before
+
+
+def test_a_flight_that_never_starts_makes_no_log_folder_and_keeps_the_old_log(
+        tmp_path: Path) -> None:
+    """The log's folder is made when the log is opened, once the aircraft answer: it was
+    made before waiting for them, and left behind, empty, when none did."""
+    old = _file(tmp_path / "old.mcap")
+    for log in (tmp_path / "new" / "deeper" / "f.mcap", old):
+        proc = run_cli(["fly", str(SCENARIO), "--mavlink",
+                        f"udpout:{LOOPBACK}:{free_udp_port()}", "--wait", "1", "--log",
+                        str(log)])
+        assert proc.returncode == 1 and "no telemetry" in proc.stdout, proc.stderr
+        assert _tree(tmp_path) == {"old.mcap": b"x"}
+
+
+def _tree(folder: Path) -> dict[str, bytes | None]:
+    """Every entry under ``folder``: a regular file's bytes, anything else None."""
+    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() and not p.is_symlink()
+            else None for p in folder.rglob("*")}
 
 
 def test_a_companion_that_falls_behind_flies_each_step_on_its_own_times_samples(

@@ -14,6 +14,7 @@ import copy
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
@@ -369,13 +370,22 @@ def _check_output(loaded, path: Path, option: str) -> None:
 
 
 def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
-                     log_option: str = "--out") -> None:
+                     log_option: str = "--out", log_opened_later: bool = False) -> None:
     """Create the output folders and make sure the summary can be written, before flying,
-    so an unwritable summary path is bad input now, not a traceback after the flight."""
-    for path, option in ((log_path, log_option), (summary_path, "--summary")):
+    so an unwritable summary path is bad input now, not a traceback after the flight.
+
+    ``log_opened_later``: the log is opened, and its folder made, only once the flight
+    starts (fly's, when the aircraft answer). Its path is checked now, so a bad one is not
+    found with the aircraft waiting, and nothing is made, so a flight that never starts
+    leaves no empty folder behind."""
+    outputs = ((log_path, log_option, log_opened_later), (summary_path, "--summary", False))
+    for path, option, later in outputs:
         if path is None:
             continue
         try:
+            if later:
+                _check_writable_later(path, option)
+                continue
             path.parent.mkdir(parents=True, exist_ok=True)
             if option == "--summary":
                 probe = path.with_name(path.name + ".partial")
@@ -385,6 +395,19 @@ def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
         except OSError as exc:
             raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(path),
                               field=option) from None
+
+
+def _check_writable_later(path: Path, option: str) -> None:
+    """That ``path`` (written as ``path.partial``, then renamed) can be written later.
+    check_outputs found the nearest existing folder above it to be a folder; the ones below
+    it would be this process's own, so what decides is whether a file can be added there."""
+    partial = path.with_name(path.name + ".partial")
+    if partial.exists() and not partial.is_file():  # a regular one is a leftover, replaced
+        raise ConfigError(f"{partial}, which the log is written as, is not a regular file",
+                          source=str(path), field=option)
+    folder = next((p for p in path.parents if p.exists()), Path("."))
+    with tempfile.TemporaryFile(dir=folder):  # O_TMPFILE where it can: not even a name
+        pass
 
 
 def _fmt(v, unit: str) -> str:

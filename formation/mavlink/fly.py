@@ -287,8 +287,9 @@ class _Flight:
             if args.log is None:
                 raise ConfigError("serves the flight's log: give --log too", field="--live")
             self.live = check_listen(live_address(args.live))
-        # and one it cannot write is found now, not after the whole flight
-        _prepare_outputs(args.log, args.summary, log_option="--log")
+        # and one it cannot write is found now, not after the whole flight; the log's folder
+        # is made when the log is opened, once the aircraft answer
+        _prepare_outputs(args.log, args.summary, log_option="--log", log_opened_later=True)
         self.loaded = loaded
         self.log = None
         self._last_time_s = 0.0
