@@ -782,18 +782,25 @@ class GridPoint:
     late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle faults
     inputs_sha256: str = ""               # of what its runs read (see sweep_identity)
     margins_m: tuple[tuple[str, float], ...] = ()  # eps_d_m ... eps_c_m, as the set flies them
+    # the level trims of its aircraft's starts, (TrimCache key, solution) each, found while
+    # checking them: handed to the workers, whose runs then skip the search
+    trims: tuple = ()
 
 
 def build_grid(loaded, overrides: list[Override],
-               airframes: dict[str, Any] | None = None) -> list[GridPoint]:
-    """Every combination of override values, each document validated like ``formation run``.
+               airframes: dict[str, Any] | None = None, *,
+               check_starts: bool = True) -> list[GridPoint]:
+    """Every combination of override values, each document validated like ``formation run``,
+    its aircraft's starts trimmed too (unless ``check_starts`` is False).
 
     ``airframes``: the sweep's loaded airframes by name, filled here (a new one if None)."""
+    from formation.fdm import TrimCache
     from formation.scenario import late_event_warnings, random_sources
 
     # One load per airframe for the whole grid: loading one (its gains.yaml parsed) was
     # 96 % of a point's inputs hash, once per agent of every point (200 points: 11.6 s).
     airframes = {} if airframes is None else airframes
+    trims, tried = TrimCache(), {}
     points = []
     for combo in itertools.product(*(o.values for o in overrides)):
         data = copy.deepcopy(loaded.doc.data)
@@ -802,14 +809,56 @@ def build_grid(loaded, overrides: list[Override],
         params = tuple((".".join(o.path), v) for o, v in zip(overrides, combo))
         try:
             new = validate_document(loaded, data, airframes)
+            found = _check_starts(new, airframes, trims, tried) if check_starts else ()
         except ConfigError as exc:
-            which = ", ".join(f"{k}={_short(v)}" for k, v in params) or "the scenario"
+            if not params:
+                raise
+            which = ", ".join(f"{k}={_short(v)}" for k, v in params)
             raise ConfigError(f"--set {which}: {exc}") from None
         points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
                                 tuple(late_event_warnings(new)),
                                 _inputs_sha256(new, airframes),
-                                tuple(new.scenario.formation.margins.model_dump().items())))
+                                tuple(new.scenario.formation.margins.model_dump().items()),
+                                found))
     return points
+
+
+def _check_starts(new, airframes: dict[str, Any], trims, tried: dict) -> tuple:
+    """Trim each aircraft's start of ``new`` as its run will: one that cannot (below the
+    stall speed, say) is bad input now, as ``formation run`` and ``validate`` have it. It was
+    found by every run of the set alone, each row an error, the sweep's exit 1, its table
+    written. Each distinct start is trimmed once (``tried``: by what the trim depends on,
+    to the TrimCache key found); the (key, solution) pairs of ``new``'s starts are returned."""
+    from formation.errors import TrimError
+    from formation.fdm import Aircraft
+    from formation.interfaces import GeodeticOrigin, InitialState
+    from formation.orchestrator import _aircraft_seed
+
+    sc = new.scenario
+    o = sc.origin
+    origin = GeodeticOrigin(o.latitude_deg, o.longitude_deg, o.altitude_msl_m)
+    found = []
+    for index, spec in enumerate(sc.agents):
+        i = spec.initial
+        start = InitialState(north_m=i.north_m, east_m=i.east_m, altitude_m=i.altitude_m,
+                             heading_rad=math.radians(i.heading_deg),
+                             airspeed_mps=i.airspeed_mps)
+        seed = _aircraft_seed(sc.seed, spec.id)
+        what = (spec.airframe, start, sc.rates.integration_hz, origin, seed)
+        if what not in tried:
+            aircraft = Aircraft(airframes[spec.airframe], agent_id=spec.id, origin=origin,
+                                integration_rate_hz=sc.rates.integration_hz, seed=seed)
+            key = aircraft._trim_key(start)
+            try:
+                aircraft.initialise(start, trim_cache=trims)
+            except TrimError as exc:
+                raise new.doc.error(f"agent {spec.id} cannot start here: {exc}",
+                                    ("agents", index, "initial")) from None
+            tried[what] = key
+        key = tried[what]
+        solution = trims.get(key)
+        found.append((key, solution))
+    return tuple(found)
 
 
 def _inputs_sha256(loaded, airframes: dict[str, Any]) -> str:
@@ -925,7 +974,7 @@ def make_jobs(loaded, grid: list[GridPoint], seeds: list[int],
                 "data": data, "lines": loaded.doc.lines, "source": loaded.doc.source,
                 "path": os.path.join(cwd, loaded.path),
                 "log_path": str(log_dir / f"run{run:04d}-seed{seed}.mcap") if log_dir else None,
-                "cwd": cwd,
+                "cwd": cwd, "trims": point.trims,
             })
     return jobs
 
@@ -975,8 +1024,10 @@ def run_one(job: dict) -> dict:
     # per run would only add its packing and unpacking to the total.
     # The worker's trims: its runs start their aircraft alike, and a cached trim flies the
     # same bytes (formation.fdm.TrimCache); on 3 s flights the trim search was 3/4 of a run.
-    sim = Simulation(loaded, log_path=partial, log_writer="inline",
-                     trim_cache=process_trim_cache())
+    trim_cache = process_trim_cache()
+    for key, solution in job.get("trims", ()):   # found by the sweep checking the starts
+        trim_cache.put(key, *solution)
+    sim = Simulation(loaded, log_path=partial, log_writer="inline", trim_cache=trim_cache)
     with held_signals():  # the parent's SIGTERM after a Ctrl-C must not cut off the rename
         try:
             result = sim.run()

@@ -113,18 +113,22 @@ def test_ray_gives_the_same_table_as_the_local_pool(local_sweep, tmp_path) -> No
 
 
 def test_failed_runs_are_rows_not_a_crashed_sweep(tmp_path) -> None:
+    from job_support import FAILS_IN_A_WORKER, scenario_failing_in_workers
+
     out = tmp_path / "fail"
     # agent 1 starts 5 m up with its engine failed: it hits the ground (aircraft_lost);
-    # at 4 m/s it cannot even be trimmed (an exception inside the worker: status error)
-    proc = run_job_cli("sweep", [str(SCENARIO), "--seeds", "1", "--set", "duration_s=8",
+    # flown by a controller that cannot be built in a worker: an exception inside the
+    # worker, status error
+    scenario = scenario_failing_in_workers(tmp_path, SCENARIO)
+    proc = run_job_cli("sweep", [str(scenario), "--seeds", "1", "--set", "duration_s=8",
                                  "--set", "agents.0.initial.altitude_m=5",
                                  "--set", "faults=[{type: engine_failure, agent: 1, start_s: 0}]",
-                                 "--set", "agents.0.initial.airspeed_mps=17,4",
+                                 "--set", f"agents.0.controller={{type: pid}},{FAILS_IN_A_WORKER}",
                                  "--workers", "2", "--no-progress", "--out", str(out)])
     assert proc.returncode == 1, proc.stderr
     rows, _ = _read(out)
     assert [r["status"] for r in rows] == ["aircraft_lost", "error"]
-    assert "cannot trim" in rows[1]["error"]
+    assert "only in the sweep's own process" in rows[1]["error"]
     assert float(rows[0]["sim_time_s"]) < 8.0
 
 
@@ -1255,3 +1259,50 @@ def test_the_table_records_the_identity_that_resume_compares(tmp_path) -> None:
         {"path": "duration_s", "values": [1]},
         {"path": "radio.latency_s", "values": [0.1]},
         {"path": "radio.range_m", "values": [1000.0, "inf"]}]
+
+
+@pytest.mark.parametrize("how", ["in_the_file", "in_a_set_value"])
+def test_a_start_no_aircraft_can_fly_is_bad_input_before_any_run(how, tmp_path) -> None:
+    """validate and run refuse a start below the stall speed (exit 2): the sweep flew every
+    run of it to fail alone, each row an error, its table written, exit 1."""
+    scenario = SCENARIO
+    args = ["--seeds", "2"]
+    if how == "in_the_file":
+        scenario = tmp_path / "stall.yaml"
+        scenario.write_text(SCENARIO.read_text().replace("airspeed_mps: 17.0",
+                                                         "airspeed_mps: 3.0"))
+    else:
+        args += ["--set", "agents.0.initial.airspeed_mps=17,3"]
+    out = tmp_path / "out"
+    proc = run_job_cli("sweep", [str(scenario), *args, "--no-progress", "--out", str(out)],
+                       cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, lines
+    assert "agents[0].initial: agent 1 cannot start here" in lines[0], lines[0]
+    assert "below the stall speed" in lines[0], lines[0]
+    assert how == "in_the_file" or "--set agents.0.initial.airspeed_mps=3: " in lines[0]
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == (
+        ["stall.yaml"] if how == "in_the_file" else [])
+
+
+def test_the_trims_found_checking_the_starts_are_the_workers_own() -> None:
+    """The sweep trims every start to check it; its workers then skip the search (~0.3 s an
+    aircraft, most of a short run's start) and fly what they flew without it."""
+    from formation.fdm import process_trim_cache
+    from formation.scenario import load_scenario
+    from formation.sweep import build_grid, make_jobs, parse_override, run_one
+
+    loaded = load_scenario(SCENARIO)
+    job = make_jobs(loaded, build_grid(loaded, [parse_override("duration_s=1")]), [1], None)[0]
+    assert len(job["trims"]) == 3 and all(solution for _, solution in job["trims"])
+    summaries = []
+    for trims in (job["trims"], ()):
+        process_trim_cache.cache_clear()   # a fresh worker's
+        summaries.append(run_one({**job, "trims": trims}))
+        cache = process_trim_cache()
+        assert (cache.hits, cache.misses) == ((3, 0) if trims else (0, 3))
+    process_trim_cache.cache_clear()
+    timing = ("wall_time_s", "realtime_factor")
+    with_trims, searched = ({k: v for k, v in s.items() if k not in timing} for s in summaries)
+    assert with_trims == searched

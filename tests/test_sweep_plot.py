@@ -244,11 +244,14 @@ def test_odd_set_values_are_drawn(grid_sweep, tmp_path, value) -> None:
 
 
 def test_a_sweep_of_runs_all_failed_is_drawn_without_warnings(tmp_path) -> None:
-    # a 4 m/s airspeed finds no trim: every run is status error, none has a value, and
-    # matplotlib warned on stderr of a legend with nothing in it
+    # every run is status error (a controller that cannot be built in a worker), none has a
+    # value, and matplotlib warned on stderr of a legend with nothing in it
+    from job_support import FAILS_IN_A_WORKER, scenario_failing_in_workers
+
     out = tmp_path / "failed"
-    proc = run_cli(["sweep", str(SCENARIO), "--seeds", "2", "--set", "duration_s=1",
-                    "--set", "agents.0.initial.airspeed_mps=4", "--no-progress",
+    scenario = scenario_failing_in_workers(tmp_path, SCENARIO)
+    proc = run_cli(["sweep", str(scenario), "--seeds", "2", "--set", "duration_s=1",
+                    "--set", f"agents.0.controller={FAILS_IN_A_WORKER}", "--no-progress",
                     "--out", str(out)])
     assert proc.returncode == 1, proc.stderr
     proc = run_cli(["plot", str(out)])
