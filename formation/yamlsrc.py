@@ -173,6 +173,8 @@ class _Builder:
 def load_yaml(path: str | Path) -> SourcedDocument:
     """Parse ``path``; raise ConfigError (file, line) for a missing file or bad syntax."""
     source = str(path)
+    if source == "":   # Path("") is the working folder: "is a directory", naming no file
+        raise ConfigError("an empty path, not a file", source="''")
     p = Path(path)
     try:
         with open(p, "rb") as f:

@@ -131,3 +131,21 @@ def test_a_pipe_given_as_the_log_is_named_as_such(command, tmp_path) -> None:
     os.mkfifo(fifo)
     proc = run_cli([command, str(fifo)], cwd=tmp_path)
     _one_line_exit_2(proc, str(fifo), "is not a regular file")
+
+
+@pytest.mark.parametrize("command", ["validate", "run", "sweep"])
+def test_an_empty_scenario_path_is_named(command, tmp_path) -> None:
+    """``validate ""`` said "is a directory, not a file", naming nothing."""
+    proc = run_cli([command, ""] + (["--seeds", "1"] if command == "sweep" else []),
+                   cwd=tmp_path)
+    _one_line_exit_2(proc, "'': an empty path, not a file")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_log_with_a_log_path_is_refused_not_ignored(tmp_path) -> None:
+    """``run --no-log --out x.mcap`` flew and wrote no log, the --out dropped without a
+    word (as --live with --no-log is refused)."""
+    proc = run_cli(["run", SCENARIO, "--duration", "1", "--no-log", "--out", "x.mcap"],
+                   cwd=tmp_path)
+    _one_line_exit_2(proc, "x.mcap: --out: names a log, and --no-log writes none")
+    assert list(tmp_path.iterdir()) == []

@@ -183,6 +183,9 @@ def execute(args: argparse.Namespace) -> int:
     if args.out is not None and (str(args.out) == "" or args.out.name in ("", ".", "..")):
         # before the summary's default name is made from it (a ValueError traceback)
         raise ConfigError("is a directory, not a file", source=str(args.out), field="--out")
+    if args.no_log and args.out is not None:   # it was dropped without a word
+        raise ConfigError("names a log, and --no-log writes none: leave one of them out",
+                          source=str(args.out), field="--out")
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
     summary_path = args.summary or (log_path.with_suffix(".json") if log_path else None)
