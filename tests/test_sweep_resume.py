@@ -56,7 +56,12 @@ def _killed_after(out: Path, rows: int, *, keep_logs: bool = False) -> None:
             time.sleep(0.02)
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-        assert not _live_in_group(proc.pid)
+        # a killed worker is not gone the instant its parent is reaped: on a loaded host
+        # one was seen still exiting (freeing its JSBSim instances) a moment later
+        deadline = time.monotonic() + 10
+        while _live_in_group(proc.pid):
+            assert time.monotonic() < deadline, _live_in_group(proc.pid)
+            time.sleep(0.02)
     assert not (out / "sweep.csv").exists() and 2 <= _journal_rows(out) < 6
 
 
