@@ -74,6 +74,19 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
         assert all(limits.airspeed_min_mps <= v <= limits.airspeed_max_mps
                    for v in a.get("cmd_airspeed_mps"))
         assert len(a.get("target_heading_deg")) == steps
+    # /fleet/state, whose min_separation_m and global_state the shipped layout plots: a
+    # flight log had none. From the aircraft's reported positions, a value a control step
+    # (the simulator's own /fleet/state is at its 10 Hz scene rate, on the same grid)
+    fleet = flight.fleet
+    assert len(fleet.get("min_separation_m")) == steps and set(fleet.values) == {
+        "time_s", "min_separation_m", "agents_alive", "global_state"}, fleet.values.keys()
+    assert set(fleet.get("agents_alive")) == {3.0}
+    sim_min = dict(zip((round(t, 3) for t in simulated.fleet.get("time_s")),
+                       simulated.fleet.get("min_separation_m")))
+    pairs = [(m, sim_min[round(t, 3)])
+             for t, m in zip(fleet.get("time_s"), fleet.get("min_separation_m"))
+             if round(t, 3) in sim_min]
+    assert len(pairs) >= steps // 2 and all(abs(a - b) < 0.05 for a, b in pairs), pairs[:5]
     proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5

@@ -17,6 +17,7 @@ recovers up to then.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -63,10 +64,18 @@ class CompanionLog:
     def step(self, time_s: float, states: Mapping[int, AgentState],
              estimates: Mapping[int, Estimate], commands: Mapping[int, Commands],
              targets: Mapping[int, FormationTargets], values: Mapping[int, Mapping[str, float]],
-             reference: ReferenceState) -> None:
-        """One control step: the aircraft commanded in it (``states``' keys)."""
-        self.log.log_tick(time_s, sorted(states), states, estimates, commands, targets, values,
-                          reference, scene=True)
+             heard: Mapping[int, bool], reference: ReferenceState) -> None:
+        """One control step: the aircraft commanded in it (``states``' keys). With
+        /fleet/state as a run logs it, from the aircraft's own reported positions (the
+        shipped layout plots its min_separation_m and global_state: empty for a flight).
+        ``heard``: whether each decoded another aircraft's telemetry in time to use it."""
+        ids = sorted(states)
+        points = [states[a].position_ned_m for a in ids]
+        gaps = [math.dist(p, q) for i, p in enumerate(points) for q in points[i + 1:]]
+        fleet = {"min_separation_m": min(gaps) if gaps else math.nan,
+                 "agents_alive": float(len(ids))}
+        self.log.log_tick(time_s, ids, states, estimates, commands, targets, values,
+                          reference, fleet, scene=True, heard=heard)
 
     def event(self, time_s: float, level: str, name: str, message: str) -> None:
         self.log.log_event(time_s, level, name, message)

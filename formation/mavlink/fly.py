@@ -670,7 +670,9 @@ class _Flight:
                     velocity_ned_mps=own[o.sysid][2]), positions)
         self.link.deliver(time_s)
         stale_s = self.sc.radio.stale_after_s
-        logged: tuple[dict, ...] = ({}, {}, {}, {}, {})  # states, estimates, commands, ...
+        # states, estimates, commands, targets, values, whether it heard another aircraft
+        logged: tuple[dict, ...] = ({}, {}, {}, {}, {}, {})
+        live_ids = {v.sysid for v in live}
         self._last_time_s = time_s
         for v in live:
             aid = v.sysid
@@ -739,7 +741,8 @@ class _Flight:
                 for record, value in zip(logged, (
                         _telemetry_state(s, time_s, self.origin), est, clipped, tg,
                         {**out.internals, "target_heading_deg": heading_deg,
-                         "target_accel_mps2": accel_mps2})):
+                         "target_accel_mps2": accel_mps2},
+                        any(m.sender_id in live_ids for m in neighbours))):
                     record[aid] = value
         self._log_step(time_s, logged, ref)
         self.steps += 1
