@@ -2,7 +2,7 @@
 
     python benchmarks/bench_decpomdp.py hybrid            # builder -> solved policy, N=3, h=2
     python benchmarks/bench_decpomdp.py scaling           # hybrid model, N = 2..5 agents
-    python benchmarks/bench_decpomdp.py problems          # published benchmark problems
+    python benchmarks/bench_decpomdp.py problems [--problems DIR]   # MADP's problems
     python benchmarks/bench_decpomdp.py seed              # the seed's two models, h = 2, 3
 
 Every measurement runs in a fresh subprocess so that wall time includes imports and model
@@ -140,7 +140,11 @@ def bench_scaling(args) -> list[dict]:
 
 def bench_problems(args) -> list[dict]:
     rows = []
-    root = "/work/shared/dpomdp"
+    root = args.problems
+    if not os.path.isdir(root):
+        print(f"bench_decpomdp: no folder of MADP problems at {root} (give --problems DIR, "
+              "or set FORMATION_SHARED to the folder holding dpomdp/)", file=sys.stderr)
+        raise SystemExit(2)
     print("| problem | γ | h | published | exact | exact s | nodes | DP-JESP (best of restarts) | DP-JESP s |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, g, hs, opts in PROBLEMS:
@@ -176,6 +180,16 @@ def bench_seed(args) -> list[dict]:
     return rows
 
 
+def _problems_dir() -> str:
+    """Where MADP's benchmark problems are, as the tests look for them (tests/conftest.py)."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for candidate in (os.environ.get("FORMATION_SHARED"), os.path.join(repo, "..", "shared"),
+                      "/work/shared"):
+        if candidate and os.path.isdir(os.path.join(candidate, "dpomdp")):
+            return os.path.join(candidate, "dpomdp")
+    return os.path.join(repo, "..", "shared", "dpomdp")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("what", nargs="?", default="hybrid", choices=("hybrid", "scaling", "problems", "seed"))
@@ -186,6 +200,9 @@ def main(argv=None) -> int:
     p.add_argument("--timeout", type=float, default=300.0)
     p.add_argument("--out", default=None, help="hybrid: write the exact policy here")
     p.add_argument("--json", default=None, help="also write all rows to this JSON file")
+    p.add_argument("--problems", default=_problems_dir(),
+                   help="problems: the folder of MADP's .dpomdp files (default "
+                        "$FORMATION_SHARED/dpomdp, else ../shared/dpomdp beside the repository)")
     args = p.parse_args(argv)
     if args.child is not None:
         print(json.dumps(_child(json.loads(args.child)), default=str))
