@@ -224,9 +224,9 @@ def test_nan_and_minus_inf_figures_read_back_from_both_files(tmp_path) -> None:
     assert float(cells["x"]) == float(doc["rows"][0]["x"]) == -math.inf
 
 
-def _live_in_group(pgid: int) -> list[int]:
-    """Processes of the group that still run (a zombie has ended; init reaps it later)."""
-    live = []
+def _processes() -> Iterator[tuple[int, list[str]]]:
+    """(pid, the fields of /proc/PID/stat after the command: state, ppid, pgrp, ...) of every
+    process there is (one that ended meanwhile is left out)."""
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -234,9 +234,12 @@ def _live_in_group(pgid: int) -> list[int]:
             fields = (entry / "stat").read_text().rpartition(")")[2].split()
         except OSError:
             continue
-        if int(fields[2]) == pgid and fields[0] != "Z":
-            live.append(int(entry.name))
-    return live
+        yield int(entry.name), fields
+
+
+def _live_in_group(pgid: int) -> list[int]:
+    """Processes of the group that still run (a zombie has ended; init reaps it later)."""
+    return [pid for pid, fields in _processes() if int(fields[2]) == pgid and fields[0] != "Z"]
 
 
 @contextlib.contextmanager

@@ -16,7 +16,7 @@ import pytest
 
 from conftest import SCENARIOS
 from job_support import run_job_cli
-from test_sweep import _live_in_group, _sweep_process
+from test_sweep import _live_in_group, _processes, _sweep_process
 
 SCENARIO = SCENARIOS / "sine_pid.yaml"
 JOURNAL = "sweep.journal.jsonl"
@@ -311,16 +311,14 @@ def test_a_kept_run_whose_log_was_deleted_is_flown_again(tmp_path) -> None:
 def _workers_of(pid: int) -> list[int]:
     """The local backend's worker processes of sweep ``pid`` (spawned: spawn_main)."""
     found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
+    for child, fields in _processes():
+        if int(fields[1]) != pid:
             continue
         try:
-            ppid = int((entry / "stat").read_text().rpartition(")")[2].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
-        except (OSError, IndexError, ValueError):
+            if b"spawn_main" in (Path("/proc") / str(child) / "cmdline").read_bytes():
+                found.append(child)
+        except OSError:
             continue
-        if ppid == pid and b"spawn_main" in cmdline:
-            found.append(int(entry.name))
     return found
 
 
