@@ -320,7 +320,7 @@ class Aircraft:
 
         ``trim_cache``: solutions found before in this process; an aircraft that starts as one
         did before skips the search and flies bit for bit the same (see :class:`TrimCache`)."""
-        key = self._trim_key(initial) if trim_cache is not None else None
+        key = self.trim_key(initial) if trim_cache is not None else None
         solution = trim_cache.get(key) if key is not None else None
         if solution is None:
             self._place(initial)
@@ -375,7 +375,7 @@ class Aircraft:
         self._fdm.run()
         self._fdm.resume_integration()
 
-    def _trim_key(self, initial: InitialState) -> tuple:
+    def trim_key(self, initial: InitialState) -> tuple:
         """Everything a level trim's solution and the state it leaves depend on."""
         from formation.provenance import airframe_files, files_sha256
 

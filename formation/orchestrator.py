@@ -201,7 +201,7 @@ class Simulation:
         spec = sc.agents[index]
         aircraft = Aircraft(airframe, agent_id=spec.id, origin=self.origin,
                             integration_rate_hz=r.integration_hz,
-                            seed=_aircraft_seed(sc.seed, spec.id),
+                            seed=aircraft_seed(sc.seed, spec.id),
                             wind_ned_mps=sc.environment.wind_ned_mps,
                             turbulence_severity=sc.environment.turbulence.severity)
         init = spec.initial
@@ -770,7 +770,7 @@ def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tup
     return lowest
 
 
-def _aircraft_seed(seed: int, agent_id: int) -> int:
+def aircraft_seed(seed: int, agent_id: int) -> int:
     # One per (seed, aircraft), so no two aircraft of any two runs feel the same gusts: 1009
     # and 7919 are coprime and ids differ by less than 1009 (MAX_AGENT_ID), so no two pairs
     # meet. Not reduced mod 2^31 - 1 for JSBSim's int seed (Aircraft does that for JSBSim):

@@ -832,7 +832,7 @@ def _check_starts(new, airframes: dict[str, Any], trims, tried: dict) -> tuple:
     from formation.errors import TrimError
     from formation.fdm import Aircraft
     from formation.interfaces import GeodeticOrigin, InitialState
-    from formation.orchestrator import _aircraft_seed
+    from formation.orchestrator import aircraft_seed
 
     sc = new.scenario
     o = sc.origin
@@ -843,12 +843,12 @@ def _check_starts(new, airframes: dict[str, Any], trims, tried: dict) -> tuple:
         start = InitialState(north_m=i.north_m, east_m=i.east_m, altitude_m=i.altitude_m,
                              heading_rad=math.radians(i.heading_deg),
                              airspeed_mps=i.airspeed_mps)
-        seed = _aircraft_seed(sc.seed, spec.id)
+        seed = aircraft_seed(sc.seed, spec.id)
         what = (spec.airframe, start, sc.rates.integration_hz, origin, seed)
         if what not in tried:
             aircraft = Aircraft(airframes[spec.airframe], agent_id=spec.id, origin=origin,
                                 integration_rate_hz=sc.rates.integration_hz, seed=seed)
-            key = aircraft._trim_key(start)
+            key = aircraft.trim_key(start)
             try:
                 aircraft.initialise(start, trim_cache=trims)
             except TrimError as exc:

@@ -356,20 +356,13 @@ def check_outputs(loaded, log_path: Path | None, summary_path: Path | None, *,
     after the whole flight."""
     outputs = [(p, opt) for p, opt in ((log_path, log_option), (summary_path, "--summary"))
                if p is not None]
+    inputs = _inputs(loaded) if outputs else []
     for path, option in outputs:
-        try:
-            _check_output(loaded, path, option)
-        except OSError as exc:  # e.g. a name too long: stat() itself fails
-            raise ConfigError(f"cannot use: {exc.strerror or exc}", source=str(path),
-                              field=option) from None
+        check_output_file(path, option, inputs)
     if len(outputs) == 2 and same_file(outputs[0][0], outputs[1][0]):
         raise ConfigError("the summary and the log would be the same file (give --summary "
                           "another path)",
                           source=str(summary_path), field="--summary")
-
-
-def _check_output(loaded, path: Path, option: str) -> None:
-    check_output_file(path, option, _inputs(loaded))
 
 
 def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
