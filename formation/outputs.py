@@ -8,6 +8,7 @@ names a folder, a device or a pipe (as root, ``run --out /dev/null`` replaced th
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -46,8 +47,6 @@ def _check(path: Path, option: str | None, inputs: Iterable[tuple[Path, str]]) -
 
 def same_file(a: Path, b: Path) -> bool:
     """Whether ``a`` and ``b`` name one file (through links and ``..`` too)."""
-    import os
-
     try:
         if a.exists() and b.exists():
             return os.path.samefile(a, b)

@@ -425,12 +425,17 @@ def random_sources(sc: Scenario) -> list[str]:
     return found
 
 
+def last_tick_time_s(sc: Scenario) -> float:
+    """The time of the run's last outer-loop tick (9.99 s of a 10 s run at 100 Hz)."""
+    hz = sc.rates.outer_loop_hz
+    return (int(round(sc.duration_s * hz)) - 1) / hz
+
+
 def late_events(sc: Scenario) -> list[tuple[tuple, str]]:
     """The faults and formation changes timed after the run's last tick, which the run never
     applies: ``(field path, what)`` each. A ``--duration`` or a sweep's ``duration_s`` shorter
     than the file's used to drop them without a word (a fault study of nothing)."""
-    hz = sc.rates.outer_loop_hz
-    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    last_tick_s = last_tick_time_s(sc)
     late = []
     for i, f in enumerate(sc.faults):
         if f.start_s > last_tick_s + 1e-9:
@@ -447,8 +452,7 @@ def unended_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     what)`` each. Such a fault lasts to the end of the flight, and no recovery from it is
     measured (a sweep scored its recovery "never", the worst, for a 40-70 s fault flown 45 s).
     Faults that never start are :func:`late_events`'."""
-    hz = sc.rates.outer_loop_hz
-    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    last_tick_s = last_tick_time_s(sc)
     return [(("faults", i, "end_s"), f"{f.type} for agent {f.agent} ends at {f.end_s:g} s")
             for i, f in enumerate(sc.faults)
             if getattr(f, "end_s", None) is not None and f.start_s <= last_tick_s + 1e-9
@@ -507,8 +511,7 @@ def late_event_warnings(loaded) -> list[str]:
     sc = loaded.scenario
     # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
     # a contradiction; a 10 s run at 100 Hz flies its last tick at 9.99 s
-    hz = sc.rates.outer_loop_hz
-    last_tick_s = (int(round(sc.duration_s * hz)) - 1) / hz
+    last_tick_s = last_tick_time_s(sc)
     lines = [str(loaded.doc.error(f"warning: {what} comes after the run's last tick "
                                   f"({last_tick_s:g} s of {sc.duration_s:g} s): it never happens",
                                   path))
