@@ -377,6 +377,23 @@ def test_a_stream_requested_mid_flight_goes_out_with_the_others_of_its_interval(
     assert [k for k in sent["ATTITUDE"] if k >= 23] == [30, 40, 50, 60], sent["ATTITUDE"]
 
 
+def test_the_fell_behind_warning_quotes_the_summarys_figure():
+    # The summary keeps the dropped time to 3 decimals and the warning printed it to 2 from
+    # the unrounded figure: 1.18496 s read "1.18 s" on stderr and 1.185 ("1.19") in the
+    # summary, a run's two accounts of one stall differing in the last digit.
+    from formation.commands.run import _fell_behind_line, _with_pacing
+    from formation.mavlink.pacing import RealtimePacer
+
+    pacer = RealtimePacer(1.0, 0.02)
+    assert _fell_behind_line(_with_pacing({}, pacer), pacer) is None  # kept pace
+    pacer.reanchors, pacer.behind_s = 1, 1.18496
+    summary = _with_pacing({}, pacer)
+    assert summary["realtime_behind_s"] == 1.185
+    line = _fell_behind_line(summary, pacer)
+    assert f"1 time(s), {summary['realtime_behind_s']:.2f} s in all" in line, line
+    assert _fell_behind_line({}, None) is None  # unpaced
+
+
 def test_a_paced_run_says_how_far_it_fell_behind_real_time(tmp_path):
     from test_user_controller_close import _wait_for
 

@@ -269,14 +269,9 @@ def execute(args: argparse.Namespace) -> int:
          f"min separation {_fmt(s['min_separation_m'], 'm')}, "
          f"join {_fmt(s['join_time_s'], 's')}, "
          f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}", sys.stdout)
-    if pacer is not None and pacer.reanchors:
-        # a host stall is invisible in the figures, yet a companion on its own clock flew
-        # against a reference that far ahead of these aircraft
-        _say(f"formation run: fell behind real time {pacer.reanchors} time(s), "
-             f"{pacer.behind_s:.2f} s in all (a stalled host?), and was paced on from "
-             f"there: the vehicles' clock is that far behind the wall clock (a companion "
-             f"on its own clock, fly --clock local, flew that far ahead of the aircraft)",
-             sys.stderr)
+    behind = _fell_behind_line(s, pacer)
+    if behind is not None:
+        _say(behind, sys.stderr)
     if log_path:
         _say(f"log: {log_path}", sys.stdout)
     if summary_path:
@@ -312,6 +307,20 @@ def _with_pacing(summary: dict, pacer) -> dict:
     if pacer is not None:
         summary["realtime_behind_s"] = round(pacer.behind_s, 3)
     return summary
+
+
+def _fell_behind_line(summary: dict, pacer) -> str | None:
+    """The warning of a paced run that re-anchored, or None. A host stall is invisible in
+    the figures, yet a companion on its own clock flew against a reference that far ahead
+    of these aircraft. It quotes the summary's figure, not the pacer's unrounded one, so
+    the two never disagree in the last digit."""
+    if pacer is None or not pacer.reanchors:
+        return None
+    return (f"formation run: fell behind real time {pacer.reanchors} time(s), "
+            f"{summary['realtime_behind_s']:.2f} s in all (a stalled host?), and was paced "
+            f"on from there: the vehicles' clock is that far behind the wall clock (a "
+            f"companion on its own clock, fly --clock local, flew that far ahead of the "
+            f"aircraft)")
 
 
 def _write_summary(summary_path: Path | None, summary: dict) -> None:
