@@ -114,6 +114,8 @@ class RunMetrics:
                 "decpomdp_takeover_times_s": s.takeovers_s,
             }
         ticks = sum(len(s.error_m) for s in self.agents.values())
+        gaps = angular_separations_deg(
+            {a: b for a, b in self.final_bearings_rad().items() if a not in lost})
         active = sum(s.decpomdp_ticks for s in self.agents.values())
         return {
             "min_separation_m": None if math.isinf(self.min_separation_m) else self.min_separation_m,
@@ -126,8 +128,10 @@ class RunMetrics:
                                                  for t in s.takeovers_s}),
             # of the agents still flying, like the steady-state error: a run that ends with a
             # loss has the lost aircraft's last position in its final tick
-            "final_angular_separations_deg": angular_separations_deg(
-                {a: b for a, b in self.final_bearings_rad().items() if a not in lost}),
+            "final_angular_separations_deg": gaps,
+            # the one angle figure a sweep can aggregate: the list's k-th gap is whichever
+            # pair follows the agent nearest north, a different pair from run to run
+            "final_min_angular_separation_deg": min(gaps) if gaps else None,
             "per_agent": per_agent,
         }
 

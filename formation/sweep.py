@@ -96,14 +96,17 @@ from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
 # the same seed (they would make the table backend-dependent); events are a log, not numbers.
 EXCLUDED_KEYS = ("wall_time_s", "realtime_factor", "events", "scenario", "seed", "status")
 # Figures where a lower value is the worse one (substring match on the dotted name).
-LOWER_IS_WORSE = ("separation_m", "separations_deg", "packets_received", "sim_time_s",
+LOWER_IS_WORSE = ("separation_m", "angular_separation_deg", "packets_received", "sim_time_s",
                   "agents_alive")
 # Larger sweeps are split by the caller: the job list, the table and sweep.json are held in
 # memory (100 000 runs of a 3-aircraft scenario make a sweep.json of some hundreds of MB)
 MAX_RUNS = 100_000
 # Figures that identify rather than measure, or that no value makes worse (packets sent
-# follow from the radio rate and the time flown): no median or worst.
-NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.sent")
+# follow from the radio rate and the time flown): no median or worst. The final gaps'
+# k-th column is a different pair of aircraft from run to run (bearing order), so its
+# median mixed them; final_min_angular_separation_deg is their aggregate.
+NOT_MEASURES = ("min_separation_pair", "min_separation_time_s", ".lost", "radio.sent",
+                "final_angular_separations_deg.")
 # A fault's own description in the summary (which fault, on whom, when): the scenario's
 # input, not a result; a grid over faults.0.start_s reported the latest start as "worst".
 FAULT_FIELDS = re.compile(r"faults\.\d+\.(index|agent|start_s|end_s)")

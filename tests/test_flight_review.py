@@ -137,6 +137,7 @@ def test_a_loss_that_ends_the_run(tmp_path: Path) -> None:
                                             for a in ("1", "2"))
     gaps = s["final_angular_separations_deg"]
     assert len(gaps) == 2 and abs(sum(gaps) - 360.0) < 1e-6
+    assert s["final_min_angular_separation_deg"] == min(gaps)
 
 
 def test_a_numerical_blow_up_is_a_lost_aircraft_not_a_traceback(tmp_path: Path) -> None:

@@ -92,6 +92,15 @@ def test_rows_one_per_run_in_grid_then_seed_order(local_sweep) -> None:
     assert doc["sweep"]["seeds"] == [1, 2] and not list(local_sweep.glob("*.partial"))
     # a count set by the radio rate is tabled but has no "worst"
     assert "radio.sent" not in stats and "radio.dropped" in stats
+    # the final gaps' k-th column is whichever pair follows the agent nearest north: tabled,
+    # but a median of it mixed pairs of aircraft; their smallest is the aggregate
+    for r in rows:
+        gaps = [float(r[f"final_angular_separations_deg.{k}"]) for k in range(3)]
+        assert float(r["final_min_angular_separation_deg"]) == min(gaps)
+    assert not [key for key in stats if key.startswith("final_angular_separations_deg")]
+    angle = stats["final_min_angular_separation_deg"]
+    assert angle["worse_is"] == "lower" and angle["worst"] == pytest.approx(
+        min(float(r["final_min_angular_separation_deg"]) for r in rows))
 
 
 def test_ray_gives_the_same_table_as_the_local_pool(local_sweep, tmp_path) -> None:
