@@ -158,10 +158,13 @@ def fault_effects(metrics: RunMetrics, faults: list, window_s: float = 10.0) -> 
     eps_d_m = metrics.eps_d_m
     out = []
     for index, f in enumerate(faults):
-        start = f.start_s
+        # A tick is at or after a time 1e-9 s early counting, as the fault schedule applies
+        # the event: k * dt lands just under a time (7.3999999 for 7.4 s at 60 Hz), and the
+        # tick the fault ended at counted as during it, its recovery a tick late (0.016667 s).
+        start = f.start_s - 1e-9
         end = getattr(f, "end_s", None)
         # an open-ended fault lasts to the end of the flight, its last tick included
-        end_eff = end if end is not None else math.inf
+        end_eff = end - 1e-9 if end is not None else math.inf
         agents = {}
         for aid, s in metrics.agents.items():
             before = [e for t, e in zip(s.times_s, s.error_m) if start - window_s <= t < start]
@@ -170,17 +173,17 @@ def fault_effects(metrics: RunMetrics, faults: list, window_s: float = 10.0) -> 
             threshold = _mean(before) + 1.0 if before else eps_d_m
             if end is not None:
                 for t, e in zip(s.times_s, s.error_m):
-                    if t < end:
+                    if t < end_eff:
                         continue
-                    if t < end + window_s:
+                    if t < end_eff + window_s:
                         after.append(e)
                     if recovery is None and e <= threshold:
-                        recovery = round(t - end, 6)
+                        recovery = round(max(0.0, t - end), 6)
             agents[str(aid)] = {
                 "mean_error_before_m": _mean(before), "mean_error_during_m": _mean(during),
                 "max_error_during_m": max(during) if during else None,
                 "mean_error_after_m": _mean(after), "recovery_time_s": recovery}
-        out.append({"index": index, "type": f.type, "agent": f.agent, "start_s": start,
+        out.append({"index": index, "type": f.type, "agent": f.agent, "start_s": f.start_s,
                     "end_s": end, "agents": agents})
     return out
 

@@ -157,3 +157,36 @@ def test_an_open_ended_fault_runs_to_the_last_tick(removed_late) -> None:
         assert fa["mean_error_during_m"] == pytest.approx(sum(during) / len(during), rel=1e-12)
         assert fa["max_error_during_m"] == pytest.approx(max(during), rel=1e-12)
         assert fa["mean_error_after_m"] is None and fa["recovery_time_s"] is None
+
+
+def test_a_fault_window_takes_the_ticks_its_events_act_at(tmp_path: Path) -> None:
+    """At 60 Hz the tick of 7.4 s is 444 * (1 / 60) = 7.3999999 s: the fault schedule ends the
+    fault there (1e-9 s early counting), and the log stamps that tick 7.4 s. Its figures used
+    to count that tick as during the fault and measure the recovery from the next one
+    (0.016667 s where the error was already back)."""
+    path = _variant(tmp_path, "gps60", (
+        ("duration_s: 100", "duration_s: 12"),
+        ("rates: {integration_hz: 500, outer_loop_hz: 100, radio_hz: 10, log_hz: 50, "
+         "scene_hz: 10}",
+         "rates: {integration_hz: 480, outer_loop_hz: 60, radio_hz: 10, log_hz: 60, "
+         "scene_hz: 10}")))
+    path.write_text(path.read_text() + (
+        "faults:\n  - {type: gps_degraded, agent: 1, start_s: 3.7, end_s: 7.4, sigma_m: 20.0}\n"))
+    summary, log = _fly(path)
+    series, _ = _series(log)
+    assert [e["time_s"] for e in summary["events"] if e["name"].startswith("fault_")] == [3.7, 7.4]
+    (fault,) = summary["faults"]
+    start_s, end_s = fault["start_s"], fault["end_s"]
+    for aid, rows in series.items():
+        fa = fault["agents"][str(aid)]
+        before = [e for t, _, e in rows if start_s - 10.0 <= t < start_s]
+        during = [e for t, _, e in rows if start_s <= t < end_s]
+        after = [e for t, _, e in rows if end_s <= t < end_s + 10.0]
+        threshold = sum(before) / len(before) + 1.0
+        recovery = next(round(t - end_s, 6) for t, _, e in rows if t >= end_s and e <= threshold)
+        assert len(during) == round((end_s - start_s) * 60)
+        assert fa["mean_error_before_m"] == pytest.approx(sum(before) / len(before), rel=1e-12)
+        assert fa["mean_error_during_m"] == pytest.approx(sum(during) / len(during), rel=1e-12)
+        assert fa["max_error_during_m"] == pytest.approx(max(during), rel=1e-12)
+        assert fa["mean_error_after_m"] == pytest.approx(sum(after) / len(after), rel=1e-12)
+        assert fa["recovery_time_s"] == recovery
