@@ -99,7 +99,12 @@ class RunMetrics:
         for aid, s in self.agents.items():
             n = len(s.error_m)
             if n == 0:
-                per_agent[str(aid)] = {"steady_state_error_m": None}
+                # lost at its first tick (removed at 0 s): the same keys as every agent's, so
+                # a script reading per_agent[id]["rms_error_m"] gets null, not a KeyError
+                per_agent[str(aid)] = {
+                    "steady_state_error_m": None, "max_error_last_quarter_m": None,
+                    "final_error_m": None, "rms_error_m": None,
+                    "decpomdp_active_fraction": None, "decpomdp_takeover_times_s": []}
                 continue
             tail = [e for t, e in zip(s.times_s, s.error_m) if t >= cutoff]
             mean_tail = sum(tail) / len(tail) if tail else None

@@ -190,3 +190,20 @@ def test_a_fault_window_takes_the_ticks_its_events_act_at(tmp_path: Path) -> Non
         assert fa["max_error_during_m"] == pytest.approx(max(during), rel=1e-12)
         assert fa["mean_error_after_m"] == pytest.approx(sum(after) / len(after), rel=1e-12)
         assert fa["recovery_time_s"] == recovery
+
+
+def test_an_agent_removed_at_the_start_has_every_figure_null(tmp_path: Path) -> None:
+    """Agent 3 removed at 0 s flies no tick: its per-agent record has the keys every agent's
+    has, null (its takeovers none), where it used to hold steady_state_error_m alone and a
+    script reading its rms_error_m failed with a KeyError."""
+    path = _variant(tmp_path, "removed0", (("duration_s: 100", "duration_s: 2"),))
+    path.write_text(path.read_text() + (
+        "faults:\n  - {type: agent_removed, agent: 3, start_s: 0.0}\n"
+        "termination: {continue_on_aircraft_loss: true}\n"))
+    summary, _ = _fly(path)
+    a1, a3 = summary["per_agent"]["1"], summary["per_agent"]["3"]
+    assert a3["lost"] == {"time_s": 0.0, "cause": "removed by scenario"}
+    assert set(a3) == set(a1)
+    assert a3["decpomdp_takeover_times_s"] == []
+    assert all(a3[k] is None for k in a1
+               if k not in ("lost", "radio_packets_received", "decpomdp_takeover_times_s"))
