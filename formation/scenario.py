@@ -503,10 +503,47 @@ def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     return idle
 
 
+def ineffective_faults(sc: Scenario) -> list[tuple[tuple, str]]:
+    """The GPS and lossy-radio faults that change nothing however they are flown: ``(field
+    path, what)`` each. A fault's value is the one in force, never better than the scenario's
+    own (README), so a gps_degraded sigma_m at or below sensors.gps.sigma_m (3 m written as
+    "3 m worse" on a 4 m GPS) or a radio_lossy loss_probability at or below
+    radio.loss_probability (0 on a perfect link) flew as no fault at all, without a word; so
+    did a GPS window holding no outer-loop tick (its start and end act at one tick). Radio
+    windows between broadcasts are :func:`idle_radio_faults`', late ones
+    :func:`late_events`'."""
+    hz = sc.rates.outer_loop_hz
+    n_ticks = int(round(sc.duration_s * hz))
+    gps, radio = sc.sensors.gps, sc.radio
+    found = []
+    for i, f in enumerate(sc.faults):
+        if f.type not in ("gps_degraded", "gps_dropout", "radio_lossy"):
+            continue
+        k0 = first_tick(f.start_s, hz)
+        if k0 >= n_ticks:
+            continue
+        what = f"{f.type} for agent {f.agent} from {f.start_s:g} s to {f.end_s:g} s"
+        if f.type == "gps_degraded" and f.sigma_m <= gps.sigma_m:
+            found.append((("faults", i, "sigma_m"),
+                          f"{what}: sigma_m {f.sigma_m:g} m is not above the GPS's own "
+                          f"(sensors.gps.sigma_m {gps.sigma_m:g} m), the sigma in force"))
+        elif f.type == "radio_lossy" and f.loss_probability <= radio.loss_probability:
+            found.append((("faults", i, "loss_probability"),
+                          f"{what}: loss_probability {f.loss_probability:g} is not above the "
+                          f"link's own (radio.loss_probability {radio.loss_probability:g}), "
+                          f"the loss in force"))
+        elif f.type != "radio_lossy" and first_tick(f.end_s, hz) <= k0:
+            found.append((("faults", i, "start_s"),
+                          f"{what} holds no outer-loop tick (outer_loop_hz {hz}: every "
+                          f"{1.0 / hz:g} s)"))
+    return found
+
+
 def late_event_warnings(loaded) -> list[str]:
     """One line per scheduled event that never acts, naming file, line and field: the late
-    ones (see :func:`late_events`) and the radio faults between broadcasts
-    (:func:`idle_radio_faults`); and one per fault the run never sees end
+    ones (see :func:`late_events`), the radio faults between broadcasts
+    (:func:`idle_radio_faults`) and the faults no worse than what is in force anyway
+    (:func:`ineffective_faults`); and one per fault the run never sees end
     (:func:`unended_faults`)."""
     sc = loaded.scenario
     # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
@@ -517,7 +554,7 @@ def late_event_warnings(loaded) -> list[str]:
                                   path))
              for path, what in late_events(sc)]
     lines += [str(loaded.doc.error(f"warning: {what}: it changes nothing", path))
-              for path, what in idle_radio_faults(sc)]
+              for path, what in idle_radio_faults(sc) + ineffective_faults(sc)]
     lines += [str(loaded.doc.error(f"warning: {what}, after the run's last tick "
                                   f"({last_tick_s:g} s of {sc.duration_s:g} s): it lasts to "
                                   f"the end, and no recovery from it is measured", path))

@@ -233,3 +233,38 @@ def test_a_loss_in_the_last_scene_period_is_drawn_at_the_end(tmp_path: Path) -> 
     assert scene_ns == end_ns == log.messages["/events"][0][0] + 10_080_000_000
     assert not any("uav3" in e["id"] for e in scene["entities"])
     assert "aircraft/uav3" in {d["id"] for d in scene["deletions"]}
+
+
+def test_faults_that_change_nothing_are_named(tmp_path: Path) -> None:
+    """A fault's value is the one in force, never better than the scenario's own: a
+    gps_degraded sigma at or below the GPS's, a radio_lossy probability at or below the link's
+    and a GPS window holding no outer-loop tick flew as no fault at all, without a word (as
+    radio windows between broadcasts did). Each is named, file, line and field; the faults
+    that do act are not."""
+    text = (SCENARIOS / "sine_pid.yaml").read_text()
+    text = text.replace("gps: {sigma_m: 0.0, bandwidth_hz: 5.0}", "gps: {sigma_m: 4.0}")
+    text = text.replace("radio: {loss_probability: 0.0,", "radio: {loss_probability: 0.2,")
+    assert "faults:" not in text and "sigma_m: 4.0}" in text and "loss_probability: 0.2" in text
+    text += ("faults:\n"
+             "  - {type: gps_degraded, agent: 1, start_s: 5.0, end_s: 6.0, sigma_m: 3.0}\n"
+             "  - {type: radio_lossy, agent: 2, start_s: 5.0, end_s: 6.0, loss_probability: 0.2}\n"
+             "  - {type: gps_dropout, agent: 3, start_s: 5.003, end_s: 5.007}\n"
+             "  - {type: gps_degraded, agent: 1, start_s: 7.0, end_s: 8.0, sigma_m: 4.5}\n"
+             "  - {type: radio_lossy, agent: 2, start_s: 7.0, end_s: 8.0, loss_probability: 0.3}\n"
+             "  - {type: gps_dropout, agent: 3, start_s: 7.003, end_s: 7.011}\n")
+    scenario = tmp_path / "noop.yaml"
+    scenario.write_text(text)
+    first = text.count("\n", 0, text.index("faults:\n")) + 2  # faults[0]'s line
+    proc = run_cli(["validate", str(scenario), "--duration", "10"])
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [
+        f"{scenario}:{first}: faults[0].sigma_m: warning: gps_degraded for agent 1 from 5 s to "
+        "6 s: sigma_m 3 m is not above the GPS's own (sensors.gps.sigma_m 4 m), the sigma in "
+        "force: it changes nothing",
+        f"{scenario}:{first + 1}: faults[1].loss_probability: warning: radio_lossy for agent 2 "
+        "from 5 s to 6 s: loss_probability 0.2 is not above the link's own "
+        "(radio.loss_probability 0.2), the loss in force: it changes nothing",
+        f"{scenario}:{first + 2}: faults[2].start_s: warning: gps_dropout for agent 3 from "
+        "5.003 s to 5.007 s holds no outer-loop tick (outer_loop_hz 100: every 0.01 s): it "
+        "changes nothing"], proc.stderr
