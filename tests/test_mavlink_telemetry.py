@@ -456,3 +456,24 @@ def test_the_pacer_keeps_the_wall_time_it_dropped():
     p.on_tick(snap(k + 1))
     assert p.reanchors == 1
     assert MAX_LAG_S + 0.3 - 0.05 <= p.behind_s <= MAX_LAG_S + 0.3 + 0.5, p.behind_s
+
+
+def test_a_dropout_nested_in_another_keeps_the_fix_lost_to_the_outer_end(tmp_path):
+    """gps_dropout windows on agent 1 from 1 to 4 s and from 2 to 3 s: the sensor dead-reckons
+    from 1 to 4 s (the open windows), and GPS_RAW_INT said a 3D fix again from the inner
+    window's end at 3 s, the fix the aircraft did not have."""
+    d = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    d["duration_s"] = 5.0
+    d["faults"] = [{"type": "gps_dropout", "agent": 1, "start_s": 1.0, "end_s": 4.0},
+                   {"type": "gps_dropout", "agent": 1, "start_s": 2.0, "end_s": 3.0}]
+    path = tmp_path / "nested.yaml"
+    path.write_text(yaml.safe_dump(d))
+    rc, stderr, msgs = ground_station_hears([str(path), "--realtime", "4", "--no-log",
+                                             "--no-progress"])
+    assert rc == 0, stderr
+    fixes = [(m.time_usec / 1e6, m.fix_type) for m in msgs
+             if m.get_srcSystem() == 1 and m.get_type() == "GPS_RAW_INT"]
+    assert sum(1.05 < t < 3.95 for t, _ in fixes) >= 20, fixes
+    assert all(f == mav.GPS_FIX_TYPE_NO_FIX for t, f in fixes if 1.05 < t < 3.95), fixes
+    assert all(f == mav.GPS_FIX_TYPE_3D_FIX for t, f in fixes if t < 0.95 or t > 4.05), fixes
+    assert any(t > 4.05 for t, _ in fixes)

@@ -46,6 +46,7 @@ DEFAULT_VEHICLES_WAIT_S = 30.0  # wall seconds for the first guided targets at t
 REALTIME_FACTOR_MIN, REALTIME_FACTOR_MAX = 0.001, 1000.0
 # Events carry no agent field; the orchestrator's messages name it as "agent N".
 _AGENT_IN_TEXT = re.compile(r"\bagent (\d+)\b")
+_FAULT_IN_TEXT = re.compile(r"^fault (\d+) ")
 
 
 class _Link:
@@ -151,6 +152,9 @@ class MavlinkTelemetry:
             for t, ids in zip(transports, carried)]
         self.start_wait_s = start_wait_s
         self._decpomdp_active: dict[int, bool] = {}
+        # agent -> the gps_dropout faults open on it: one nested in another must not give the
+        # fix back at its end while the sensor, which keeps the open windows, dead-reckons on
+        self._dropouts_open: dict[int, set[int]] = {}
         self._mode_seen = {aid: 0 for aid in self.guided}
         self._last_time_s = 0.0
 
@@ -175,16 +179,21 @@ class MavlinkTelemetry:
             return  # lines of a user's code for the log; the GCS has controller_failed's line
         m = _AGENT_IN_TEXT.search(message)
         agent = int(m.group(1)) if m else None
+        if name in ("fault_gps_dropout_start", "fault_gps_dropout_end") and agent is not None:
+            f = _FAULT_IN_TEXT.match(message)
+            open_now = self._dropouts_open.setdefault(agent, set())
+            if name.endswith("_start"):
+                open_now.add(int(f.group(1)) if f else -1)
+            else:
+                open_now.discard(int(f.group(1)) if f else -1)
         for link in self.links:
             for aid, v in link.vehicles.items():
                 if agent is not None and aid != agent:
                     continue
                 if name == "aircraft_lost":
                     v.lost = True
-                elif name == "fault_gps_dropout_start":
-                    v.gps_ok = False
-                elif name == "fault_gps_dropout_end":
-                    v.gps_ok = True
+                elif name in ("fault_gps_dropout_start", "fault_gps_dropout_end"):
+                    v.gps_ok = not self._dropouts_open[agent]
                 v.statustext(level, message)
             if name == "aircraft_lost":  # the last heartbeat says so at once
                 for aid, v in link.vehicles.items():
