@@ -238,6 +238,11 @@ def pydantic_error(doc: SourcedDocument, exc: Any) -> ConfigError:
                key=lambda i: (len(paths[i]), not _wrong_branch(errors[i]), -i))
     err, path = errors[best], paths[best]
     message = _message(err)
+    if err["type"] == "union_tag_not_found":
+        # a fault, profile or controller without its type: pydantic's "Unable to extract tag
+        # using discriminator 'type'" named neither the key missing nor a word a user writes
+        path = path + (str(err.get("ctx", {}).get("discriminator", "type")).strip("'\""),)
+        message = "required field is missing"
     typo = _misspelt(errors, paths, best)
     if typo is not None:
         err, path, message = typo

@@ -115,6 +115,13 @@ CASES = {
     "start_time_as_digits": (_mutate('start_time_utc: "2026-01-01T12:00:00Z"',
                                      'start_time_utc: "1767268800"'), 14,
                              "start_time_utc: expected an ISO 8601 date and time"),
+    # a typed mapping without its type read "Unable to extract tag using discriminator 'type'"
+    "fault_without_type": (BASE + "faults:\n  - {agent: 1, start_s: 1.0}\n", 46,
+                           "faults[0].type: required field is missing"),
+    "profile_without_type": (_mutate("{type: sine, amplitude", "{amplitude"), 20,
+                             "reference.turn_rate_rps.type: required field is missing"),
+    "controller_without_type": (_mutate("    controller: {type: pid}", "    controller: {}"),
+                                33, "agents[0].controller.type: required field is missing"),
 }
 
 
