@@ -393,6 +393,34 @@ def test_cli_unwritable_out_exit_2_and_nothing_left_behind(out, tmp_path):
     assert left == ["work", "work/sub"]
 
 
+def test_cli_out_in_a_folder_this_user_may_not_write_is_refused_before_the_solve(tmp_path):
+    """The folder was found unwritable only when the policy was saved: the solve ran (minutes
+    for an exact one) and its value was lost behind 'Permission denied'. Root writes any
+    folder: its capabilities are dropped."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    prefix = []
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:
+            pytest.skip("root, and no setpriv to drop the capability that writes any folder")
+        prefix = ["setpriv", "--bounding-set=-all", "--inh-caps=-all"]
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # brute force at h = 3 is refused by the solve itself: only a check made before it can
+    # name the folder
+    proc = subprocess.run([*prefix, sys.executable, "-m", "formation", "solve", TIGER,
+                           "--horizon", "3", "--solver", "brute-force",
+                           "--out", str(locked / "p.json")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    _one_line_exit_2(proc, "cannot write policy", "is not writable")
+    assert proc.stdout == "" and list(locked.iterdir()) == []
+
+
 def test_save_policy_into_a_directory_leaves_no_temp_file(tiger, tmp_path):
     result = exact(tiger, 2)
     for target in (tmp_path, tmp_path / "."):

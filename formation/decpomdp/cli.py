@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -119,6 +120,11 @@ def _check_out(out: Path, model_spec: str) -> None:
         if not out.parent.is_dir():
             raise ConfigError(f"cannot write policy: no such directory {str(out.parent)!r}",
                               source=str(out))
+        # the policy is written as a temp file beside it and renamed: unchecked, a folder this
+        # user may not write was found only after the solve, which was lost with its value
+        if not os.access(out.parent, os.W_OK | os.X_OK):
+            raise ConfigError(f"cannot write policy: the directory {str(out.parent)!r} is not "
+                              "writable", source=str(out))
     except OSError as exc:  # e.g. a name too long: stat() itself fails
         raise ConfigError(f"cannot write policy: {exc.strerror or exc}",
                           source=str(out)) from None
