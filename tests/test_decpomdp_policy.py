@@ -297,6 +297,22 @@ def test_cli_builder_agents_option(capsys):
         run_cli(["hybrid", "--agents", "5", "--horizon", "inf", "--solver", "stationary"], capsys)
 
 
+def test_cli_solves_a_factored_native_file_as_the_builder_model(tmp_path, capsys):
+    """save_native(hybrid_factored(5)) wrote a 15 kB file that solve refused: load_model
+    built T densely (6.84 GiB > 2 GiB) and the message pointed at load_native_factored, a
+    Python function. It is now solved on demand, as 'hybrid --agents 5' is."""
+    from formation.decpomdp.builders import hybrid_factored
+    from formation.decpomdp.dpomdp_io import save_native
+    path = save_native(hybrid_factored(5), tmp_path / "hybrid5.npz")
+    argv = ["--horizon", "2", "--solver", "dp-jesp", "--restarts", "2", "--json"]
+    _, out = run_cli([str(path), *argv], capsys)
+    from_file = json.loads(out)
+    _, out = run_cli(["hybrid", "--agents", "5", *argv], capsys)
+    built = json.loads(out)
+    assert from_file["n_agents"] == 5
+    assert from_file["value"] == built["value"] and from_file["restart_values"] == built["restart_values"]
+
+
 # ------------------------------------------------------------------ bad input through the real CLI
 def _one_line_exit_2(proc, *fragments):
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])

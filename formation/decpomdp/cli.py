@@ -85,6 +85,17 @@ def load_model_spec(spec: str, agents: int | None):
                          f"builder name: {', '.join(BUILDERS)}, sized with --agents N)",
                          source=spec)
     from formation.decpomdp import dpomdp_io
+    if path.suffix == ".npz":
+        # save_native(hybrid_factored(N)) keeps T factored; load_model builds it densely, which
+        # for N = 5 (6.84 GiB) was refused with a hint at a Python function, and for N = 4 held
+        # 272 MB: such a file is solved on demand from the size the builder's model is
+        try:
+            factored = dpomdp_io.load_native_factored(spec)
+        except ModelError:
+            factored = None   # a dense file, or a broken one: load_model says which
+        if factored is not None and len(factored.agent_names) >= ON_DEMAND_FROM:
+            from formation.decpomdp.ondemand import from_factored
+            return from_factored(factored)
     return dpomdp_io.load_model(spec)
 
 
