@@ -250,6 +250,18 @@ def test_cli_errors_are_config_errors(argv, exc, capsys):
         run_cli(argv, capsys)
 
 
+def test_cli_stationary_discount_one_given_is_not_blamed_on_the_file(capsys):
+    """recycling's discount is 0.9: --discount 1 was answered "recycling has 1.0; pass
+    --discount", sending the user to the option just given."""
+    with pytest.raises(ConfigError) as info:
+        run_cli([str(DPOMDP / "recycling.dpomdp"), "--horizon", "inf", "--solver", "stationary",
+                 "--discount", "1"], capsys)
+    assert "the discount given is 1.0" in info.value.message
+    assert "recycling has" not in info.value.message
+    with pytest.raises(ConfigError, match=r"\(dectiger has 1.0\); pass --discount"):
+        run_cli([TIGER, "--horizon", "inf", "--solver", "stationary"], capsys)
+
+
 def test_hybrid_policy_file_for_the_controller(tmp_path, capsys):
     """builder -> exact h=2 policy -> file -> per-agent executors, as the hybrid controller runs it."""
     from formation.decpomdp.builders import hybrid

@@ -84,8 +84,12 @@ def stationary(model: DecPOMDP, discount: float | None = None, restarts: int = 1
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     if g >= 1.0:
+        # an override is the user's own: "recycling has 1.0; pass --discount" answered
+        # --discount 1 on a file whose discount is 0.9
+        origin = (f"({model.name} has {g}); pass --discount" if discount is None
+                  else f"(the discount given is {g})")
         raise ConfigError(f"the infinite-horizon stationary policy needs a discount < 1 "
-                          f"({model.name} has {g}); pass --discount", field="discount")
+                          f"{origin}", field="discount")
     if initial not in ("optimise", "prior"):
         raise ConfigError(f"initial must be 'optimise' or 'prior', not {initial!r}", field="initial")
     if initial == "prior" and model.observation.shape[0] != 1:
