@@ -418,8 +418,10 @@ def test_cbg_children_above_the_threshold_are_capped():
 
 def test_exact_on_grid3x3corners_h4_stops_at_the_children_limit():
     m = load("Grid3x3corners")
-    with pytest.raises(SolverLimitError, match="children a search node may keep"):
+    with pytest.raises(SolverLimitError, match="children a search node may keep") as err:
         exact(m, 4)
+    # DP-JESP is beyond its limits there too: said in words, not "DP-JESP incumbent None"
+    assert "DP-JESP gave no incumbent" in str(err.value) and "None" not in str(err.value)
 
 
 def test_exact_box_pushing_h4_keeps_its_million_children():

@@ -727,8 +727,10 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
     except SolverLimitError as exc:
         # say what is known when the search cannot go on: the incumbent and the root bound
         bound = search.root_bound if math.isfinite(search.root_bound) else None
+        incumbent = (f"DP-JESP incumbent {lb}" if lb is not None
+                     else "DP-JESP gave no incumbent: beyond its limits")
         raise SolverLimitError(f"{exc.message}; exact search abandoned after {search.nodes} nodes "
-                               f"(DP-JESP incumbent {lb}, heuristic upper bound "
+                               f"({incumbent}, heuristic upper bound "
                                f"{bound if bound is not None else 'n/a'} with {search.heur.kind})",
                                field=exc.field) from None
     if search.best_policy is None:
