@@ -773,3 +773,36 @@ def test_options_left_empty_are_no_options(tmp_path: Path) -> None:
     scenario = _scenario(tmp_path, "echo.py:make", "null")
     proc = run_cli(["validate", str(scenario)])
     assert proc.returncode == 0, proc.stderr
+
+
+# Pops the nearest neighbour it is given, as a controller that handles one at a time would.
+POPS_NEIGHBOURS = '''
+import math
+from formation.interfaces import Commands, ControllerOutput
+
+class PopsNearest:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        initial.neighbours.clear()
+
+    def step(self, inp):
+        heard = len(inp.neighbours)
+        own = inp.own.position_ned_m
+        inp.neighbours.sort(key=lambda m: math.dist(m.position_ned_m, own))
+        if inp.neighbours:
+            inp.neighbours.pop(0)
+        return ControllerOutput(Commands(17.0, 0.0, 100.0), {"heard": heard})
+'''
+
+
+def test_a_controller_that_edits_its_neighbours_list_changes_no_later_tick(
+        tmp_path: Path) -> None:
+    """The radio's list of neighbours was handed to the controller itself: popping one of the
+    two each tick left it none on the next ticks (until the next broadcast), and the log's
+    fleet state, which reads the same list, was told the agents heard no one."""
+    (tmp_path / "pops.py").write_text(POPS_NEIGHBOURS)
+    log = _flown(_scenario(tmp_path, "pops.py:PopsNearest"), tmp_path / "pops.mcap")
+    for agent in (1, 2, 3):
+        assert set(_state_values(log, agent, "heard")) == {2.0}, agent

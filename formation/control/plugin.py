@@ -199,6 +199,15 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
     return controller
 
 
+def _own_neighbours(inp: ControllerInput) -> ControllerInput:
+    """``inp`` with a list of neighbours of its own. The radio hands out one list until a
+    packet changes it (and the log's observer reads it too): a controller that sorted it, or
+    popped the nearest, changed what it and the log were given on the next ticks (popping
+    one of two neighbours each tick left none, until the next broadcast)."""
+    return ControllerInput(inp.time_s, inp.dt_s, inp.agent_id, inp.own, inp.reference,
+                           inp.targets, list(inp.neighbours))
+
+
 def _raised(what: str, exc: BaseException) -> str:
     return f"{what} raised {type(exc).__name__}: {exc}"
 
@@ -232,7 +241,7 @@ class UserController:
     # the log left as .partial, and a GeneratorExit with the simulator's traceback.
     def reset(self, initial: ControllerInput) -> None:
         try:
-            self.inner.reset(initial)
+            self.inner.reset(_own_neighbours(initial))
         except KeyboardInterrupt:
             raise
         except BaseException as exc:
@@ -240,7 +249,7 @@ class UserController:
 
     def step(self, inp: ControllerInput) -> ControllerOutput:
         try:
-            out = self.inner.step(inp)
+            out = self.inner.step(_own_neighbours(inp))
         except KeyboardInterrupt:
             raise
         except BaseException as exc:
