@@ -550,6 +550,10 @@ from formation.interfaces import Commands, ControllerOutput
 class Gain:
     pass
 
+class Unprintable(Exception):
+    def __str__(self):
+        return f"{self.args[0]} at {self.args[1]}"  # raised with one argument: IndexError
+
 class FailsLater:
     def __init__(self, context, *, at_s=1.0, how="raise"):
         self.at_s, self.how = at_s, how
@@ -571,6 +575,8 @@ class FailsLater:
                 raise SystemExit(0)
             if self.how == "huge":
                 return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 10 ** 400})
+            if self.how == "unprintable":
+                raise Unprintable("what went wrong")
             return None
         return ControllerOutput(Commands(17.0, 0.0, 100.0), {"x": 1.0})
 '''
@@ -591,6 +597,9 @@ def _line_of(text: str, needle: str) -> int:
     # struct.error in the log writer's packing, with a traceback
     ("huge", "returned internals with a number no double holds ('x': int too large to "
              "convert to float)"),
+    # an exception whose __str__ raised: the simulator's traceback, the log left as .partial
+    ("unprintable", "raised Unprintable: <exception str() failed> at fails.py:{unprintable} "
+                    "in step"),
 ])
 def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
         tmp_path: Path, how: str, says: str) -> None:
@@ -602,7 +611,8 @@ def test_a_controller_failing_mid_flight_fails_the_flight_and_keeps_its_log(
     (tmp_path / "fails.py").write_text(FAILS_LATER)
     says = says.format(**{"raise": _line_of(FAILS_LATER, "1 / 0"),
                           "json": _line_of(FAILS_LATER, "json.loads("),
-                          "exit": _line_of(FAILS_LATER, "raise SystemExit(0)")})
+                          "exit": _line_of(FAILS_LATER, "raise SystemExit(0)"),
+                          "unprintable": _line_of(FAILS_LATER, "raise Unprintable(")})
     scenario = _scenario(tmp_path, "fails.py:FailsLater", f"{{how: {how}}}")
     out, summary = tmp_path / "f.mcap", tmp_path / "f.json"
     proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out),

@@ -209,7 +209,17 @@ def _own_neighbours(inp: ControllerInput) -> ControllerInput:
 
 
 def _raised(what: str, exc: BaseException) -> str:
-    return f"{what} raised {type(exc).__name__}: {exc}"
+    return f"{what} raised {type(exc).__name__}: {_message(exc)}"
+
+
+def _message(exc: BaseException) -> str:
+    """``str(exc)``, or Python's own words when the user's ``__str__`` raises: that second
+    exception left the simulator's traceback, and the log as .partial, in place of the
+    controller's failure."""
+    try:
+        return str(exc)
+    except Exception:  # noqa: BLE001 - whatever the user's __str__ raised
+        return "<exception str() failed>"
 
 
 class UserController:
@@ -319,7 +329,8 @@ class UserController:
                or [f for f, r in zip(frames, real) if not _library_file(r)] or frames)
         at = (f" at {_shown_path(own[-1].filename, code_dir)}:{own[-1].lineno} in "
               f"{own[-1].name}" if own else "")
-        what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        message = _message(exc)
+        what = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
         # The log keeps the traceback, so its paths are named as the file's own folder or
         # its import path names them, not where the lab's checkout happens to be: the same
         # scenario flown in two folders gave two logs, and shared logs showed home folders.
