@@ -32,7 +32,9 @@ def make_profile(spec: Profile) -> ProfileFn:
         values = [p[1] for p in spec.points]
 
         def piecewise(t: float) -> float:
-            if t <= times[0]:
+            # strictly before: a jump at the first time takes its value after at that time,
+            # as a jump between other points does (and a step), not a tick later
+            if t < times[0]:
                 return values[0]
             if t >= times[-1]:
                 return values[-1]

@@ -282,6 +282,23 @@ def test_the_logged_reference_is_the_profile_written(tmp_path) -> None:
         assert m["altitude_m"] == (104.0 if t >= 3.0 else 100.0), t
 
 
+def test_a_jump_at_a_profiles_first_point_is_flown_at_its_time(tmp_path) -> None:
+    """Two piecewise_linear points at one time jump there, as a steps profile's step does:
+    at the first point's time the value before was flown for one more tick (a jump at 1 s
+    between other points was taken at 1 s)."""
+    d = _sine_pid()
+    d["reference"]["speed_mps"] = {"type": "piecewise_linear",
+                                   "points": [[1.0, 16.0], [1.0, 18.0]]}
+    d["reference"]["altitude_m"] = {"type": "piecewise_linear",
+                                    "points": [[0.0, 100.0], [0.0, 102.0], [2.0, 102.0]]}
+    out = _fly(d, tmp_path / "jump", duration_s=2)
+    ref = [m for _, m in check_with_python_reader(out).messages["/reference/state"]]
+    for m in ref:
+        t = m["time_s"]
+        assert m["speed_mps"] == (18.0 if t >= 1.0 else 16.0), t
+        assert m["altitude_m"] == 102.0, t
+
+
 def test_the_log_says_what_it_was_made_from(tmp_path) -> None:
     """A log carried the scenario's name and seed only: after a re-solved policy, a
     `tune --write` or a --duration override nothing told which inputs made its figures. The
