@@ -172,6 +172,10 @@ class Simulation:
             self._faults = FaultSchedule(sc)
         self._ids = sorted(self.agents)
         self._alive = [self.agents[aid] for aid in self._ids]
+        # the fleet's points in scenario order, as ControllerContext.agent_ids and `fly` list
+        # them: sorted by id, a controller indexing them by its place in agent_ids was handed
+        # another agent's point whenever the file lists ids out of order
+        self._scenario_ids = agent_ids
         self._stale_after_s = sc.radio.stale_after_s
         self._stop_flag = StopFlag()
 
@@ -375,7 +379,7 @@ class Simulation:
         link.deliver(t)
         # 3. controllers, 4. commands
         eps_d, eps_p, eps_r, eps_c = self._eps
-        ids = self._ids
+        ids = self._scenario_ids
         all_main = tuple([main_pts[aid] for aid in ids])
         all_alt = tuple([alt_pts[aid] for aid in ids])
         stale_s = self._stale_after_s

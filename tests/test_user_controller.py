@@ -816,3 +816,38 @@ def test_a_controller_that_edits_its_neighbours_list_changes_no_later_tick(
     log = _flown(_scenario(tmp_path, "pops.py:PopsNearest"), tmp_path / "pops.mcap")
     for agent in (1, 2, 3):
         assert set(_state_values(log, agent, "heard")) == {2.0}, agent
+
+
+# Finds its own point among the fleet's by its place in context.agent_ids.
+FINDS_ITS_POINT = '''
+import math
+from formation.interfaces import Commands, ControllerOutput
+
+class FindsItsPoint:
+    def __init__(self, context):
+        self.index = context.agent_ids.index(context.agent_id)
+
+    def reset(self, initial):
+        pass
+
+    def step(self, inp):
+        mine = inp.targets.all_main_ned_m[self.index]
+        return ControllerOutput(Commands(17.0, 0.0, 100.0),
+                                {"off_own_point_m": math.dist(mine, inp.targets.main_ned_m)})
+'''
+
+
+def test_the_fleets_points_are_in_the_order_of_the_contexts_agent_ids(tmp_path: Path) -> None:
+    """ControllerContext.agent_ids is the fleet in scenario order (as `fly` lists the points
+    too), but `run` handed targets.all_main_ned_m sorted by id: with agent 2 listed first,
+    agents 1 and 2 each found the other's point at their place."""
+    import yaml
+
+    (tmp_path / "finds.py").write_text(FINDS_ITS_POINT)
+    doc = yaml.safe_load(_scenario(tmp_path, "finds.py:FindsItsPoint").read_text())
+    doc["agents"] = [doc["agents"][1], doc["agents"][0], doc["agents"][2]]
+    scenario = tmp_path / "reordered.yaml"
+    scenario.write_text(yaml.safe_dump(doc, sort_keys=False))
+    log = _flown(scenario, tmp_path / "reordered.mcap")
+    for agent in (1, 2, 3):
+        assert set(_state_values(log, agent, "off_own_point_m")) == {0.0}, agent
