@@ -8,6 +8,10 @@ error (plus the point's own turn), its airspeed closes the along-track distance 
 command is clipped to the airframe's limits here (the simulator and ``formation fly`` clip
 what they fly too, but a controller that knows its limits does not wind up against them).
 Neighbours (``inp.neighbours``) are not used: a controller that avoids them reads them there.
+The point's speed is its ground speed, flown as an airspeed: in a wind along the track the
+aircraft keeps an along-track lag of about the wind over ``k_speed_per_s`` (a 4 m/s headwind
+at 0.2 /s: 20 m behind its point, never joined); a controller for wind estimates it (e.g.
+``own.velocity_ned_mps`` less the airspeed along ``own.heading_rad``) or integrates the error.
 """
 
 from __future__ import annotations
