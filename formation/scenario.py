@@ -111,16 +111,17 @@ def profile_bounds(spec: Profile) -> tuple[float, float]:
         return float(spec), float(spec)
     if isinstance(spec, ConstantProfile):
         return spec.value, spec.value
-    if isinstance(spec, PiecewiseLinearProfile):
-        values = [v for _, v in spec.points]
-    elif isinstance(spec, SineProfile):
+    if isinstance(spec, SineProfile):
         values = [spec.offset - abs(spec.amplitude), spec.offset + abs(spec.amplitude)]
         if spec.start_s >= 0.0 and spec.before is not None:
             values.append(spec.before)
-    else:
-        values = [v for _, v in spec.steps]
-        if not spec.steps or spec.steps[0][0] > 0.0:
-            values.append(spec.initial)
+        return min(values), max(values)
+    from formation.reference import make_profile  # it imports this module
+
+    # The value at 0 and every point after: a point before 0 is never flown (a ramp from
+    # [-10 s, 0 m] to [10 s, 100 m] starts at 50 m, and was refused as reaching 0 m).
+    points = spec.points if isinstance(spec, PiecewiseLinearProfile) else spec.steps
+    values = [make_profile(spec)(0.0)] + [v for t, v in points if t > 0.0]
     return min(values), max(values)
 
 

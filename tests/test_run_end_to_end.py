@@ -299,6 +299,18 @@ def test_a_jump_at_a_profiles_first_point_is_flown_at_its_time(tmp_path) -> None
         assert m["altitude_m"] == 102.0, t
 
 
+def test_a_profile_point_before_0_s_is_not_taken_for_a_value_flown(tmp_path) -> None:
+    """A ramp through 0 s from a point before it starts at its value then: [-10 s, 0 m] to
+    [10 s, 100 m] flies 50 m at 0 s, and was refused as a reference reaching the ground."""
+    d = _sine_pid()
+    d["reference"]["altitude_m"] = {"type": "piecewise_linear",
+                                    "points": [[-10.0, 0.0], [10.0, 100.0]]}
+    out = _fly(d, tmp_path / "ramp", duration_s=1)
+    ref = [m for _, m in check_with_python_reader(out).messages["/reference/state"]]
+    assert ref[0]["time_s"] == 0.0 and ref[0]["altitude_m"] == 50.0
+    assert all(m["altitude_m"] == pytest.approx(50.0 + 5.0 * m["time_s"]) for m in ref)
+
+
 def test_the_log_says_what_it_was_made_from(tmp_path) -> None:
     """A log carried the scenario's name and seed only: after a re-solved policy, a
     `tune --write` or a --duration override nothing told which inputs made its figures. The
