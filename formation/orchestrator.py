@@ -684,23 +684,24 @@ def build_agent_controller(loaded: LoadedScenario, index: int, *,
 def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, float] | None:
     """The largest tan(bank) = V omega / g a coordinated turn of agent ``agent_id``'s point
     needs over the run, with its time (s), the point's speed (m/s) and the turn rate (rad/s);
-    None if the reference never turns. The point's speed is the reference's plus omega times
-    the agent's largest sideways offset (the outer side of the turn, in the reference frame;
-    a ned-frame offset does not turn with it). Still air: a wind moves the bank needed up or
+    None if the reference never turns. An offset (forward f, right s) turning with the
+    reference at omega moves at (v - omega s, omega f): its speed is taken with s on the outer
+    side of the turn, whichever way it turns, and the largest over the agent's offsets (a
+    ned-frame offset does not turn with it). Still air: a wind moves the bank needed up or
     down around the circle. Sampled at the outer-loop rate (at most 20,000 samples), so a
     sine's peak may fall between samples by a hair."""
     from formation.reference import make_profile
 
     speed, turn = make_profile(sc.reference.speed_mps), make_profile(sc.reference.turn_rate_rps)
-    side_m = 0.0
+    offsets_m = [(0.0, 0.0)]  # (forward, |right|)
     if sc.formation.frame == "reference":
-        sides = [o.main_m[1] for o in sc.formation.offsets if o.agent == agent_id]
-        sides += [o.alt_m[1] for o in sc.formation.offsets
-                  if o.agent == agent_id and o.alt_m is not None]
-        sides += [c.main_m[1] for c in sc.formation.changes if c.agent == agent_id]
-        sides += [c.alt_m[1] for c in sc.formation.changes
-                  if c.agent == agent_id and c.alt_m is not None]
-        side_m = max((abs(y) for y in sides), default=0.0)
+        points = [p for o in sc.formation.offsets if o.agent == agent_id
+                  for p in (o.main_m, o.alt_m) if p is not None]
+        points += [p for c in sc.formation.changes if c.agent == agent_id
+                   for p in (c.main_m, c.alt_m) if p is not None]
+        # a forward offset's own speed across the track (omega f) was left out: 15 m ahead at
+        # 0.3 rad/s is 4.5 m/s more than the check counted
+        offsets_m = [(p[0], abs(p[1])) for p in points] or offsets_m
     n = max(1, min(20000, int(sc.duration_s * sc.rates.outer_loop_hz)))
     worst = None
     for k in range(n + 1):
@@ -708,7 +709,8 @@ def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, fl
         w = turn(t)
         if w == 0.0:
             continue
-        v = speed(t) + abs(w) * side_m
+        v_ref = speed(t)
+        v = max(math.hypot(v_ref + abs(w) * side, w * fwd) for fwd, side in offsets_m)
         need = v * abs(w) / G_MPS2
         if worst is None or need > worst[0]:
             worst = (need, t, v, w)

@@ -66,6 +66,12 @@ CASES = {
     "turn_beyond_bank_limit": (_mutate("amplitude: 0.05, angular_frequency_rps",
                                        "amplitude: 0.45, angular_frequency_rps"), 20,
                                "reference.turn_rate_rps: the reference turns at 0.45 rad/s"),
+    # 0.307 rad/s needs 38.6 deg of bank at 17 + 0.307 x 15 m/s (a point 15 m to the outer
+    # side), under the 0.6 rad limit; the same point is 15 m behind, which adds 0.307 x 15 m/s
+    # across the track: 22.1 m/s, 40.5 deg, which the check did not count
+    "turn_beyond_bank_limit_offset_ahead": (
+        _mutate("amplitude: 0.05, angular_frequency_rps", "amplitude: 0.307, angular_frequency_rps"),
+        20, "reference.turn_rate_rps: the reference turns at 0.307 rad/s"),
     # a misspelt required key was reported as the real one missing, on its mapping's line
     "misspelt_required_key": (_mutate("    initial: {north_m: -15.0, east_m: 0.0, altitude_m: "
                                       "100.0, heading_deg: 0.0, airspeed_mps: 17.0}",
