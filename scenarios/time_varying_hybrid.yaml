@@ -11,7 +11,7 @@
 # RESULT with the seed's avoidance (current-distance z = 0, seed accelerations in the aircraft's
 # frame): the PIDs fly agents 1 and 3 on mirror-image paths through the same point; z = 0 comes
 # ~0.4 s before they meet and the actions cannot change the paths in that time: minimum
-# separation 0.2 m at 52.9 s (a collision). With the project's avoidance (the flags below,
+# separation 0.2 m at 52.6 s (a collision). With the project's avoidance (the flags below,
 # docs/controllers.md "Collision avoidance": 4 s predictive z = 0, threat-relative actions with
 # airframe-scaled accelerations, held until the horizontal closest approach is clear) z = 0
 # comes at 50.8 s, agent 1 climbs and speeds up, agent 3 descends and slows: minimum separation
