@@ -18,7 +18,7 @@
 # reference_is_obstacle: false, because the agents start behind their points and some pass the
 # virtual leader on the way: Algorithm 2's catch-all would call that a collision and hand agent 2
 # to the Dec-POMDP for nothing (measured on sine_hybrid.yaml: with this policy agent 2 then slowed
-# down next to the reference and came within 0.4 m of agent 1).
+# down next to the reference and came within 0.5 m of agent 1; seed avoidance, no feed-forward).
 name: sine_hybrid
 description: Seed sine reference (§4.2.2), hybrid controller, three ranger_ex
 duration_s: 100

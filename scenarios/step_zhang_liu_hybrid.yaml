@@ -21,7 +21,7 @@
 # agents start behind their points and some pass the virtual leader on the way: Algorithm 2's
 # catch-all would call that a collision and hand agent 2 to the Dec-POMDP for nothing (measured
 # on sine_hybrid.yaml: with this policy agent 2 then slowed down next to the reference and came
-# within 0.4 m of agent 1).
+# within 0.5 m of agent 1; seed avoidance, no feed-forward).
 name: step_zhang_liu_hybrid
 description: Step reference after Zhang & Liu (§4.2.4), speeds x1.6, hybrid controller
 duration_s: 800

@@ -23,7 +23,7 @@
 # agents start behind their points and some pass the virtual leader on the way: Algorithm 2's
 # catch-all would call that a collision and hand agent 2 to the Dec-POMDP for nothing (measured
 # on sine_hybrid.yaml: with this policy agent 2 then slowed down next to the reference and came
-# within 0.4 m of agent 1).
+# within 0.5 m of agent 1; seed avoidance, no feed-forward).
 name: time_varying_hybrid
 description: Seed time-varying formation (§4.2.3), agents 1 and 3 swap at 50 s, hybrid controller
 duration_s: 150
