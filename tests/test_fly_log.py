@@ -222,6 +222,8 @@ def _rows_are_the_simulators(flight, simulated, steps: int) -> None:
             assert d < 0.05, (aid, t, d)   # GLOBAL_POSITION_INT's 1e-7 deg and 1 mm
             # ATTITUDE and VFR_HUD of the same time, to their float32 precision; the heading's
             # rate comes from ATTITUDE's body rates (yawspeed alone reads it low in a bank)
+            # (the heading too, in the run's (-pi, pi]: the Heading plot overlays the two)
             for column, tol in (("roll_rad", 1e-6), ("pitch_rad", 1e-6),
+                                ("heading_rad", 1e-6), ("heading_deg", 1e-4),
                                 ("turn_rate_rps", 1e-6), ("airspeed_mps", 1e-4)):
                 assert abs(a.get(column)[i] - b.get(column)[j]) < tol, (aid, t, column)

@@ -54,7 +54,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
                               ControllerFailure)
-from formation.frames import geodetic_to_ned, heading_rate_from_body_rates, wrap_2pi
+from formation.frames import geodetic_to_ned, heading_rate_from_body_rates, wrap_2pi, wrap_pi
 from formation.interfaces import (AgentState, ControllerInput, Estimate, FormationTargets,
                                   RadioMessage)
 from formation.signals import StopFlag, signals_to_flag
@@ -1010,9 +1010,11 @@ def _telemetry_state(v: _Sample, time_s: float, origin):
     lat, lon = g.lat * 1e-7, g.lon * 1e-7
     n, e, _ = geodetic_to_ned(origin, lat, lon, g.alt * 1e-3)
     alt_m = g.relative_alt * 1e-3
+    # the heading in (-pi, pi], as a simulated run logs it: in [0, 2 pi) an aircraft flying
+    # north plotted 359.6 deg beside the reference's -0.4, jumping 0 <-> 360 on every wobble
     return AgentState(time_s=time_s, position_ned_m=(n, e, -alt_m),
                       velocity_ned_mps=(g.vx * 0.01, g.vy * 0.01, g.vz * 0.01),
-                      roll_rad=v.roll_rad, pitch_rad=v.pitch_rad, heading_rad=wrap_2pi(v.yaw_rad),
+                      roll_rad=v.roll_rad, pitch_rad=v.pitch_rad, heading_rad=wrap_pi(v.yaw_rad),
                       airspeed_mps=v.airspeed_mps,
                       turn_rate_rps=heading_rate_from_body_rates(v.roll_rad, v.pitch_rad,
                                                                  v.pitchspeed_rps,
