@@ -25,17 +25,18 @@ from test_mavlink_split import _stepped_enough, _wait
 SCENARIO = SCENARIOS / "sine_pid.yaml"
 
 
-def _fly_against_split_mode(tmp_path: Path, duration_s: int, *fly_extra: str):
+def _fly_against_split_mode(tmp_path: Path, duration_s: int, *fly_extra: str,
+                            scenario: Path = SCENARIO):
     """``formation run`` in split mode at --realtime 4 and a ``formation fly --log`` flying
     it, both for ``duration_s``: (their processes, the simulator's log, the flight's log);
     fly's summary goes to tmp_path / fly.json."""
     port = free_udp_port()
     sim_log, fly_log = tmp_path / "sim.mcap", tmp_path / "fly.mcap"
-    sim = formation_popen(["run", str(SCENARIO), "--duration", str(duration_s), "--vehicles",
+    sim = formation_popen(["run", str(scenario), "--duration", str(duration_s), "--vehicles",
                            f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
                            "--out", str(sim_log)])
     time.sleep(0.5)
-    fly = fly_popen([str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
+    fly = fly_popen([str(scenario), "--mavlink", f"udpout:{LOOPBACK}:{port}", "--duration",
                      str(duration_s), "--log", str(fly_log), "--summary",
                      str(tmp_path / "fly.json"), *fly_extra])
     return sim, fly, sim_log, fly_log
@@ -90,6 +91,30 @@ def test_a_flight_log_is_a_run_log_of_the_aircrafts_telemetry(tmp_path: Path) ->
     proc = run_cli(["plot", str(fly_log), "--out", str(tmp_path / "figs")])
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5
+
+
+def test_a_formation_change_is_an_event_at_the_time_of_its_step(tmp_path: Path) -> None:
+    """The step that applies a formation change logs it at its own time, as the simulator
+    logs the change: it was stamped at the step before (1.9 s for a change at 2.0 s, whose
+    text said t=2.0 s)."""
+    text = (SCENARIOS / "crossing_pid.yaml").read_text()
+    scenario = tmp_path / "early_changes.yaml"
+    scenario.write_text(text.replace("at_s: 40.0", "at_s: 1.0").replace("at_s: 70.0",
+                                                                         "at_s: 2.0"))
+    sim, fly, sim_log, fly_log = _fly_against_split_mode(tmp_path, 3, scenario=scenario)
+    (rc_fly, _, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+
+    def changes(path: Path) -> list[tuple[float, str]]:
+        log = mcap_check.check_with_python_reader(path)
+        start_ns = int(log.metadata["run"]["start_time_ns"])
+        return [((t - start_ns) / 1e9, m["message"]) for t, m in log.messages["/events"]
+                if m["name"] == "formation_change"]
+
+    simulated = changes(sim_log)
+    assert [t for t, _ in simulated] == [1.0, 2.0, 2.0]
+    # fly's text says the step's time too
+    assert changes(fly_log) == [(t, f"t={t:.1f} s: {text}") for t, text in simulated]
 
 
 @pytest.mark.parametrize("extra, expected", [

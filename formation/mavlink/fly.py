@@ -612,6 +612,9 @@ class _Flight:
                 self.link.apply_fault(f.agent, f.type, self._faults.open_windows(f.agent, f.type))
 
     def step(self, time_s: float, live: list[_Vehicle]) -> None:
+        # this step's time from here on: a formation change it applies is its event (stamped
+        # at the step before, 1.9 s for a change at 2.0 s that the simulator logs at 2.0)
+        self._last_time_s = time_s
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
         for text in self.geometry.apply_changes(time_s):
@@ -673,7 +676,6 @@ class _Flight:
         # states, estimates, commands, targets, values, whether it heard another aircraft
         logged: tuple[dict, ...] = ({}, {}, {}, {}, {}, {})
         live_ids = {v.sysid for v in live}
-        self._last_time_s = time_s
         for v in live:
             aid = v.sysid
             if aid not in self.controllers:
