@@ -117,6 +117,28 @@ def test_a_formation_change_is_an_event_at_the_time_of_its_step(tmp_path: Path) 
     assert changes(fly_log) == [(t, f"t={t:.1f} s: {text}") for t, text in simulated]
 
 
+def test_an_aircrafts_statustext_keeps_its_severity_in_the_events(tmp_path: Path) -> None:
+    """The simulator's aircraft announce its events by STATUSTEXT at the event's level (a
+    fault at WARNING); the flight log's /events kept the text but logged every one at INFO,
+    so a Log panel showing warnings and worse hid them (a real autopilot's CRITICALs too)."""
+    text = SCENARIO.read_text() + (
+        "faults:\n  - {type: radio_silent, agent: 2, start_s: 1.0, end_s: 2.0}\n")
+    scenario = tmp_path / "silent.yaml"
+    scenario.write_text(text)
+    sim, fly, sim_log, fly_log = _fly_against_split_mode(tmp_path, 3, scenario=scenario)
+    (rc_fly, _, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    simulated = {m["message"]: m["level"] for _, m in
+                 mcap_check.check_with_python_reader(sim_log).messages["/events"]}
+    told = [(m["message"].split(": ", 1)[1], m["level"]) for _, m in
+            mcap_check.check_with_python_reader(fly_log).messages["/events"]
+            if m["name"] == "statustext" and m["message"].startswith("aircraft 2: ")]
+    faults = [(text, level) for text, level in told if text.startswith("fault 0")]
+    # foxglove.Log levels: 2 INFO, 3 WARNING
+    assert [level for _, level in faults] == [simulated[t] for t, _ in faults] == [3, 3], (
+        told, simulated)
+
+
 @pytest.mark.parametrize("extra, expected", [
     (["--live", "0"], "--live: serves the flight's log: give --log too"),
     # named --out, an option fly does not have

@@ -503,7 +503,7 @@ class _Flight:
         elif kind == "TIMESYNC":
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
-            self._say(f"aircraft {sysid}: {m.text}", "statustext")
+            self._say(f"aircraft {sysid}: {m.text}", "statustext", _statustext_level(m.severity))
             if m.text == SIM_ENDED_TEXT:
                 v.sim_ended = True
             elif (end := _SIM_STATUS.fullmatch(m.text)) is not None:
@@ -1023,6 +1023,16 @@ def _telemetry_state(v: _Sample, time_s: float, origin):
                                                                  v.yawspeed_rps),
                       sideslip_rad=math.nan, altitude_m=alt_m, latitude_deg=lat,
                       longitude_deg=lon, throttle=v.throttle)
+
+
+def _statustext_level(severity: int) -> str:
+    """The /events level of a STATUSTEXT's MAV_SEVERITY: at INFO, every one, a warning or an
+    autopilot's CRITICAL was hidden from a Log panel showing warnings and worse."""
+    if severity <= mavlink.MAV_SEVERITY_ERROR:  # EMERGENCY, ALERT, CRITICAL, ERROR
+        return "error"
+    if severity == mavlink.MAV_SEVERITY_WARNING:
+        return "warning"
+    return "debug" if severity == mavlink.MAV_SEVERITY_DEBUG else "info"  # NOTICE, INFO
 
 
 def _mode_name(custom_mode: int) -> str:
