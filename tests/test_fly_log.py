@@ -139,6 +139,26 @@ def test_an_aircrafts_statustext_keeps_its_severity_in_the_events(tmp_path: Path
         told, simulated)
 
 
+def test_a_long_statustext_is_one_event_of_its_whole_text(tmp_path: Path) -> None:
+    """A STATUSTEXT over 50 characters comes as MAVLink 2 chunks sharing an id (the
+    simulator's aircraft announce a formation change so); the flight log gave each chunk an
+    event of its own: "...-> [-15.125, 10.125, -2.5]", then " m"."""
+    text = (SCENARIOS / "crossing_pid.yaml").read_text()
+    scenario = tmp_path / "long_text.yaml"
+    scenario.write_text(text.replace("at_s: 40.0, agent: 1, main_m: [-15.0, 0.0, 0.0]",
+                                     "at_s: 1.0, agent: 1, main_m: [-15.125, 10.125, -2.5]"))
+    sim, fly, sim_log, fly_log = _fly_against_split_mode(tmp_path, 2, scenario=scenario)
+    (rc_fly, _, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert (rc_sim, rc_fly) == (0, 0), (err_sim, err_fly)
+    # (the run's start and end, which fly may hear too, are not the change's)
+    told = [m["message"] for _, m in mcap_check.check_with_python_reader(fly_log)
+            .messages["/events"] if m["name"] == "statustext"
+            and not m["message"].startswith(("aircraft 1: scenario ", "aircraft 1: status "))
+            and m["message"].startswith("aircraft 1: ")]
+    whole = "aircraft 1: agent 1 formation point -> [-15.125, 10.125, -2.5] m"
+    assert len(whole) > 50 + len("aircraft 1: ") and told == [whole], told
+
+
 @pytest.mark.parametrize("extra, expected", [
     (["--live", "0"], "--live: serves the flight's log: give --log too"),
     # named --out, an option fly does not have

@@ -65,6 +65,7 @@ INTERVAL_RETRY_S = 1.0
 STEP_WAIT_WALL_S = 0.5  # vehicle clock: step anyway once a sample is this late
 MAX_EXTRAPOLATION_S = 0.5  # local clock: positions are carried forward by at most this
 STALE_SAMPLE_S = 1.0  # vehicle clock: positions this much older than the newest are not waited for
+STATUSTEXT_CHARS = 50  # a STATUSTEXT's text field: a longer text comes in chunks
 CLOCK_BACK_S = 1.0  # vehicle clock: a sample this much older than the last is a restarted clock
 TIMESYNC_WINDOW = 8  # round trips (~8 s) of which the fastest gives the clock offset
 # Two offsets agree within half their round trips plus this (clock resolution, drift over the
@@ -203,6 +204,7 @@ class _Vehicle:
     acks_to_us: int = 0  # its COMMAND_ACKs addressed to our system id, duplicates not counted
     recent_acks: list = field(default_factory=list)  # their bytes, newest last
     sim_ended: bool = False
+    text_pending: tuple | None = None  # a long STATUSTEXT's (id, severity, chunks) so far
     # (time_boot_ms [s], sample) of each telemetry message, oldest first; a VFR_HUD, which
     # has no time of its own, is stamped with the newest time heard before it (the simulator
     # sends each tick's GLOBAL_POSITION_INT, ATTITUDE and VFR_HUD in that order)
@@ -226,6 +228,26 @@ class _Vehicle:
     def keep_hud(self, m) -> None:
         self.hud_kept.append((max(self.gpi_time_s, self.attitude_time_s),
                               (m.airspeed, m.throttle / 100.0)))
+
+    def statustexts(self, m) -> list[tuple[str, int]]:
+        """The (text, severity) of each whole STATUSTEXT ``m`` completes. A text over 50
+        characters comes in MAVLink 2 chunks sharing an id, the last one shorter; one whose
+        last chunk never comes (lost, or a length a multiple of 50) is whole when the
+        aircraft's next text begins."""
+        done = []
+        msg_id = getattr(m, "id", 0)  # MAVLink 1 has no id: a text of one chunk
+        if self.text_pending is not None and self.text_pending[0] != msg_id:
+            done.append(("".join(self.text_pending[2]), self.text_pending[1]))
+            self.text_pending = None
+        if not msg_id:
+            return done + [(m.text, m.severity)]
+        if self.text_pending is None:
+            self.text_pending = (msg_id, m.severity, [])
+        self.text_pending[2].append(m.text)
+        if len(m.text) < STATUSTEXT_CHARS:
+            done.append(("".join(self.text_pending[2]), self.text_pending[1]))
+            self.text_pending = None
+        return done
 
     def sample_at(self, until_s: float) -> _Sample:
         """Of each message, the newest stamped before ``until_s`` (math.inf: the newest)."""
@@ -503,11 +525,12 @@ class _Flight:
         elif kind == "TIMESYNC":
             self._timesync_reply(v, m)
         elif kind == "STATUSTEXT":
-            self._say(f"aircraft {sysid}: {m.text}", "statustext", _statustext_level(m.severity))
-            if m.text == SIM_ENDED_TEXT:
-                v.sim_ended = True
-            elif (end := _SIM_STATUS.fullmatch(m.text)) is not None:
-                v.sim_status = (end.group(1), float(end.group(2)))
+            for text, severity in v.statustexts(m):
+                self._say(f"aircraft {sysid}: {text}", "statustext", _statustext_level(severity))
+                if text == SIM_ENDED_TEXT:
+                    v.sim_ended = True
+                elif (end := _SIM_STATUS.fullmatch(text)) is not None:
+                    v.sim_status = (end.group(1), float(end.group(2)))
 
     def heartbeat(self) -> None:
         """HEARTBEAT and a TIMESYNC request on every link, once a second."""
