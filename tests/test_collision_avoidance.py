@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from control_support import (LIMITS, SPEED_GAINS, TURN_GAINS, controller_input, estimate,
+from control_support import (LIMITS, SPEED_GAINS, TURN_GAINS, controller_input,
                              hybrid_action_index, reference, targets)
 from formation.control.config import HybridControllerConfig
 from formation.control.hybrid import HybridController
