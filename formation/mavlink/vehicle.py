@@ -191,9 +191,11 @@ class GuidedTargets:
 
     def _command(self, command: int, p: tuple, frame: int | None) -> int:
         lim = self.limits
+        # param1 is read as ArduPlane reads it, int(packet.param1): truncated, not rounded
+        # (0.7 is SPEED_TYPE_AIRSPEED there, 1.5 HEADING_TYPE_HEADING)
         p1, p2, p3 = p[0], p[1], p[2]
         if command == mavlink.MAV_CMD_GUIDED_CHANGE_SPEED:
-            if not _finite(p1, p2, p3) or int(round(p1)) != mavlink.SPEED_TYPE_AIRSPEED:
+            if not _finite(p1, p2, p3) or int(p1) != mavlink.SPEED_TYPE_AIRSPEED:
                 return _DENIED
             if not _f32(lim.airspeed_min_mps) <= p2 <= _f32(lim.airspeed_max_mps):
                 return _DENIED
@@ -201,13 +203,13 @@ class GuidedTargets:
             self.airspeed_accel_mps2 = abs(float(p3))
             return _ACCEPTED
         if command == mavlink.MAV_CMD_GUIDED_CHANGE_HEADING:
-            if not _finite(p1, p2, p3) or int(round(p1)) not in (
+            if not _finite(p1, p2, p3) or int(p1) not in (
                     mavlink.HEADING_TYPE_COURSE_OVER_GROUND, mavlink.HEADING_TYPE_HEADING):
                 return _DENIED
             if not 0.0 <= p2 < 360.0:
                 return _DENIED
             self.heading_rad = wrap_pi(math.radians(p2))
-            self.heading_is_course = int(round(p1)) == mavlink.HEADING_TYPE_COURSE_OVER_GROUND
+            self.heading_is_course = int(p1) == mavlink.HEADING_TYPE_COURSE_OVER_GROUND
             self.heading_accel_mps2 = max(float(p3), HEADING_ACCEL_FLOOR_MPS2)
             return _ACCEPTED
         # MAV_CMD_GUIDED_CHANGE_ALTITUDE; z is p[6]

@@ -1,0 +1,52 @@
+"""The simulated vehicle answers MAVLink bytes as ArduPlane does (GCS_Mavlink.cpp,
+GCS_Common.cpp): one SimVehicle in split mode, real encoded requests, its decoded answers.
+No sockets, no JSBSim: these are the field-level semantics a companion relies on."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from formation.airframe import load_airframe
+from formation.interfaces import GeodeticOrigin
+from formation.mavlink.vehicle import GuidedTargets, SimVehicle
+
+COMPANION = (250, 191)
+
+
+def _vehicle() -> SimVehicle:
+    limits = load_airframe("ranger_ex").gains.limits  # airspeed 13.5..22 m/s
+    guided = GuidedTargets(limits, origin_msl_m=400.0)
+    return SimVehicle(1, origin=GeodeticOrigin(47.0, 8.0, 400.0), limits=limits,
+                      start_time_unix_us=0, guided=guided, outer_dt_s=0.01)
+
+
+def _exchange(vehicle: SimVehicle, message) -> list:
+    """``message`` (a pymavlink message object) as bytes to the vehicle; its answers decoded."""
+    sender = mav.MAVLink(None, srcSystem=COMPANION[0], srcComponent=COMPANION[1])
+    (parsed,) = mav.MAVLink(None).parse_buffer(message.pack(sender))
+    vehicle.handle(parsed, 1.0)
+    parser = mav.MAVLink(None)
+    return [m for data in vehicle.take() for m in parser.parse_buffer(data) or []]
+
+
+def _command_int(vehicle: SimVehicle, command: int, p1: float, p2: float, p3: float,
+                 frame: int = mav.MAV_FRAME_GLOBAL, z: float = 0.0) -> int:
+    msg = mav.MAVLink_command_int_message(1, 1, frame, command, 0, 0, p1, p2, p3, 0.0, 0, 0, z)
+    (ack,) = [m for m in _exchange(vehicle, msg) if m.get_type() == "COMMAND_ACK"]
+    assert ack.command == command
+    return ack.result
+
+
+def test_guided_param1_is_truncated_as_arduplane_reads_it():
+    # ArduPlane: int(packet.param1), a float truncated. round() took 0.7 for groundspeed (1)
+    # and DENIED an airspeed ArduPlane accepts, and 1.5 for HEADING_TYPE_DEFAULT (2).
+    v = _vehicle()
+    speed, heading = mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_CMD_GUIDED_CHANGE_HEADING
+    assert _command_int(v, speed, 0.7, 16.0, 0.0) == mav.MAV_RESULT_ACCEPTED
+    assert v.guided.airspeed_mps == 16.0
+    assert _command_int(v, speed, 1.0, 16.0, 0.0) == mav.MAV_RESULT_DENIED  # groundspeed
+    assert _command_int(v, heading, 1.5, 90.0, 1.0) == mav.MAV_RESULT_ACCEPTED
+    assert not v.guided.heading_is_course
+    assert _command_int(v, heading, 0.6, 90.0, 1.0) == mav.MAV_RESULT_ACCEPTED
+    assert v.guided.heading_is_course  # int(0.6) = 0: HEADING_TYPE_COURSE_OVER_GROUND
+    assert _command_int(v, heading, 2.0, 90.0, 1.0) == mav.MAV_RESULT_DENIED
