@@ -50,3 +50,33 @@ def test_guided_param1_is_truncated_as_arduplane_reads_it():
     assert _command_int(v, heading, 0.6, 90.0, 1.0) == mav.MAV_RESULT_ACCEPTED
     assert v.guided.heading_is_course  # int(0.6) = 0: HEADING_TYPE_COURSE_OVER_GROUND
     assert _command_int(v, heading, 2.0, 90.0, 1.0) == mav.MAV_RESULT_DENIED
+
+
+def test_a_mode_change_needs_the_custom_mode_flag_and_set_mode_is_acknowledged():
+    # ArduPilot's _set_mode_common takes custom_mode only with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    # in the base mode (DO_SET_MODE param1, SET_MODE base_mode), else DENIED; and it answers
+    # SET_MODE, a message, with a COMMAND_ACK for command 11 (its message id). A companion
+    # that left the flag out was put in LOITER here and refused on the aircraft.
+    v = _vehicle()
+    flag = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def do_set_mode(base: float, mode: int) -> int:
+        msg = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, base, mode,
+                                               0, 0, 0, 0, 0)
+        (ack,) = [m for m in _exchange(v, msg) if m.get_type() == "COMMAND_ACK"]
+        return ack.result
+
+    def set_mode(base: int, mode: int) -> list:
+        return [(m.command, m.result) for m in _exchange(v, mav.MAVLink_set_mode_message(
+            1, base, mode)) if m.get_type() == "COMMAND_ACK"]
+
+    assert do_set_mode(0, mav.PLANE_MODE_LOITER) == mav.MAV_RESULT_DENIED
+    assert v.guided.mode == mav.PLANE_MODE_GUIDED
+    assert do_set_mode(flag, mav.PLANE_MODE_LOITER) == mav.MAV_RESULT_ACCEPTED
+    assert v.guided.mode == mav.PLANE_MODE_LOITER
+    assert set_mode(0, mav.PLANE_MODE_GUIDED) == [(mav.MAVLINK_MSG_ID_SET_MODE,
+                                                   mav.MAV_RESULT_DENIED)]
+    assert v.guided.mode == mav.PLANE_MODE_LOITER
+    assert set_mode(flag | mav.MAV_MODE_FLAG_SAFETY_ARMED, mav.PLANE_MODE_GUIDED) == [
+        (mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED)]
+    assert v.guided.mode == mav.PLANE_MODE_GUIDED

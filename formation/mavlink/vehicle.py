@@ -476,7 +476,11 @@ class SimVehicle:
                 mav.timesync_send(int(round(time_s * 1e9)), msg.ts1)
         elif kind == "SET_MODE":
             if addressed:
-                self._set_mode(int(msg.custom_mode), time_s)
+                # ArduPilot answers SET_MODE, a message, with a COMMAND_ACK whose command is
+                # the message's id (11)
+                result = self._set_mode(msg.base_mode, int(msg.custom_mode), time_s)
+                mav.command_ack_send(mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, src_sys,
+                                     src_comp)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(msg, kind, time_s, addressed)
         elif kind == "FILE_TRANSFER_PROTOCOL":
@@ -489,7 +493,11 @@ class SimVehicle:
         self.mav.param_value_send(name.encode(), float(self.params[name]),
                                   mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), index)
 
-    def _set_mode(self, custom_mode: int, time_s: float) -> int:
+    def _set_mode(self, base_mode: int, custom_mode: int, time_s: float) -> int:
+        # ArduPilot (_set_mode_common) takes custom_mode only when base_mode has
+        # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: without it the request is DENIED
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return _DENIED
         if self.guided is None or custom_mode not in (MODE_GUIDED, MODE_LOITER):
             return _DENIED
         self.guided.set_mode(custom_mode, time_s, "mode change requested")
@@ -528,8 +536,8 @@ class SimVehicle:
             self._ack(msg, self._set_interval(p[0], p[1]))
             return
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            ok = addressed and _finite(p[1])
-            self._ack(msg, self._set_mode(int(p[1]), time_s) if ok else _DENIED)
+            ok = addressed and _finite(p[0], p[1])
+            self._ack(msg, self._set_mode(int(p[0]), int(p[1]), time_s) if ok else _DENIED)
             return
         if cmd in (mavlink.MAV_CMD_GUIDED_CHANGE_SPEED, mavlink.MAV_CMD_GUIDED_CHANGE_HEADING,
                    mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE):
