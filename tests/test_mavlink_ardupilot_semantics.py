@@ -80,3 +80,14 @@ def test_a_mode_change_needs_the_custom_mode_flag_and_set_mode_is_acknowledged()
     assert set_mode(flag | mav.MAV_MODE_FLAG_SAFETY_ARMED, mav.PLANE_MODE_GUIDED) == [
         (mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED)]
     assert v.guided.mode == mav.PLANE_MODE_GUIDED
+
+
+def test_the_heartbeat_base_mode_is_arduplanes_in_guided():
+    # ArduPlane's base_mode() in GUIDED, armed, default STICK_MIXING (FBW): CUSTOM_MODE |
+    # GUIDED | STABILIZE | MANUAL_INPUT | SAFETY_ARMED = 217. MANUAL_INPUT was missing (153).
+    v = _vehicle()
+    v.send_message(mav.MAVLINK_MSG_ID_HEARTBEAT)
+    parser = mav.MAVLink(None)
+    (hb,) = [m for data in v.take() for m in parser.parse_buffer(data) or []]
+    assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    assert (hb.base_mode, hb.custom_mode) == (217, mav.PLANE_MODE_GUIDED)

@@ -373,8 +373,11 @@ class SimVehicle:
         mav = self.mav
         st, est = self._state, self._estimate
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            # ArduPlane's base_mode() in AUTO/GUIDED/LOITER; MANUAL_INPUT_ENABLED is its
+            # default STICK_MIXING (FBW) "pilot may override" bit, set in every mode but MANUAL
             base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED |
-                    mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
+                    mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED |
+                    mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
             if not self.lost:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             status = mavlink.MAV_STATE_FLIGHT_TERMINATION if self.lost else mavlink.MAV_STATE_ACTIVE
