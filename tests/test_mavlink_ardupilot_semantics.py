@@ -91,3 +91,22 @@ def test_the_heartbeat_base_mode_is_arduplanes_in_guided():
     (hb,) = [m for data in v.take() for m in parser.parse_buffer(data) or []]
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA)
     assert (hb.base_mode, hb.custom_mode) == (217, mav.PLANE_MODE_GUIDED)
+
+
+def test_a_long_statustext_of_a_multiple_of_50_characters_ends_with_a_null_chunk():
+    # MAVLink: "Any null character in the text field is taken to mean this was the last
+    # chunk". A 100-character text went as two full chunks, so a receiver (QGroundControl,
+    # fly) could not know it had ended until the aircraft's next text, or a timeout.
+    from formation.mavlink.fly import _Vehicle
+
+    v = _vehicle()
+    text = "formation change: " + "x" * 82
+    assert len(text) == 100
+    v.statustext("warning", text)
+    parser = mav.MAVLink(None)
+    chunks = [m for data in v.take() for m in parser.parse_buffer(data) or []]
+    assert [(m.chunk_seq, len(m.text)) for m in chunks] == [(0, 50), (1, 50), (2, 0)]
+    assert len({m.id for m in chunks}) == 1 and chunks[0].id != 0
+    companion = _Vehicle(1, 0)
+    done = [companion.statustexts(m) for m in chunks]
+    assert done == [[], [], [(text, mav.MAV_SEVERITY_WARNING)]]

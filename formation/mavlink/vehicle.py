@@ -440,6 +440,10 @@ class SimVehicle:
         n = STATUSTEXT_CHARS
         chunks = [raw[i:i + n] for i in range(0, len(raw), n)] or [b""]
         msg_id = 0
+        if len(chunks) > 1 and len(chunks[-1]) == n:
+            # "any null character in the text field is taken to mean this was the last
+            # chunk" (MAVLink): a text of a multiple of 50 ends with an empty one
+            chunks.append(b"")
         if len(chunks) > 1:
             self._statustext_id = self._statustext_id % 65535 + 1
             msg_id = self._statustext_id
