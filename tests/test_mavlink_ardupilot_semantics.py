@@ -110,3 +110,17 @@ def test_a_long_statustext_of_a_multiple_of_50_characters_ends_with_a_null_chunk
     companion = _Vehicle(1, 0)
     done = [companion.statustexts(m) for m in chunks]
     assert done == [[], [], [(text, mav.MAV_SEVERITY_WARNING)]]
+
+
+def test_a_command_for_another_component_is_not_the_autopilots():
+    # ArduPilot's routing processes a message locally only when its target_component is 0
+    # or the autopilot's (1); one for MAV_COMP_ID_CAMERA of the same system is forwarded, not
+    # acted on nor answered. The simulated autopilot took it as its own.
+    v = _vehicle()
+    for comp, expect in ((mav.MAV_COMP_ID_CAMERA, []), (0, [mav.MAV_RESULT_ACCEPTED])):
+        msg = mav.MAVLink_command_int_message(1, comp, mav.MAV_FRAME_GLOBAL,
+                                              mav.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0,
+                                              mav.SPEED_TYPE_AIRSPEED, 20.0, 0, 0, 0, 0, 0)
+        acks = [m.result for m in _exchange(v, msg) if m.get_type() == "COMMAND_ACK"]
+        assert acks == expect, comp
+        assert v.guided.airspeed_mps == (20.0 if expect else None)

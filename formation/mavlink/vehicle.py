@@ -453,6 +453,10 @@ class SimVehicle:
     # ------------------------------------------------------------------ requests
     def handle(self, msg, time_s: float) -> None:
         """React to one decoded message already known to be for us (or broadcast)."""
+        if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
+            # for another component of this system (a camera, a gimbal): ArduPilot's routing
+            # forwards it and its autopilot neither acts on it nor answers
+            return
         kind = msg.get_type()
         mav = self.mav
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
