@@ -145,7 +145,7 @@ def _jsbsim_trim(fdm: jsbsim.FGFDMExec, va_mps: float, altitude_m: float = 100.0
     except jsbsim.TrimFailureError as exc:
         raise TrimError(
             f"aerosonde: no level trim at {va_mps:.1f} m/s, {altitude_m:.0f} m "
-            f"(JSBSim: {exc}); the level-flight envelope is about 16.5-37 m/s") from exc
+            f"(JSBSim: {exc}); the level-flight envelope is about 15.7-36.7 m/s at this density") from exc
     return dict(alpha_rad=fdm["aero/alpha-rad"], elevator_rad=fdm["fcs/elevator-pos-rad"],
                 aileron_rad=fdm["fcs/left-aileron-pos-rad"], rudder_rad=fdm["fcs/rudder-pos-rad"],
                 throttle=fdm["fcs/throttle-pos-norm"])
@@ -228,8 +228,8 @@ def test_trims_across_envelope(fdm, va_mps):
 
 @pytest.mark.parametrize("va_mps, limit", [(14.0, "elevator"), (39.0, "throttle")])
 def test_trim_fails_clearly_outside_envelope(fdm, va_mps, limit, capfd):
-    # below ~16.3 m/s the +/-30 deg elevator cannot hold the needed alpha (qdot); above
-    # ~37 m/s full throttle cannot balance drag (udot): the propeller nears zero thrust
+    # below ~15.7 m/s the +/-30 deg elevator cannot hold the needed alpha (qdot); above
+    # ~36.7 m/s full throttle cannot balance drag (udot): the propeller nears zero thrust
     capfd.readouterr()
     with pytest.raises(TrimError, match=rf"no level trim at {va_mps:.1f} m/s.*envelope"):
         _jsbsim_trim(fdm, va_mps)
