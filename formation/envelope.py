@@ -189,7 +189,10 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
     turn_airframe = load_airframe(airframe.name, root=airframe.root, gain_overrides={
         **airframe.gains.inner_loop, "bank_max_rad": TURN_TEST_BANK_LIMIT_RAD})
     v_turn = cruise_guess
-    lo, hi, bank_lo = 0.0, 2.0 * 9.80665 / v_turn, 0.0
+    # the search's top above what the lifted bank limit allows (g tan(75 deg) / V, and a
+    # margin for the bank held a little past it): 2 g / V capped the bank at atan(2) =
+    # 63.4 deg, and an airframe that sustains more was printed at that cap as its limit
+    lo, hi, bank_lo = 0.0, 1.1 * 9.80665 * math.tan(TURN_TEST_BANK_LIMIT_RAD) / v_turn, 0.0
     lost_hi = None      # why the aircraft was lost at the smallest failing command, if it was
     while hi - lo > TURN_RESOLUTION_RPS:
         mid = 0.5 * (lo + hi)

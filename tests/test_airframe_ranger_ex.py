@@ -269,6 +269,20 @@ def test_envelope_of_an_airframe_lost_in_every_turn_test_gives_no_turn_rate(tmp_
     assert "rad/s" not in row and "aircraft lost (" in row and "every turn test" in row, row
 
 
+def test_envelope_turn_rate_is_not_capped_below_the_lifted_bank_limit(tmp_path):
+    """The turn bisection searched 0..2 g/V, i.e. banks up to atan(2) = 63.4 deg, while the
+    test lifts the bank limit to 75 deg "so the airframe sets the limit": at a 22 m/s cruise
+    the Ranger sustains 0.95 rad/s (65 deg), and the envelope printed the search's top,
+    0.888 rad/s, as the airframe's maximum."""
+    from formation.envelope import compute_envelope
+
+    root = _ranger_ex_copy(tmp_path, cruise_airspeed_mps="22.0", airspeed_max_mps="24.0")
+    env = compute_envelope(load_airframe("ranger_ex", root=root))
+    assert env.turn_test_airspeed_mps == 22.0
+    assert env.max_turn_rate_rps > 2.0 * 9.80665 / 22.0 + 0.02, env.max_turn_rate_rps
+    assert env.max_turn_bank_deg > 64.0, env.max_turn_bank_deg
+
+
 def test_envelope_checks_every_airframe_name_before_computing_any(capsys):
     """`formation envelope ranger_ex typo` computed and printed ranger_ex's envelope, then
     reported the unknown name: bad input must be refused before anything is flown or printed."""
