@@ -616,8 +616,8 @@ def build_agent_controller(loaded: LoadedScenario, index: int, *,
     # holds at most g tan(bank_max) / V. A reference within the first but not the second at its
     # speed flew off its points with no word why.
     bank_max_rad = gains.inner_loop.get("bank_max_rad")
+    need, fastest = _steepest_turn(sc, spec.id)
     if bank_max_rad is not None and 0.0 < bank_max_rad < math.pi / 2.0:
-        need = _steepest_turn(sc, spec.id)
         if need is not None and need[0] > math.tan(bank_max_rad):
             _, t_s, v_mps, w_rps = need
             raise loaded.doc.error(
@@ -639,6 +639,16 @@ def build_agent_controller(loaded: LoadedScenario, index: int, *,
             f"{spec.airframe} can ({gains.limits.airspeed_max_mps:g} m/s, its "
             f"limits.airspeed_max_mps, + {wind_mps:g} m/s of wind{hint})",
             ("reference", "speed_mps"))
+    # ... and a point on the outer side of a turn, which flies faster than the reference: 21
+    # m/s turning at 0.2 rad/s puts a point 15 m aside at 24 m/s, past a 22 m/s airframe, and
+    # only the reference's own speed was checked
+    if fastest is not None and fastest[0] > gains.limits.airspeed_max_mps + wind_mps:
+        v_mps, t_s, w_rps = fastest
+        raise loaded.doc.error(
+            f"the reference turns at {abs(w_rps):.3g} rad/s at t = {t_s:g} s, which moves agent "
+            f"{spec.id}'s point at {v_mps:.3g} m/s, faster than its {spec.airframe} can "
+            f"({gains.limits.airspeed_max_mps:g} m/s, its limits.airspeed_max_mps, + "
+            f"{wind_mps:g} m/s of wind)", ("reference", "turn_rate_rps"))
     # ... and below the airframe's floor: every controller clips its altitude command up to
     # limits.altitude_min_m, so a reference under it flew at the floor, not at the height
     # written, without a word. A start below the floor is left alone: it is flown as written
@@ -681,10 +691,13 @@ def build_agent_controller(loaded: LoadedScenario, index: int, *,
     return airframe, controller
 
 
-def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, float] | None:
+def _steepest_turn(sc: Scenario, agent_id: int
+                   ) -> tuple[tuple[float, float, float, float] | None,
+                              tuple[float, float, float] | None]:
     """The largest tan(bank) = V omega / g a coordinated turn of agent ``agent_id``'s point
     needs over the run, with its time (s), the point's speed (m/s) and the turn rate (rad/s);
-    None if the reference never turns. An offset (forward f, right s) turning with the
+    and the point's largest speed in a turn (m/s), with its time and turn rate; (None, None)
+    if the reference never turns. An offset (forward f, right s) turning with the
     reference at omega moves at (v - omega s, omega f): its speed is taken with s on the outer
     side of the turn, whichever way it turns, and the largest over the agent's offsets (a
     ned-frame offset does not turn with it). Still air: a wind moves the bank needed up or
@@ -703,7 +716,7 @@ def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, fl
         # 0.3 rad/s is 4.5 m/s more than the check counted
         offsets_m = [(p[0], abs(p[1])) for p in points] or offsets_m
     n = max(1, min(20000, int(sc.duration_s * sc.rates.outer_loop_hz)))
-    worst = None
+    worst = fastest = None
     for k in range(n + 1):
         t = sc.duration_s * k / n
         w = turn(t)
@@ -714,7 +727,9 @@ def _steepest_turn(sc: Scenario, agent_id: int) -> tuple[float, float, float, fl
         need = v * abs(w) / G_MPS2
         if worst is None or need > worst[0]:
             worst = (need, t, v, w)
-    return worst
+        if fastest is None or v > fastest[0]:
+            fastest = (v, t, w)
+    return worst, fastest
 
 
 def _lowest_point(sc: Scenario, agent_id: int) -> tuple[float, float, float, tuple] | None:

@@ -72,6 +72,13 @@ CASES = {
     "turn_beyond_bank_limit_offset_ahead": (
         _mutate("amplitude: 0.05, angular_frequency_rps", "amplitude: 0.307, angular_frequency_rps"),
         20, "reference.turn_rate_rps: the reference turns at 0.307 rad/s"),
+    # 21 m/s, under the airframe's 22 m/s airspeed_max_mps, turning at up to 0.2 rad/s (38
+    # deg of bank at the point's speed, under the 0.6 rad limit): the points 15 m aside fly
+    # 21 + 0.2 x 15 = 24 m/s, which only the reference's own speed was checked against
+    "turn_puts_a_point_past_airspeed_max": (
+        _mutate("speed_mps: 17.0", "speed_mps: 21.0").replace(
+            "amplitude: 0.05, angular_frequency_rps", "amplitude: 0.2, angular_frequency_rps"),
+        20, "reference.turn_rate_rps: the reference turns at 0.2 rad/s"),
     # a misspelt required key was reported as the real one missing, on its mapping's line
     "misspelt_required_key": (_mutate("    initial: {north_m: -15.0, east_m: 0.0, altitude_m: "
                                       "100.0, heading_deg: 0.0, airspeed_mps: 17.0}",
