@@ -10,9 +10,11 @@
 # steady-state error with this inner loop; these leave ~1.4 m, and 0.18 m with the controller's
 # feed_forward of the formation point's velocity (the chapter-4 scenarios switch it on).
 # limits: inside the envelope `formation envelope ranger_ex` computes (a test checks it):
-# airspeed_min = 1.3 x stall, climb and turn rates well below the model's maxima. The turn
-# maximum is the airframe's (bank limit lifted): with bank_max_rad 0.6 the autopilot sustains
-# g tan(0.6) / V, turn_rate_max_rps 0.5 only at 13.5 m/s (0.42 rad/s at 16, 0.31 at 22 m/s).
+# airspeed_min = 1.3 x stall (at the envelope's 500 m MSL, stall 10.39 m/s; at the shipped
+# scenarios' 1200 m MSL the stall is 10.73 m/s and 13.5 is 1.26 x), climb and turn rates
+# well below the model's maxima. The turn maximum is the airframe's (bank limit lifted): with
+# bank_max_rad 0.6 the autopilot sustains g tan(0.6) / V, turn_rate_max_rps 0.5 only at
+# 13.5 m/s (0.42 rad/s at 16, 0.31 at 22 m/s).
 inner_loop:
   speed_kp: 0.4
   speed_ki: 0.07
