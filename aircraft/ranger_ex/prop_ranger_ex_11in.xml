@@ -3,9 +3,10 @@
      APC 18x8E (pitch/diameter 0.44, i.e. an "11x4.9"). C_THRUST(J) and C_POWER(J) are the APC
      PER3 tables shipped with JSBSim 1.3.3 (engine/APC_18x8E.xml), unchanged: non-dimensional
      coefficients carry over to a geometrically similar propeller (Reynolds effects neglected).
-     ixx: the real value is about 1.5e-4 kg m^2 (11 in, ~20 g). JSBSim's trim cannot converge
-     on udot with it ("udot doesn't appear to be trimmable"), so it is raised to 0.05 slug ft^2;
-     see DERIVATION.md section 7 for what this changes (rpm time constant only). -->
+     ixx: the real value, (1/12) m D^2 of a 25 g, 11 in propeller. JSBSim's do_trim cannot
+     converge on udot with it, and raising it to 0.05 slug ft^2 made the propeller a gyroscope
+     that diverged the airframe, so the project trims by its own method and keeps it
+     (DERIVATION.md section 7). -->
 <propeller name="ranger_ex_11in">
   <ixx unit="KG*M2"> 1.6e-4 </ixx>
   <diameter unit="IN"> 11 </diameter>
