@@ -509,6 +509,38 @@ def _flight(*extra: str):
          *extra]))
 
 
+def test_a_guided_command_the_firmware_lacks_is_said_at_once(capsys):
+    """ArduPlane built without AP_PLANE_OFFBOARD_GUIDED_SLEW_ENABLED (the minimized builds of
+    1 MB boards) answers every GUIDED_CHANGE_* UNSUPPORTED: nothing flies, and only the
+    summary's counts said so at the end. Now one line per aircraft and command, at the first
+    such answer; a DENIED target (out of range) is not that."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    flight = _flight()
+    sender = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mav2.MAVLink(None)
+
+    def ack(command: int, result: int) -> None:
+        wire = sender.command_ack_encode(command, result, 0, 0, 0, 0).pack(sender)
+        (m,) = parser.parse_buffer(wire)
+        flight._handle(0, m, time.monotonic())
+
+    ack(mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_RESULT_DENIED)
+    assert "unsupported" not in capsys.readouterr().err
+    for _ in range(3):
+        ack(mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_RESULT_UNSUPPORTED)
+        ack(mav.MAV_CMD_GUIDED_CHANGE_HEADING, mav.MAV_RESULT_UNSUPPORTED)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        "aircraft 1: MAV_CMD_GUIDED_CHANGE_SPEED is unsupported by its firmware (built without "
+        "AP_PLANE_OFFBOARD_GUIDED_SLEW_ENABLED, as ArduPlane's minimized builds for 1 MB boards "
+        "are): fly's targets cannot steer it",
+        "aircraft 1: MAV_CMD_GUIDED_CHANGE_HEADING is unsupported by its firmware (built without "
+        "AP_PLANE_OFFBOARD_GUIDED_SLEW_ENABLED, as ArduPlane's minimized builds for 1 MB boards "
+        "are): fly's targets cannot steer it"], lines
+    assert flight.acks[(mav.MAV_CMD_GUIDED_CHANGE_SPEED, mav.MAV_RESULT_UNSUPPORTED)] == 3
+
+
 def test_fly_follows_an_autopilot_clock_that_jumps():
     """TIMESYNC keeps the fastest of the recent round trips, and forgets the old clock at once
     when a reply cannot be reconciled with it (an autopilot that rebooted): before, the

@@ -205,6 +205,7 @@ class _Vehicle:
     recent_acks: list = field(default_factory=list)  # their bytes, newest last
     sim_ended: bool = False
     text_pending: tuple | None = None  # a long STATUSTEXT's (id, severity, chunks) so far
+    unsupported: set = field(default_factory=set)  # guided commands it answered UNSUPPORTED
     # (time_boot_ms [s], sample) of each telemetry message, oldest first; a VFR_HUD, which
     # has no time of its own, is stamped with the newest time heard before it (the simulator
     # sends each tick's GLOBAL_POSITION_INT, ATTITUDE and VFR_HUD in that order)
@@ -499,6 +500,16 @@ class _Flight:
                 # (an answer to system 0 may be anyone's: it cannot count against us)
                 self._ack_to_us(v, m)
             self.acks[(m.command, m.result)] += 1
+            if m.command in GUIDED_COMMANDS and m.result == mavlink.MAV_RESULT_UNSUPPORTED \
+                    and m.command not in v.unsupported:
+                # a firmware without the command: every target of the flight is refused, which
+                # only the summary's counts said, at the end, of an aircraft nobody steered
+                v.unsupported.add(m.command)
+                name = mavlink.enums["MAV_CMD"][m.command].name
+                self._say(f"aircraft {sysid}: {name} is unsupported by its firmware (built "
+                          "without AP_PLANE_OFFBOARD_GUIDED_SLEW_ENABLED, as ArduPlane's "
+                          "minimized builds for 1 MB boards are): fly's targets cannot steer "
+                          "it", "guided_unsupported", "error")
             if m.command == mavlink.MAV_CMD_DO_SET_MODE and not v.engage_settled:
                 v.engage_settled = True  # answered: resending would not change the answer
                 if m.result != mavlink.MAV_RESULT_ACCEPTED:
