@@ -26,6 +26,7 @@ draws as it decides the simulator's own.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import hashlib
 import importlib
@@ -204,8 +205,7 @@ def _own_neighbours(inp: ControllerInput) -> ControllerInput:
     packet changes it (and the log's observer reads it too): a controller that sorted it, or
     popped the nearest, changed what it and the log were given on the next ticks (popping
     one of two neighbours each tick left none, until the next broadcast)."""
-    return ControllerInput(inp.time_s, inp.dt_s, inp.agent_id, inp.own, inp.reference,
-                           inp.targets, list(inp.neighbours))
+    return dataclasses.replace(inp, neighbours=list(inp.neighbours))
 
 
 def _raised(what: str, exc: BaseException) -> str:
