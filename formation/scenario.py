@@ -514,15 +514,15 @@ def ineffective_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     windows between broadcasts are :func:`idle_radio_faults`', late ones
     :func:`late_events`'."""
     hz = sc.rates.outer_loop_hz
-    n_ticks = int(round(sc.duration_s * hz))
+    last_tick_s = last_tick_time_s(sc)
     gps, radio = sc.sensors.gps, sc.radio
     found = []
     for i, f in enumerate(sc.faults):
         if f.type not in ("gps_degraded", "gps_dropout", "radio_lossy"):
             continue
+        if f.start_s > last_tick_s + 1e-9:
+            continue  # late: late_events' line, in late_events' test
         k0 = first_tick(f.start_s, hz)
-        if k0 >= n_ticks:
-            continue
         what = f"{f.type} for agent {f.agent} from {f.start_s:g} s to {f.end_s:g} s"
         if f.type == "gps_degraded" and f.sigma_m <= gps.sigma_m:
             found.append((("faults", i, "sigma_m"),
