@@ -15,6 +15,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt, ValidationError
 
 from formation.errors import AirframeError, ConfigError, TrimError
@@ -237,6 +238,7 @@ def _check_model(airframe: str, model: ET.Element, model_file: pathlib.Path,
     for tag in ("metrics", "mass_balance", "aerodynamics", "propulsion"):
         if model.find(tag) is None:
             raise AirframeError(f"airframe {airframe!r}: missing <{tag}>", source=str(model_file))
+    _check_inertia(airframe, model.find("mass_balance"), model_file)
     # Sockets and log files would open inside every instance of a fleet.
     for tag in ("output", "input"):
         if model.find(tag) is not None:
@@ -261,6 +263,58 @@ def _check_model(airframe: str, model: ET.Element, model_file: pathlib.Path,
                                     f"not found in {directory} or {systems_dir}",
                                     source=str(model_file))
             _parse_xml(airframe, found)
+
+
+# JSBSim's two inertia units, in kg m^2 per unit
+_INERTIA_UNITS = {"KG*M2": 1.0, "SLUG*FT2": 1.3558179483314003}
+
+
+def inertia_tensor_kgm2(mass_balance: ET.Element) -> list[list[float]]:
+    """The empty aircraft's inertia tensor (kg m^2, body axes) from ``<mass_balance>``, laid out
+    as JSBSim lays it out: a missing element is 0, the unit attribute defaults to SLUG*FT2, and
+    the products are negated unless ``negated_crossproduct_inertia="false"`` (the file then gives
+    the integrals x y dm, x z dm, y z dm themselves). Raises ValueError on a non-number."""
+    values: dict[str, float] = {}
+    for key in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"):
+        elem = mass_balance.find(key)
+        if elem is None:
+            values[key] = 0.0
+            continue
+        unit = elem.get("unit", "SLUG*FT2")
+        if unit not in _INERTIA_UNITS:
+            raise ValueError(f"<{key}> unit {unit!r} is not one of {', '.join(_INERTIA_UNITS)}")
+        try:
+            values[key] = float((elem.text or "").strip()) * _INERTIA_UNITS[unit]
+        except ValueError:
+            raise ValueError(f"<{key}> is not a number: {(elem.text or '').strip()!r}") from None
+    sign = -1.0 if mass_balance.get("negated_crossproduct_inertia", "true") == "false" else 1.0
+    xy, xz, yz = (sign * values[k] for k in ("ixy", "ixz", "iyz"))
+    return [[values["ixx"], xy, xz], [xy, values["iyy"], yz], [xz, yz, values["izz"]]]
+
+
+def _check_inertia(airframe: str, mass_balance: ET.Element, model_file: pathlib.Path) -> None:
+    """An inertia no rigid body has is refused. JSBSim flies any tensor, but I_zz above
+    I_xx + I_yy (which Roskam's radii of gyration give when they are picked one at a time) means
+    negative mass somewhere, and the yaw and roll dynamics follow from it."""
+    try:
+        tensor = np.array(inertia_tensor_kgm2(mass_balance))
+    except ValueError as exc:
+        raise AirframeError(f"airframe {airframe!r}: <mass_balance> {exc}", source=str(model_file),
+                            field="mass_balance") from None
+    if not np.all(np.isfinite(tensor)):
+        raise AirframeError(f"airframe {airframe!r}: <mass_balance> inertia is not finite",
+                            source=str(model_file), field="mass_balance")
+    principal = sorted(float(x) for x in np.linalg.eigvalsh(tensor))
+    small, middle, large = principal
+    # the relative allowance admits a flat plate (I_zz = I_xx + I_yy) written to 6 digits
+    if small <= 0.0 or large > (small + middle) * (1.0 + 1e-5):
+        moments = ", ".join(f"{x:.6g}" for x in principal)
+        why = ("a principal moment is not positive" if small <= 0.0 else
+               f"the largest exceeds the sum of the other two, {small + middle:.6g}")
+        raise AirframeError(f"airframe {airframe!r}: <mass_balance> inertia is not a rigid "
+                            f"body's: principal moments {moments} kg m^2, and {why} (for any "
+                            "body I_xx + I_yy - I_zz = 2 integral(z^2 dm) >= 0, and likewise "
+                            "about the other axes)", source=str(model_file), field="mass_balance")
 
 
 def _system_path(systems_dir: pathlib.Path, stem: str) -> pathlib.Path | None:

@@ -87,6 +87,58 @@ def test_output_block_is_rejected(tree):
         load_airframe("ranger_ex", root=tree)
 
 
+def test_an_inertia_no_body_has_is_refused(tree):
+    # the model's I_zz as it was until it was derived from I_xx + I_yy: 0.217 > 0.1098 + 0.0907
+    model = tree / "ranger_ex" / "ranger_ex.xml"
+    text = model.read_text()
+    start = text.index("<izz")
+    end = text.index("</izz>") + len("</izz>")
+    model.write_text(text[:start] + '<izz unit="KG*M2"> 0.216785 </izz>' + text[end:])
+    with pytest.raises(AirframeError) as err:
+        load_airframe("ranger_ex", root=tree)
+    assert err.value.source == str(model) and err.value.field == "mass_balance"
+    assert "0.216785" in str(err.value) and "sum of the other two" in str(err.value)
+
+
+def test_a_bad_inertia_is_one_line_exit_2_from_validate(tree, tmp_path):
+    from conftest import run_cli
+
+    _edit(tree / "ranger_ex" / "ranger_ex.xml", '<ixx unit="KG*M2"> ', '<ixx unit="KG*M2"> -')
+    proc = run_cli(["validate", str(REPO / "scenarios" / "sine_pid.yaml")],
+                   env={"FORMATION_AIRCRAFT_PATH": str(tree)}, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "ranger_ex.xml" in lines[0] and "not positive" in lines[0], lines
+
+
+@pytest.mark.parametrize("negated", [None, "true", "false"])
+def test_the_checked_inertia_is_the_one_jsbsim_flies(tree, negated):
+    """The check lays the tensor out as JSBSim does (units, the products' sign convention):
+    its principal moments are those of JSBSim's own matrix, with all three products set."""
+    import numpy as np
+    import xml.etree.ElementTree as ET
+
+    from formation.airframe import inertia_tensor_kgm2
+
+    model = tree / "ranger_ex" / "ranger_ex.xml"
+    products = ('<ixy unit="SLUG*FT2"> 0.004 </ixy> <ixz unit="KG*M2"> 0.011 </ixz> '
+                '<iyz> -0.003 </iyz>')
+    _edit(model, '<ixz unit="KG*M2"> 0 </ixz>', products)
+    if negated is not None:
+        _edit(model, "<mass_balance>", f'<mass_balance negated_crossproduct_inertia="{negated}">')
+    ours = np.array(inertia_tensor_kgm2(ET.parse(model).getroot().find("mass_balance")))
+    ac = Aircraft(load_airframe("ranger_ex", root=tree), agent_id=0, origin=ORIGIN,
+                  integration_rate_hz=200, seed=1)
+    ac.initialise(InitialState(north_m=0.0, east_m=0.0, altitude_m=100.0, heading_rad=0.0,
+                               airspeed_mps=16.0))
+    theirs = np.array(ac._fdm.get_mass_balance().get_J()) * 1.3558179483314003
+    # JSBSim's matrix is ours with y reversed (the same principal moments); its own unit
+    # factor differs from the exact one by ~1e-4, far less than a product's sign or unit
+    flip_y = np.diag([1.0, -1.0, 1.0])
+    assert np.allclose(flip_y @ ours @ flip_y, theirs, rtol=0.0, atol=1e-4 * theirs[2, 2])
+    assert abs(theirs[0, 1]) > 5e-3 and abs(theirs[1, 2]) > 3e-3 and abs(theirs[0, 2]) > 1e-2
+
+
 def _gains_error(tree, old, new) -> AirframeError:
     _edit(tree / "ranger_ex" / "gains.yaml", old, new)
     with pytest.raises(AirframeError) as err:

@@ -64,7 +64,10 @@ INPUTS = {
     # inertia: Roskam Part V radii of gyration, reduced for a UAV whose mass sits in the pod
     "radius_gyration_x": 0.20,
     "radius_gyration_y": 0.30,
-    "radius_gyration_z": 0.35,
+    # I_zz as a share of I_xx + I_yy, not a third radius of gyration: I_xx + I_yy - I_zz =
+    # 2 integral(z^2 dm) >= 0 for any body, and Roskam's R_z taken with the reduced R_x, R_y
+    # broke that (0.35 gave I_zz 0.217 > 0.201). Beard & McLain's Aerosonde: 1.759/1.959
+    "izz_share_of_ixx_plus_iyy": 0.90,
 }
 
 
@@ -164,11 +167,14 @@ def derive(p: dict[str, float]) -> dict[str, float]:
              cl_r_fin=cl_r_fin, cn_r=cn_r, cy_r=cy_r, cl_da_per_rad=cl_da, cn_da_per_rad=cn_da,
              cy_dr_per_rad=cy_dr, cn_dr_per_rad=cn_dr, cl_dr_per_rad=cl_dr)
 
-    # inertia (§2): I = m (R * l / 2)^2 with l = b, L, (b+L)/2 (Roskam Part V eq. 4.1-4.3)
+    # inertia (§2): I = m (R * l / 2)^2 with l = b, L (Roskam Part V eq. 4.1-4.2); I_zz from
+    # the perpendicular-axis relation, with the mass's vertical spread it implies reported
     m = p["mass_kg"]
-    d.update(ixx_kgm2=m * (p["radius_gyration_x"] * b / 2.0) ** 2,
-             iyy_kgm2=m * (p["radius_gyration_y"] * p["length_m"] / 2.0) ** 2,
-             izz_kgm2=m * (p["radius_gyration_z"] * ((b + p["length_m"]) / 2.0) / 2.0) ** 2)
+    ixx = m * (p["radius_gyration_x"] * b / 2.0) ** 2
+    iyy = m * (p["radius_gyration_y"] * p["length_m"] / 2.0) ** 2
+    izz = p["izz_share_of_ixx_plus_iyy"] * (ixx + iyy)
+    d.update(ixx_kgm2=ixx, iyy_kgm2=iyy, izz_kgm2=izz,
+             vertical_mass_spread_rms_m=math.sqrt((ixx + iyy - izz) / (2.0 * m)))
     d["wing_loading_npm2"] = m * G_MPS2 / s
     d["stall_speed_sl_estimate_mps"] = math.sqrt(2.0 * d["wing_loading_npm2"] / (RHO_SL_KGPM3 * cl_max))
     return d

@@ -29,7 +29,7 @@
   <mass_balance>
     <ixx unit="KG*M2"> 0.109771 </ixx>
     <iyy unit="KG*M2"> 0.09072 </iyy>
-    <izz unit="KG*M2"> 0.216785 </izz>
+    <izz unit="KG*M2"> 0.180442 </izz>
     <ixz unit="KG*M2"> 0 </ixz>
     <emptywt unit="KG"> 2.8 </emptywt>
     <location name="CG" unit="M"> <x> 0.0748485 </x> <y> 0 </y> <z> 0 </z> </location>
