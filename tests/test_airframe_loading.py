@@ -111,6 +111,7 @@ def test_a_bad_inertia_is_one_line_exit_2_from_validate(tree, tmp_path):
     assert len(lines) == 1 and "ranger_ex.xml" in lines[0] and "not positive" in lines[0], lines
 
 
+@pytest.mark.filterwarnings("ignore:the matrix subclass:PendingDeprecationWarning")  # get_J's
 @pytest.mark.parametrize("negated", [None, "true", "false"])
 def test_the_checked_inertia_is_the_one_jsbsim_flies(tree, negated):
     """The check lays the tensor out as JSBSim does (units, the products' sign convention):
