@@ -463,6 +463,12 @@ class Simulation:
         eps = self._eps
         targets = {aid: FormationTargets(main_pts[aid], alt_pts[aid], (), (), *eps,
                                          main_vel[aid], alt_vel[aid]) for aid in states}
+        # /fleet/state too, or its plot ends before the loss, agents_alive never dropping;
+        # no global_state (NaN, a gap): the Dec-POMDP observer's state needs who heard whom
+        pos = [s.position_ned_m for s in states.values()]
+        seps = [math.dist(p, q) for i, p in enumerate(pos) for q in pos[i + 1:]]
+        self.log.log_global(t, {"min_separation_m": min(seps, default=math.nan),
+                                "agents_alive": float(len(states))})
         self.log.log_scene(t, states, targets, ref, final=True)
 
     def _heard(self, t: float, alive_pos: dict) -> dict[int, bool]:

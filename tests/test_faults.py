@@ -200,6 +200,9 @@ def test_a_run_ended_by_a_loss_ends_its_scene_without_the_lost_aircraft(
     assert end_ns == log.messages["/events"][0][0] + 10_060_000_000  # the tick after 10.05 s
     scene_ns, scene = log.messages["/scene"][-1]
     assert scene_ns == end_ns
+    fleet_ns, fleet = log.messages["/fleet/state"][-1]
+    assert fleet_ns == end_ns and fleet["agents_alive"] == 2.0, (fleet_ns, fleet)
+    assert math.isnan(fleet["global_state"])  # not known without who heard whom: a gap
     ids = {e["id"] for e in scene["entities"]}
     assert {"aircraft/uav1", "aircraft/uav2", "target/uav1", "target/uav2"} <= ids
     assert not any("uav3" in i for i in ids), ids
@@ -233,6 +236,11 @@ def test_a_loss_in_the_last_scene_period_is_drawn_at_the_end(tmp_path: Path) -> 
     assert scene_ns == end_ns == log.messages["/events"][0][0] + 10_080_000_000
     assert not any("uav3" in e["id"] for e in scene["entities"])
     assert "aircraft/uav3" in {d["id"] for d in scene["deletions"]}
+    # the fleet's plot ends there too, with the two left
+    fleet_ns, fleet = log.messages["/fleet/state"][-1]
+    assert fleet_ns == end_ns and fleet["agents_alive"] == 2.0
+    assert log.messages["/fleet/state"][-2][1]["agents_alive"] == 3.0
+    assert 0.0 < fleet["min_separation_m"] < math.inf
 
 
 def test_faults_that_change_nothing_are_named(tmp_path: Path) -> None:
