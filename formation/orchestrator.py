@@ -511,7 +511,8 @@ class Simulation:
                 # never makes a link better than radio.loss_probability
                 a.sensor.sigma_m = max([a.base_sigma_m] + [w.sigma_m for w in windows])
             elif kind == "gps_dropout":
-                a.sensor.dropout = bool(windows)
+                a.sensor.set_dropout(max(w.dead_reckoning_error_mps for w in windows)
+                                     if windows else None)
             elif kind == "engine_failure":
                 a.aircraft.set_engine_running(False)
                 a.engine_failed = True

@@ -293,6 +293,12 @@ class GpsDropoutFault(Strict):
     agent: int
     start_s: NonNegFloat
     end_s: NonNegFloat
+    # The horizontal error of the velocity the estimate dead-reckons on while no fix comes
+    # (an autopilot's EKF coasts on airspeed, heading and its last wind estimate): held for
+    # the dropout, in a direction drawn at its start, so a 10 s dropout ends ~10 m off at
+    # 1 m/s. 0: the true inertial velocity (only velocity_sigma_mps's white noise), which
+    # drifts centimetres and made a dropout almost harmless.
+    dead_reckoning_error_mps: NonNegFloat = 1.0
 
 
 class EngineFailureFault(Strict):
@@ -421,7 +427,8 @@ def random_sources(sc: Scenario) -> list[str]:
         if ("faults", i, "start_s") in late:  # never happens in this run's time
             continue
         if (f.type == "gps_degraded" and f.sigma_m > 0.0) or (
-                f.type == "radio_lossy" and 0.0 < f.loss_probability < 1.0):
+                f.type == "radio_lossy" and 0.0 < f.loss_probability < 1.0) or (
+                f.type == "gps_dropout" and f.dead_reckoning_error_mps > 0.0):
             found.append(f"faults[{i}] ({f.type})")
     return found
 

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from formation.scenario import Gps
 
 NOISE_STREAM_GPS = 1
+NOISE_STREAM_DEAD_RECKONING = 3  # 2 is the radio's loss draws
 _DRAWS_PER_BLOCK = 64
 
 
@@ -62,7 +63,8 @@ class GpsSensor:
     """Position fix = truth + held Gaussian noise; optional inertial fusion.
 
     Noise is drawn at twice the bandwidth and held between draws (band-limited white noise).
-    During a dropout no fix arrives and the estimate dead-reckons on inertial velocity.
+    During a dropout no fix arrives and the estimate dead-reckons on the inertial velocity
+    plus a horizontal velocity error (:meth:`set_dropout`).
     """
 
     def __init__(self, spec: "Gps", *, seed: int, agent_id: int, outer_dt_s: float) -> None:
@@ -82,7 +84,27 @@ class GpsSensor:
         self._vel_sigma = spec.velocity_sigma_mps
         self._est: Vec3 | None = None
         self.dropout = False
+        # its own stream: a dropout's draw leaves every other noise of the run as it was
+        self._dr_rng = agent_rng(seed, agent_id, NOISE_STREAM_DEAD_RECKONING)
+        self._dr_direction = (1.0, 0.0)
+        self._dr_error_ned_mps: Vec3 = (0.0, 0.0, 0.0)
         self._normals = BlockDraws(self._rng.standard_normal, 3 * _DRAWS_PER_BLOCK)
+
+    def set_dropout(self, error_mps: float | None) -> None:
+        """No fix from now on while ``error_mps`` is not None: the estimate dead-reckons on the
+        velocity with a horizontal error of ``error_mps`` (m/s), in a direction drawn when the
+        dropout starts and kept while it lasts (a window opening inside another changes only
+        the size). None: fixes again."""
+        if error_mps is None:
+            self.dropout = False
+            self._dr_error_ned_mps = (0.0, 0.0, 0.0)
+            return
+        if not self.dropout:
+            bearing = float(self._dr_rng.uniform(0.0, 2.0 * math.pi))
+            self._dr_direction = (math.cos(bearing), math.sin(bearing))
+        self.dropout = True
+        cn, ce = self._dr_direction
+        self._dr_error_ned_mps = (error_mps * cn, error_mps * ce, 0.0)
 
     def _draw(self) -> None:
         # Always draw, even at sigma 0, so a degraded-sigma window keeps later noise aligned.
@@ -110,6 +132,8 @@ class GpsSensor:
         if est is None:
             est = fix
         elif self.dropout:
+            en, ee, _ = self._dr_error_ned_mps
+            vn, ve = vn + en, ve + ee  # what the agent believes its velocity is, as logged
             est = (est[0] + vn * self._dt, est[1] + ve * self._dt, est[2] + vd * self._dt)
         elif self._tau > 0.0:
             k = self._dt / (self._tau + self._dt)

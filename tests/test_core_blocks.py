@@ -178,10 +178,48 @@ def test_gps_fusion_reduces_error_and_dropout_dead_reckons() -> None:
         err_raw.append(math.dist(raw.estimate(truth).position_ned_m, truth.position_ned_m))
         err_fused.append(math.dist(fused.estimate(truth).position_ned_m, truth.position_ned_m))
     assert np.mean(err_fused[1000:]) < 0.5 * np.mean(err_raw[1000:])
-    fused.dropout = True
+    fused.set_dropout(0.0)
     before = fused.estimate(_truth(1020.0, 0.0)).position_ned_m
     after = fused.estimate(_truth(1020.17, 0.0)).position_ned_m
     assert after[0] - before[0] == pytest.approx(0.17)  # inertial velocity only
+
+
+def test_a_dropout_dead_reckons_with_its_velocity_error() -> None:
+    """A dropout coasts on the velocity with a held horizontal error, in a direction drawn at
+    its start from the agent's own stream: 1 m/s for 10 s ends 10 m off (it drifted ~1 cm on
+    the true velocity), the same way for the same seed, and the GPS noise is untouched."""
+    def fly(seed: int, plan) -> list[tuple[float, float, float]]:
+        gps = GpsSensor(Gps(sigma_m=2.0), seed=seed, agent_id=1, outer_dt_s=0.01)
+        out = []
+        for k in range(3000):
+            if k in plan:
+                gps.set_dropout(plan[k])
+            out.append(gps.estimate(_truth(17.0 * k * 0.01, 0.0)).position_ned_m)
+        return out
+
+    def off(est, k):  # estimate minus truth at tick k
+        return (est[k][0] - 17.0 * k * 0.01, est[k][1], est[k][2] + 100.0)
+
+    plain = fly(5, {})
+    coast = fly(5, {1000: 1.0, 2000: None})
+    assert coast[:1000] == plain[:1000]
+    start = off(coast, 999)  # the last fix's noise, carried on by the dead reckoning
+    end = off(coast, 1999)
+    drift = math.hypot(end[0] - start[0], end[1] - start[1])
+    assert drift == pytest.approx(10.0, abs=1e-6) and end[2] == pytest.approx(start[2])
+    # fixes again after the window: the raw fix, the same noise as without the dropout
+    assert coast[2100:] == plain[2100:]
+    assert fly(5, {1000: 1.0, 2000: None}) == coast
+    other = fly(6, {1000: 1.0, 2000: None})
+    assert off(other, 1999) != pytest.approx(off(coast, 1999), abs=1.0)  # seeded direction
+    # a window opening inside another changes the size, not the direction
+    nested = fly(5, {1000: 1.0, 1500: 3.0, 2000: None})
+    a = off(nested, 1499)
+    b = off(nested, 1999)
+    first = (a[0] - start[0], a[1] - start[1])
+    second = (b[0] - a[0], b[1] - a[1])
+    assert math.hypot(*second) == pytest.approx(15.0, abs=1e-6)
+    assert second[0] * first[1] - second[1] * first[0] == pytest.approx(0.0, abs=1e-6)
 
 
 def _link(**kw) -> tuple[RadioLink, dict[int, AgentRadio]]:

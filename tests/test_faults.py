@@ -276,3 +276,34 @@ def test_faults_that_change_nothing_are_named(tmp_path: Path) -> None:
         f"{scenario}:{first + 2}: faults[2].start_s: warning: gps_dropout for agent 3 from "
         "5.003 s to 5.007 s holds no outer-loop tick (outer_loop_hz 100: every 0.01 s): it "
         "changes nothing"], proc.stderr
+
+
+def test_a_gps_dropout_drifts_as_its_dead_reckoning_error_says(tmp_path: Path) -> None:
+    """sine_pid (no GPS noise) with agent 1's GPS out from 10 to 20 s: the estimate coasts on
+    a velocity 2 m/s off, so it is ~20 m off at the window's end (on the true velocity, as
+    before the error was modelled, it stayed within centimetres), and it is back on the fix
+    after the window. With the error at 0 it keeps the old, near-perfect dead reckoning."""
+    from formation.plot import read_flight
+
+    def gps_error(error: str) -> tuple[float, float, float]:
+        text = (SCENARIOS / "sine_pid.yaml").read_text().replace("duration_s: 100",
+                                                                 "duration_s: 25")
+        assert "faults:" not in text
+        text += ("faults:\n  - {type: gps_dropout, agent: 1, start_s: 10.0, end_s: 20.0"
+                 f"{error}}}\n")
+        scenario = tmp_path / "dropout.yaml"
+        scenario.write_text(text)
+        out = tmp_path / "dropout.mcap"
+        proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+        assert proc.returncode == 0, proc.stderr
+        uav1 = read_flight(out).agents[1]
+        err = dict(zip((round(t, 2) for t in uav1.time_s), uav1.get("gps_error_m")))
+        return err[9.98], err[19.98], err[20.5]
+
+    before, end, after = gps_error(", dead_reckoning_error_mps: 2.0")
+    assert before < 1e-6 and after < 1e-6
+    assert end == pytest.approx(20.0, abs=0.5)
+    _, end_exact, _ = gps_error(", dead_reckoning_error_mps: 0.0")
+    assert end_exact < 0.1
+    _, end_default, _ = gps_error("")
+    assert end_default == pytest.approx(10.0, abs=0.5)  # 1 m/s unless the scenario says

@@ -562,6 +562,11 @@ def _fault(fault: dict):
     # need not change what a controller does: its observation of the others is discrete)
     ("radio_lossy", _fault({"type": "radio_lossy", "agent": 3, "start_s": 1.0, "end_s": 2.0,
                             "loss_probability": 0.5}), ["faults[0] (radio_lossy)"]),
+    # the dead reckoning's error points where the seed says
+    ("gps_dropout", _fault({"type": "gps_dropout", "agent": 2, "start_s": 1.0, "end_s": 2.0}),
+     ["faults[0] (gps_dropout)"]),
+    ("exact_dead_reckoning", _fault({"type": "gps_dropout", "agent": 2, "start_s": 1.0,
+                                     "end_s": 2.0, "dead_reckoning_error_mps": 0.0}), []),
 ])
 def test_random_sources_are_exactly_what_makes_seeds_differ(tmp_path, name, change,
                                                             expected) -> None:
