@@ -818,6 +818,52 @@ def test_a_controller_that_edits_its_neighbours_list_changes_no_later_tick(
         assert set(_state_values(log, agent, "heard")) == {2.0}, agent
 
 
+# Reads its inputs, then writes over every record it was given.
+VANDAL = '''
+from formation.interfaces import Commands, ControllerOutput
+
+class Vandal:
+    def __init__(self, context):
+        pass
+
+    def reset(self, initial):
+        self.step(initial)
+
+    def step(self, inp):
+        seen = {"ref_speed": inp.reference.speed_mps, "ref_north": inp.reference.position_ned_m[0],
+                "far_neighbour": max([abs(m.position_ned_m[0]) for m in inp.neighbours],
+                                     default=0.0),
+                "own_north": inp.own.position_ned_m[0], "target_north": inp.targets.main_ned_m[0]}
+        inp.own.position_ned_m = (1e6, 1e6, 1e6)
+        inp.reference.speed_mps = 0.0
+        inp.reference.position_ned_m = (1e6, 1e6, 1e6)
+        inp.targets.main_ned_m = (1e6, 1e6, 1e6)
+        for m in inp.neighbours:
+            m.position_ned_m = (1e6, 1e6, 1e6)
+        return ControllerOutput(Commands(17.0, 0.0, 100.0), seen)
+'''
+
+
+def test_a_controller_that_writes_over_its_inputs_changes_nothing_else(tmp_path: Path) -> None:
+    """The records a controller is given were the simulator's own: a controller that wrote
+    over its estimate, the reference, its targets or a neighbour's message changed the log
+    (the reference's path and speed, the estimate, the target point) and what the agents
+    stepped after it, and the radio's messages, were given."""
+    (tmp_path / "vandal.py").write_text(VANDAL)
+    log = _flown(_scenario(tmp_path, "vandal.py:Vandal"), tmp_path / "vandal.mcap")
+    ref = [msg for _, msg in log.messages["/reference/state"]]
+    assert {m["speed_mps"] for m in ref} == {17.0}, "the log's reference was written over"
+    assert max(abs(m["north_m"]) for m in ref) < 1e3
+    for agent in (1, 2, 3):
+        assert set(_state_values(log, agent, "ref_speed")) == {17.0}, agent
+        assert max(map(abs, _state_values(log, agent, "ref_north"))) < 1e3, agent
+        assert max(_state_values(log, agent, "far_neighbour")) < 1e3, agent
+        for key in ("own_north", "est_north_m", "target_north", "target_north_m"):
+            assert max(map(abs, _state_values(log, agent, key))) < 1e3, (agent, key)
+    # it heard the others all along (2 s at 10 Hz)
+    assert max(_state_values(log, 3, "far_neighbour")) > 0.0
+
+
 # Finds its own point among the fleet's by its place in context.agent_ids.
 FINDS_ITS_POINT = '''
 import math

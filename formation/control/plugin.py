@@ -200,12 +200,18 @@ def build_user_controller(factory: str, options: Mapping[str, Any], context: Con
     return controller
 
 
-def _own_neighbours(inp: ControllerInput) -> ControllerInput:
-    """``inp`` with a list of neighbours of its own. The radio hands out one list until a
-    packet changes it (and the log's observer reads it too): a controller that sorted it, or
-    popped the nearest, changed what it and the log were given on the next ticks (popping
-    one of two neighbours each tick left none, until the next broadcast)."""
-    return dataclasses.replace(inp, neighbours=list(inp.neighbours))
+def _own_copy(inp: ControllerInput) -> ControllerInput:
+    """``inp`` with records and a list of neighbours of its own (their fields are numbers and
+    tuples: a shallow copy is whole). The simulator's records are shared: the radio hands out
+    one list until a packet changes it (a controller that popped the nearest of two each tick
+    left none), the reference is every agent's and the log's, the estimate and the targets
+    are what the log records, and the neighbours' messages are what the radio keeps. A
+    controller that filtered its estimate in place (``inp.own.position_ned_m = ...``) or
+    zeroed the reference's speed changed the log, and what the agents after it were given."""
+    return dataclasses.replace(
+        inp, own=dataclasses.replace(inp.own), reference=dataclasses.replace(inp.reference),
+        targets=dataclasses.replace(inp.targets),
+        neighbours=[dataclasses.replace(m) for m in inp.neighbours])
 
 
 def _raised(what: str, exc: BaseException) -> str:
@@ -251,7 +257,7 @@ class UserController:
     # the log left as .partial, and a GeneratorExit with the simulator's traceback.
     def reset(self, initial: ControllerInput) -> None:
         try:
-            self.inner.reset(_own_neighbours(initial))
+            self.inner.reset(_own_copy(initial))
         except KeyboardInterrupt:
             raise
         except BaseException as exc:
@@ -259,7 +265,7 @@ class UserController:
 
     def step(self, inp: ControllerInput) -> ControllerOutput:
         try:
-            out = self.inner.step(_own_neighbours(inp))
+            out = self.inner.step(_own_copy(inp))
         except KeyboardInterrupt:
             raise
         except BaseException as exc:
