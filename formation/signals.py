@@ -42,6 +42,18 @@ class StopFlag:
         return self.signal_name is not None
 
 
+class StopThenInterrupt(StopFlag):
+    """A :class:`StopFlag` for a long computation that polls it now and then (``formation
+    solve``): the first signal asks it to stop at its next check and keep what it has; a
+    second one, when that is too long in coming, raises KeyboardInterrupt where the program is,
+    as a Ctrl-C does by default."""
+
+    def __call__(self, signum, frame) -> None:
+        if self.is_set():
+            raise KeyboardInterrupt
+        super().__call__(signum, frame)
+
+
 class SignalHold:
     """The handler :func:`held_signals` installs: what it caught, in order. A run that begins
     inside the block finds it as the previous handler and takes a signal caught before it

@@ -4,18 +4,40 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from formation.decpomdp.evaluate import (MAX_TREE_NODES, StationaryPolicy, TreePolicy, evaluate,
                                          tree_too_large)
 from formation.decpomdp.model import DecPOMDP
-from formation.errors import ConfigError
+from formation.errors import EXIT_INTERRUPTED, ConfigError, FormationError
 
 
 class SolverLimitError(ConfigError):
     """The requested problem is beyond what this solver can do within its stated limits."""
+
+
+class Stop(Protocol):
+    """What a solver's ``stop`` is: polled at the solver's checks (between restarts, between
+    best responses, between search steps); :class:`formation.signals.StopFlag` is one, set by a
+    Ctrl-C. Passed down, never kept anywhere global."""
+
+    def is_set(self) -> bool: ...
+
+
+Progress = Callable[[str], None]   # one line of where a solver is, for a terminal
+
+
+class SolverInterrupted(FormationError):
+    """``stop`` was set before the solver had any policy to return (a restart cut short is
+    dropped, not half kept)."""
+
+    exit_code = EXIT_INTERRUPTED
+
+
+def stopped(stop: Stop | None) -> bool:
+    return stop is not None and stop.is_set()
 
 
 # MAX_TREE_NODES (evaluate.py): nodes per agent's policy tree. Checked before anything

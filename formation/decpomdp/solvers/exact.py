@@ -40,8 +40,9 @@ import numpy as np
 from formation.decpomdp.evaluate import (TreePolicy, history_offset, joint_component_table,
                                          joint_strides, n_histories)
 from formation.decpomdp.model import DecPOMDP
-from formation.decpomdp.solvers.base import (SolverLimitError, SolverResult, check_horizon, finish,
-                                            resolve_discount)
+from formation.decpomdp.solvers.base import (Progress, SolverInterrupted, SolverLimitError,
+                                            SolverResult, Stop, check_horizon, finish,
+                                            resolve_discount, stopped)
 from formation.decpomdp.solvers.group_bnb import GroupTableTooLarge, group_bnb_best
 from formation.decpomdp.solvers.jesp import dp_jesp
 
@@ -76,16 +77,18 @@ def _decode(combos: np.ndarray, radices: list[int]) -> np.ndarray:
 
 
 class _OutOfTime(Exception):
-    """The search's deadline passed inside a Bayesian game (one can enumerate for ~15 s)."""
+    """The search's deadline passed, or its stop was set, inside a Bayesian game (one can
+    enumerate for ~15 s)."""
 
 
 class _CBG:
     """payoff[row, ja] with row -> joint type; decision rule = action per (agent, type)."""
 
     def __init__(self, payoff, types, n_types, action_sizes, max_combos=MAX_COMBOS,
-                 deadline: float | None = None):
+                 deadline: float | None = None, stop: Stop | None = None):
         self.U = payoff
         self.deadline = deadline
+        self.stop = stop
         self.types = types
         self.n_types = list(n_types)
         self.asz = list(action_sizes)
@@ -126,7 +129,8 @@ class _CBG:
         self._check_enumerable()
         per = max(1, BATCH_ELEMENTS // max(1, len(self.U) * self.asz[self.L]))
         for start in range(0, self.n_combos, per):
-            if self.deadline is not None and time.perf_counter() > self.deadline:
+            if (self.deadline is not None and time.perf_counter() > self.deadline
+                    or stopped(self.stop)):
                 raise _OutOfTime
             yield np.arange(start, min(self.n_combos, start + per), dtype=np.int64)
 
@@ -501,13 +505,16 @@ class _Heuristic:
 # --------------------------------------------------------------------------- stages
 class _Search:
     def __init__(self, model: DecPOMDP, horizon: int, g: float, heuristic: str | None,
-                 max_combos: int, time_limit_s: float | None):
+                 max_combos: int, time_limit_s: float | None, stop: Stop | None = None,
+                 progress: Progress | None = None):
         self.m, self.h, self.g = model, horizon, g
         self.heur = _Heuristic(model, horizon, g, heuristic)
         self.max_combos = max_combos
         self.astr = joint_strides(model.action_sizes)
         self.comps = joint_component_table(model.observation_sizes)
         self.deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
+        self.stop = stop
+        self.progress = progress
         self.timed_out = False
         self.nodes = 0
         self.best_v = -math.inf
@@ -575,6 +582,17 @@ class _Search:
             acts.append(arr)
         return TreePolicy(self.h, tuple(acts))
 
+    def out_of_time(self) -> bool:
+        """The time limit has passed or the stop is set: start no further search step."""
+        return (self.deadline is not None and time.perf_counter() > self.deadline
+                or stopped(self.stop))
+
+    def tell(self) -> None:
+        if self.progress is not None:
+            bound = f", bound {self.root_bound:.6g}" if math.isfinite(self.root_bound) else ""
+            best = "n/a" if self.best_policy is None else f"{self.best_v:.6g}"
+            self.progress(f"exact: search node {self.nodes:,}, best {best}{bound}")
+
     def tol(self) -> float:
         return 1e-9 * max(1.0, abs(self.best_v)) if math.isfinite(self.best_v) else 0.0
 
@@ -599,7 +617,12 @@ class _Search:
         return False
 
     def dfs(self, st: _Stage, t: int, v_sofar: float, path) -> None:
+        if self.nodes == 0 and stopped(self.stop):
+            # stopped during the DP-JESP incumbent: the root's game would be built for nothing
+            self.timed_out = True
+            return
         self.nodes += 1
+        self.tell()
         if t == self.h - 1 and self.m.reward.shape[1] == 1:
             # State-only rewards: the last action changes neither R(s_{h-1}) (fixed before it is
             # taken) nor anything later (there is no later stage), so every last-stage decision
@@ -615,7 +638,8 @@ class _Search:
                                    f"{self.m.n_joint_actions:,} joint actions (payoff table limit "
                                    f"{PAYOFF_LIMIT:,} doubles)", field="horizon")
         U = self.heur.payoff(st.alpha, t) * self.g ** t
-        cbg = _CBG(U, st.types, st.n_types, self.m.action_sizes, self.max_combos, self.deadline)
+        cbg = _CBG(U, st.types, st.n_types, self.m.action_sizes, self.max_combos, self.deadline,
+                   self.stop)
         state_only = self.m.reward.shape[1] == 1
         if t == self.h - 1 or (state_only and t == self.h - 2):
             # Last stage: the payoff is R itself. Penultimate stage with state-only rewards: the
@@ -648,7 +672,7 @@ class _Search:
         for F, rules in children:
             if v_sofar + F <= self.best_v + self.tol():
                 break   # sorted: nothing further can beat the incumbent
-            if self.deadline is not None and time.perf_counter() > self.deadline:
+            if self.out_of_time():
                 self.timed_out = True
                 return
             r = self.stage_reward(st, rules, t)
@@ -704,23 +728,30 @@ def cluster(alpha: np.ndarray, keys: np.ndarray, n_keys: list[int]):
 
 def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 10,
           seed: int = 0, heuristic: str | None = None, max_combos: int = MAX_COMBOS,
-          time_limit_s: float | None = None, bnb_nodes: int = BNB_NODE_LIMIT) -> SolverResult:
+          time_limit_s: float | None = None, bnb_nodes: int = BNB_NODE_LIMIT,
+          stop: Stop | None = None, progress: Progress | None = None) -> SolverResult:
     """Optimal joint policy tree for ``horizon`` decisions (discount applied).
 
-    ``bnb_nodes`` caps the branch and bound used for a Bayesian game too large to enumerate."""
+    ``bnb_nodes`` caps the branch and bound used for a Bayesian game too large to enumerate.
+    ``stop`` set (a Ctrl-C's :class:`~formation.signals.StopFlag`) acts as the time limit
+    running out then: the incumbent is returned flagged ``optimal=False``;
+    :class:`SolverInterrupted` when there is none yet. ``progress`` is told of the incumbent's
+    restarts and of each search node."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     horizon = check_horizon(model, horizon, "the exact solver")
-    search = _Search(model, horizon, g, heuristic, max_combos, time_limit_s)
+    search = _Search(model, horizon, g, heuristic, max_combos, time_limit_s, stop, progress)
     search.bnb_nodes = bnb_nodes
     # incumbent from DP-JESP: a good lower bound makes the first pruning decisions count
     try:
         # its restarts count against the time limit (hybrid N = 4, h = 3: 70 s of them)
         seed_result = dp_jesp(model, horizon, g, restarts=restarts, seed=seed,
-                              deadline=search.deadline)
+                              deadline=search.deadline, stop=stop,
+                              progress=None if progress is None else
+                              (lambda text: progress(f"exact: incumbent {text}")))
         search.best_v, search.best_policy = seed_result.value, seed_result.policy
         lb = seed_result.value
-    except SolverLimitError:
+    except (SolverLimitError, SolverInterrupted):
         lb = None
     try:
         search.dfs(search.root(), 0, 0.0, [])
@@ -733,6 +764,9 @@ def exact(model: DecPOMDP, horizon: int, discount: float | None = None, restarts
                                f"({incumbent}, heuristic upper bound "
                                f"{bound if bound is not None else 'n/a'} with {search.heur.kind})",
                                field=exc.field) from None
+    if search.best_policy is None and stopped(stop):
+        raise SolverInterrupted(f"the exact solver was stopped before it found any policy "
+                                f"({search.nodes} search nodes)")
     if search.best_policy is None:
         # only when the time limit stopped the search before its first leaf and DP-JESP gave
         # no incumbent (it was a TypeError traceback from finish(None))

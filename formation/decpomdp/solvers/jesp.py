@@ -29,8 +29,9 @@ import numpy as np
 from formation.decpomdp.evaluate import (TreePolicy, evaluate_tree, history_offset, joint_component_table,
                                          joint_strides, n_histories)
 from formation.decpomdp.model import DecPOMDP
-from formation.decpomdp.solvers.base import (SolverLimitError, SolverResult, check_horizon, count_text,
-                                            finish, resolve_discount)
+from formation.decpomdp.solvers.base import (Progress, SolverInterrupted, SolverLimitError, SolverResult,
+                                            Stop, check_horizon, count_text, finish,
+                                            resolve_discount, stopped)
 
 MAX_BR_ELEMENTS = 60_000_000   # doubles in one stage's alpha (~480 MB): refuse beyond this
 IMPROVE_TOL = 1e-10
@@ -126,8 +127,15 @@ def best_response(model: DecPOMDP, policy: TreePolicy, agent: int, discount: flo
     return new, float(val[0])
 
 
-def _climb(model: DecPOMDP, policy: TreePolicy, discount: float, respond) -> tuple[TreePolicy, float, int]:
-    """Alternate best responses until a whole round improves nothing (a Nash equilibrium)."""
+class _Cut(Exception):
+    """``stop`` was set halfway through a climb: the restart is dropped."""
+
+
+def _climb(model: DecPOMDP, policy: TreePolicy, discount: float, respond,
+           stop: Stop | None = None) -> tuple[TreePolicy, float, int]:
+    """Alternate best responses until a whole round improves nothing (a Nash equilibrium).
+    ``stop`` is polled before each best response (one can take seconds: hybrid N = 4, h = 3);
+    :class:`_Cut` when it is set."""
     value = evaluate_tree(model, policy, discount).value
     rounds = 0
     improved = True
@@ -135,6 +143,8 @@ def _climb(model: DecPOMDP, policy: TreePolicy, discount: float, respond) -> tup
         improved = False
         rounds += 1
         for i in range(model.n_agents):
+            if stopped(stop):
+                raise _Cut
             new, v = respond(policy, i)
             if v > value + IMPROVE_TOL * max(1.0, abs(value)):
                 acts = list(policy.actions)
@@ -143,23 +153,55 @@ def _climb(model: DecPOMDP, policy: TreePolicy, discount: float, respond) -> tup
     return policy, value, rounds
 
 
-def dp_jesp(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 1,
-            seed: int = 0, deadline: float | None = None) -> SolverResult:
-    """``deadline`` (a ``time.perf_counter()`` instant): start no further restart after it
-    (the first always runs); the exact solver passes its time limit's."""
-    started = time.perf_counter()
-    g = resolve_discount(model, discount)
-    horizon = check_horizon(model, horizon, "DP-JESP")
+def _restarts(model: DecPOMDP, horizon: int, g: float, respond, name: str, restarts: int,
+              seed: int, deadline: float | None, stop: Stop | None,
+              progress: Progress | None) -> tuple[TreePolicy | None, list[float]]:
+    """The seeded random restarts of JESP and DP-JESP: (best policy, each finished restart's
+    value). ``deadline``: none starts after it, but the first always runs; ``stop`` set: none
+    starts, and the one under way ends at its next best response, dropped (so the best policy
+    is None when it was the first)."""
     rng = np.random.default_rng(seed)
+    total = max(1, restarts)
     best, best_v, values = None, -math.inf, []
-    for _ in range(max(1, restarts)):
+    for k in range(total):
         if values and deadline is not None and time.perf_counter() > deadline:
             break
-        pol, v, _ = _climb(model, random_tree_policy(model, horizon, rng), g,
-                           lambda p, i: best_response(model, p, i, g))
+        if stopped(stop):
+            break
+        if progress is not None:
+            progress(f"{name}: restart {k + 1}/{total}, best "
+                     + ("n/a" if best is None else f"{best_v:.6g}"))
+        try:
+            pol, v, _ = _climb(model, random_tree_policy(model, horizon, rng), g, respond, stop)
+        except _Cut:
+            break
         values.append(v)
         if v > best_v:
             best, best_v = pol, v
+    if progress is not None and values:
+        progress(f"{name}: {len(values)}/{total} restarts, best {best_v:.6g}")
+    return best, values
+
+
+def _nothing_found(name: str) -> SolverInterrupted:
+    return SolverInterrupted(f"{name} was stopped before its first restart finished")
+
+
+def dp_jesp(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 1,
+            seed: int = 0, deadline: float | None = None, stop: Stop | None = None,
+            progress: Progress | None = None) -> SolverResult:
+    """``deadline`` (a ``time.perf_counter()`` instant): start no further restart after it
+    (the first always runs); the exact solver passes its time limit's. ``stop`` (a Ctrl-C's
+    :class:`~formation.signals.StopFlag`): start no further restart, and drop the one under
+    way at its next best response; :class:`SolverInterrupted` if none had finished.
+    ``progress`` is told of each restart."""
+    started = time.perf_counter()
+    g = resolve_discount(model, discount)
+    horizon = check_horizon(model, horizon, "DP-JESP")
+    best, values = _restarts(model, horizon, g, lambda p, i: best_response(model, p, i, g),
+                             "dp-jesp", restarts, seed, deadline, stop, progress)
+    if best is None:
+        raise _nothing_found("DP-JESP")
     return finish(model, best, "dp-jesp", started, g, settle=True,
                   restarts=len(values), seed=seed,
                   restart_values=values)
@@ -186,21 +228,17 @@ def _exhaustive_response(model: DecPOMDP, policy: TreePolicy, agent: int, discou
 
 def jesp_exhaustive(model: DecPOMDP, horizon: int, discount: float | None = None, restarts: int = 1,
                     seed: int = 0, limit: int = 20_000,
-                    deadline: float | None = None) -> SolverResult:
-    """``deadline`` as for :func:`dp_jesp`: start no further restart after it."""
+                    deadline: float | None = None, stop: Stop | None = None,
+                    progress: Progress | None = None) -> SolverResult:
+    """``deadline``, ``stop`` and ``progress`` as for :func:`dp_jesp`."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     horizon = check_horizon(model, horizon, "exhaustive JESP")
-    rng = np.random.default_rng(seed)
-    best, best_v, values = None, -math.inf, []
-    for _ in range(max(1, restarts)):
-        if values and deadline is not None and time.perf_counter() > deadline:
-            break
-        pol, v, _ = _climb(model, random_tree_policy(model, horizon, rng), g,
-                           lambda p, i: _exhaustive_response(model, p, i, g, limit))
-        values.append(v)
-        if v > best_v:
-            best, best_v = pol, v
+    best, values = _restarts(model, horizon, g,
+                             lambda p, i: _exhaustive_response(model, p, i, g, limit),
+                             "jesp", restarts, seed, deadline, stop, progress)
+    if best is None:
+        raise _nothing_found("JESP")
     return finish(model, best, "jesp", started, g, settle=True,
                   restarts=len(values), seed=seed,
                   restart_values=values)

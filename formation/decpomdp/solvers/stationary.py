@@ -26,7 +26,8 @@ import numpy as np
 from formation.decpomdp.evaluate import StationaryPolicy, joint_component_table, joint_strides
 from formation.decpomdp.model import DecPOMDP
 from formation.decpomdp.ondemand import transition_times
-from formation.decpomdp.solvers.base import SolverResult, finish, resolve_discount
+from formation.decpomdp.solvers.base import (Progress, SolverInterrupted, SolverResult, Stop, finish,
+                                            resolve_discount, stopped)
 from formation.errors import ConfigError
 
 ENUMERATE_LIMIT = 20_000
@@ -80,7 +81,12 @@ class _Valuer:
 
 
 def stationary(model: DecPOMDP, discount: float | None = None, restarts: int = 10, seed: int = 0,
-               initial: str = "optimise", enumerate_limit: int = ENUMERATE_LIMIT) -> SolverResult:
+               initial: str = "optimise", enumerate_limit: int = ENUMERATE_LIMIT,
+               stop: Stop | None = None, progress: Progress | None = None) -> SolverResult:
+    """``stop`` set (a Ctrl-C's :class:`~formation.signals.StopFlag`): the enumeration ends
+    there (``exhaustive`` is then False, ``evaluations`` says how many maps were valued), or no
+    further restart starts and the one under way is dropped; :class:`SolverInterrupted` when
+    nothing was kept. ``progress`` is told of the enumeration and of each restart."""
     started = time.perf_counter()
     g = resolve_discount(model, discount)
     if g >= 1.0:
@@ -110,13 +116,26 @@ def stationary(model: DecPOMDP, discount: float | None = None, restarts: int = 1
         return float(per_a0[a0]), a0
 
     count = math.prod(a ** o for a, o in zip(asz, osz))
-    exhaustive = count <= enumerate_limit
+    enumerated = exhaustive = count <= enumerate_limit
     evaluations = 0
     best_v, best_maps, best_a0 = -math.inf, None, None
-    if exhaustive:
+    done = 0   # restarts finished
+    total = max(1, restarts)
+
+    def tell(what: str) -> None:
+        if progress is not None:
+            progress(f"stationary: {what}, best "
+                     + ("n/a" if best_maps is None else f"{best_v:.6g}"))
+
+    if enumerated:
         digits = [asz[i] for i in range(n) for _ in range(osz[i])]
         offs = np.concatenate([[0], np.cumsum(osz)]).astype(int)
         for c in range(count):
+            if stopped(stop):
+                exhaustive = False   # not every map was valued: say so, as a local search does
+                break
+            if c % 500 == 0:
+                tell(f"{c:,}/{count:,} joint maps")
             d, rem = [0] * len(digits), c
             for k in range(len(digits) - 1, -1, -1):
                 d[k] = rem % digits[k]
@@ -128,15 +147,21 @@ def stationary(model: DecPOMDP, discount: float | None = None, restarts: int = 1
                 best_v, best_maps, best_a0 = v, maps, a0
     else:
         rng = np.random.default_rng(seed)
-        for _ in range(max(1, restarts)):
+        for k in range(total):
+            if stopped(stop):
+                break
+            tell(f"restart {k + 1}/{total}")
             maps = [rng.integers(0, asz[i], osz[i]) for i in range(n)]
             v, a0 = score(maps)
             evaluations += 1
-            improved = True
-            while improved:
+            improved, cut = True, False
+            while improved and not cut:
                 improved = False
                 for i in range(n):
                     for o in range(osz[i]):
+                        if stopped(stop):
+                            cut = True
+                            break
                         keep = maps[i][o]
                         for a in range(asz[i]):
                             if a == keep:
@@ -147,12 +172,20 @@ def stationary(model: DecPOMDP, discount: float | None = None, restarts: int = 1
                             if v2 > v + 1e-10 * max(1.0, abs(v)):
                                 v, a0, keep, improved = v2, a02, a, True
                         maps[i][o] = keep
+            if cut:
+                break   # not a local optimum: dropped
+            done += 1
             if v > best_v:
                 best_v, best_maps, best_a0 = v, [mp.copy() for mp in maps], a0
+    if best_maps is None:
+        raise SolverInterrupted("the stationary solver was stopped before "
+                                + ("it had valued a map" if enumerated
+                                   else "its first restart finished"))
     init = None
     if best_a0 is not None:
         init = tuple(int(x) for x in (best_a0 // joint_strides(asz)) % np.asarray(asz))
     policy = StationaryPolicy(tuple(best_maps), init)
     return finish(model, policy, "stationary", started, g, exhaustive=exhaustive,
-                  evaluations=evaluations, restarts=None if exhaustive else max(1, restarts),
-                  seed=None if exhaustive else seed, initial=initial)
+                  evaluations=evaluations,
+                  restarts=None if enumerated else done,
+                  seed=None if enumerated else seed, initial=initial)
