@@ -2,23 +2,34 @@
 
     formation solve MODEL --horizon H --solver NAME [--discount G] [--restarts K] [--seed S]
                     [--out POLICY.json] [--json] [--agents N] [--time-limit SECONDS]
+                    [--no-progress]
 
 MODEL is a ``.dpomdp`` file, a native model file (whatever ``dpomdp_io.load_model`` reads),
 or a builder name (``detached``, ``hybrid``) built for ``--agents N`` agents.
 ``--horizon inf`` goes with ``--solver stationary`` only. Values are reported with the discount
 applied (first reward undiscounted) and as the plain sum MADP's JESP/brute force print.
+
+A first SIGINT (Ctrl-C) or SIGTERM during a jesp, dp-jesp, exact or stationary solve acts as the
+time limit running out then: the solver stops at its next check (a restart under way is
+dropped) and the best policy found so far is reported and written as a time-limited solve's
+is, with one line on stderr saying so; the exit code is 130, an interrupted ``formation run``'s.
+Interrupted before any policy was found, it ends with one line and writes nothing. A second
+signal ends it at once (exit 130, nothing written). On a terminal, stderr shows a line of
+progress (restart, search nodes, best value so far).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import sys
 import time
 from pathlib import Path
 
-from formation.errors import ConfigError, ModelError
+from formation.errors import EXIT_INTERRUPTED, EXIT_OK, ConfigError, ModelError
 
 SOLVERS = ("brute-force", "jesp", "dp-jesp", "exact", "stationary")
 BUILDERS = ("detached", "hybrid")
@@ -55,7 +66,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "after this long (result flagged optimal=false, with the root's "
                              "upper bound when it was computed); jesp, dp-jesp: start no "
                              "restart after this long (the first always runs; 'restarts' in "
-                             "--json says how many did); refused for brute-force, stationary")
+                             "--json says how many did); refused for brute-force, stationary. "
+                             "A Ctrl-C (SIGINT) or SIGTERM does the same for jesp, dp-jesp, "
+                             "exact and stationary at that moment, exit 130")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress line (shown on a terminal's stderr only)")
 
 
 def load_model_spec(spec: str, agents: int | None):
@@ -142,7 +157,10 @@ def _check_out(out: Path, model_spec: str) -> None:
 
 
 def solve(model, solver: str, horizon: int | None, discount: float | None, restarts: int,
-          seed: int, time_limit_s: float | None = None):
+          seed: int, time_limit_s: float | None = None, stop=None, progress=None):
+    """``stop`` (a :class:`formation.signals.StopFlag`) set during the solve acts as the time
+    limit running out then (brute-force does not poll it); ``progress`` takes a line of where
+    the solver is."""
     from formation.decpomdp.solvers import brute_force, dp_jesp, exact, jesp_exhaustive, stationary
     if restarts < 1:
         raise ConfigError(f"--restarts must be at least 1, not {restarts}", field="restarts")
@@ -161,13 +179,66 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
         return brute_force(model, horizon, discount)
     if solver == "jesp":
         return jesp_exhaustive(model, horizon, discount, restarts=restarts, seed=seed,
-                               deadline=deadline)
+                               deadline=deadline, stop=stop, progress=progress)
     if solver == "dp-jesp":
-        return dp_jesp(model, horizon, discount, restarts=restarts, seed=seed, deadline=deadline)
+        return dp_jesp(model, horizon, discount, restarts=restarts, seed=seed, deadline=deadline,
+                       stop=stop, progress=progress)
     if solver == "exact":
         return exact(model, horizon, discount, restarts=restarts, seed=seed,
-                     time_limit_s=time_limit_s)
-    return stationary(model, discount, restarts=restarts, seed=seed)
+                     time_limit_s=time_limit_s, stop=stop, progress=progress)
+    return stationary(model, discount, restarts=restarts, seed=seed, stop=stop,
+                      progress=progress)
+
+
+class _Progress:
+    """One line on stderr, rewritten in place (``formation run``'s progress bar does the same),
+    at most every ``every_s`` seconds; :meth:`close` shows the last one and ends the line."""
+
+    def __init__(self, stream=None, every_s: float = 0.2) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.every_s = every_s
+        self.last = -math.inf
+        self.width = 0
+        self.pending: str | None = None
+
+    def __call__(self, text: str) -> None:
+        self.pending = text
+        if time.perf_counter() - self.last >= self.every_s:
+            self._show()
+
+    def _show(self) -> None:
+        text, self.pending = self.pending, None
+        self.last = time.perf_counter()
+        self._write("\r" + text.ljust(self.width))
+        self.width = len(text)
+
+    def close(self) -> None:
+        if self.pending is not None:
+            self._show()
+        if self.width:
+            self._write("\n")
+            self.width = 0
+
+    def _write(self, text: str) -> None:
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):   # the terminal went away: progress only told of work
+            pass
+
+
+def _interrupted_line(signal_name: str, result, requested_restarts: int) -> str:
+    """What a solve stopped by a signal kept, in one line for stderr."""
+    kept = []
+    restarts = result.extras.get("restarts")
+    if isinstance(restarts, int) and result.solver != "exact":
+        kept.append(f"{restarts} of {max(1, requested_restarts)} restarts")
+    if result.extras.get("optimal") is False:
+        kept.append("not proven optimal")
+    if result.extras.get("exhaustive") is False and restarts is None:
+        kept.append(f"{result.extras.get('evaluations')} maps valued, not all")
+    return (f"formation solve: interrupted by {signal_name}: the best policy found so far"
+            + (f" ({', '.join(kept)})" if kept else ""))
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -177,8 +248,30 @@ def execute(args: argparse.Namespace) -> int:
         _check_out(args.out, args.model)
     model = load_model_spec(args.model, args.agents)
     loaded = time.perf_counter()
-    result = solve(model, args.solver, horizon, args.discount, args.restarts, args.seed,
-                   args.time_limit)
+    from formation.decpomdp.solvers.base import SolverInterrupted
+    from formation.signals import StopThenInterrupt, signals_to_flag
+
+    stop = StopThenInterrupt()
+    progress = (_Progress() if not getattr(args, "no_progress", False) and sys.stderr.isatty()
+                else None)
+    # a first signal stops the solver at its next check, a second raises KeyboardInterrupt;
+    # brute force polls nothing, and a Ctrl-C ends it at once as before
+    polls = args.solver != "brute-force"
+    try:
+        with signals_to_flag(stop) if polls else contextlib.nullcontext():
+            result = solve(model, args.solver, horizon, args.discount, args.restarts,
+                           args.seed, args.time_limit, stop=stop, progress=progress)
+    except SolverInterrupted as exc:
+        if progress is not None:
+            progress.close()
+        print(f"formation solve: interrupted by {stop.signal_name} before any policy was "
+              f"found ({exc}); nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if progress is not None:
+            progress.close()
+    if stop.is_set():
+        print(_interrupted_line(stop.signal_name, result, args.restarts), file=sys.stderr)
     if args.out is not None:
         from formation.decpomdp.policy import save_result
         try:
@@ -197,13 +290,14 @@ def execute(args: argparse.Namespace) -> int:
         proven = ""
         if result.extras.get("optimal") is False:
             ub = result.extras.get("upper_bound")
-            proven = (" not proven optimal (time limit; upper bound "
+            why = "interrupted" if stop.is_set() else "time limit"
+            proven = (f" not proven optimal ({why}; upper bound "
                       f"{'n/a' if ub is None else format(ub, '.6g')})")
         print(f"{model.name}: {result.solver} h={h} discount={result.discount:g} "
               f"value={result.value:.6g} undiscounted={und} time={result.time_s:.3f}s{proven}"
               + (f" -> {args.out}" if args.out else ""))
     sys.stdout.flush()
-    return 0
+    return EXIT_INTERRUPTED if stop.is_set() else EXIT_OK
 
 
 def _jsonable(x):
