@@ -124,6 +124,17 @@ def test_removal_dropout_and_lossy_radio(tmp_path: Path) -> None:
     assert s["radio"]["dropped"] + received == 700
 
 
+def _logged_run(tmp_path: Path, text: str, name: str) -> Path:
+    """``formation run`` of the scenario ``text`` (written to NAME.yaml), which must succeed:
+    its log, NAME.mcap."""
+    scenario = tmp_path / f"{name}.yaml"
+    scenario.write_text(text)
+    out = tmp_path / f"{name}.mcap"
+    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
 @pytest.mark.parametrize("sigma_m, scale", [(30.0, 30.0 / 4.0), (1.0, 1.0)])
 def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(
         tmp_path: Path, sigma_m: float, scale: float) -> None:
@@ -139,11 +150,7 @@ def test_gps_degraded_window_between_noise_draws_acts_at_its_own_times(
     assert "faults:" not in text and "bandwidth_hz: 0.2" in text
     text += ("faults:\n"
              f"  - {{type: gps_degraded, agent: 1, start_s: 5.5, end_s: 6.5, sigma_m: {sigma_m}}}\n")
-    scenario = tmp_path / "gps.yaml"
-    scenario.write_text(text)
-    out = tmp_path / "gps.mcap"
-    proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
+    out = _logged_run(tmp_path, text, "gps")
     t0_ns = None
     err = {}  # log tick (50 Hz) -> est - true, north and east
     with open(out, "rb") as f:
@@ -291,12 +298,7 @@ def test_a_gps_dropout_drifts_as_its_dead_reckoning_error_says(tmp_path: Path) -
         assert "faults:" not in text
         text += ("faults:\n  - {type: gps_dropout, agent: 1, start_s: 10.0, end_s: 20.0"
                  f"{error}}}\n")
-        scenario = tmp_path / "dropout.yaml"
-        scenario.write_text(text)
-        out = tmp_path / "dropout.mcap"
-        proc = run_cli(["run", str(scenario), "--no-progress", "--out", str(out)])
-        assert proc.returncode == 0, proc.stderr
-        uav1 = read_flight(out).agents[1]
+        uav1 = read_flight(_logged_run(tmp_path, text, "dropout")).agents[1]
         err = dict(zip((round(t, 2) for t in uav1.time_s), uav1.get("gps_error_m")))
         return err[9.98], err[19.98], err[20.5]
 
