@@ -699,6 +699,16 @@ def refuse_repeated_keys(overrides: list[Override]) -> None:
             raise ConfigError(f"--set {'.'.join(o.path)} is given twice ({seen[o.path].text!r} "
                               f"and {o.text!r}): give all its values in one --set")
         seen[o.path] = o
+        # A value given twice flew its set twice, seed for seed, under one table key: the
+        # report's "3 parameter sets" listed 2, one of them with twice the runs, and the
+        # pooled median and worst counted its runs twice. By the table's text of the value,
+        # as by_set groups the rows (2 and 2.0 are two sets there, and the same-flights note
+        # names them).
+        texts = [_cell(v) for v in o.values]
+        twice = next((t for i, t in enumerate(texts) if t in texts[:i]), None)
+        if twice is not None:
+            raise ConfigError(f"--set {_quoted(o.text)}: value {_quoted(twice)} is given "
+                              f"twice: each set of values is flown once for every seed")
 
 
 _EXPONENT_FLOAT = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")

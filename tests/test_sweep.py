@@ -148,6 +148,9 @@ def test_failed_runs_are_rows_not_a_crashed_sweep(tmp_path) -> None:
     (["--set", "rates.outer_loop_hz=3"], "does not divide"),
     # the later list was written over the earlier in every combination: 2 copies of one run
     (["--set", "duration_s=1,2", "--set", "duration_s=1.5"], "duration_s is given twice"),
+    # flew the set twice, seed for seed: "3 parameter sets" in the report, 2 in its table
+    # by set, one of them with 4 runs, and the pooled median counting them twice
+    (["--set", "duration_s=1,2,1"], "value '1' is given twice"),
     (["--backend", "ray", "--address", "127.0.0.1:1"], "127.0.0.1:1 is unreachable"),
     # the address `ray start` prints for job submission: was "unreachable (Name or service
     # not known)", of a cluster that is up
