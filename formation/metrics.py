@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from array import array
 from dataclasses import dataclass, field
+from typing import Sequence
 
 from formation.interfaces import Vec3
 
@@ -20,6 +21,23 @@ class _AgentSeries:
     decpomdp_ticks: int = 0
     takeovers_s: list[float] = field(default_factory=list)
     was_active: bool = False
+
+
+def closest_pair(positions: Sequence[Vec3]) -> tuple[float, int, int]:
+    """The smallest distance (m) between two of ``positions`` and their indices; inf (and
+    0, 0) with fewer than two."""
+    dist = math.dist
+    best = math.inf
+    bi = bj = 0
+    n = len(positions)
+    for i in range(n - 1):
+        pa = positions[i]
+        for j in range(i + 1, n):
+            d = dist(pa, positions[j])
+            if d < best:
+                best = d
+                bi, bj = i, j
+    return best, bi, bj
 
 
 class RunMetrics:
@@ -39,17 +57,9 @@ class RunMetrics:
         """Record one tick; return this tick's minimum pairwise separation (inf if < 2)."""
         self.last_time_s = time_s
         dist = math.dist
-        tick_min = math.inf
         pos = list(true_pos.values())
         n = len(pos)
-        bi = bj = 0
-        for i in range(n - 1):
-            pa = pos[i]
-            for j in range(i + 1, n):
-                d = dist(pa, pos[j])
-                if d < tick_min:
-                    tick_min = d
-                    bi, bj = i, j
+        tick_min, bi, bj = closest_pair(pos)
         if tick_min < self.min_separation_m:
             ids = list(true_pos)
             self.min_separation_m = tick_min

@@ -29,7 +29,7 @@ from formation.errors import ConfigError, ControllerFailure, TrimError
 from formation.frames import G_MPS2
 from formation.interfaces import (Commands, ControllerInput, FormationTargets, GeodeticOrigin,
                                   InitialState)
-from formation.metrics import RunMetrics, fault_effects
+from formation.metrics import RunMetrics, closest_pair, fault_effects
 from formation.radio import AgentRadio, RadioLink
 from formation.reference import FormationGeometry, VirtualLeader
 from formation.scenario import FaultSchedule, LoadedScenario, Scenario, profile_bounds
@@ -465,9 +465,8 @@ class Simulation:
                                          main_vel[aid], alt_vel[aid]) for aid in states}
         # /fleet/state too, or its plot ends before the loss, agents_alive never dropping;
         # no global_state (NaN, a gap): the Dec-POMDP observer's state needs who heard whom
-        pos = [s.position_ned_m for s in states.values()]
-        seps = [math.dist(p, q) for i, p in enumerate(pos) for q in pos[i + 1:]]
-        self.log.log_global(t, {"min_separation_m": min(seps, default=math.nan),
+        closest, _, _ = closest_pair([s.position_ned_m for s in states.values()])
+        self.log.log_global(t, {"min_separation_m": closest if closest < math.inf else math.nan,
                                 "agents_alive": float(len(states))})
         self.log.log_scene(t, states, targets, ref, final=True)
 
