@@ -15,6 +15,17 @@ from pathlib import Path
 from formation.errors import ConfigError
 
 
+def folder_path(text: str) -> Path:
+    """An output folder option's value (argparse ``type=``). An empty one is refused: Path("")
+    is ".", so ``--out "$OUT"`` with OUT unset wrote a sweep's table or a plot's figures into
+    whatever folder the command ran in."""
+    if text == "":
+        import argparse
+
+        raise argparse.ArgumentTypeError("an empty path: name a folder (. for this one)")
+    return Path(text)
+
+
 def check_output_file(path: Path, option: str | None,
                       inputs: Iterable[tuple[Path, str]] = ()) -> None:
     """ConfigError (bad input, naming ``path`` and ``option``) unless ``path`` can take a

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from formation.errors import EXIT_OK, ConfigError
+from formation.outputs import folder_path
 from formation.palette import agent_hex
 
 MARK_EVERY_S = 10.0
@@ -435,7 +436,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, metavar="LOG_OR_SWEEP",
                         help="MCAP log of a flight, or a sweep's --out folder (or its "
                              "sweep.json): the distributions of its runs")
-    parser.add_argument("--out", type=Path, default=None,
+    parser.add_argument("--out", type=folder_path, default=None,
                         help="output directory (default: LOG_plots next to the log; a "
                              "sweep's: plots/ in its folder)")
     parser.add_argument("--svg", action="store_true", help="also write SVG files")

@@ -91,6 +91,7 @@ from typing import Any, Iterator
 from formation.backends import (BatchInterrupted, JobFailure, StderrProgress, add_arguments,
                                 check_backend, default_workers, run_jobs, spec_from_args)
 from formation.errors import EXIT_FLIGHT_FAILED, EXIT_OK, ConfigError
+from formation.outputs import folder_path
 
 # Summary keys that are not figures of the flight: wall-clock figures differ between runs of
 # the same seed (they would make the table backend-dependent); events are a log, not numbers.
@@ -141,7 +142,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="scenario key to vary (repeatable; the grid is the cartesian "
                              "product), e.g. agents.0.controller.speed.kp=0.02,0.05")
     add_arguments(parser)
-    parser.add_argument("--out", type=Path, metavar="DIR",
+    parser.add_argument("--out", type=folder_path, metavar="DIR",
                         help="output folder (default logs/sweep-<scenario name>); one that "
                              "holds an earlier sweep's table or run logs is refused "
                              "unless --force is given; one another sweep is writing is "

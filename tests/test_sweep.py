@@ -1326,3 +1326,18 @@ def test_the_trims_found_checking_the_starts_are_the_workers_own() -> None:
     timing = ("wall_time_s", "realtime_factor")
     with_trims, searched = ({k: v for k, v in s.items() if k not in timing} for s in summaries)
     assert with_trims == searched
+
+
+@pytest.mark.parametrize("command", ["sweep", "plot"])
+def test_an_empty_out_folder_is_refused_not_the_working_folder(tmp_path, command) -> None:
+    """`--out ""` (a script's unset "$OUT") is Path("") == ".": the sweep wrote its table, and
+    plot its figures, into the folder the command ran in. One line, exit 2, nothing there."""
+    here = tmp_path / "cwd"
+    here.mkdir()
+    first = str(SCENARIO) if command == "sweep" else str(tmp_path / "none.mcap")
+    args = [first, "--out", ""] + (["--seeds", "2"] if command == "sweep" else [])
+    proc = run_job_cli(command, args, cwd=here)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--out: an empty path" in lines[0], proc.stderr
+    assert list(here.iterdir()) == []
