@@ -370,7 +370,7 @@ def test_an_interrupted_sweep_into_an_earlier_one_s_folder_says_which_logs_are_i
                                     "--out", str(out)])
     assert earlier.returncode == 0, earlier.stderr
     # one worker: run 0 finishes, run 1 flies until the signal, run 2 never starts
-    with _sweep_process(out, "--seeds", "1", "--set", "duration_s=2,3000,2", "--workers", "1",
+    with _sweep_process(out, "--seeds", "1", "--set", "duration_s=2,3000,2.5", "--workers", "1",
                         "--force") as proc:
         _wait_for_the_second_run_in_flight(proc, logs)
         os.kill(proc.pid, signal.SIGTERM)
