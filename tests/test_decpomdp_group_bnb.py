@@ -119,3 +119,33 @@ def test_group_bnb_agrees_with_the_per_entry_branch_and_bound_on_3_agent_hybrid_
     v, rules, _ = group_bnb_best(U, types, [8] * 3, [3] * 3, -np.inf, 100_000)
     assert v == pytest.approx(v_old, abs=1e-9)
     assert _value(U, types, [3] * 3, rules) == pytest.approx(v, abs=1e-9)
+
+
+@pytest.mark.parametrize("search", ["group", "per-entry"])
+def test_a_stopped_search_ends_at_the_next_node_with_its_best_rule_so_far(search):
+    """``should_stop`` is polled at every node; true, the search raises GameStopped at once,
+    carrying the best rule found by then (worth more than the threshold, at its exact value)."""
+    from formation.decpomdp.solvers.exact import _bnb_best
+    from formation.decpomdp.solvers.group_bnb import GameStopped
+    U, types = _hybrid_stage1_game(3, 15688, [0, 13, 22])
+    args = (U, types, [8] * 3, [3] * 3, -np.inf, 2_000_000)
+
+    def run(should_stop=None):
+        if search == "group":
+            return group_bnb_best(*args, should_stop=should_stop)[:2]
+        return _bnb_best(*args, should_stop=should_stop)
+
+    v_full, _ = run()
+    polls = []
+    seen_best = False
+    for k in (1, 5, 40):
+        polls.clear()
+        with pytest.raises(GameStopped) as stopped:
+            run(lambda: polls.append(1) or len(polls) >= k)
+        assert len(polls) == k and stopped.value.nodes == k - 1
+        if stopped.value.best is not None:
+            v, rules = stopped.value.best
+            assert v <= v_full + 1e-9
+            assert _value(U, types, [3] * 3, rules) == pytest.approx(v, abs=1e-9)
+            seen_best = True
+    assert seen_best

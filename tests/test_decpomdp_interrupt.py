@@ -228,3 +228,38 @@ def test_a_second_signal_raises_keyboard_interrupt() -> None:
         assert flag.signal_name == "SIGINT"
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(1)   # the handler runs at the next bytecode: never reached
+
+
+class _SetInGame:
+    """A stop that becomes set at its ``n``-th poll from inside the type-group branch and bound
+    (the stack is read): the signal lands in the middle of one Bayesian game."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.polls_in_game, self.set = n, 0, False
+
+    def is_set(self) -> bool:
+        frame = sys._getframe(1)
+        while frame is not None and not frame.f_code.co_filename.endswith("group_bnb.py"):
+            frame = frame.f_back
+        if frame is not None and not self.set:
+            self.polls_in_game += 1
+            self.set = self.polls_in_game >= self.n
+        return self.set
+
+
+def test_exact_stopped_inside_a_bayesian_game_stops_at_the_next_node() -> None:
+    """hybrid N = 3, h = 3 from one DP-JESP restart: the last stage's game takes thousands of
+    type-group nodes (~10 ms each; up to the 200,000-node cap on a harder game). A stop set in
+    it ends the search at the next node, not after the game, and the result is no worse than
+    the incumbent: the rule the game had found by then (here already the optimum's, 64.9134
+    against the incumbent's 62.4671) is kept, and the value is what its policy is worth."""
+    from formation.decpomdp.solvers import exact
+
+    model = builders.hybrid(3)
+    stop = _SetInGame(25)
+    res = exact(model, 3, 0.9, restarts=1, seed=0, stop=stop)
+    assert stop.set and stop.polls_in_game == 25   # not polled again once it said stop
+    assert res.extras["optimal"] is False
+    assert res.extras["game_nodes"] == 24
+    assert res.value > res.extras["jesp_lower_bound"] + 1.0
+    assert evaluate(model, res.policy, 0.9).value == pytest.approx(res.value, rel=1e-12)

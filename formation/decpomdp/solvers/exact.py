@@ -43,7 +43,7 @@ from formation.decpomdp.model import DecPOMDP
 from formation.decpomdp.solvers.base import (Progress, SolverInterrupted, SolverLimitError,
                                             SolverResult, Stop, check_horizon, finish,
                                             resolve_discount, stopped)
-from formation.decpomdp.solvers.group_bnb import GroupTableTooLarge, group_bnb_best
+from formation.decpomdp.solvers.group_bnb import GameStopped, GroupTableTooLarge, group_bnb_best
 from formation.decpomdp.solvers.jesp import dp_jesp
 
 MAX_COMBOS = 2_000_000       # decision rules of agents 0..n-2 enumerated per CBG
@@ -74,6 +74,10 @@ def _decode(combos: np.ndarray, radices: list[int]) -> np.ndarray:
         out[:, d] = rem % radices[d]
         rem //= radices[d]
     return out
+
+
+def _out_of_time(deadline: float | None, stop: Stop | None) -> bool:
+    return deadline is not None and time.perf_counter() > deadline or stopped(stop)
 
 
 class _OutOfTime(Exception):
@@ -125,12 +129,14 @@ class _CBG:
                 f"{self.n_combos:,} decision rules enumerated (limit {self.max_combos:,})",
                 field="horizon")
 
+    def out_of_time(self) -> bool:
+        return _out_of_time(self.deadline, self.stop)
+
     def _batches(self):
         self._check_enumerable()
         per = max(1, BATCH_ELEMENTS // max(1, len(self.U) * self.asz[self.L]))
         for start in range(0, self.n_combos, per):
-            if (self.deadline is not None and time.perf_counter() > self.deadline
-                    or stopped(self.stop)):
+            if self.out_of_time():
                 raise _OutOfTime
             yield np.arange(start, min(self.n_combos, start + per), dtype=np.int64)
 
@@ -148,7 +154,9 @@ class _CBG:
         Enumeration when small enough; else the type-group branch and bound
         (:mod:`.group_bnb`: duplicate actions merged, columns shared by the rows they decide,
         candidate propagation), seeded with alternating best responses; the per-entry branch and
-        bound (:func:`_bnb_best`) only where the group search's work table would be too big."""
+        bound (:func:`_bnb_best`) only where the group search's work table would be too big.
+        Either search past the deadline or the stop raises :class:`GameStopped` with its best
+        rule so far; enumeration raises :class:`_OutOfTime`."""
         self.bnb_nodes = 0
         if self.n_combos <= self.max_combos or self.trivial():
             v, rules = self.best()
@@ -159,9 +167,11 @@ class _CBG:
                      for st in _starts(self.n_types, self.asz)), key=lambda vr: vr[0])
         try:
             v, rules, self.bnb_nodes = group_bnb_best(self.U, self.types, self.n_types, self.asz,
-                                                      threshold, node_limit, start_rules=start)
+                                                      threshold, node_limit, start_rules=start,
+                                                      should_stop=self.out_of_time)
         except GroupTableTooLarge:
-            return _bnb_best(self.U, self.types, self.n_types, self.asz, threshold, node_limit)
+            return _bnb_best(self.U, self.types, self.n_types, self.asz, threshold, node_limit,
+                             should_stop=self.out_of_time)
         return None if v is None else (v, rules)
 
     def best(self) -> tuple[float, list[np.ndarray]]:
@@ -257,13 +267,14 @@ def _starts(n_types, asz, n_random=4):
     return starts
 
 
-def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
+def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT, should_stop=None):
     """Exact CBG solution by depth-first branch and bound over (agent, type) -> action.
 
     Bound: for every joint type (row) the best payoff over the joint actions still consistent
     with the partial assignment, summed over rows -- read in O(1) per row from precomputed
     max-tables, one per set of still-free agents. Incumbent: alternating best responses from
     a few starts. Returns (value, rules) if the optimum beats ``threshold``, else None.
+    ``should_stop`` returning true at a node raises :class:`GameStopped` with the best so far.
     """
     K, n = types.shape
     asz = list(asz)
@@ -315,6 +326,8 @@ def _bnb_best(U, types, n_types, asz, threshold, node_limit=BNB_NODE_LIMIT):
 
     def dfs(depth, total):
         nonlocal best_v, best_rules, nodes
+        if should_stop is not None and should_stop():
+            raise GameStopped(None if best_rules is None else (best_v, best_rules), nodes)
         nodes += 1
         if nodes > node_limit:
             raise SolverLimitError(f"branch and bound on a Bayesian game with types {n_types} and "
@@ -584,8 +597,7 @@ class _Search:
 
     def out_of_time(self) -> bool:
         """The time limit has passed or the stop is set: start no further search step."""
-        return (self.deadline is not None and time.perf_counter() > self.deadline
-                or stopped(self.stop))
+        return _out_of_time(self.deadline, self.stop)
 
     def tell(self) -> None:
         if self.progress is not None:
@@ -648,10 +660,15 @@ class _Search:
             # node's exact value and no other child needs expanding.
             try:
                 res = cbg.best_above(self.best_v + self.tol() - v_sofar, self.bnb_nodes)
+                self.game_nodes += cbg.bnb_nodes
             except _OutOfTime:
                 self.timed_out = True
                 return
-            self.game_nodes += cbg.bnb_nodes
+            except GameStopped as exc:
+                # a game cut short: the rule it had found still beats the incumbent
+                self.timed_out = True
+                self.game_nodes += exc.nodes
+                res = exc.best
             if res is not None:
                 val, rules = res
                 self.best_v = v_sofar + val

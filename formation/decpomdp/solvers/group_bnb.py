@@ -26,13 +26,17 @@ sum_k U[k, (rule_i(types[k, i]))_i]. The seed's hybrid model at h = 3 asks for o
 Agents with fewer types than the largest count simply have no entry in the higher groups
 (their column component is pinned to action 0 and ignored). The search is exact: it returns the
 best rule worth more than ``threshold`` (ties within 1e-9 relative), or None when no rule is;
-``node_limit`` turns a search that runs away into SolverLimitError instead of a guess.
+``node_limit`` turns a search that runs away into SolverLimitError instead of a guess, and
+``should_stop`` (polled at every node, ~10 ms of work each in the hybrid model) abandons it with
+:class:`GameStopped`, which carries the best rule found so far: a game can take minutes up to
+its node cap, longer than a Ctrl-C or a time limit should wait.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -44,6 +48,17 @@ MERGE_RTOL = 1e-12               # payoff slices equal to this (relative to max 
 
 class GroupTableTooLarge(SolverLimitError):
     """The game is too big for this search's work table (the caller may try another method)."""
+
+
+class GameStopped(Exception):
+    """A branch and bound abandoned because its ``should_stop`` said so.
+
+    ``best`` is ``(value, rules)`` of the best decision rule found worth more than the
+    threshold (exact value, original action indices), or None; ``nodes`` the nodes searched."""
+
+    def __init__(self, best, nodes: int) -> None:
+        super().__init__(f"branch and bound stopped after {nodes:,} nodes")
+        self.best, self.nodes = best, nodes
 
 
 def distinct_actions(U4: np.ndarray, rtol: float = MERGE_RTOL):
@@ -79,7 +94,7 @@ class GroupBnB:
     """Branch and bound over type groups for one CBG (see the module docstring)."""
 
     def __init__(self, U: np.ndarray, types: np.ndarray, n_types, action_sizes,
-                 node_limit: int):
+                 node_limit: int, should_stop: Callable[[], bool] | None = None):
         K, n = types.shape
         self.n, self.K = n, K
         self.types = types
@@ -98,6 +113,7 @@ class GroupBnB:
         self.cols = np.array(list(itertools.product(*[range(a) for a in self.asz])),
                              dtype=np.int64).reshape(JA, n)
         self.node_limit = node_limit
+        self.should_stop = should_stop
         self.nodes = 0
         self.best_v = -math.inf
         self.best_cols: list[int] | None = None
@@ -151,6 +167,8 @@ class GroupBnB:
         return 1e-9 * max(1.0, abs(self.best_v)) if math.isfinite(self.best_v) else 0.0
 
     def search(self, cand: list[np.ndarray]) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise GameStopped(None, self.nodes)   # group_bnb_best adds the best rule so far
         self.nodes += 1
         if self.nodes > self.node_limit:
             raise SolverLimitError(f"group branch and bound on a Bayesian game with types "
@@ -203,19 +221,25 @@ class GroupBnB:
 
 
 def group_bnb_best(U: np.ndarray, types: np.ndarray, n_types, action_sizes, threshold: float,
-                   node_limit: int, start_rules=None):
+                   node_limit: int, start_rules=None,
+                   should_stop: Callable[[], bool] | None = None):
     """The best decision rule of the CBG if it is worth more than ``threshold``, else None.
 
     ``start_rules`` (optional, e.g. from alternating best responses) with its value seeds the
     incumbent: only the best joint rule is wanted, so a good start prunes from the first node.
-    Returns (value, rules, nodes) or (None, None, nodes)."""
-    bb = GroupBnB(U, types, n_types, action_sizes, node_limit)
+    Returns (value, rules, nodes) or (None, None, nodes); raises :class:`GameStopped` when
+    ``should_stop`` returns true at a node."""
+    bb = GroupBnB(U, types, n_types, action_sizes, node_limit, should_stop)
     bb.best_v = threshold
     if start_rules is not None:
         v, rules = start_rules
         if v > threshold:
             bb.best_v, bb.best_cols = v, bb.column_of(rules)
-    bb.search(bb.initial_candidates())
+    try:
+        bb.search(bb.initial_candidates())
+    except GameStopped:
+        best = None if bb.best_cols is None else (bb.best_v, bb.rules())
+        raise GameStopped(best, bb.nodes) from None
     if bb.best_cols is None:
         return None, None, bb.nodes
     return bb.best_v, bb.rules(), bb.nodes
