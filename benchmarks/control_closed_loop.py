@@ -6,8 +6,8 @@
 A tuning aid for the outer loop: every ``--every`` seconds one line per agent with formation
 error, e_d, e_psi, observation, selector/mode and the commands, then the run summary. The
 controllers are the real ones; each is wrapped by a recorder that passes calls straight through.
-``--set`` edits the loaded scenario document (dotted path, ``*`` = every list element) before
-validation, so gains can be tried without editing files.
+``--set`` is ``formation run``'s (dotted path into the scenario file, ``*`` = every list item),
+so gains can be tried without editing files.
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ import json
 import sys
 from pathlib import Path
 
-import yaml
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from formation.commands.run import apply_overrides, apply_sets  # noqa: E402
+from formation.errors import ConfigError  # noqa: E402
 from formation.orchestrator import Simulation  # noqa: E402
-from formation.scenario import LoadedScenario, Scenario, load_scenario  # noqa: E402
+from formation.scenario import load_scenario  # noqa: E402
 
 
 class Recorder:
@@ -42,25 +42,6 @@ class Recorder:
         return out
 
 
-def _set(doc, path, value):
-    keys = path.split(".")
-    nodes = [doc]
-    for key in keys[:-1]:
-        nxt = []
-        for n in nodes:
-            if key == "*":
-                nxt.extend(n)
-            elif isinstance(n, list):
-                nxt.append(n[int(key)])
-            else:
-                if n.get(key) is None:  # an unset optional section dumps as None
-                    n[key] = {}
-                nxt.append(n[key])
-        nodes = nxt
-    for n in nodes:
-        n[keys[-1]] = value
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("scenario")
@@ -69,15 +50,13 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    loaded = load_scenario(a.scenario)
-    if a.set or a.duration:
-        doc = loaded.scenario.model_dump(mode="json")
-        for item in a.set:
-            path, value = item.split("=", 1)
-            _set(doc, path, yaml.safe_load(value))
-        if a.duration:
-            doc["duration_s"] = a.duration
-        loaded = LoadedScenario(Scenario.model_validate(doc), loaded.doc, loaded.path)
+    try:
+        # formation run's own --set and --duration: the same flight as
+        # `formation run SCENARIO --set ...`, and the same one-line errors
+        loaded = apply_overrides(apply_sets(load_scenario(a.scenario), a.set),
+                                 seed=None, duration_s=a.duration)
+    except ConfigError as exc:
+        sys.exit(f"control_closed_loop: {exc}")
     sim = Simulation(loaded, log_path=None)
     rows = []
     for agent in sim.agents.values():

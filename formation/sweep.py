@@ -2,7 +2,8 @@
 
 The scenario is flown for every combination of the ``--set`` values (their cartesian
 product) and every seed. ``path.to.key`` addresses the scenario *document* as written, list
-items by number (``agents.0.controller.speed.kp``); values are YAML scalars (``0.1``,
+items by number (``agents.0.controller.speed.kp``) or all at once with ``*``
+(``agents.*.controller.speed.kp``: one grid axis, the whole fleet's gain); values are YAML scalars (``0.1``,
 ``true``, ``[0, 5, 0]``), separated by commas outside brackets. Every overridden document is
 validated with the real schema, airframes and controllers before the first run starts, so a
 typo is one line and exit 2 with nothing run or written.
@@ -699,6 +700,14 @@ def refuse_repeated_keys(overrides: list[Override]) -> None:
         if o.path in seen:
             raise ConfigError(f"--set {'.'.join(o.path)} is given twice ({seen[o.path].text!r} "
                               f"and {o.text!r}): give all its values in one --set")
+        # agents.*.x and agents.0.x write one key: which value agent 0 flew would depend on
+        # the order of the options, and the table would credit it with both
+        for path, other in seen.items():
+            if len(path) == len(o.path) and all(a == b or "*" in (a, b)
+                                                for a, b in zip(path, o.path)):
+                raise ConfigError(f"--set {'.'.join(o.path)} and --set {'.'.join(path)} "
+                                  f"write the same key ({other.text!r} and {o.text!r}): "
+                                  "give one of them")
         seen[o.path] = o
         # A value given twice flew its set twice, seed for seed, under one table key: the
         # report's "3 parameter sets" listed 2, one of them with twice the runs, and the
@@ -752,40 +761,61 @@ def _split_values(text: str) -> list[str]:
     return out
 
 
-def set_path(data: Any, override: Override, value: Any) -> tuple:
+def set_path(data: Any, override: Override, value: Any) -> list[tuple]:
     """Write ``value`` at the override's path in ``data`` (in place); returns the document
-    path (list indices as ints) for error messages. Missing mappings on the way are created,
-    so an optional section that the file leaves out can be set; the schema decides whether
-    the key may exist."""
-    node = data
-    doc_path: list[Any] = []
+    paths written (list indices as ints). Missing mappings on the way are created, so an
+    optional section that the file leaves out can be set; the schema decides whether the key
+    may exist. ``*`` in place of a list index is every item of the list
+    (``agents.*.controller.speed.kp``): one gain for the whole fleet, one grid axis in a
+    sweep, where three per-agent keys would fly their product."""
     parts = override.path
-    for depth, part in enumerate(parts):
+    written: list[tuple] = []
+
+    def where(depth: int) -> str:
+        return ".".join(parts[:depth]) or "the document"
+
+    def walk(node: Any, depth: int, doc_path: tuple) -> None:
+        part = parts[depth]
         last = depth == len(parts) - 1
         if isinstance(node, list):
-            if not part.lstrip("-").isdigit():
-                raise ConfigError(f"--set {override.text}: "
-                                  f"{'.'.join(parts[:depth]) or 'the document'} is a list; "
-                                  f"{part!r} is not an index")
-            index = int(part)
-            if not 0 <= index < len(node):
-                raise ConfigError(f"--set {override.text}: index {index} out of range "
-                                  f"({'.'.join(parts[:depth])} has {len(node)} items)")
-            key: Any = index
+            if part == "*":
+                if not node:
+                    raise ConfigError(f"--set {override.text}: {where(depth)} is an empty "
+                                      "list; '*' matches no item")
+                keys: list[Any] = list(range(len(node)))
+            elif not part.lstrip("-").isdigit():
+                raise ConfigError(f"--set {override.text}: {where(depth)} is a list; "
+                                  f"{part!r} is not an index (or '*', every item)")
+            else:
+                index = int(part)
+                if not 0 <= index < len(node):
+                    raise ConfigError(f"--set {override.text}: index {index} out of range "
+                                      f"({where(depth)} has {len(node)} items)")
+                keys = [index]
         elif isinstance(node, dict):
+            if part == "*":
+                raise ConfigError(f"--set {override.text}: {where(depth)} is a section, not "
+                                  "a list; '*' stands for every item of a list")
             # YAML keys may be ints (e.g. a mapping keyed by agent id)
-            key = int(part) if part not in node and part.isdigit() and int(part) in node else part
+            keys = [int(part) if part not in node and part.isdigit() and int(part) in node
+                    else part]
         else:
-            raise ConfigError(f"--set {override.text}: {'.'.join(parts[:depth])} is a value "
+            raise ConfigError(f"--set {override.text}: {where(depth)} is a value "
                               f"({node!r}), not a section")
-        doc_path.append(key)
-        if last:
-            node[key] = copy.deepcopy(value)
-        else:
+        for key in keys:
+            if last:
+                node[key] = copy.deepcopy(value)
+                written.append(doc_path + (key,))
+                continue
             if isinstance(node, dict) and key not in node:
+                if parts[depth + 1] == "*":
+                    raise ConfigError(f"--set {override.text}: {where(depth + 1)} is not in "
+                                      "the scenario; '*' matches no item")
                 node[key] = {}
-            node = node[key]
-    return tuple(doc_path)
+            walk(node[key], depth + 1, doc_path + (key,))
+
+    walk(data, 0, ())
+    return written
 
 
 @dataclass(frozen=True)

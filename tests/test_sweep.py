@@ -151,6 +151,11 @@ def test_failed_runs_are_rows_not_a_crashed_sweep(tmp_path) -> None:
     # flew the set twice, seed for seed: "3 parameter sets" in the report, 2 in its table
     # by set, one of them with 4 runs, and the pooled median counting them twice
     (["--set", "duration_s=1,2,1"], "value '1' is given twice"),
+    # one key written twice through '*': agent 1's value would depend on the options' order
+    (["--set", "agents.*.controller.speed.kp=0.1", "--set", "agents.1.controller.speed.kp=0.2"],
+     "write the same key"),
+    (["--set", "origin.*=1"], "origin is a section, not a list"),
+    (["--set", "faults.*.start_s=1"], "faults is not in the scenario; '*' matches no item"),
     (["--backend", "ray", "--address", "127.0.0.1:1"], "127.0.0.1:1 is unreachable"),
     # the address `ray start` prints for job submission: was "unreachable (Name or service
     # not known)", of a cluster that is up
@@ -1341,3 +1346,31 @@ def test_an_empty_out_folder_is_refused_not_the_working_folder(tmp_path, command
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--out: an empty path" in lines[0], proc.stderr
     assert list(here.iterdir()) == []
+
+
+def test_a_star_sets_every_agent_and_is_one_axis_of_the_grid(tmp_path) -> None:
+    """``agents.*.controller.speed.kp=0.05,0.4``: two parameter sets (one gain for the whole
+    fleet each), not the 2^3 of three per-agent keys; each run flies as the three per-agent
+    --set options would, and its re-fly command (quoted '*') flies it again."""
+    out = tmp_path / "out"
+    proc, rows, doc = _sweep_ok(SCENARIO, out, "--seeds", "1", "--set", "duration_s=3",
+                                "--set", "agents.*.controller.speed.kp=0.05,0.4",
+                                "--workers", "2", "--no-progress")
+    assert [r["set.agents.*.controller.speed.kp"] for r in rows] == ["0.05", "0.4"]
+    assert rows[0]["steady_state_error_m"] != rows[1]["steady_state_error_m"]
+    for row in doc["rows"]:
+        summary = tmp_path / f"each{row['run']}.json"
+        kp = row["set.agents.*.controller.speed.kp"]
+        each = run_job_cli("run", [str(SCENARIO), "--seed", str(row["seed"]), "--no-log",
+                                   "--no-progress", "--summary", str(summary),
+                                   "--set", "duration_s=3",
+                                   *[a for i in range(3)
+                                     for a in ("--set", f"agents.{i}.controller.speed.kp={kp}")]])
+        assert each.returncode == 0, each.stderr
+        figures = json.loads(summary.read_text())
+        for key in ("min_separation_m", "steady_state_error_m"):
+            assert figures[key] == row[key], key
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("re-fly a run alone"))
+    assert "--set 'agents.*.controller.speed.kp=" in line
+    run = doc["statistics"]["min_separation_m"]["worst_run"]
+    _refly_alone(line, next(r for r in doc["rows"] if r["run"] == run), tmp_path)

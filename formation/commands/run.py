@@ -31,7 +31,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                         dest="overrides",
                         help="override one scenario key, as sweep's --set does with one value "
-                             "(repeatable), e.g. agents.0.controller.speed.kp=0.05: a sweep's "
+                             "(repeatable), e.g. agents.0.controller.speed.kp=0.05 ('*' for every "
+                             "list item: agents.*.controller.speed.kp=0.05): a sweep's "
                              "row is re-flown with its seed and its set.* values")
     parser.add_argument("--no-log", action="store_true", help="fly without writing an MCAP log")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
