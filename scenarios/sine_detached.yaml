@@ -17,8 +17,9 @@
 # the seed's 0.05 rad/s is a 340 m turning circle at 17 m/s), steering: smooth (saturated turn
 # toward the point, the reference heading once it is behind, instead of eq 3.3's bang-bang turn
 # that makes an agent loop round its point), formation_points: own, collision_lookahead_s: 4.
-# RESULT: steady-state error 5.9 m, minimum separation 25.8 m (the seed's law on this airframe:
-# ~72 m and 0.2 m, a collision; formation_points own alone 45 m / 3.0 m; omega_b alone 125 m).
+# RESULT: steady-state error 6.1 m, minimum separation 25.9 m (the seed's law on this airframe:
+# 72.6 m and 0.18 m, a collision; what each change does alone: docs/controllers.md "Detached
+# controller", e.g. --set 'agents.*.controller.steering=seed' gives 27.2 m and 2.4 m).
 # The seed reports errors inside eps_d after 25-50 s: reproduced with these changes.
 name: sine_detached
 description: Seed sine reference (§4.1.2), detached Dec-POMDP controller, three ranger_ex

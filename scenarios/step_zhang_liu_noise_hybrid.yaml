@@ -6,8 +6,9 @@
 # (complementary filter, 3 s, see sensors below); the seed's raw fix is
 # fusion_time_constant_s: 0, velocity_sigma_mps: 0 (docs/RESULTS.md: 2.15 m against 0.67 m).
 # Gains: speed kd = 0 here. With kd = 0.5 the derivative of e_d, whose noise is redrawn at 10 Hz
-# (~5 m jumps), saturates the speed correction: steady-state error 5.8 m against 2.2 m with
-# kd = 0 (measured with benchmarks/control_closed_loop.py; 0.03 m without noise).
+# (~5 m jumps), saturates the speed correction: steady-state error 5.75 m against 2.15 m with
+# kd = 0 on the raw fix, 1.30 m against 0.67 m on the filtered one (--set
+# 'agents.*.controller.speed.kd=0.5'; 0.05 m without noise, --set sensors.gps.sigma_m=0).
 name: step_zhang_liu_noise_hybrid
 description: Step reference after Zhang & Liu with sigma 4 m GPS noise (§4.2.5), speeds x1.6, hybrid controller
 duration_s: 800

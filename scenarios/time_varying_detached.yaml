@@ -10,9 +10,9 @@
 # their points; eps_r = 25 m (unused here, required by the schema's ordering).
 # Policy and project changes as in sine_detached.yaml (avoid-on-0 policy, omega_b airframe,
 # steering smooth, collision_lookahead_s 4; formation_points own as before).
-# RESULT: steady-state error 3.8 m, minimum separation 4.5 m at 62.8 s (the seed's "at least
-# 3 m"); with the seed's law and the JESP policy ~82 m and 0.6 m (a collision); without the
-# 4 s prediction 0.66 m.
+# RESULT: steady-state error 5.0 m, minimum separation 5.5 m at 62.8 s (the seed's "at least
+# 3 m"); with the seed's law and the JESP policy 57.2 m and 0.47 m (a collision); without the
+# 4 s prediction 0.49 m (docs/controllers.md "Detached controller": each change alone).
 name: time_varying_detached
 description: Seed time-varying formation (§4.1.2.2), detached Dec-POMDP controller, three ranger_ex
 duration_s: 300

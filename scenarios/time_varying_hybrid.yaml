@@ -15,7 +15,8 @@
 # docs/controllers.md "Collision avoidance": 4 s predictive z = 0, threat-relative actions with
 # airframe-scaled accelerations, held until the horizontal closest approach is clear) z = 0
 # comes at 50.8 s, agent 1 climbs and speeds up, agent 3 descends and slows: minimum separation
-# 5.8 m at 53.1 s, swap done, steady-state error 0.02 m. See time_varying_hybrid_vertical.yaml
+# 5.7 m at 53.1 s (agent 2 takes over at 53.45 s as they pass it), swap done, steady-state
+# error 0.01 m. See time_varying_hybrid_vertical.yaml
 # for the same swap crossed at two heights by design (16.1 m).
 # Policy: policies/hybrid_jesp_h2.json, planned for the seed's hybrid model (builders.hybrid(3))
 # by `formation solve hybrid --horizon 2 --solver dp-jesp --out scenarios/policies/hybrid_jesp_h2.json`
