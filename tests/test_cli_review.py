@@ -176,6 +176,21 @@ def test_good_run_writes_log_and_summary(tmp_path: Path) -> None:
     assert sorted(p.name for p in (tmp_path / "new" / "dir").iterdir()) == ["a.json", "a.mcap"]
 
 
+def test_the_run_line_tells_a_short_runs_wall_time(tmp_path: Path) -> None:
+    # "completed after 1.0 s simulated in 0.0 s (27.2x real time)": the wall time printed
+    # to one decimal said nothing, and contradicted the factor beside it
+    import re
+    (tmp_path / "s.yaml").write_text(BASE)
+    proc = run_cli(["run", "s.yaml", "--duration", "1", "--no-progress", "--no-log"],
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    m = re.search(r"after ([0-9.]+) s simulated in ([0-9.]+) s \(([0-9.]+)x real time\)",
+                  proc.stdout)
+    assert m, proc.stdout
+    sim_s, wall_s, factor = map(float, m.groups())
+    assert wall_s > 0.0 and wall_s * factor == pytest.approx(sim_s, rel=0.05)
+
+
 def test_validate_agrees_with_run_about_an_untrimmable_start(tmp_path: Path) -> None:
     # validate said "ok" and run refused it: no ranger_ex trims at 300 m/s
     _bad_run_writes_nothing(tmp_path, _mutate("airspeed_mps: 17.0}", "airspeed_mps: 300.0}"),

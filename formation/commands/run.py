@@ -140,6 +140,11 @@ class _Progress:
         sys.stderr.write("\n")
 
 
+def _wall_text(wall_s: float) -> str:
+    """Three significant digits below 100 s: a short run said "in 0.0 s (27.2x real time)"."""
+    return f"{wall_s:.3g}" if wall_s < 100.0 else f"{wall_s:.0f}"
+
+
 def _say(text: str, stream, end: str = "\n") -> None:
     """One message of the run's. A reader that left (``formation run ... 2>&1 | head -1``)
     must not end the flight before it starts, nor turn a failed flight's exit code into 0:
@@ -266,7 +271,7 @@ def execute(args: argparse.Namespace) -> int:
         _write_summary(summary_path, summary)
     s = summary
     _say(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
-         f"{s['wall_time_s']:.1f} s ({s['realtime_factor'] or 0:.1f}x real time); "
+         f"{_wall_text(s['wall_time_s'])} s ({s['realtime_factor'] or 0:.1f}x real time); "
          f"min separation {_fmt(s['min_separation_m'], 'm')}, "
          f"join {_fmt(s['join_time_s'], 's')}, "
          f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}", sys.stdout)
