@@ -57,6 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from formation.streams import guard_standard_streams
+
+    # a reader that leaves (`| head`) must not end the work half done (formation.streams)
+    guard_standard_streams()
     args = build_parser().parse_args(argv)
     before = threading.enumerate()
     try:
@@ -97,10 +101,10 @@ def _execute(args: argparse.Namespace) -> int:
         print(f"formation {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
-        # The reader left (`formation sweep ... | head`): nothing more to tell it. (Listed
+        # A pipe other than the guarded standard streams (formation.streams) broke. (Listed
         # after OSError, its base, this never ran: a traceback.)
         _drop_stdout()
-        return 0
+        return 1
     except OSError as exc:
         # A path argument no file system takes fails in whichever stat() meets it first
         # (every command checks its paths differently); it is bad input, not a crash.
@@ -120,14 +124,9 @@ def _execute(args: argparse.Namespace) -> int:
 def _drop_stdout() -> None:
     """Point stdout at /dev/null: what it still buffers cannot be written either, and Python's
     exit would print a second error flushing it."""
-    import os
+    from formation.streams import point_at_devnull
 
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):   # no stdout to point anywhere
-        pass
+    point_at_devnull(sys.stdout)
 
 
 if __name__ == "__main__":

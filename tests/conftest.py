@@ -35,6 +35,18 @@ def run_cli(args: list[str], *, cwd: Path | None = None, timeout: float = 600,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
+def popen_cli_unread(args: list[str], *, cwd: Path | None = None) -> subprocess.Popen:
+    """``python -m formation ARGS`` whose stdout and stderr readers have left before its
+    first line (``formation ... 2>&1 | head -0``): both pipes closed at once."""
+    full_env = dict(os.environ)
+    full_env["PYTHONPATH"] = str(REPO) + os.pathsep + full_env.get("PYTHONPATH", "")
+    proc = subprocess.Popen([sys.executable, "-m", "formation", *args], cwd=cwd or REPO,
+                            env=full_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    proc.stderr.close()
+    return proc
+
+
 @pytest.fixture
 def repo() -> Path:
     return REPO

@@ -17,7 +17,7 @@ from typing import Iterator
 
 import pytest
 
-from conftest import REPO, SCENARIOS
+from conftest import REPO, SCENARIOS, popen_cli_unread
 from job_support import run_job_cli
 
 SCENARIO = SCENARIOS / "sine_pid.yaml"
@@ -1374,3 +1374,16 @@ def test_a_star_sets_every_agent_and_is_one_axis_of_the_grid(tmp_path) -> None:
     assert "--set 'agents.*.controller.speed.kp=" in line
     run = doc["statistics"]["min_separation_m"]["worst_run"]
     _refly_alone(line, next(r for r in doc["rows"] if r["run"] == run), tmp_path)
+
+
+def test_a_sweep_whose_messages_nobody_reads_still_writes_its_table(tmp_path) -> None:
+    """``formation sweep ... 2>&1 | head -1``: the reader left, the next line (its warning, a
+    progress line) raised BrokenPipeError, and the sweep abandoned its runs, wrote no table
+    and exited 0. The table is the sweep's output; its lines only tell of it."""
+    out = tmp_path / "out"
+    proc = popen_cli_unread(["sweep", str(SCENARIO), "--seeds", "3", "--set", "duration_s=2",
+                             "--workers", "2", "--out", str(out)])
+    assert proc.wait(timeout=300) == 0
+    rows, doc = _read(out)
+    assert [r["status"] for r in rows] == ["completed"] * 3
+    assert doc["sweep"]["runs_done"] == 3 and not (out / "sweep.journal.jsonl").exists()

@@ -150,15 +150,12 @@ def _say(text: str, stream, end: str = "\n") -> None:
     must not end the flight before it starts, nor turn a failed flight's exit code into 0:
     the log and the summary are the run's output, these lines only tell of them. The stream
     then points at /dev/null, so what it still buffers cannot fail again at exit."""
+    from formation.streams import point_at_devnull
+
     try:
         print(text, file=stream, end=end, flush=True)
     except BrokenPipeError:
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, stream.fileno())
-            os.close(devnull)
-        except (OSError, ValueError):
-            pass
+        point_at_devnull(stream)
 
 
 def execute(args: argparse.Namespace) -> int:
