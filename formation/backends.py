@@ -545,6 +545,11 @@ def _worker_main(conn, parent_pid: int) -> None:
     # SIGTERMs the workers), so an idle worker must not die of it with a traceback. A run
     # in progress still hears it: the orchestrator installs its own handler while flying.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # it writes to the sweep's own stdout and stderr (a lab controller's prints, warnings),
+    # whose reader may leave: that must not fail its runs (formation.streams)
+    from formation.streams import guard_standard_streams
+
+    guard_standard_streams()
     before = threading.enumerate()
     _serve(conn)
     from formation.control.plugin import exit_leaving_threads, say_lingering_threads

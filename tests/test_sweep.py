@@ -1387,3 +1387,31 @@ def test_a_sweep_whose_messages_nobody_reads_still_writes_its_table(tmp_path) ->
     rows, doc = _read(out)
     assert [r["status"] for r in rows] == ["completed"] * 3
     assert doc["sweep"]["runs_done"] == 3 and not (out / "sweep.journal.jsonl").exists()
+
+
+def test_a_controller_that_prints_in_a_sweep_nobody_reads_still_flies(tmp_path) -> None:
+    """A lab's controller printing as it flies, in a sweep's workers, with the reader gone:
+    the print raised BrokenPipeError in the worker and every run ended controller_failed."""
+    import shutil
+    (tmp_path / "controllers").mkdir()
+    shutil.copy(SCENARIOS / "controllers" / "pursuit.py", tmp_path / "controllers")
+    (tmp_path / "controllers" / "chatty.py").write_text(
+        "import importlib.util, pathlib\n"
+        "spec = importlib.util.spec_from_file_location(\n"
+        "    'pursuit', pathlib.Path(__file__).with_name('pursuit.py'))\n"
+        "pursuit = importlib.util.module_from_spec(spec)\n"
+        "spec.loader.exec_module(pursuit)\n\n\n"
+        "class Chatty(pursuit.PursuitController):\n"
+        "    def step(self, inp):\n"
+        "        out = super().step(inp)\n"
+        "        print(f'{inp.time_s:.2f} {out.commands.airspeed_mps:.2f}', flush=True)\n"
+        "        return out\n")
+    scenario = tmp_path / "chatty.yaml"
+    scenario.write_text((SCENARIOS / "sine_python.yaml").read_text().replace(
+        "controllers/pursuit.py:PursuitController", "controllers/chatty.py:Chatty"))
+    out = tmp_path / "out"
+    proc = popen_cli_unread(["sweep", str(scenario), "--seeds", "2", "--set", "duration_s=1",
+                             "--workers", "2", "--out", str(out)])
+    assert proc.wait(timeout=300) == 0
+    rows, _ = _read(out)
+    assert [r["status"] for r in rows] == ["completed"] * 2
