@@ -1376,16 +1376,23 @@ def test_a_star_sets_every_agent_and_is_one_axis_of_the_grid(tmp_path) -> None:
     _refly_alone(line, next(r for r in doc["rows"] if r["run"] == run), tmp_path)
 
 
+def _unread_sweep(scenario: Path, out: Path, seeds: int, duration_s: float):
+    """A sweep on 2 workers whose stdout and stderr readers left before its first line; it
+    must still succeed, every run completed: (the CSV rows, sweep.json)."""
+    proc = popen_cli_unread(["sweep", str(scenario), "--seeds", str(seeds), "--set",
+                             f"duration_s={duration_s}", "--workers", "2", "--out", str(out)])
+    assert proc.wait(timeout=300) == 0
+    rows, doc = _read(out)
+    assert [r["status"] for r in rows] == ["completed"] * seeds
+    return rows, doc
+
+
 def test_a_sweep_whose_messages_nobody_reads_still_writes_its_table(tmp_path) -> None:
     """``formation sweep ... 2>&1 | head -1``: the reader left, the next line (its warning, a
     progress line) raised BrokenPipeError, and the sweep abandoned its runs, wrote no table
     and exited 0. The table is the sweep's output; its lines only tell of it."""
     out = tmp_path / "out"
-    proc = popen_cli_unread(["sweep", str(SCENARIO), "--seeds", "3", "--set", "duration_s=2",
-                             "--workers", "2", "--out", str(out)])
-    assert proc.wait(timeout=300) == 0
-    rows, doc = _read(out)
-    assert [r["status"] for r in rows] == ["completed"] * 3
+    _, doc = _unread_sweep(SCENARIO, out, 3, 2)
     assert doc["sweep"]["runs_done"] == 3 and not (out / "sweep.journal.jsonl").exists()
 
 
@@ -1409,9 +1416,4 @@ def test_a_controller_that_prints_in_a_sweep_nobody_reads_still_flies(tmp_path) 
     scenario = tmp_path / "chatty.yaml"
     scenario.write_text((SCENARIOS / "sine_python.yaml").read_text().replace(
         "controllers/pursuit.py:PursuitController", "controllers/chatty.py:Chatty"))
-    out = tmp_path / "out"
-    proc = popen_cli_unread(["sweep", str(scenario), "--seeds", "2", "--set", "duration_s=1",
-                             "--workers", "2", "--out", str(out)])
-    assert proc.wait(timeout=300) == 0
-    rows, _ = _read(out)
-    assert [r["status"] for r in rows] == ["completed"] * 2
+    _unread_sweep(scenario, tmp_path / "out", 2, 1)
