@@ -74,10 +74,31 @@ class TickSnapshot:
     stop_requested: Callable[[], bool] = lambda: False
 
 
+@dataclass(frozen=True, slots=True)
+class RunEvent:
+    """One event of a run: in the log's ``/events``, the summary's ``events`` and to every
+    observer. ``agent`` and ``fault`` are fields, not words of ``message``, so a ground
+    station routes an event to its aircraft without reading the English."""
+
+    time_s: float
+    level: str  # debug, info, warning, error
+    name: str   # start, end, interrupted, aircraft_lost, fault_<type>_<start|end>, ...
+    message: str
+    agent: int | None = None  # the aircraft it concerns; None for the whole run
+    fault: int | None = None  # index in the scenario's faults, for fault_* events
+
+    def as_dict(self) -> dict:
+        d = {"time_s": round(self.time_s, 6), "level": self.level, "name": self.name,
+             "message": self.message, "agent": self.agent}
+        if self.fault is not None:
+            d["fault"] = self.fault
+        return d
+
+
 class TickObserver(Protocol):
     def on_tick(self, snap: TickSnapshot) -> None: ...
 
-    def on_event(self, time_s: float, level: str, name: str, message: str) -> None: ...
+    def on_event(self, event: RunEvent) -> None: ...
 
     def close(self) -> None: ...
 
@@ -290,10 +311,11 @@ class Simulation:
                 # The user's code failed, not the simulator: the flight up to that tick is
                 # the record to debug it with (the tick it failed in was not flown).
                 status = RunStatus.CONTROLLER_FAILED
-                self._event(tick * self.outer_dt_s, "error", "controller_failed", exc.message)
+                self._event(tick * self.outer_dt_s, "error", "controller_failed", exc.message,
+                            agent=exc.agent_id)
                 if exc.details:
                     self._event(tick * self.outer_dt_s, "debug", "controller_traceback",
-                                exc.details)
+                                exc.details, agent=exc.agent_id)
             except BaseException:
                 # A bug must not also cost the record of the flight: close what is open.
                 self.close_controllers(tick * self.outer_dt_s)
@@ -341,9 +363,11 @@ class Simulation:
 
         def failed(failure) -> None:
             lines.append(failure.message)
-            self._event(time_s, "warning", "controller_close_failed", failure.message)
+            self._event(time_s, "warning", "controller_close_failed", failure.message,
+                        agent=failure.agent_id)
             if failure.details:
-                self._event(time_s, "debug", "controller_close_traceback", failure.details)
+                self._event(time_s, "debug", "controller_close_traceback", failure.details,
+                            agent=failure.agent_id)
 
         close_controllers({aid: a.controller for aid, a in self.agents.items()}, failed)
         return lines
@@ -354,8 +378,8 @@ class Simulation:
         removed = t + 1e-9 >= self._faults.next_time_s and self._apply_faults(t)
         geometry = self.geometry
         if geometry.has_changes_due(t):
-            for text in geometry.apply_changes(t):
-                self._event(t, "info", "formation_change", text)
+            for agent, text in geometry.apply_changes(t):
+                self._event(t, "info", "formation_change", text, agent=agent)
         alive = self._alive
         # 1. sensors
         states = {}
@@ -494,7 +518,8 @@ class Simulation:
             # A NaN command from a user controller (which the clip lets through) was "lost:
             # nan", read as the simulator's failure: the loss names the command that caused it.
             note = f" (its python controller commanded {commanded})"
-        self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}{note}")
+        self._event(t, "error", "aircraft_lost", f"agent {a.agent_id} lost: {cause}{note}",
+                    agent=a.agent_id)
 
     def _apply_faults(self, t: float) -> bool:
         """The fault events due by ``t``; True if one of them removed an aircraft."""
@@ -521,24 +546,26 @@ class Simulation:
                 self.link.apply_fault(f.agent, kind, windows)  # radio_silent, radio_lossy
             if a.alive:
                 self._event(t, "warning", f"fault_{kind}_{phase}",
-                            f"fault {index} ({kind}) {phase}s for agent {f.agent}")
+                            f"fault {index} ({kind}) {phase}s for agent {f.agent}",
+                            agent=f.agent, fault=index)
             else:  # a fault on an aircraft already gone changes nothing: say so
                 self._event(t, "info", f"fault_{kind}_{phase}",
                             f"fault {index} ({kind}) {phase}s for agent {f.agent}, "
-                            f"already lost: no effect")
+                            f"already lost: no effect", agent=f.agent, fault=index)
             if removed_now:
                 # after the fault's own event, so the log reads cause before consequence
                 self._lose(a, t, "removed by scenario")
                 removed = True  # a loss like any: the termination rules apply
         return removed
 
-    def _event(self, t: float, level: str, name: str, message: str) -> None:
-        self.events.append({"time_s": round(t, 6), "level": level, "name": name,
-                            "message": message})
+    def _event(self, t: float, level: str, name: str, message: str, *,
+               agent: int | None = None, fault: int | None = None) -> None:
+        event = RunEvent(t, level, name, message, agent, fault)
+        self.events.append(event.as_dict())
         if self.log is not None:
             self.log.log_event(t, level, name, message)
         for obs in self.observers:
-            obs.on_event(t, level, name, message)
+            obs.on_event(event)
 
     def _log_metadata(self) -> dict[str, str]:
         from formation.log import run_metadata

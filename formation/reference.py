@@ -122,8 +122,9 @@ class FormationGeometry:
         self._changes = sorted(spec.changes, key=lambda c: c.at_s)
         self._next_change = 0
 
-    def apply_changes(self, time_s: float) -> list[str]:
-        """Apply the changes due by ``time_s``; return a description of each for the log."""
+    def apply_changes(self, time_s: float) -> list[tuple[int, str]]:
+        """Apply the changes due by ``time_s``; return (agent, a description for the log) of
+        each."""
         applied = []
         while self._next_change < len(self._changes) and \
                 self._changes[self._next_change].at_s <= time_s + 1e-9:
@@ -134,7 +135,7 @@ class FormationGeometry:
                 self._alt_given.add(ch.agent)
             elif ch.agent not in self._alt_given:
                 self._alt[ch.agent] = self._main[ch.agent]
-            applied.append(f"agent {ch.agent} formation point -> {list(ch.main_m)} m")
+            applied.append((ch.agent, f"agent {ch.agent} formation point -> {list(ch.main_m)} m"))
             self._next_change += 1
         return applied
 

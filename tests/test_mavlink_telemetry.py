@@ -298,6 +298,36 @@ def test_sigterm_at_a_slow_realtime_factor_ends_the_run(tmp_path):
                              signal.SIGTERM)
 
 
+def test_a_run_event_reaches_the_aircraft_it_names_not_the_words_of_its_text(tmp_path):
+    # Events reached the telemetry as text, and it read the aircraft out of "agent N" in the
+    # message: a scenario named "agent 2 drill" sent its start and end STATUSTEXT to
+    # aircraft 2 alone, and a fault's number came from the same parsing. RunEvent carries
+    # agent and fault as fields.
+    d = yaml.safe_load((SCENARIOS / "sine_pid.yaml").read_text())
+    d["name"] = "agent 2 drill"
+    d["duration_s"] = 2.0
+    d["faults"] = [{"type": "gps_dropout", "agent": 3, "start_s": 0.5, "end_s": 1.0}]
+    path = tmp_path / "drill.yaml"
+    path.write_text(yaml.safe_dump(d))
+    summary = tmp_path / "drill.json"
+    rc, stderr, msgs = ground_station_hears([str(path), "--realtime", "4", "--no-log",
+                                             "--summary", str(summary), "--no-progress"])
+    assert rc == 0, stderr
+    texts = defaultdict(list)
+    for m in msgs:
+        if m.get_type() == "STATUSTEXT":
+            texts[m.get_srcSystem()].append(m.text)
+    for aid in AGENTS:
+        assert "scenario 'agent 2 drill', seed 1, 3 aircraft" in texts[aid], (aid, texts[aid])
+        assert any(t.startswith("status completed") for t in texts[aid]), (aid, texts[aid])
+        faults = [t for t in texts[aid] if t.startswith("fault 0 (gps_dropout)")]
+        assert len(faults) == (2 if aid == 3 else 0), (aid, texts[aid])
+    events = json.loads(summary.read_text())["events"]
+    assert [(e["name"], e["agent"], e.get("fault")) for e in events] == [
+        ("start", None, None), ("fault_gps_dropout_start", 3, 0),
+        ("fault_gps_dropout_end", 3, 0), ("end", None, None)], events
+
+
 def test_telemetry_keeps_its_rates_after_the_split_mode_start_gate(tmp_path):
     # While the gate held t = 0 it resent the t = 0 telemetry every 50 ms, and each resend
     # pushed the message's next due time one interval further: after a 1 s wait (20 resends)

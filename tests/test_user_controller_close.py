@@ -152,8 +152,23 @@ def test_a_close_that_raises_is_a_warning_not_a_failed_flight(tmp_path: Path) ->
     s = json.loads(summary.read_text())
     assert s["status"] == "completed"
     assert {"time_s": 2.0, "level": "warning", "name": "controller_close_failed",
-            "message": says} in s["events"]
+            "message": says, "agent": 2} in s["events"]
     assert sorted(a for _, a in _closed(tmp_path)) == [1, 2, 3]
+
+
+def test_a_ground_station_hears_a_close_that_raised_in_one_line_not_its_traceback(
+        tmp_path: Path) -> None:
+    # The close() traceback went to every aircraft in 50-character STATUSTEXT chunks (only the
+    # step's traceback was held back); now only agent 2's own line reaches it, from agent 2.
+    from mavlink_support import ground_station_hears
+
+    scenario = _lab(tmp_path, "{close_raises: 2}")
+    rc, stderr, msgs = ground_station_hears([str(scenario), "--realtime", "4", "--no-log",
+                                             "--no-progress"])
+    assert rc == 0, stderr
+    texts = [(m.get_srcSystem(), m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert [sid for sid, t in texts if "controller's close() raised" in t] == [2], texts
+    assert not any("Traceback" in t or "lab.py\"" in t for _, t in texts), texts
 
 
 def test_a_ctrl_c_at_a_close_that_blocks_ends_it_and_keeps_the_log(tmp_path: Path) -> None:

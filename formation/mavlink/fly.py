@@ -651,7 +651,7 @@ class _Flight:
         self._last_time_s = time_s
         self._advance_leader(time_s)
         self._apply_radio_faults(time_s)
-        for text in self.geometry.apply_changes(time_s):
+        for _, text in self.geometry.apply_changes(time_s):
             self._say(f"t={time_s:.1f} s: {text}", "formation_change")
         ref = self.leader.state()
         main_pts, alt_pts = self.geometry.points(ref)

@@ -51,7 +51,7 @@ class RealtimePacer:
             self.reanchors += 1
             self.behind_s += -wait
 
-    def on_event(self, time_s: float, level: str, name: str, message: str) -> None:
+    def on_event(self, event) -> None:
         pass
 
     def close(self) -> None:

@@ -21,7 +21,6 @@ second and not after its own start-up delay.
 
 from __future__ import annotations
 
-import re
 import sys
 import time
 from typing import Iterable
@@ -44,9 +43,6 @@ START_GATE_POLL_S = 0.05
 START_GATE_ANNOUNCE_S = 1.0  # wall seconds without targets before saying so
 DEFAULT_VEHICLES_WAIT_S = 30.0  # wall seconds for the first guided targets at t = 0
 REALTIME_FACTOR_MIN, REALTIME_FACTOR_MAX = 0.001, 1000.0
-# Events carry no agent field; the orchestrator's messages name it as "agent N".
-_AGENT_IN_TEXT = re.compile(r"\bagent (\d+)\b")
-_FAULT_IN_TEXT = re.compile(r"^fault (\d+) ")
 
 
 class _Link:
@@ -174,18 +170,18 @@ class MavlinkTelemetry:
         if snap.tick == 0 and self.start_wait_s > 0.0 and self.guided:
             self._start_gate(snap)
 
-    def on_event(self, time_s: float, level: str, name: str, message: str) -> None:
-        if name == "controller_traceback":
-            return  # lines of a user's code for the log; the GCS has controller_failed's line
-        m = _AGENT_IN_TEXT.search(message)
-        agent = int(m.group(1)) if m else None
+    def on_event(self, event) -> None:
+        """A :class:`formation.orchestrator.RunEvent`: STATUSTEXT to its aircraft (``agent``),
+        or to every aircraft for the run's own events."""
+        name, level, message, agent = event.name, event.level, event.message, event.agent
+        if name in ("controller_traceback", "controller_close_traceback"):
+            return  # lines of a user's code for the log; the GCS has the failure's own line
         if name in ("fault_gps_dropout_start", "fault_gps_dropout_end") and agent is not None:
-            f = _FAULT_IN_TEXT.match(message)
             open_now = self._dropouts_open.setdefault(agent, set())
             if name.endswith("_start"):
-                open_now.add(int(f.group(1)) if f else -1)
+                open_now.add(event.fault)
             else:
-                open_now.discard(int(f.group(1)) if f else -1)
+                open_now.discard(event.fault)
         for link in self.links:
             for aid, v in link.vehicles.items():
                 if agent is not None and aid != agent:
