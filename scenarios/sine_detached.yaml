@@ -2,8 +2,9 @@
 #
 # Kept from the seed: omega_r = 0 until 25 s, then 0.05 sin(0.23 t) rad/s; v_r = v0; formation
 # lambda = 15 m x {[-1,-1], [1,0], [-1,1]} (x forward, y right, turning with the reference);
-# eps_d = eps_p = 10 m, eps_c = 100 m; omega_b = 0.05 rad/s; 0.01 s outer loop; 100 s;
-# formation points shared (Algorithm 1's nearest point of F).
+# eps_d = eps_p = 10 m, eps_c = 100 m; 0.01 s outer loop; 100 s. (The seed's omega_b = 0.05
+# rad/s and its shared formation points, Algorithm 1's nearest point of F, are project changes
+# below.)
 # Changed, because of the airframe: v_r = v0 = 17 m/s instead of 42 m/s, and v_b = 3.5 m/s
 # instead of 10 m/s (the seed's ratio 10/42 would give 4 m/s, and 17 - 4 is below the Ranger
 # EX's 13.5 m/s minimum); the agents start 20-30 m behind their points, not all at the origin.

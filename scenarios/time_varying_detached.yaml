@@ -3,7 +3,8 @@
 # Kept from the seed: straight reference (omega_r = 0); lambda = 15 m until 50 s, then 10 m, and
 # from then on agent 1 receives only the point [-1, 1] and agent 3 only [-1, -1] (they exchange
 # sides and pass agent 2); eps_d = eps_p = 10 m; eps_c = 30 m (to provoke communication loss);
-# omega_b = 0.05 rad/s; 300 s. formation_points: own for the whole run (before 50 s it makes no
+# 300 s (the seed's omega_b = 0.05 rad/s is a project change below). formation_points: own for
+# the whole run (before 50 s it makes no
 # difference once the formation is reached; the seed gives agents 1 and 3 their own point only
 # after the change).
 # Changed, as in sine_detached.yaml: v_r = v0 = 17 m/s, v_b = 3.5 m/s; agents start behind
