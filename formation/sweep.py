@@ -811,6 +811,12 @@ def set_path(data: Any, override: Override, value: Any) -> list[tuple]:
                 if parts[depth + 1] == "*":
                     raise ConfigError(f"--set {override.text}: {where(depth + 1)} is not in "
                                       "the scenario; '*' matches no item")
+                if parts[depth + 1].lstrip("-").isdigit():
+                    # a mapping made here, keyed "0", was refused by the schema as "not a
+                    # valid list" at the document's first line
+                    raise ConfigError(f"--set {override.text}: {where(depth + 1)} is not in "
+                                      f"the scenario, so it has no item {parts[depth + 1]} "
+                                      f"(set the whole list: --set '{where(depth + 1)}=[...]')")
                 node[key] = {}
             walk(node[key], depth + 1, doc_path + (key,))
 

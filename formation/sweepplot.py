@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from formation.errors import ConfigError
+from formation.inputfile import InputFileError, check_input
 from formation.palette import agent_hex
 from formation.plot import figure_extensions
 from formation.sweep import CUT_SHORT, finite_number, never_happened
@@ -117,8 +118,12 @@ def sweep_file(path: Path) -> Path:
                               "the --out of a sweep that has ended (its table is written at "
                               "the end)", source=str(path))
         return target
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError("no such file", source=str(path))
+    try:
+        check_input(path)
+    except InputFileError as exc:
+        raise ConfigError(exc.reason, source=str(path)) from None
     return path
 
 

@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from formation.errors import ConfigError
+from formation.inputfile import InputFileError, read_input
 
 PathKey = tuple[Any, ...]
 
@@ -173,21 +174,10 @@ class _Builder:
 def load_yaml(path: str | Path) -> SourcedDocument:
     """Parse ``path``; raise ConfigError (file, line) for a missing file or bad syntax."""
     source = str(path)
-    if source == "":   # Path("") is the working folder: "is a directory", naming no file
-        raise ConfigError("an empty path, not a file", source="''")
-    p = Path(path)
     try:
-        with open(p, "rb") as f:
-            raw = f.read(MAX_BYTES + 1)
-    except FileNotFoundError:
-        raise ConfigError("file not found", source=source) from None
-    except IsADirectoryError:
-        raise ConfigError("is a directory, not a file", source=source) from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=source) from None
-    if len(raw) > MAX_BYTES:
-        raise ConfigError(f"larger than {MAX_BYTES // 2**20} MiB: not a YAML input file",
-                          source=source)
+        raw = read_input(path, MAX_BYTES, what="YAML input file")
+    except InputFileError as exc:
+        raise ConfigError(exc.reason, source=source or "''") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

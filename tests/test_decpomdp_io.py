@@ -354,7 +354,7 @@ def test_header_order_enforced():
 
 
 def test_unreadable_files(tmp_path):
-    with pytest.raises(ModelError, match="cannot read"):
+    with pytest.raises(ModelError, match="file not found"):
         read_dpomdp(tmp_path / "missing.dpomdp")
     binary = tmp_path / "binary.dpomdp"
     binary.write_bytes(b"agents: 2\n\xff\xfe\n")

@@ -192,7 +192,9 @@ def execute(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else (
         args.out or Path("logs") / f"{sc.name}-seed{sc.seed}.mcap")
     summary_path = args.summary or (log_path.with_suffix(".json") if log_path else None)
-    check_outputs(loaded, log_path, summary_path)
+    # a summary path the user did not type is named by the option it came from
+    summary_option = "--summary" if args.summary else "the summary beside --out"
+    check_outputs(loaded, log_path, summary_path, summary_option=summary_option)
     partial = log_path.with_name(log_path.name + ".partial") if log_path else None
     show = not args.no_progress and sys.stderr.isatty()
     progress = _Progress() if show else None
@@ -212,7 +214,7 @@ def execute(args: argparse.Namespace) -> int:
                            observers=observers, controller_factory=factory,
                            log_writer=args.log_writer, live=live)
     try:
-        _prepare_outputs(log_path, summary_path)
+        _prepare_outputs(log_path, summary_path, summary_option=summary_option)
         from formation.scenario import late_event_warnings
 
         for line in late_event_warnings(loaded):
@@ -358,7 +360,7 @@ def _inputs(loaded) -> list[tuple[Path, str]]:
 
 
 def check_outputs(loaded, log_path: Path | None, summary_path: Path | None, *,
-                  log_option: str = "--out") -> None:
+                  log_option: str = "--out", summary_option: str = "--summary") -> None:
     """Before flying: every output can be written where asked and replaces no input.
     ``log_option``: the log's option as the messages name it (fly's is ``--log``).
 
@@ -366,7 +368,7 @@ def check_outputs(loaded, log_path: Path | None, summary_path: Path | None, *,
     naming the log (or ``--out x.json``, whose default summary is x.json too) replaced the log
     by the summary, and a summary under a path whose parent is a file raised a traceback
     after the whole flight."""
-    outputs = [(p, opt) for p, opt in ((log_path, log_option), (summary_path, "--summary"))
+    outputs = [(p, opt) for p, opt in ((log_path, log_option), (summary_path, summary_option))
                if p is not None]
     inputs = _inputs(loaded) if outputs else []
     for path, option in outputs:
@@ -374,11 +376,12 @@ def check_outputs(loaded, log_path: Path | None, summary_path: Path | None, *,
     if len(outputs) == 2 and same_file(outputs[0][0], outputs[1][0]):
         raise ConfigError("the summary and the log would be the same file (give --summary "
                           "another path)",
-                          source=str(summary_path), field="--summary")
+                          source=str(summary_path), field=summary_option)
 
 
 def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
-                     log_option: str = "--out", log_opened_later: bool = False) -> None:
+                     log_option: str = "--out", log_opened_later: bool = False,
+                     summary_option: str = "--summary") -> None:
     """Create the output folders and make sure the summary can be written, before flying,
     so an unwritable summary path is bad input now, not a traceback after the flight.
 
@@ -386,8 +389,9 @@ def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
     starts (fly's, when the aircraft answer). Its path is checked now, so a bad one is not
     found with the aircraft waiting, and nothing is made, so a flight that never starts
     leaves no empty folder behind."""
-    outputs = ((log_path, log_option, log_opened_later), (summary_path, "--summary", False))
-    for path, option, later in outputs:
+    outputs = ((log_path, log_option, log_opened_later, False),
+               (summary_path, summary_option, False, True))
+    for path, option, later, summary in outputs:
         if path is None:
             continue
         try:
@@ -395,11 +399,16 @@ def _prepare_outputs(log_path: Path | None, summary_path: Path | None, *,
                 _check_writable_later(path, option)
                 continue
             path.parent.mkdir(parents=True, exist_ok=True)
-            if option == "--summary":
+            if summary:
                 probe = path.with_name(path.name + ".partial")
                 with open(probe, "w"):
                     pass
                 probe.unlink()
+            else:
+                # the log's folder too: a log that could not be written was blamed on the
+                # summary beside it, probed first ("/proc/x.json: --summary")
+                with tempfile.TemporaryFile(dir=path.parent):
+                    pass
         except OSError as exc:
             raise ConfigError(f"cannot write: {exc.strerror or exc}", source=str(path),
                               field=option) from None

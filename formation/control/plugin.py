@@ -48,6 +48,7 @@ from typing import Any, Callable, Collection, Iterator, Mapping
 import numpy as np
 
 from formation.control.folderimport import folder_builtins, plain_names
+from formation.inputfile import InputFileError, check_input
 from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
@@ -120,8 +121,12 @@ def load_factory(factory: str, base_dir: Path, *, field: str) -> Callable[..., A
 
 
 def _load_file(path: Path, field: str):
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError(f"no controller file {str(path)!r}", field=field)
+    try:
+        check_input(path)  # a pipe or a device: its import would wait or read for ever
+    except InputFileError as exc:
+        raise ConfigError(f"controller file {str(path)!r} {exc.reason}", field=field) from None
     resolved = path.resolve()
     # One module per file and content: the same file builds every agent's controller from one
     # import, and an edited file (a tuning loop) is imported afresh, not served from the cache.

@@ -156,6 +156,32 @@ def _check_out(out: Path, model_spec: str) -> None:
                           source=str(out)) from None
 
 
+# Values and the exact solver's bounds are sums of up to a horizon's rewards, and bounds add
+# a few such sums: a model whose largest possible value is beyond this reported inf, and a
+# policy file that its own loader refused.
+MAX_VALUE_MAGNITUDE = 1e300
+
+
+def _check_value_range(model, horizon: int | None, discount: float) -> None:
+    import numpy as np
+
+    r_max = float(np.max(np.abs(model.reward))) if np.size(model.reward) else 0.0
+    if horizon is None:
+        if discount >= 1.0:
+            return  # no value at all: the stationary solver refuses it in its own words
+        steps = 1.0 / (1.0 - discount)
+    elif discount >= 1.0:
+        steps = float(horizon)
+    else:
+        steps = (1.0 - discount ** horizon) / (1.0 - discount)
+    if r_max * steps > MAX_VALUE_MAGNITUDE:  # (inf * 0 is nan: all-zero rewards pass)
+        over = "the infinite horizon" if horizon is None else f"{horizon} steps"
+        raise ModelError(f"rewards up to {r_max:.3g} in magnitude over {over} give values "
+                         f"beyond {MAX_VALUE_MAGNITUDE:g}, which doubles do not sum "
+                         "reliably: scale the rewards down",
+                         source=str(getattr(model, "metadata", {}).get("source", model.name)))
+
+
 def solve(model, solver: str, horizon: int | None, discount: float | None, restarts: int,
           seed: int, time_limit_s: float | None = None, stop=None, progress=None):
     """``stop`` (a :class:`formation.signals.StopFlag`) set during the solve acts as the time
@@ -174,6 +200,7 @@ def solve(model, solver: str, horizon: int | None, discount: float | None, resta
         # hour-long run pass for a bounded one
         raise ConfigError(f"--time-limit applies to the exact, jesp and dp-jesp solvers, not "
                           f"{solver}", field="time-limit")
+    _check_value_range(model, horizon, model.discount if discount is None else discount)
     deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
     if solver == "brute-force":
         return brute_force(model, horizon, discount)

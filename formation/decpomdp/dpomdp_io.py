@@ -40,6 +40,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from formation.decpomdp.model import DecPOMDP, joint_components
+from formation.inputfile import InputFileError, check_input, read_input
 from formation.errors import ModelError
 
 # MADP accepts rows within this distance of 1 (see the benchmark README).
@@ -666,9 +667,11 @@ def parse_dpomdp(text: str, *, source: str = "<string>", name: str | None = None
 def read_dpomdp(path, **kwargs) -> DecPOMDP:
     path = Path(path)
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ModelError(f"cannot read file: {exc.strerror}", source=str(path)) from None
+        # the text is never larger than the tensors it may expand to
+        data = read_input(path, kwargs.get("max_bytes", DEFAULT_MAX_BYTES),
+                          what=".dpomdp model file")
+    except InputFileError as exc:
+        raise ModelError(exc.reason, source=str(path)) from None
     try:
         # utf-8-sig: Windows editors (Notepad) start a UTF-8 file with a byte-order mark,
         # which made line 1 read "got '\ufeff'" against a header that looks right
@@ -873,10 +876,23 @@ def _read_native(path):
     path = Path(path)
     source = str(path)
     try:
+        check_input(path)
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+    except InputFileError as exc:
+        raise ModelError(exc.reason, source=source) from None
+    except OSError as exc:
+        raise ModelError(f"cannot read: {exc.strerror or exc}", source=source) from None
+    if magic != b"PK\x03\x04":  # else numpy takes any other bytes for a pickle
+        raise ModelError("not a native model file (not an .npz archive)", source=source)
+    try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ModelError(f"not a native model file: {exc}", source=source) from None
+    except MemoryError:  # numpy allocates the shape an array's header claims before reading
+        raise ModelError("not a native model file: an array's header claims more memory "
+                         "than there is", source=source) from None
     try:
         header = json.loads(bytes(arrays.pop("header")).decode("utf-8"))
     except (KeyError, ValueError) as exc:

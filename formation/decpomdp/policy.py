@@ -28,8 +28,12 @@ import numpy as np
 from formation.decpomdp.evaluate import (MAX_TREE_NODES, StationaryPolicy, TreePolicy, history_of_index,
                                          n_histories, tree_too_large)
 from formation.errors import ModelError
+from formation.inputfile import InputFileError, read_input
 
 FORMAT = "formation-policy/1"
+# Above the largest tree policy the solvers write (MAX_TREE_NODES nodes per agent, a few
+# characters a node); the cap is there for /dev/zero and the like, not for real policies.
+MAX_POLICY_BYTES = 2**30
 
 
 # --------------------------------------------------------------------------- writing
@@ -141,6 +145,12 @@ def _fail(path: str, field: str, message: str):
     raise ModelError(message, source=path, field=field)
 
 
+def _json_int(digits: str) -> int | float:
+    # An integer of thousands of digits raised ValueError (Python's 4300-digit limit) or, as
+    # a value, OverflowError in isfinite: as a float it is inf, which the checks refuse.
+    return int(digits) if len(digits) <= 300 else float(digits)
+
+
 def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
@@ -172,9 +182,9 @@ def load_policy(path, expect_agents: int | None = None,
     """Read and validate a policy file; every problem is a ModelError naming the field."""
     path_s = str(path)
     try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ModelError(f"cannot read policy: {exc.strerror or exc}", source=path_s) from exc
+        data = read_input(path, MAX_POLICY_BYTES, what="policy file")
+    except InputFileError as exc:
+        raise ModelError(f"cannot read policy: {exc.reason}", source=path_s) from None
     try:
         # read_text() raised UnicodeDecodeError (a traceback) on a non-UTF-8 file; utf-8-sig
         # also takes the byte-order mark a Windows editor puts in front
@@ -183,7 +193,7 @@ def load_policy(path, expect_agents: int | None = None,
         raise ModelError(f"not a text file (byte {exc.start} is not UTF-8)",
                          source=path_s) from None
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, parse_int=_json_int)
     except json.JSONDecodeError as exc:
         raise ModelError(f"not JSON: {exc.msg}", source=path_s, line=exc.lineno) from exc
     if not isinstance(doc, dict):
