@@ -222,6 +222,17 @@ def _parse_xml(airframe: str, path: pathlib.Path) -> ET.Element:
         raise AirframeError(f"airframe {airframe!r}: cannot read: {exc}", source=str(path)) from None
 
 
+def _line_of(path: pathlib.Path, needle: str) -> int | None:
+    """The line of ``needle``'s first occurrence in ``path`` (ElementTree keeps no line
+    numbers, and an error about an element the file writes once is found by its text)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    at = text.find(needle)
+    return None if at < 0 else text.count("\n", 0, at) + 1
+
+
 def _find_file(directory: pathlib.Path, stem: str) -> pathlib.Path | None:
     for candidate in (directory / f"{stem}.xml", directory / "Engines" / f"{stem}.xml"):
         if candidate.is_file():
@@ -253,7 +264,9 @@ def _check_model(airframe: str, model: ET.Element, model_file: pathlib.Path,
             if found is None:
                 raise AirframeError(f"airframe {airframe!r}: {elem.tag} file "
                                     f"{elem.get('file')!r} not found in {directory}",
-                                    source=str(model_file))
+                                    source=str(model_file),
+                                    line=_line_of(model_file, f'"{elem.get("file")}"'),
+                                    field=elem.tag)
             _parse_xml(airframe, found)
     for system in model.iter("system"):
         if system.get("file"):
@@ -261,7 +274,9 @@ def _check_model(airframe: str, model: ET.Element, model_file: pathlib.Path,
             if found is None:
                 raise AirframeError(f"airframe {airframe!r}: system file {system.get('file')!r} "
                                     f"not found in {directory} or {systems_dir}",
-                                    source=str(model_file))
+                                    source=str(model_file),
+                                    line=_line_of(model_file, f'"{system.get("file")}"'),
+                                    field="system")
             _parse_xml(airframe, found)
 
 
@@ -296,14 +311,15 @@ def _check_inertia(airframe: str, mass_balance: ET.Element, model_file: pathlib.
     """An inertia no rigid body has is refused. JSBSim flies any tensor, but I_zz above
     I_xx + I_yy (which Roskam's radii of gyration give when they are picked one at a time) means
     negative mass somewhere, and the yaw and roll dynamics follow from it."""
+    line = _line_of(model_file, "<mass_balance")
     try:
         tensor = np.array(inertia_tensor_kgm2(mass_balance))
     except ValueError as exc:
         raise AirframeError(f"airframe {airframe!r}: <mass_balance> {exc}", source=str(model_file),
-                            field="mass_balance") from None
+                            line=line, field="mass_balance") from None
     if not np.all(np.isfinite(tensor)):
         raise AirframeError(f"airframe {airframe!r}: <mass_balance> inertia is not finite",
-                            source=str(model_file), field="mass_balance")
+                            source=str(model_file), line=line, field="mass_balance")
     principal = sorted(float(x) for x in np.linalg.eigvalsh(tensor))
     small, middle, large = principal
     # the relative allowance admits a flat plate (I_zz = I_xx + I_yy) written to 6 digits
@@ -314,7 +330,8 @@ def _check_inertia(airframe: str, mass_balance: ET.Element, model_file: pathlib.
         raise AirframeError(f"airframe {airframe!r}: <mass_balance> inertia is not a rigid "
                             f"body's: principal moments {moments} kg m^2, and {why} (for any "
                             "body I_xx + I_yy - I_zz = 2 integral(z^2 dm) >= 0, and likewise "
-                            "about the other axes)", source=str(model_file), field="mass_balance")
+                            "about the other axes)", source=str(model_file), line=line,
+                            field="mass_balance")
 
 
 def _system_path(systems_dir: pathlib.Path, stem: str) -> pathlib.Path | None:

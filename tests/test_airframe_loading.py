@@ -98,6 +98,18 @@ def test_an_inertia_no_body_has_is_refused(tree):
         load_airframe("ranger_ex", root=tree)
     assert err.value.source == str(model) and err.value.field == "mass_balance"
     assert "0.216785" in str(err.value) and "sum of the other two" in str(err.value)
+    # the line of the element, as a scenario's errors give theirs
+    assert err.value.line == text.count("\n", 0, text.index("<mass_balance")) + 1
+
+
+def test_an_engine_file_that_is_missing_is_named_with_its_line(tree):
+    model = tree / "ranger_ex" / "ranger_ex.xml"
+    text = model.read_text()
+    model.write_text(text.replace('file="motor_ranger_ex"', 'file="motor_gone"'))
+    with pytest.raises(AirframeError) as err:
+        load_airframe("ranger_ex", root=tree)
+    assert "'motor_gone' not found" in str(err.value) and err.value.field == "engine"
+    assert err.value.line == text.count("\n", 0, text.index('file="motor_ranger_ex"')) + 1
 
 
 def test_a_bad_inertia_is_one_line_exit_2_from_validate(tree, tmp_path):
