@@ -567,7 +567,29 @@ def late_event_warnings(loaded) -> list[str]:
                                   f"({last_tick_s:g} s of {sc.duration_s:g} s): it lasts to "
                                   f"the end, and no recovery from it is measured", path))
               for path, what in unended_faults(sc)]
+    lines += [str(loaded.doc.error(f"warning: {what}", path)) for path, what in radio_warnings(sc)]
     return lines
+
+
+def radio_warnings(sc: Scenario) -> list[tuple[tuple, str]]:
+    """(field path, what follows) for a radio that validates but cannot work as meant: a
+    latency no packet outlives within the run, or neighbours forgotten between broadcasts."""
+    found = []
+    radio = sc.radio
+    last_tick_s = last_tick_time_s(sc)
+    if radio.latency_s > last_tick_s:
+        found.append((("radio", "latency_s"),
+                      f"a latency of {radio.latency_s:g} s is longer than the run "
+                      f"({last_tick_s:g} s to its last tick): no packet is ever delivered, "
+                      "every agent flies without its neighbours"))
+    period_s = 1.0 / sc.rates.radio_hz
+    if radio.stale_after_s < period_s:
+        found.append((("radio", "stale_after_s"),
+                      f"forgetting a neighbour after {radio.stale_after_s:g} s, shorter than "
+                      f"the radio period ({period_s:g} s at radio_hz {sc.rates.radio_hz:g}): each "
+                      "neighbour is forgotten between its broadcasts, known for part of "
+                      "every period"))
+    return found
 
 
 class FaultSchedule:

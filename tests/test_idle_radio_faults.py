@@ -52,3 +52,25 @@ def test_a_window_between_two_outer_ticks_is_named_as_changing_nothing(tmp_path,
     assert main(["validate", str(holding)]) == 0
     assert "warning" not in capsys.readouterr().err
     assert _fly(holding, capsys)["radio"]["sent"] == quiet["radio"]["sent"] - 1
+
+
+def test_a_radio_that_cannot_work_as_meant_is_named_and_flies_as_named(tmp_path, capsys):
+    # latency_s 500 in a 2.5 s run, stale_after_s shorter than the radio period: both
+    # validated and flew without a word
+    scenario = str(REPO / "scenarios" / "sine_pid.yaml")
+    capsys.readouterr()
+    assert main(["validate", scenario, "--duration", "2.5", "--set", "radio.latency_s=500",
+                 "--set", "radio.stale_after_s=0.05"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line.split(": warning: ")[0].split(": ", 1)[1] for line in err] == [
+        "radio.latency_s", "radio.stale_after_s"], err
+    assert "no packet is ever delivered" in err[0] and "known for part of every" in err[1]
+    assert main(["validate", scenario]) == 0
+    assert "warning" not in capsys.readouterr().err
+    # what the warning says is what the run does: nothing received
+    out = tmp_path / "s.json"
+    assert main(["run", scenario, "--no-log", "--no-progress", "--duration", "2.5",
+                 "--set", "radio.latency_s=500", "--summary", str(out)]) == 0
+    s = json.loads(out.read_text())
+    assert s["radio"]["sent"] > 0
+    assert all(a["radio_packets_received"] == 0 for a in s["per_agent"].values()), s["per_agent"]
