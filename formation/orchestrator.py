@@ -38,6 +38,7 @@ from formation.signals import StopFlag, signals_to_flag
 
 
 ENGINE_OUT_DESCENT_M = 30.0
+REMOVED_CAUSE = "removed by scenario"  # an agent_removed fault: no failure of the flight
 LOG_FLUSH_SIM_S = 1.0
 LOG_WRITERS = ("process", "inline")
 
@@ -554,7 +555,7 @@ class Simulation:
                             f"already lost: no effect", agent=f.agent, fault=index)
             if removed_now:
                 # after the fault's own event, so the log reads cause before consequence
-                self._lose(a, t, "removed by scenario")
+                self._lose(a, t, REMOVED_CAUSE)
                 removed = True  # a loss like any: the termination rules apply
         return removed
 
@@ -584,6 +585,11 @@ class Simulation:
             pa["lost"] = None if a.alive else {"time_s": round(a.lost_time_s, 6),
                                                "cause": a.lost_cause}
             pa["radio_packets_received"] = a.radio.packets_received
+        # With continue_on_aircraft_loss a crash left the status "completed" and the figures
+        # over the survivors: a sweep's table showed nothing of it, and the set that crashed
+        # looked the better. Aircraft the scenario removes are not counted.
+        s["aircraft_lost"] = sum(1 for a in self.agents.values()
+                                 if not a.alive and a.lost_cause != REMOVED_CAUSE)
         s["radio"] = {"sent": self.link.sent, "dropped": self.link.dropped}
         s["faults"] = fault_effects(self.metrics, list(self.scenario.faults))
         s["events"] = self.events

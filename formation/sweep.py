@@ -15,7 +15,10 @@ order then seed order, whatever order the runs finished in, and wall-clock figur
 out of the rows, so the same sweep gives the same table on every backend. A run that fails
 (``aircraft_lost``; ``controller_failed``, its ``error`` the line ``formation run`` prints; or
 an exception in its worker or the death of that worker: status ``error``) is a row with its
-status; the sweep goes on and exits 1 at the end.
+status; the sweep goes on and exits 1 at the end. A run whose others flew on after an aircraft
+was lost (``continue_on_aircraft_loss``) is ``completed`` with ``aircraft_lost`` above 0: the
+report counts and lists such runs and adds the figure to its lines by parameter set, and
+``formation plot`` draws them as "completed, aircraft lost".
 
 For every numeric figure the median and the worst value over the runs are printed and stored
 in sweep.json. "Worst" is the lowest value for figures where more is better (separations,
@@ -1277,13 +1280,20 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     planned = meta.get("runs_planned", n)
     sets = planned // max(1, len(meta['seeds']))
     runs = f"INTERRUPTED, {n} of {planned} runs done" if meta.get("interrupted") else f"{n} runs"
+    failed_runs = {r["run"] for r in failed}
+    # completed, the others flying on (continue_on_aircraft_loss) after a crash
+    crashed = [r for r in table.rows
+               if r["run"] not in failed_runs and (finite_number(r.get("aircraft_lost")) or 0) > 0]
     lines = [f"sweep {name}: {runs} ({sets} parameter sets x "
              f"{len(meta['seeds'])} seeds) on {meta['backend']} "
-             f"{_where(meta)} in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed, "
-             f"{len(failed)} failed"]
+             f"{_where(meta)} in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed"
+             + (f" ({len(crashed)} with an aircraft lost)" if crashed else "")
+             + f", {len(failed)} failed"]
     for r in failed:
         lines.append(f"  run {r['run']} seed {r['seed']}: {r['status']}"
                      f"{': ' + r['error'] if r.get('error') else ''}")
+    for r in crashed:
+        lines.append(f"  run {r['run']} seed {r['seed']}: completed, {_losses(r)}")
     width = max([len(k) for k in stats] + [6])
     lines.append(f"{'figure':{width}s} {'median':>12s} {'worst':>12s}  worst run")
     for key, s in stats.items():
@@ -1295,6 +1305,8 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
                      f"{'-' if s['worst_run'] is None else s['worst_run']} "
                      f"({s['worse_is']} is worse{miss})")
     shown = [k for k in _EXAMPLE_FIGURES if k in stats]
+    if (stats.get("aircraft_lost") or {}).get("worst"):
+        shown.append("aircraft_lost")
     if by_set and shown:
         lines.append(f"by parameter set, median (worst): {', '.join(shown)}")
         for entry in by_set:
@@ -1314,6 +1326,23 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
 
 
 _EXAMPLE_FIGURES = ("min_separation_m", "steady_state_error_m", "join_time_s")
+_LOST = re.compile(r"per_agent\.(\w+)\.lost\.cause")
+
+
+def _losses(row: dict) -> str:
+    """The aircraft a run lost, from its per-agent columns: "agent 3 lost at 7.81 s:
+    ground_contact"."""
+    from formation.orchestrator import REMOVED_CAUSE
+
+    found = []
+    for col, cause in row.items():
+        m = _LOST.fullmatch(col)
+        if m is None or cause is None or cause == REMOVED_CAUSE:
+            continue
+        when = finite_number(row.get(f"per_agent.{m.group(1)}.lost.time_s"))
+        found.append(f"agent {m.group(1)} lost" + (f" at {when:g} s" if when is not None else "")
+                     + f": {cause}")
+    return "; ".join(found) or "an aircraft lost"
 
 
 def _median_worst(s: dict) -> tuple[str, str]:

@@ -51,7 +51,8 @@ LOG_AXIS_RATIO = 100.0
 MAX_LEGEND_INSIDE = 6  # sets whose legend fits over a panel
 MAX_LABEL_CHARS = 40  # a set's tick label beyond this is cut (a list value can be long)
 # Colour of the statuses, fixed so two sweeps' outcome figures compare at a glance
-STATUS_COLOURS = {"completed": "#4c9f38", "aircraft_lost": "#c0392b",
+CRASHED = "completed, aircraft lost"  # continue_on_aircraft_loss: the others flew on
+STATUS_COLOURS = {"completed": "#4c9f38", CRASHED: "#e67e22", "aircraft_lost": "#c0392b",
                   "controller_failed": "#8e44ad", "interrupted": "#7f8c8d",
                   "error": "#2c3e50"}
 
@@ -171,7 +172,10 @@ def read_sweep(path: Path) -> SweepData:
         run_set = sets[key]
         run_set.runs += 1
         status = str(row.get("status"))
-        run_set.statuses[status] = run_set.statuses.get(status, 0) + 1
+        # a crash the others flew on after is no plain "completed" (the bar was all green)
+        shown = CRASHED if status == "completed" and \
+            (finite_number(row.get("aircraft_lost")) or 0) > 0 else status
+        run_set.statuses[shown] = run_set.statuses.get(shown, 0) + 1
         for col, _, _ in HEADLINE:
             values = run_set.values.setdefault(col, [])
             if never_happened(col, row):

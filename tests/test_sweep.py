@@ -141,6 +141,45 @@ def test_failed_runs_are_rows_not_a_crashed_sweep(tmp_path) -> None:
     assert float(rows[0]["sim_time_s"]) < 8.0
 
 
+def test_a_crash_the_others_fly_on_after_is_counted_not_hidden(tmp_path) -> None:
+    # continue_on_aircraft_loss: the run is "completed" and its figures are the survivors'.
+    # The report said "2 completed, 0 failed", the outcome plot was all green, and the set
+    # whose aircraft hit the ground had the better steady-state error.
+    out = tmp_path / "crash"
+    proc, rows, doc = _sweep_ok(
+        SCENARIO, out, "--seeds", "1", "--set", "duration_s=6",
+        "--set", "agents.0.initial.altitude_m=5,100",
+        "--set", "faults=[{type: engine_failure, agent: 1, start_s: 0}]",
+        "--set", "termination={continue_on_aircraft_loss: true}", "--no-progress")
+    assert [r["status"] for r in rows] == ["completed", "completed"]
+    assert [r["aircraft_lost"] for r in rows] == ["1", "0"]
+    assert rows[0]["per_agent.1.lost.cause"] == "ground_contact"
+    report = proc.stdout
+    assert "2 completed (1 with an aircraft lost), 0 failed" in report, report
+    when = float(rows[0]["per_agent.1.lost.time_s"])
+    assert f"  run 0 seed 1: completed, agent 1 lost at {when:g} s: ground_contact" in report
+    assert doc["statistics"]["aircraft_lost"]["worst"] == 1
+    by_set = report[report.index("by parameter set"):]
+    assert by_set.splitlines()[0].endswith("aircraft_lost"), by_set
+    from formation.sweepplot import CRASHED, read_sweep
+
+    data = read_sweep(out)
+    assert [s.statuses for s in data.sets] == [{CRASHED: 1}, {"completed": 1}]
+
+
+def test_an_aircraft_the_scenario_removes_is_no_loss(tmp_path) -> None:
+    from formation.cli import main
+
+    summary = tmp_path / "s.json"
+    assert main(["run", str(SCENARIO), "--no-log", "--no-progress", "--duration", "3",
+                 "--set", "faults=[{type: agent_removed, agent: 3, start_s: 1}]",
+                 "--set", "termination={continue_on_aircraft_loss: true}",
+                 "--summary", str(summary)]) == 0
+    s = json.loads(summary.read_text())
+    assert s["per_agent"]["3"]["lost"]["cause"] == "removed by scenario"
+    assert s["aircraft_lost"] == 0
+
+
 @pytest.mark.parametrize("extra, expected", [
     (["--set", "agents.0.controller.gain=1"], "agents[0].controller.gain: unknown field"),
     (["--set", "duration_s=fast"], "duration_s"),
