@@ -567,7 +567,8 @@ def late_event_warnings(loaded) -> list[str]:
                                   f"({last_tick_s:g} s of {sc.duration_s:g} s): it lasts to "
                                   f"the end, and no recovery from it is measured", path))
               for path, what in unended_faults(sc)]
-    lines += [str(loaded.doc.error(f"warning: {what}", path)) for path, what in radio_warnings(sc)]
+    lines += [str(loaded.doc.error(f"warning: {what}", path))
+              for path, what in radio_warnings(sc) + rate_warnings(sc)]
     return lines
 
 
@@ -589,6 +590,55 @@ def radio_warnings(sc: Scenario) -> list[tuple[tuple, str]]:
                       f"the radio period ({period_s:g} s at radio_hz {sc.rates.radio_hz:g}): each "
                       "neighbour is forgotten between its broadcasts, known for part of "
                       "every period"))
+    return found
+
+
+# The rate FlightLog holds /scene and /uavN/fix to (its scene_period_s and fix_period_s,
+# 0.1 s): a 3D view, a map and a GPS receiver's fixes need no more
+LOG_SCENE_MAX_HZ = LOG_FIX_HZ = 10
+
+
+def _first_ticks_s(ticks_s: list, every_hz: int) -> list:
+    """The first of ``ticks_s`` (one second of them, as Fractions) at or after each slot of
+    a channel decimated to ``every_hz``, and the next second's first."""
+    from fractions import Fraction
+
+    ticks = ticks_s + [t + 1 for t in ticks_s[:1]]
+    return [next(t for t in ticks if t >= Fraction(j, every_hz)) for j in range(every_hz + 1)]
+
+
+def rate_warnings(sc: Scenario) -> list[tuple[tuple, str]]:
+    """(field path, what follows) for rates that validate but decimate unevenly: the fleet's
+    values go with the first log tick of each scene period, /scene and the fixes with the
+    first of theirs, so a rate that does not divide the one below it comes at alternating
+    intervals (scene_hz 20 at log_hz 50: 0.04 and 0.06 s), which a plot of the channel's
+    derivative shows as noise."""
+    from fractions import Fraction
+
+    r = sc.rates
+    log_ticks = [Fraction(k, r.log_hz) for k in range(r.log_hz)]
+    fleet_ticks = _first_ticks_s(log_ticks, r.scene_hz)[:-1] if r.scene_hz < r.log_hz \
+        else log_ticks
+    # (path, channel, its rate, the ticks it goes with, the rate a multiple of which fixes it)
+    if r.scene_hz <= LOG_SCENE_MAX_HZ:
+        channels = [(("rates", "scene_hz"), "/scene and /fleet/state", r.scene_hz, log_ticks,
+                     "a log_hz")]
+    else:
+        channels = [(("rates", "scene_hz"), "/fleet/state", r.scene_hz, log_ticks, "a log_hz"),
+                    (("rates", "scene_hz"), "/scene", LOG_SCENE_MAX_HZ,
+                     sorted(set(fleet_ticks)), "a scene_hz")]
+    channels.append((("rates", "log_hz"), "/uavN/fix", LOG_FIX_HZ, log_ticks, "a log_hz"))
+    found = []
+    for path, name, hz, ticks, fix in channels:
+        if hz >= len(ticks):
+            continue  # at every tick it goes with
+        times = _first_ticks_s(ticks, hz)
+        gaps = sorted({float(b - a) for a, b in zip(times, times[1:])})
+        if len(gaps) > 1:
+            found.append((path, f"{name} ({hz} Hz) at log_hz {r.log_hz} and scene_hz "
+                                f"{r.scene_hz}: {' and '.join(f'{g:g}' for g in gaps)} s "
+                                f"apart, not every {1.0 / hz:g} s (written at log ticks); "
+                                f"{fix} that is a multiple of {hz} Hz spaces them evenly"))
     return found
 
 

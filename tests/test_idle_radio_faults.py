@@ -1,5 +1,6 @@
-"""scenario.idle_radio_faults: a radio fault window that holds no radio broadcast is named as
-changing nothing, and such a window does change nothing when flown."""
+"""Scenario warnings: a radio fault window that holds no radio broadcast is named as changing
+nothing (and does change nothing when flown); a radio that cannot work as meant, and rates
+that decimate a log channel unevenly, are named too."""
 
 from __future__ import annotations
 
@@ -74,3 +75,30 @@ def test_a_radio_that_cannot_work_as_meant_is_named_and_flies_as_named(tmp_path,
     s = json.loads(out.read_text())
     assert s["radio"]["sent"] > 0
     assert all(a["radio_packets_received"] == 0 for a in s["per_agent"].values()), s["per_agent"]
+
+
+def test_rates_that_decimate_unevenly_are_named_with_the_gaps_the_log_has(tmp_path, capsys):
+    # scene_hz 20 at log_hz 50 validated and logged /scene 0.04 and 0.06 s apart in turn
+    # (the docs said "20 Hz"); the 10 Hz fixes at log_hz 25 came 0.08 and 0.12 s apart
+    from mcap.reader import make_reader
+
+    scenario = str(REPO / "scenarios" / "sine_pid.yaml")
+    capsys.readouterr()
+    assert main(["validate", scenario, "--set", "rates.scene_hz=20"]) == 0
+    err = capsys.readouterr().err
+    assert "rates.scene_hz: warning: /fleet/state (20 Hz) at log_hz 50 and scene_hz 20: " \
+           "0.04 and 0.06 s apart" in err, err
+    assert "/scene" not in err  # held to 10 Hz, which 50 Hz spaces evenly
+    out = tmp_path / "r.mcap"
+    assert main(["run", scenario, "--no-progress", "--duration", "1", "--set",
+                 "rates.log_hz=25", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "rates.log_hz: warning: /uavN/fix (10 Hz) at log_hz 25 and scene_hz 10: 0.08 and " \
+           "0.12 s apart" in err, err
+    with open(out, "rb") as f:
+        times = [m.log_time for _, ch, m in make_reader(f).iter_messages(topics=["/uav1/fix"])]
+    gaps = sorted({round((b - a) / 1e9, 6) for a, b in zip(times, times[1:])})
+    assert gaps == [0.08, 0.12], gaps
+    # shipped rates: no warning
+    assert main(["validate", scenario]) == 0
+    assert "warning" not in capsys.readouterr().err
