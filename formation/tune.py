@@ -49,8 +49,9 @@ light (severity 1) turbulence. A candidate that loses the aircraft costs 1000. `
 evaluations are shared among the groups by their number of gains (at least 5 per group,
 DE's smallest population, plus one: the start, evaluated exactly when clipping to the search
 range or rounding moved it); a group's population is a Latin hypercube of a third of its
-share (at least 5, at most 10 per gain) holding the current gains, so the result is never
-worse than the start: the start is kept unless a candidate beat it.
+share (at least 5, at most 10 per gain) holding the current gains, and it flies as many whole
+generations as its share holds (``--budget 12``: 5 + 5 of the shares 9 and 3), so the result
+is never worse than the start: the start is kept unless a candidate beat it.
 
 ``--auto --loop outer`` searches the formation PIDs instead (default: outer_loop.speed.kp/kd,
 outer_loop.turn.kp/kd; the inner loop flies the file's gains) on both outer-loop manoeuvres,
@@ -1000,9 +1001,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
     parser.add_argument("--budget", type=int, default=60, metavar="N",
                         help="candidate evaluations in all (default 60), split over groups "
-                             "(longitudinal, lateral) by their number of gains; at least 5 per "
-                             "group (differential evolution's smallest population), plus the "
-                             "start when clipping to the search range or rounding moved it")
+                             "(longitudinal, lateral) by their number of gains, each share "
+                             "rounded down to whole generations of its population (so a few "
+                             "fewer may fly: the report says how many each group used); at "
+                             "least 5 per group (differential evolution's smallest "
+                             "population), plus the start when clipping to the search range "
+                             "or rounding moved it")
     parser.add_argument("--loop", choices=("inner", "outer"), default="inner",
                         help="with --auto: search the inner-loop autopilot gains (default) or "
                              "the outer-loop formation PIDs on the join and turn manoeuvres")
