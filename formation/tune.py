@@ -50,8 +50,8 @@ evaluations are shared among the groups by their number of gains (at least 5 per
 DE's smallest population, plus one: the start, evaluated exactly when clipping to the search
 range or rounding moved it); a group's population is a Latin hypercube of a third of its
 share (at least 5, at most 10 per gain) holding the current gains, and it flies as many whole
-generations as its share holds (``--budget 12``: 5 + 5 of the shares 9 and 3), so the result
-is never worse than the start: the start is kept unless a candidate beat it.
+generations as its share holds, at least one (``--budget 12``: 5 + 5 for shares of 9 and 3).
+The result is never worse than the start: the start is kept unless a candidate beat it.
 
 ``--auto --loop outer`` searches the formation PIDs instead (default: outer_loop.speed.kp/kd,
 outer_loop.turn.kp/kd; the inner loop flies the file's gains) on both outer-loop manoeuvres,
