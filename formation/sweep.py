@@ -1226,6 +1226,11 @@ def never_happened(col: str, row: dict) -> bool:
             and row.get(f"faults.{fault}.agents.{agent}.mean_error_after_m") is not None)
 
 
+def lost_aircraft(row: dict) -> bool:
+    """Whether ``row``'s run lost an aircraft (its ``aircraft_lost`` figure above 0)."""
+    return (finite_number(row.get("aircraft_lost")) or 0) > 0
+
+
 def finite_number(value: Any) -> float | None:
     """``value`` as a float if it is a finite number (in the unit of its column), else None:
     a bool, text, None, NaN or an infinity is no figure (sweep.json writes inf and nan as
@@ -1282,8 +1287,7 @@ def format_report(name: str, table: Table, stats: dict, meta: dict, failed: list
     runs = f"INTERRUPTED, {n} of {planned} runs done" if meta.get("interrupted") else f"{n} runs"
     failed_runs = {r["run"] for r in failed}
     # completed, the others flying on (continue_on_aircraft_loss) after a crash
-    crashed = [r for r in table.rows
-               if r["run"] not in failed_runs and (finite_number(r.get("aircraft_lost")) or 0) > 0]
+    crashed = [r for r in table.rows if r["run"] not in failed_runs and lost_aircraft(r)]
     lines = [f"sweep {name}: {runs} ({sets} parameter sets x "
              f"{len(meta['seeds'])} seeds) on {meta['backend']} "
              f"{_where(meta)} in {meta['wall_time_s']:.1f} s; {n - len(failed)} completed"

@@ -37,7 +37,7 @@ from formation.errors import ConfigError
 from formation.inputfile import InputFileError, check_input
 from formation.palette import agent_hex
 from formation.plot import figure_extensions
-from formation.sweep import CUT_SHORT, finite_number, never_happened
+from formation.sweep import CUT_SHORT, finite_number, lost_aircraft, never_happened
 
 FIGURES = ("sweep_outcomes", "sweep_distributions", "sweep_by_set")
 SWEEP_FILE = "sweep.json"
@@ -173,8 +173,7 @@ def read_sweep(path: Path) -> SweepData:
         run_set.runs += 1
         status = str(row.get("status"))
         # a crash the others flew on after is no plain "completed" (the bar was all green)
-        shown = CRASHED if status == "completed" and \
-            (finite_number(row.get("aircraft_lost")) or 0) > 0 else status
+        shown = CRASHED if status == "completed" and lost_aircraft(row) else status
         run_set.statuses[shown] = run_set.statuses.get(shown, 0) + 1
         for col, _, _ in HEADLINE:
             values = run_set.values.setdefault(col, [])

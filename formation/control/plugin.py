@@ -48,8 +48,8 @@ from typing import Any, Callable, Collection, Iterator, Mapping
 import numpy as np
 
 from formation.control.folderimport import folder_builtins, plain_names
-from formation.inputfile import InputFileError, check_input
 from formation.errors import ConfigError, ControllerFailure, ControllerOutputError
+from formation.inputfile import InputFileError, check_input
 from formation.interfaces import (Commands, ControllerInput, ControllerOutput, FlightLimits,
                                   PIDGains)
 

@@ -40,8 +40,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from formation.decpomdp.model import DecPOMDP, joint_components
-from formation.inputfile import InputFileError, check_input, read_input
 from formation.errors import ModelError
+from formation.inputfile import InputFileError, check_input, read_input
 
 # MADP accepts rows within this distance of 1 (see the benchmark README).
 MADP_ROW_TOL = 5e-13
@@ -877,17 +877,18 @@ def _read_native(path):
     source = str(path)
     try:
         check_input(path)
-        with open(path, "rb") as fh:
-            magic = fh.read(4)
     except InputFileError as exc:
         raise ModelError(exc.reason, source=source) from None
-    except OSError as exc:
-        raise ModelError(f"cannot read: {exc.strerror or exc}", source=source) from None
-    if magic != b"PK\x03\x04":  # else numpy takes any other bytes for a pickle
-        raise ModelError("not a native model file (not an .npz archive)", source=source)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
+        with open(path, "rb") as fh:
+            if fh.read(4) != b"PK\x03\x04":  # else numpy takes any other bytes for a pickle
+                raise ModelError("not a native model file (not an .npz archive)",
+                                 source=source)
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+    except ModelError:
+        raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ModelError(f"not a native model file: {exc}", source=source) from None
     except MemoryError:  # numpy allocates the shape an array's header claims before reading
