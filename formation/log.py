@@ -50,6 +50,10 @@ WORLD_FRAME = "world"
 TRAIL_HISTORY_POINTS = 300
 REFERENCE_FRAME = "reference"
 STATE_PACKAGE = "formation"
+# /scene and /uavN/fix at most this often: a 3D view, a map and a GPS receiver's fixes need no
+# more (scenario.rate_warnings says when log ticks space them unevenly)
+SCENE_PERIOD_S = 0.1
+FIX_PERIOD_S = 0.1
 
 # foxglove.Log levels by name (LogLevel members are looked up lazily: the SDK is imported late).
 _LEVELS = {"debug": "Debug", "info": "Info", "warning": "Warning", "warn": "Warning",
@@ -165,8 +169,8 @@ class FlightLog:
                  flush_interval_s: float | None = 1.0,
                  flush_interval_sim_s: float | None = None,
                  overwrite: bool = False,
-                 scene_period_s: float = 0.1,
-                 fix_period_s: float = 0.1,
+                 scene_period_s: float = SCENE_PERIOD_S,
+                 fix_period_s: float = FIX_PERIOD_S,
                  trail_segment_s: float | None = 1.0,
                  model_scale: float = 4.0,
                  chunk_size_bytes: int = 1024 * 1024,

@@ -593,11 +593,6 @@ def radio_warnings(sc: Scenario) -> list[tuple[tuple, str]]:
     return found
 
 
-# The rate FlightLog holds /scene and /uavN/fix to (its scene_period_s and fix_period_s,
-# 0.1 s): a 3D view, a map and a GPS receiver's fixes need no more
-LOG_SCENE_MAX_HZ = LOG_FIX_HZ = 10
-
-
 def _first_ticks_s(ticks_s: list, every_hz: int) -> list:
     """The first of ``ticks_s`` (one second of them, as Fractions) at or after each slot of
     a channel decimated to ``every_hz``, and the next second's first."""
@@ -615,19 +610,22 @@ def rate_warnings(sc: Scenario) -> list[tuple[tuple, str]]:
     derivative shows as noise."""
     from fractions import Fraction
 
+    from formation.log import FIX_PERIOD_S, SCENE_PERIOD_S
+
+    scene_max_hz, fix_hz = round(1.0 / SCENE_PERIOD_S), round(1.0 / FIX_PERIOD_S)
     r = sc.rates
     log_ticks = [Fraction(k, r.log_hz) for k in range(r.log_hz)]
     fleet_ticks = _first_ticks_s(log_ticks, r.scene_hz)[:-1] if r.scene_hz < r.log_hz \
         else log_ticks
     # (path, channel, its rate, the ticks it goes with, the rate a multiple of which fixes it)
-    if r.scene_hz <= LOG_SCENE_MAX_HZ:
+    if r.scene_hz <= scene_max_hz:
         channels = [(("rates", "scene_hz"), "/scene and /fleet/state", r.scene_hz, log_ticks,
                      "a log_hz")]
     else:
         channels = [(("rates", "scene_hz"), "/fleet/state", r.scene_hz, log_ticks, "a log_hz"),
-                    (("rates", "scene_hz"), "/scene", LOG_SCENE_MAX_HZ,
+                    (("rates", "scene_hz"), "/scene", scene_max_hz,
                      sorted(set(fleet_ticks)), "a scene_hz")]
-    channels.append((("rates", "log_hz"), "/uavN/fix", LOG_FIX_HZ, log_ticks, "a log_hz"))
+    channels.append((("rates", "log_hz"), "/uavN/fix", fix_hz, log_ticks, "a log_hz"))
     found = []
     for path, name, hz, ticks, fix in channels:
         if hz >= len(ticks):
