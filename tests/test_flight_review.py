@@ -300,3 +300,28 @@ def test_a_radio_fault_between_two_broadcasts_is_named_as_changing_nothing(tmp_p
     # with a latency, packets sent at 2.0 s land at 2.05 s, while the receiver is silent
     assert run_cli(["validate", str(variant("late", "start_s: 2.03, end_s: 2.07",
                                             "0.05"))]).stderr == ""
+
+
+def test_the_result_line_names_the_aircraft_lost_in_a_completed_run(tmp_path: Path) -> None:
+    """With continue_on_aircraft_loss a crash leaves the status "completed" and the figures
+    the survivors': `formation run` printed only those, and the crash was in the JSON alone.
+    Now a line names each aircraft lost, its cause and time; an aircraft the scenario removed
+    is not lost, and a run that lost none prints no such line."""
+    path = _variant(tmp_path, "fault_engine_failure", "lostline", replace=(
+        ("agent: 3, start_s: 50.0", "agent: 3, start_s: 0.0"), ("duration_s: 100", "duration_s: 40")))
+    summary = tmp_path / "lostline.json"
+    proc = run_cli(["run", str(path), "--no-progress", "--no-log", "--summary", str(summary)])
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "completed" and s["aircraft_lost"] == 1
+    lost = s["per_agent"]["3"]["lost"]
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("aircraft lost:")]
+    assert lines == [f"aircraft lost: agent 3 ({lost['cause']} at {lost['time_s']:.2f} s)"]
+    removed = _variant(tmp_path, "sine_pid", "removed", replace=(("duration_s: 100", "duration_s: 3"),),
+                       append=("faults:\n  - {type: agent_removed, agent: 3, start_s: 1.0}\n"
+                               "termination: {continue_on_aircraft_loss: true}\n"))
+    calm = run_cli(["run", str(removed), "--no-progress", "--no-log",
+                    "--summary", str(tmp_path / "removed.json")])
+    assert calm.returncode == 0, calm.stderr
+    assert json.loads((tmp_path / "removed.json").read_text())["per_agent"]["3"]["lost"]
+    assert "aircraft lost" not in calm.stdout

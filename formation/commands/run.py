@@ -274,6 +274,9 @@ def execute(args: argparse.Namespace) -> int:
          f"min separation {_fmt(s['min_separation_m'], 'm')}, "
          f"join {_fmt(s['join_time_s'], 's')}, "
          f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}", sys.stdout)
+    lost = lost_aircraft_line(s)
+    if lost is not None:
+        _say(lost, sys.stdout)
     behind = _fell_behind_line(s, pacer)
     if behind is not None:
         _say(behind, sys.stderr)
@@ -425,6 +428,21 @@ def _check_writable_later(path: Path, option: str) -> None:
     folder = next((p for p in path.parents if p.exists()), Path("."))
     with tempfile.TemporaryFile(dir=folder):  # O_TMPFILE where it can: not even a name
         pass
+
+
+def lost_aircraft_line(summary: dict) -> str | None:
+    """The aircraft a run lost, by agent, cause and time; None if it lost none. With
+    ``continue_on_aircraft_loss`` the status stays ``completed`` and the figures are the
+    survivors': the result line alone hid a crash. Aircraft the scenario removed are not
+    lost."""
+    from formation.orchestrator import REMOVED_CAUSE
+
+    lost = [(aid, pa["lost"]) for aid, pa in summary.get("per_agent", {}).items()
+            if pa.get("lost") and pa["lost"]["cause"] != REMOVED_CAUSE]
+    if not lost:
+        return None
+    return ("aircraft lost: " + ", ".join(f"agent {aid} ({info['cause']} at "
+                                           f"{info['time_s']:.2f} s)" for aid, info in lost))
 
 
 def _fmt(v, unit: str) -> str:
