@@ -779,6 +779,14 @@ def edit_gains_text(text: str, new_values: dict[str, float], source: str | None 
     inner = {k: v for k, v in new_values.items() if "." not in k}
     outer = {k: v for k, v in new_values.items() if k.startswith("outer_loop.")}
     pattern = re.compile(r"^(\s+)([A-Za-z0-9_]+)(\s*:\s*)([^\s#]+)(.*)$", re.S)
+
+    def plain(token: str, i: int, key: str) -> None:
+        # "kp: &k 1.46" matched the anchor as the value: the edit wrote "1.46 1.46", a string
+        if token[0] in "&*!":
+            raise ConfigError(f"gains file: cannot edit {key}: its value carries a YAML anchor, "
+                              "alias or tag; write the number itself", source=source,
+                              line=i + 1, field=key)
+
     for i, line in enumerate(lines):
         top = re.match(r"^([A-Za-z_]+)\s*:", line)
         if top:
@@ -788,6 +796,7 @@ def edit_gains_text(text: str, new_values: dict[str, float], source: str | None 
         if section == "inner_loop":
             m = pattern.match(line)
             if m and m.group(2) in inner:
+                plain(m.group(4), i, f"inner_loop.{m.group(2)}")
                 lines[i] = (m.group(1) + m.group(2) + m.group(3) +
                             _yaml_number(inner.pop(m.group(2))) + m.group(5))
         elif section == "outer_loop":
@@ -802,6 +811,7 @@ def edit_gains_text(text: str, new_values: dict[str, float], source: str | None 
                 else:
                     key = f"outer_loop.{channel}.{m.group(2)}"
                     if key in outer:
+                        plain(m.group(4), i, key)
                         lines[i] = (m.group(1) + m.group(2) + m.group(3) +
                                     _yaml_number(outer.pop(key)) + m.group(5))
                     continue
@@ -811,6 +821,9 @@ def edit_gains_text(text: str, new_values: dict[str, float], source: str | None 
             body = m.group(4)
             for key in [k for k in outer if k.split(".")[1] == m.group(2)]:
                 field_name = key.split(".")[2]
+                value = re.search(rf"\b{field_name}\s*:\s*([^,}}\s]+)", body)
+                if value:
+                    plain(value.group(1), i, key)
                 body, n = re.subn(rf"(\b{field_name}\s*:\s*)([^,}}\s]+)",
                                   lambda mm, v=outer[key]: mm.group(1) + _yaml_number(v), body,
                                   count=1)

@@ -488,3 +488,32 @@ def test_write_leaves_another_writers_temporary_alone(tmp_path) -> None:
     assert other.read_text() == "another writer's file\n"
     assert "  roll_kp: 2.5\n" in path.read_text()
     assert not [p for p in path.parent.iterdir() if p.name.endswith(".partial") and p != other]
+
+
+@pytest.mark.parametrize("anchored", ["inner", "flow"])
+def test_write_refuses_an_anchored_value_before_the_search(tmp_path, anchored) -> None:
+    """`speed_kp: &k 1.46` (which the loader reads as 1.46) was edited into "1.46 1.46", and
+    the check of the edit ended `tune --auto --write` in a ValueError traceback. Now one line
+    names the file, line and key, before any flight, and nothing is written."""
+    root = _airframe_copy(tmp_path)
+    gains_file = root / "ranger_ex" / "gains.yaml"
+    text = gains_file.read_text()
+    if anchored == "inner":
+        old = re.search(r"\n(  speed_kp: )(\S+)", text)
+        args, key = ["--no-outer"], "inner_loop.speed_kp"
+    else:
+        old = re.search(r"\n(  turn: \{kp: )([^,]+)", text)
+        args, key = ["--loop", "outer", "--gains", "outer_loop.turn.kp"], "outer_loop.turn.kp"
+    edited = text.replace(old.group(0), f"\n{old.group(1)}&k {old.group(2)}")
+    line = edited[:edited.index("&k")].count("\n") + 1
+    gains_file.write_text(edited)
+    proc = run_job_cli("tune", ["ranger_ex", "--auto", "--write", "--workers", "1",
+                                "--no-progress", *args], cwd=tmp_path, timeout=60,
+                       env={"FORMATION_AIRCRAFT_PATH": str(root)})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"formation tune: {gains_file.resolve()}:{line}: {key}: gains file: cannot edit {key}: its "
+                     "value carries a YAML anchor, alias or tag; write the number itself"], \
+        proc.stderr
+    assert gains_file.read_text() == edited
+    assert sorted(p.name for p in gains_file.parent.glob("gains.yaml*")) == ["gains.yaml"]
