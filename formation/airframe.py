@@ -54,9 +54,17 @@ def root_hint() -> str:
     """Where aircraft_root() came from, for an "unknown airframe" message: the usual cause is a
     shell in which the README's ``export FORMATION_AIRCRAFT_PATH`` was not run."""
     env = os.environ.get(ENV_AIRCRAFT_PATH)
-    if env:
-        return f"{ENV_AIRCRAFT_PATH}={env}"
-    return f"{ENV_AIRCRAFT_PATH} is not set"
+    if not env:
+        return f"{ENV_AIRCRAFT_PATH} is not set"
+    hint = f"{ENV_AIRCRAFT_PATH}={env}"
+    if not pathlib.Path(env).expanduser().is_dir():
+        hint += ", which is not a folder"
+        if os.pathsep in env:
+            # a PATH-like list is the natural guess; the root is also JSBSim's aircraft path,
+            # whose systems/ every airframe under it shares, so it is one folder
+            hint += (f" (it names one folder, the aircraft root, not a {os.pathsep!r}-separated "
+                     "list: put every airframe folder and systems/ in one folder)")
+    return hint
 
 
 def is_installed_copy(path: pathlib.Path) -> bool:

@@ -285,7 +285,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from formation.airframe import aircraft_root, list_airframes, load_airframe
+    from formation.airframe import aircraft_root, list_airframes, load_airframe, root_hint
     from formation.stepresponse import check_rate
 
     check_rate(args.rate)
@@ -298,8 +298,8 @@ def execute(args: argparse.Namespace) -> int:
     names = args.airframes or list_airframes()
     if not names:   # printed nothing and exited 0, as if every envelope had been computed
         root = aircraft_root()
-        raise ConfigError(f"no airframes under {root} (a folder NAME holding NAME.xml)",
-                          source=str(root))
+        raise ConfigError(f"no airframes under {root} (a folder NAME holding NAME.xml; "
+                          f"{root_hint()})", source=str(root))
     # every name checked before any is flown: a typo in the last one was reported only after
     # the others' envelopes (~10 s each) had been computed and printed, exit 2 after output
     airframes = [load_airframe(name) for name in names]

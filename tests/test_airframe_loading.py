@@ -4,6 +4,7 @@ Also the FDM layer's property binding, seeds, engine failure and health. Real JS
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import shutil
 
@@ -43,6 +44,24 @@ def test_root_from_environment(tree, monkeypatch):
     monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tree))
     assert aircraft_root() == tree.resolve()
     assert load_airframe("ranger_ex").directory == (tree / "ranger_ex").resolve()
+
+
+def test_a_root_that_is_no_folder_is_named_as_such(tree, tmp_path):
+    """FORMATION_AIRCRAFT_PATH is one folder. A PATH-like list, or a folder that does not
+    exist, gave only "known airframes: none"; the one line now says the root is not a folder
+    and, for a list, that it names one folder."""
+    from conftest import run_cli
+
+    listed = f"{tree}{os.pathsep}{REPO / 'aircraft'}"
+    for value, says in ((listed, f"not a {os.pathsep!r}-separated list"),
+                        (str(tmp_path / "nowhere"), "which is not a folder")):
+        for args in (["steps", "ranger_ex"], ["envelope"]):
+            proc = run_cli(args, env={"FORMATION_AIRCRAFT_PATH": value}, timeout=60)
+            assert proc.returncode == 2, proc.stderr
+            lines = proc.stderr.strip().splitlines()
+            assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+            assert f"FORMATION_AIRCRAFT_PATH={value}, which is not a folder" in lines[0]
+            assert says in lines[0], lines[0]
 
 
 def test_loaded_gains_are_typed():
