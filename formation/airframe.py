@@ -258,6 +258,7 @@ def _check_model(airframe: str, model: ET.Element, model_file: pathlib.Path,
         if model.find(tag) is None:
             raise AirframeError(f"airframe {airframe!r}: missing <{tag}>", source=str(model_file))
     _check_inertia(airframe, model.find("mass_balance"), model_file)
+    _check_empty_weight(airframe, model.find("mass_balance"), model_file)
     # Sockets and log files would open inside every instance of a fleet.
     for tag in ("output", "input"):
         if model.find(tag) is not None:
@@ -340,6 +341,33 @@ def _check_inertia(airframe: str, mass_balance: ET.Element, model_file: pathlib.
                             "body I_xx + I_yy - I_zz = 2 integral(z^2 dm) >= 0, and likewise "
                             "about the other axes)", source=str(model_file), line=line,
                             field="mass_balance")
+
+
+# the units JSBSim converts an <emptywt> from; another one it reports on stdout and ignores
+_WEIGHT_UNITS = ("LBS", "KG")
+
+
+def _check_empty_weight(airframe: str, mass_balance: ET.Element, model_file: pathlib.Path) -> None:
+    """A missing, non-positive or non-numeric ``<emptywt>`` is refused: JSBSim flies a massless
+    aircraft, printing thousands of "Attempt to divide by zero" lines, and the trim that then
+    fails blamed the gains file's cruise airspeed."""
+    elem = mass_balance.find("emptywt")
+    line = _line_of(model_file, "<emptywt") or _line_of(model_file, "<mass_balance")
+    if elem is None:
+        raise AirframeError(f"airframe {airframe!r}: <mass_balance> has no <emptywt> (the empty "
+                            'mass, e.g. <emptywt unit="KG"> 2.8 </emptywt>)',
+                            source=str(model_file), line=line, field="mass_balance.emptywt")
+    unit = elem.get("unit", "LBS")
+    text = (elem.text or "").strip()
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if unit not in _WEIGHT_UNITS or not math.isfinite(value) or value <= 0.0:
+        why = (f"unit {unit!r} is not one of {', '.join(_WEIGHT_UNITS)}"
+               if unit not in _WEIGHT_UNITS else f"{text!r} is not a positive number")
+        raise AirframeError(f"airframe {airframe!r}: <emptywt> {why}", source=str(model_file),
+                            line=line, field="mass_balance.emptywt")
 
 
 def _system_path(systems_dir: pathlib.Path, stem: str) -> pathlib.Path | None:

@@ -121,6 +121,35 @@ def test_an_inertia_no_body_has_is_refused(tree):
     assert err.value.line == text.count("\n", 0, text.index("<mass_balance")) + 1
 
 
+@pytest.mark.parametrize("element, says", [
+    ('<emptywt unit="KG"> 0 </emptywt>', "'0' is not a positive number"),
+    ('<emptywt unit="KG"> -2.8 </emptywt>', "'-2.8' is not a positive number"),
+    ('<emptywt unit="KG"> 2,8 </emptywt>', "'2,8' is not a positive number"),
+    ('<emptywt unit="KGS"> 2.8 </emptywt>', "unit 'KGS' is not one of LBS, KG"),
+    ("", "has no <emptywt>"),
+])
+def test_an_empty_weight_jsbsim_cannot_fly_is_refused(tree, tmp_path, element, says):
+    """A zero, negative or unreadable <emptywt>, or none, flew as a massless aircraft: 2,328
+    JSBSim "Attempt to divide by zero" lines on stdout, then a trim failure that blamed the
+    gains file's cruise airspeed. Now one line names the model file, the line and the field."""
+    from conftest import SCENARIOS, run_cli
+
+    model = tree / "ranger_ex" / "ranger_ex.xml"
+    text = model.read_text()
+    old = '<emptywt unit="KG"> 2.8 </emptywt>'
+    assert old in text
+    model.write_text(text.replace(old, element))
+    line = text.count("\n", 0, text.index("<emptywt" if element else "<mass_balance")) + 1
+    proc = run_cli(["validate", str(SCENARIOS / "sine_pid.yaml")],
+                   env={"FORMATION_AIRCRAFT_PATH": str(tree)}, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{model.resolve()}:{line}: mass_balance.emptywt: " in lines[0], \
+        proc.stderr
+    assert says in lines[0]
+
+
 def test_an_engine_file_that_is_missing_is_named_with_its_line(tree):
     model = tree / "ranger_ex" / "ranger_ex.xml"
     text = model.read_text()
