@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -728,6 +729,52 @@ def build_agent_controller(loaded: LoadedScenario, index: int, *,
         controller = UserController(controller, spec.id, gains.limits,
                                     (at.source, at.line, at.field))
     return airframe, controller
+
+
+def slow_flight_warnings(loaded: LoadedScenario, airframes: dict[str, Any] | None = None,
+                         tried: dict | None = None) -> list[str]:
+    """One warning per airframe of the scenario that cannot fly level at its own
+    ``limits.airspeed_min_mps`` at the highest altitude the reference or a start asks of it.
+    Every controller clips its speed command down to that floor, so an airframe made heavier
+    than the one its gains.yaml was copied from was told to fly below its stall speed: it
+    sank 60 m and the run still said ``completed``. A trim there, on an instance of its own
+    (the agents' are not disturbed), says whether it can; the answers are kept in ``tried``
+    (a sweep's points share them). ``airframes``: loaded airframes by name, as for
+    :func:`build_agent_controller`."""
+    from formation.airframe import load_airframe
+    from formation.fdm import Aircraft
+
+    sc = loaded.scenario
+    o = sc.origin
+    origin = GeodeticOrigin(o.latitude_deg, o.longitude_deg, o.altitude_msl_m)
+    _, reference_top_m = profile_bounds(sc.reference.altitude_m)
+    tried = {} if tried is None else tried
+    lines = []
+    for name in dict.fromkeys(spec.airframe for spec in sc.agents):
+        index = next(i for i, spec in enumerate(sc.agents) if spec.airframe == name)
+        airframe = (airframes or {}).get(name) or load_airframe(name)
+        slowest_mps = airframe.gains.limits.airspeed_min_mps
+        altitude_m = max([reference_top_m] + [spec.initial.altitude_m for spec in sc.agents
+                                              if spec.airframe == name])
+        key = (airframe.model_file, slowest_mps, altitude_m, origin, sc.rates.integration_hz)
+        if key not in tried:
+            aircraft = Aircraft(airframe, agent_id=sc.agents[index].id, origin=origin,
+                                integration_rate_hz=sc.rates.integration_hz, seed=1)
+            try:
+                aircraft.initialise(InitialState(0.0, 0.0, altitude_m, 0.0, slowest_mps))
+                tried[key] = None
+            except TrimError as exc:
+                why = re.search(r"MSL\): (.*?) \(after", str(exc))
+                tried[key] = why.group(1) if why else str(exc)
+        if tried[key] is not None:
+            lines.append(str(loaded.doc.error(
+                f"warning: {name} cannot fly level at its limits.airspeed_min_mps, "
+                f"{slowest_mps:g} m/s ({airframe.directory / 'gains.yaml'}), {altitude_m:g} m above "
+                f"the origin "
+                f"({tried[key]}): its controllers may command a speed at which it sinks; "
+                f"`formation envelope {name}` gives its stall speed", ("agents", index,
+                                                                       "airframe"))))
+    return lines
 
 
 def _steepest_turn(sc: Scenario, agent_id: int

@@ -832,7 +832,8 @@ class GridPoint:
     params: tuple[tuple[str, Any], ...]   # (dotted key, value) in --set order
     data: dict                            # the overridden document
     random_sources: tuple[str, ...] = ()  # what makes its seed matter (scenario.random_sources)
-    late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle faults
+    late_events: tuple[str, ...] = ()     # warnings: events after the flight's end, idle
+                                          # faults, a speed floor below the stall
     inputs_sha256: str = ""               # of what its runs read (see sweep_identity)
     margins_m: tuple[tuple[str, float], ...] = ()  # eps_d_m ... eps_c_m, as the set flies them
     # the level trims of its aircraft's starts, (TrimCache key, solution) each, found while
@@ -848,12 +849,13 @@ def build_grid(loaded, overrides: list[Override],
 
     ``airframes``: the sweep's loaded airframes by name, filled here (a new one if None)."""
     from formation.fdm import TrimCache
+    from formation.orchestrator import slow_flight_warnings
     from formation.scenario import late_event_warnings, random_sources
 
     # One load per airframe for the whole grid: loading one (its gains.yaml parsed) was
     # 96 % of a point's inputs hash, once per agent of every point (200 points: 11.6 s).
     airframes = {} if airframes is None else airframes
-    trims, tried = TrimCache(), {}
+    trims, tried, slowest_tried = TrimCache(), {}, {}
     points = []
     for combo in itertools.product(*(o.values for o in overrides)):
         data = copy.deepcopy(loaded.doc.data)
@@ -869,7 +871,9 @@ def build_grid(loaded, overrides: list[Override],
             which = ", ".join(f"{k}={_short(v)}" for k, v in params)
             raise ConfigError(f"--set {which}: {exc}") from None
         points.append(GridPoint(params, data, tuple(random_sources(new.scenario)),
-                                tuple(late_event_warnings(new)),
+                                tuple(late_event_warnings(new) + (
+                                    slow_flight_warnings(new, airframes, slowest_tried)
+                                    if check_starts else [])),
                                 _inputs_sha256(new, airframes),
                                 tuple(new.scenario.formation.margins.model_dump().items()),
                                 found))

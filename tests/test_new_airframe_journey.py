@@ -286,3 +286,31 @@ def test_a_scenario_naming_the_airframe_by_a_path_says_what_to_set(tmp_path, mon
     assert f"{folder.resolve()} is itself an airframe folder" in err, err
     assert f"systems/ ({(tmp_path / 'airframes').resolve()})" in err, err
 
+
+
+def test_a_speed_floor_below_the_new_stall_is_a_warning_of_validate_run_and_sweep(
+        tmp_path, monkeypatch, capsys):
+    """4.5 kg on the 2.8 kg airframe's wing stalls at ~14.4 m/s at 1200 m MSL, above the
+    13.5 m/s limits.airspeed_min_mps of the gains.yaml copied with it. The controllers clip
+    speed commands down to that floor: an aircraft ahead of its point was told 13.5 m/s, sank
+    58 m, and the run said "completed" with no word. validate, run and sweep now warn, naming
+    the agent's airframe line and the gains file; the shipped ranger_ex gets no warning."""
+    folder = _new_airframe(tmp_path, "my_uav", 4.5)
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    scenario = _my_sine(tmp_path)
+    line = scenario.read_text().splitlines().index("    airframe: my_uav") + 1
+    expected = (f"{scenario}:{line}: agents[0].airframe: warning: my_uav cannot fly level at "
+                f"its limits.airspeed_min_mps, 13.5 m/s ({folder.resolve() / 'gains.yaml'}), "
+                "100 m above the origin (the wing cannot carry the weight, below the stall "
+                "speed): its controllers may command a speed at which it sinks; `formation "
+                "envelope my_uav` gives its stall speed")
+    assert main(["validate", str(scenario)]) == 0
+    assert capsys.readouterr().err.splitlines() == [expected]
+    assert main(["run", str(scenario), "--duration", "1", "--no-log", "--no-progress"]) == 0
+    assert capsys.readouterr().err.splitlines() == [expected]
+    assert main(["sweep", str(scenario), "--seeds", "1", "--set", "duration_s=1",
+                 "--out", str(tmp_path / "sweep"), "--workers", "1", "--no-progress"]) == 0
+    assert f"formation sweep: {expected}" in capsys.readouterr().err.splitlines()
+    monkeypatch.delenv("FORMATION_AIRCRAFT_PATH")
+    assert main(["validate", str(REPO / "scenarios" / "sine_pid.yaml")]) == 0
+    assert capsys.readouterr().err == ""

@@ -215,9 +215,10 @@ def execute(args: argparse.Namespace) -> int:
                            log_writer=args.log_writer, live=live)
     try:
         _prepare_outputs(log_path, summary_path, summary_option=summary_option)
+        from formation.orchestrator import slow_flight_warnings
         from formation.scenario import late_event_warnings
 
-        for line in late_event_warnings(loaded):
+        for line in late_event_warnings(loaded) + slow_flight_warnings(loaded):
             _say(line, sys.stderr)
         if live is not None:
             _say(f"formation run: live on {live_url(live)} (in Foxglove: Open "

@@ -31,9 +31,10 @@ def execute(args: argparse.Namespace) -> int:
     for line in sim.close_controllers():
         print(f"formation validate: {line}", file=sys.stderr)
     sc = loaded.scenario
+    from formation.orchestrator import slow_flight_warnings
     from formation.scenario import late_event_warnings
 
-    for line in late_event_warnings(loaded):
+    for line in late_event_warnings(loaded) + slow_flight_warnings(loaded):
         print(line, file=sys.stderr)
     print(f"{args.scenario}: ok ({sc.name}: {len(sc.agents)} agents, {sc.duration_s:g} s)")
     return 0
