@@ -76,6 +76,11 @@ class Envelope:
     # every turn test lost the aircraft (e.g. "nan" at too coarse a rate): max_turn_rate_rps
     # 0 is then no turn limit of the airframe
     turn_test_lost: str | None = None
+    # 1.3 x stall is above the maximum level speed: the cruise is that speed, with no margin
+    cruise_capped: bool = False
+    # gains.yaml's limits.airspeed_min_mps / airspeed_max_mps (inputs, compared in the table)
+    configured_min_mps: float = math.nan
+    configured_max_mps: float = math.nan
 
 
 def _aircraft(airframe: Airframe, rate_hz: float):
@@ -139,15 +144,9 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
 
     if altitude_m is None:
         altitude_m = manoeuvre_altitude_m(airframe.gains.limits)
-    ac = _aircraft(airframe, integration_rate_hz)
+    ac = check_cruise_trim(airframe, altitude_m=altitude_m,
+                           integration_rate_hz=integration_rate_hz)
     cruise_guess = airframe.gains.limits.cruise_airspeed_mps
-    try:
-        ac.trim_steady(InitialState(0.0, 0.0, altitude_m, 0.0, cruise_guess))
-    except TrimError as exc:
-        # the trim's own message says on which side of the envelope the speed lies (below the
-        # stall, above the maximum): without it a user whose new airframe stalls above the
-        # cruise copied from another could not tell which way to move it
-        raise airframe.cruise_trim_error(exc, "the envelope") from None
     # bracket the low and high ends by halving/doubling from cruise
     low_bad = cruise_guess
     while _trims(ac, low_bad, altitude_m) is not None and low_bad > 1.0:
@@ -181,6 +180,10 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
             climb_untrimmed.append(v)
     best_range = max(sweep, key=lambda p: p.airspeed_mps / p.power_w)
     cruise_v = max(best_range.airspeed_mps, 1.3 * stall)
+    # a heavy airframe's 1.3 x stall can lie past its top speed: printed as its cruise, it
+    # was a speed the aircraft cannot fly
+    cruise_capped = cruise_v > vmax
+    cruise_v = min(cruise_v, vmax)
     endurance = min(sweep, key=lambda p: p.power_w)
 
     # turns at the airframe's cruise airspeed, with the bank limit out of the way
@@ -213,7 +216,29 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
         best_climb_speed_mps=best_climb_v, climb_untrimmed_speeds_mps=tuple(climb_untrimmed),
         max_turn_rate_rps=lo, max_turn_bank_deg=bank_lo,
         turn_test_airspeed_mps=v_turn, level_sweep=tuple(sweep),
-        turn_test_lost=lost_hi if lo == 0.0 else None)
+        turn_test_lost=lost_hi if lo == 0.0 else None, cruise_capped=cruise_capped,
+        configured_min_mps=airframe.gains.limits.airspeed_min_mps,
+        configured_max_mps=airframe.gains.limits.airspeed_max_mps)
+
+
+def check_cruise_trim(airframe: Airframe, *, altitude_m: float | None = None,
+                      integration_rate_hz: float = 200.0):
+    """The aircraft trimmed at its gains file's cruise airspeed, where the envelope's search
+    starts; a TrimError naming that file if it does not trim there."""
+    from formation.stepresponse import manoeuvre_altitude_m
+
+    if altitude_m is None:
+        altitude_m = manoeuvre_altitude_m(airframe.gains.limits)
+    ac = _aircraft(airframe, integration_rate_hz)
+    try:
+        ac.trim_steady(InitialState(0.0, 0.0, altitude_m, 0.0,
+                                    airframe.gains.limits.cruise_airspeed_mps))
+    except TrimError as exc:
+        # the trim's own message says on which side of the envelope the speed lies (below the
+        # stall, above the maximum): without it a user whose new airframe stalls above the
+        # cruise copied from another could not tell which way to move it
+        raise airframe.cruise_trim_error(exc, "the envelope") from None
+    return ac
 
 
 def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str:
@@ -234,14 +259,32 @@ def format_envelope(env: Envelope, *, integration_rate_hz: float = 200.0) -> str
            if env.best_endurance_speed_mps <= env.stall_speed_mps + SWEEP_STEP_MPS / 2 else ""),
         f"{'best-range speed':36s} {env.best_range_speed_mps:8.2f} m/s  max airspeed/power"
         f" ({env.best_range_power_w:.0f} W, throttle {env.best_range_throttle:.3f})",
-        f"{'cruise speed':36s} {env.cruise_speed_mps:8.2f} m/s  best range, not below 1.3 x stall",
+        f"{'cruise speed':36s} {env.cruise_speed_mps:8.2f} m/s  "
+        + ("the maximum level speed: no speed keeps 1.3 x stall" if env.cruise_capped
+           else "best range, not below 1.3 x stall"),
         f"{'configured formation cruise':36s} {env.configured_cruise_mps:8.2f} m/s  gains.yaml "
         "limits.cruise_airspeed_mps (input, not computed)",
         f"{'maximum level speed':36s} {env.max_level_speed_mps:8.2f} m/s  full throttle",
         _climb_row(env),
         _turn_row(env, integration_rate_hz),
     ]
-    return "\n".join(rows)
+    return "\n".join(rows + limit_notes(env))
+
+
+def limit_notes(env: Envelope) -> list[str]:
+    """A line per gains.yaml speed limit outside this envelope. The controllers command speeds
+    down to airspeed_min_mps and up to airspeed_max_mps: limits copied with the gains of a
+    lighter airframe asked a heavier one to fly below its stall, which it did by sinking."""
+    notes = []
+    if env.configured_min_mps < env.stall_speed_mps:
+        notes.append(f"note: gains.yaml limits.airspeed_min_mps {env.configured_min_mps:g} m/s "
+                     f"is below the stall speed here: the controllers may command a speed the "
+                     f"aircraft sinks at; 1.3 x stall is {1.3 * env.stall_speed_mps:.2f} m/s")
+    if env.configured_max_mps > env.max_level_speed_mps:
+        notes.append(f"note: gains.yaml limits.airspeed_max_mps {env.configured_max_mps:g} m/s "
+                     f"is above the maximum level speed here: a speed command above "
+                     f"{env.max_level_speed_mps:.2f} m/s is flown at full throttle, descending")
+    return notes
 
 
 def _turn_row(env: Envelope, integration_rate_hz: float) -> str:
@@ -303,6 +346,10 @@ def execute(args: argparse.Namespace) -> int:
     # every name checked before any is flown: a typo in the last one was reported only after
     # the others' envelopes (~10 s each) had been computed and printed, exit 2 after output
     airframes = [load_airframe(name) for name in names]
+    # ... and trimmed at its cruise, where the search starts: one that did not printed the
+    # envelopes before it, then exit 2
+    for airframe in airframes:
+        check_cruise_trim(airframe, altitude_m=args.altitude, integration_rate_hz=args.rate)
     for i, airframe in enumerate(airframes):
         env = compute_envelope(airframe, altitude_m=args.altitude,
                                integration_rate_hz=args.rate)

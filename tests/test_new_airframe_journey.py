@@ -314,3 +314,47 @@ def test_a_speed_floor_below_the_new_stall_is_a_warning_of_validate_run_and_swee
     monkeypatch.delenv("FORMATION_AIRCRAFT_PATH")
     assert main(["validate", str(REPO / "scenarios" / "sine_pid.yaml")]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_envelope_of_a_heavy_airframe_caps_its_cruise_and_flags_its_speed_limits(
+        tmp_path, monkeypatch, capsys):
+    """9 kg on a smaller wing and motor than the 2.8 kg airframe's, its cruise moved to 21 m/s so that it trims there:
+    1.3 x its stall is above its maximum level speed. The cruise row printed 1.3 x stall, a
+    speed the aircraft cannot fly, and nothing compared the gains file's speed limits with the
+    envelope. The cruise is now the maximum level speed, saying so, and a note names the
+    airspeed_min_mps below the stall."""
+    folder = _new_airframe(tmp_path, "heavy", 9.0)
+    model = folder / "heavy.xml"
+    model.write_text(model.read_text().replace('<wingarea unit="M2"> 0.39 </wingarea>',
+                                               '<wingarea unit="M2"> 0.35 </wingarea>'))
+    motor = folder / "motor_ranger_ex.xml"
+    motor.write_text(motor.read_text().replace('<power unit="WATTS"> 300.0 </power>',
+                                               '<power unit="WATTS"> 250.0 </power>'))
+    gains = folder / "gains.yaml"
+    gains.write_text(gains.read_text().replace("cruise_airspeed_mps: 16.0",
+                                               "cruise_airspeed_mps: 21.0"))
+    monkeypatch.setenv("FORMATION_AIRCRAFT_PATH", str(tmp_path))
+    assert main(["envelope", "heavy"]) == 0
+    rows = {ln[:36].strip(): ln[36:] for ln in capsys.readouterr().out.splitlines()}
+    number = lambda row: float(rows[row].split()[0])   # noqa: E731
+    stall, top = number("stall speed (1 g, level)"), number("maximum level speed")
+    assert 1.3 * stall > top
+    assert number("cruise speed") == top
+    assert "the maximum level speed: no speed keeps 1.3 x stall" in rows["cruise speed"]
+    notes = [row for row in rows if row.startswith("note: ")]
+    assert len(notes) == 1, notes
+    note = notes[0] + rows[notes[0]]
+    assert note.startswith("note: gains.yaml limits.airspeed_min_mps 13.5 m/s is below the "
+                           "stall speed here")
+    assert f"1.3 x stall is {1.3 * stall:.2f} m/s" in note
+
+
+def test_envelope_checks_every_airframes_cruise_trim_before_printing_any(
+        heavy_root, capsys):
+    """`formation envelope ranger_ex heavy` printed ranger_ex's whole envelope (~5 s), then
+    exit 2 on heavy's cruise; now the one line comes first, and nothing is printed."""
+    shutil.copytree(REPO / "aircraft" / "ranger_ex", heavy_root / "ranger_ex")
+    assert main(["envelope", "ranger_ex", "heavy"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.count("\n") == 1 and "'heavy'" in captured.err, captured.err
