@@ -235,7 +235,10 @@ class RadioLink:
         self.sent += 1
         sp = true_positions[sender]
         for receiver in self.radios:
-            if receiver == sender or receiver in self.silent or receiver not in true_positions:
+            # A silent receiver is judged when the packet lands (deliver), not here: with a
+            # latency, what it was sent in the window's last latency_s was lost after the
+            # window had closed.
+            if receiver == sender or receiver not in true_positions:
                 continue
             rp = true_positions[receiver]
             if math.dist(sp, rp) > self.range_m:

@@ -325,3 +325,22 @@ def test_the_result_line_names_the_aircraft_lost_in_a_completed_run(tmp_path: Pa
     assert calm.returncode == 0, calm.stderr
     assert json.loads((tmp_path / "removed.json").read_text())["per_agent"]["3"]["lost"]
     assert "aircraft lost" not in calm.stdout
+
+
+def test_a_silent_receiver_hears_again_when_its_window_ends_whatever_the_latency(
+        tmp_path: Path) -> None:
+    """radio_silent on agent 2 over 5-10 s with a 0.5 s latency, 13 s: what lands in the
+    window is lost, what lands after it is heard. Packets sent in the window's last 0.5 s
+    were lost too (the receiver was judged silent when they were sent as well), so agent 2
+    was deaf until 10.5 s. 125 broadcasts a peer land within the run, 50 of them in the window:
+    2 x 75 packets."""
+    path = _variant(tmp_path, "sine_pid", "latency", replace=(
+        ("duration_s: 100", "duration_s: 13"),
+        ("radio: {loss_probability: 0.0, latency_s: 0.0}",
+         "radio: {loss_probability: 0.0, latency_s: 0.5}")),
+        append="faults:\n  - {type: radio_silent, agent: 2, start_s: 5.0, end_s: 10.0}\n")
+    s = _fly(path)
+    assert s["per_agent"]["2"]["radio_packets_received"] == 150
+    # the others hear agent 2 except what it did not send in the window: 125 - 50 each
+    assert s["per_agent"]["1"]["radio_packets_received"] == 125 + 75
+    assert s["per_agent"]["3"]["radio_packets_received"] == 125 + 75
