@@ -62,6 +62,16 @@ class PropertyBindingError(AirframeError, KeyError):
         return ConfigError.__str__(self)
 
 
+class LogWriterError(FormationError, OSError):
+    """The flight log could not be written (its writer process failed, or the file system
+    refused a chunk: a full disk); the message says why. ``result``: the run's
+    :class:`~formation.orchestrator.RunResult` when the failure came at its end (the flight
+    flew on unlogged, and its figures still hold)."""
+
+    exit_code = EXIT_FLIGHT_FAILED
+    result = None
+
+
 class TrimError(FormationError, RuntimeError):
     """JSBSim (or our own trim) could not find an equilibrium for the requested condition."""
 

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +32,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from formation import foxglove_pb as pb
 from formation.control.observer import global_state
-from formation.errors import ConfigError
+from formation.errors import ConfigError, LogWriterError
 from formation.foxglove_pb import DoubleRecord, field_name
 from formation.foxglove_pb import double_message_descriptor  # noqa: F401  (re-exported)
 from formation.frames import euler_ned_frd_to_quat_enu_flu, wrap_2pi
@@ -205,6 +207,8 @@ class FlightLog:
         self._next_scene_time_s = -math.inf
         self._trail_segment_s = trail_segment_s
         self._closed = False
+        self.failure: str | None = None   # why the file stopped taking chunks (a full disk)
+        self._failure_told = False
         self._last_time_s = 0.0
         self.flush_count = 0
         self.message_count = 0
@@ -387,8 +391,25 @@ class FlightLog:
     def flush(self) -> None:
         """End the current chunk and hand it to the OS (survives SIGKILL, not power loss)."""
         if not self._closed:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except RuntimeError as exc:  # the SDK's error for a write the file system refused
+                self._fail(exc)
+                return
             self.flush_count += 1
+
+    def _fail(self, exc: BaseException) -> None:
+        """The file took no more: stop logging (every later call a no-op, as after close)
+        and keep why; close() raises it. The chunks written so far are on disk."""
+        self.failure = write_failure(exc, self.path)
+        self._closed = True
+        try:
+            self._writer.close()   # releases the file; the SDK refuses the rest anyway
+        except RuntimeError:
+            pass
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
 
     # ---------------------------------------------------------------- public API
 
@@ -618,6 +639,9 @@ class FlightLog:
         call is a no-op, so a tick interrupted half-way cannot write into a closed file.
         """
         if self._closed:
+            if self.failure is not None and not self._failure_told:
+                self._failure_told = True
+                raise LogWriterError(f"{self.path}: log writer failed: {self.failure}")
             return
         level = "info" if status in ("ok", "completed", "success") else "warning"
         self.log_event(self._last_time_s, level, "log.close", f"status={status}")
@@ -625,9 +649,14 @@ class FlightLog:
         for k, v in summary.items():
             meta[str(k)] = v if isinstance(v, str) else json.dumps(v, sort_keys=True,
                                                                       default=str)
-        self._writer.write_metadata("summary", meta)
-        self._closed = True
-        self._writer.close()
+        try:
+            self._writer.write_metadata("summary", meta)
+            self._closed = True
+            self._writer.close()
+        except RuntimeError as exc:  # the last chunk or the summary section refused
+            self._fail(exc)
+            self._failure_told = True
+            raise LogWriterError(f"{self.path}: log writer failed: {self.failure}") from None
         if self._server is not None:   # the apps keep what they were shown
             self._server.stop()
             self._server = None
@@ -646,6 +675,32 @@ class FlightLog:
     @property
     def closed(self) -> bool:
         return self._closed
+
+
+def write_failure(exc: BaseException, path: Path) -> str:
+    """One line for an MCAP write the file system refused. The SDK's error names no cause
+    ("I/O error from writing, or reading a compression stream"), so a chunk's worth of bytes
+    is written to a temporary file beside ``path`` (then removed) to learn it: "No space left
+    on device" on a full disk. If that write succeeds, the space left is given instead."""
+    import tempfile
+
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    folder = path.parent
+    try:
+        with tempfile.TemporaryFile(dir=folder) as probe:
+            probe.write(bytes(_PROBE_BYTES))
+            probe.flush()
+            os.fsync(probe.fileno())
+    except OSError as probe_exc:
+        return f"{text}: {probe_exc.strerror or probe_exc} (in {folder})"
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return text
+    return f"{text} ({free} bytes free in {folder})"
+
+
+_PROBE_BYTES = 1024 * 1024  # a chunk of the default size
 
 
 def _aircraft_body(name: str, rgba: Sequence[float], scale: float) -> bytes:

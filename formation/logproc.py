@@ -38,7 +38,7 @@ try:
 except ImportError:  # pragma: no cover - other systems keep their default pipe size
     fcntl = None
 
-from formation.errors import ConfigError, FormationError
+from formation.errors import ConfigError, LogWriterError  # noqa: F401  (re-exported)
 from formation.interfaces import (AgentState, Commands, Estimate, FormationTargets,
                                   GeodeticOrigin, ReferenceState)
 
@@ -102,15 +102,6 @@ def _ref(r, i: int) -> ReferenceState:
 
 _N_STATE, _N_EST, _N_CMD, _N_TARGETS = 17, 9, 3, 10
 _SIDE_PACK = struct.Struct("<2d").pack
-
-
-class LogWriterError(FormationError, OSError):
-    """The log-writer process failed; the message is the child's. ``result``: the run's
-    :class:`~formation.orchestrator.RunResult` when the failure came at its end (the flight
-    flew on unlogged, and its figures still hold)."""
-
-    exit_code = 1
-    result = None
 
 
 class ProcessFlightLog:
@@ -327,8 +318,8 @@ class ProcessFlightLog:
         if rc != 0 or self._failed is not None:
             lines = err.strip().splitlines()
             # the child's own last word first (why it stopped), then what this side saw
-            last = lines[-1] if lines and not self._stuck else (self._failed
-                                                                or f"exit code {rc}")
+            last = (lines[-1].removeprefix("error: ") if lines and not self._stuck
+                    else (self._failed or f"exit code {rc}"))
             raise LogWriterError(f"{self.path}: log writer failed: {last}")
 
     @property
@@ -471,6 +462,11 @@ def _child() -> int:
             log.close(status=msg[1], summary=msg[2])
             return 0
         _replay(log, msg, keys)
+        if log.failure is not None:
+            # the file cannot take more (a full disk): the parent hears of it at its next
+            # send, flies on unlogged, and says where the log up to here is
+            print(f"error: {log.failure}", file=sys.stderr)
+            return 1
     # Input ended without a close: the simulation died. Keep everything it sent.
     log.close(status="incomplete", summary={"status": "incomplete",
                                             "reason": "the simulation process ended "
@@ -484,6 +480,11 @@ if __name__ == "__main__":
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 2
+    except Exception as exc:  # noqa: BLE001 - the parent reports the last line, one line
+        # (a traceback's last line alone named nothing, and the interpreter's teardown after
+        # it ended in a panic of the SDK's native writer)
+        print(f"error: {type(exc).__name__}: {' '.join(str(exc).split())}", file=sys.stderr)
+        code = 1
     # The file is closed and on disk: skip the interpreter's teardown (tens of ms of module
     # and native-library clean-up that the simulation would otherwise wait for at close).
     sys.stderr.flush()

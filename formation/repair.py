@@ -28,7 +28,7 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from formation.errors import EXIT_OK, ConfigError
+from formation.errors import EXIT_OK, ConfigError, LogWriterError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -243,7 +243,15 @@ def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
                           source=str(path_out)) from exc
     try:
         tmp = tmp_dir / target.name
-        report = _copy(path_in, tmp)
+        try:
+            report = _copy(path_in, tmp)
+        except RuntimeError as exc:
+            if "FoxgloveError" not in str(exc):   # the SDK's writer; anything else is a bug
+                raise
+            from formation.log import write_failure
+
+            raise LogWriterError(f"{path_out}: cannot write the repaired log: "
+                                 f"{write_failure(exc, target)}") from None
         if in_place:
             shutil.copymode(path_in, tmp)
         os.replace(tmp, target)

@@ -257,24 +257,29 @@ def execute(args: argparse.Namespace) -> int:
             summary = _with_pacing(dict(exc.result.summary), pacer)
             summary["log"] = None
             summary["log_error"] = str(exc)
-            _write_summary(summary_path, summary)
+            where = f", the summary {summary_path}" if summary_path else ""
+            try:
+                _write_summary(summary_path, summary)
+            except OSError as summary_exc:  # the same full disk, say
+                where = (f"; the summary {summary_path} could not be written either "
+                         f"({summary_exc.strerror}): {_result_line(sc.name, summary)}")
             raise LogWriterError(
                 f"{exc}; the flight went on unlogged to status {summary['status']}: the log "
-                f"up to the failure is {partial} (formation repair {partial})"
-                + (f", the summary {summary_path}" if summary_path else "")) from None
+                f"up to the failure is {partial} (formation repair {partial}){where}") from None
         if progress is not None:
             progress.close()
         if partial is not None:
             os.replace(partial, log_path)
         summary = _with_pacing(dict(result.summary), pacer)
         summary["log"] = str(log_path) if log_path else None
-        _write_summary(summary_path, summary)
+        try:
+            _write_summary(summary_path, summary)
+        except OSError as exc:
+            # the flight's figures are printed before the error, or they were lost with it
+            _say(_result_line(sc.name, summary), sys.stdout)
+            raise exc from None
     s = summary
-    _say(f"{sc.name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
-         f"{_wall_text(s['wall_time_s'])} s ({s['realtime_factor'] or 0:.1f}x real time); "
-         f"min separation {_fmt(s['min_separation_m'], 'm')}, "
-         f"join {_fmt(s['join_time_s'], 's')}, "
-         f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}", sys.stdout)
+    _say(_result_line(sc.name, s), sys.stdout)
     lost = lost_aircraft_line(s)
     if lost is not None:
         _say(lost, sys.stdout)
@@ -333,10 +338,16 @@ def _fell_behind_line(summary: dict, pacer) -> str | None:
 
 
 def _write_summary(summary_path: Path | None, summary: dict) -> None:
+    """The summary JSON, whole or not at all. An OSError names the file (a write's own
+    names none: "cannot write: No space left on device" said not which output failed)."""
     if summary_path is not None:
         summary_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = summary_path.with_name(summary_path.name + ".partial")
-        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+        try:
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror, str(summary_path)) from None
         os.replace(tmp, summary_path)
 
 
@@ -429,6 +440,14 @@ def _check_writable_later(path: Path, option: str) -> None:
     folder = next((p for p in path.parents if p.exists()), Path("."))
     with tempfile.TemporaryFile(dir=folder):  # O_TMPFILE where it can: not even a name
         pass
+
+
+def _result_line(name: str, s: dict) -> str:
+    return (f"{name}: {s['status']} after {s['sim_time_s']:.1f} s simulated in "
+            f"{_wall_text(s['wall_time_s'])} s ({s['realtime_factor'] or 0:.1f}x real time); "
+            f"min separation {_fmt(s['min_separation_m'], 'm')}, "
+            f"join {_fmt(s['join_time_s'], 's')}, "
+            f"steady-state error {_fmt(s['steady_state_error_m'], 'm')}")
 
 
 def lost_aircraft_line(summary: dict) -> str | None:
