@@ -27,6 +27,7 @@ import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from formation.errors import EXIT_OK, ConfigError, LogWriterError
 
@@ -273,6 +274,10 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
     schemas: dict[int, Schema] = {}
     channels: dict[int, object] = {}  # input channel id -> SDK channel
     topics: dict[int, str] = {}
+    encodings: dict[int, str] = {}  # input channel id -> its message encoding
+    parsers: dict[int, Any] = {}    # input channel id -> its schema's protobuf parser
+    last_time_ns: dict[int, int] = {}  # input channel id -> its last copied message's log time
+    salvage_refused = False
     library = ""
     awaiting_next: list[Skipped] = []  # skipped stretches whose next recovered message is due
 
@@ -296,7 +301,29 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
             record.topic, message_encoding=record.message_encoding, schema=schema,
             metadata=dict(record.metadata) or None)
         topics[record.id] = record.topic
+        encodings[record.id] = record.message_encoding
+        if record.message_encoding == "protobuf" and schema is not None:
+            parsers[record.id] = _protobuf_parser(schema_of[record.schema_id])
         return True
+
+    def implausible(record: object) -> str | None:
+        """Why a message of the unfinished chunk cannot be what was written, or None. No CRC
+        covers that chunk yet, and a flipped bit in its compressed bytes decompresses to
+        garbage without an error: messages out of order, on no channel, or not protobuf."""
+        if not isinstance(record, Message):
+            return None
+        cid = record.channel_id
+        if cid not in channels and cid not in summary.channels:
+            return f"a message on channel {cid}, which no record defines"
+        if record.log_time < last_time_ns.get(cid, -1):
+            return f"a message on {topics.get(cid, cid)} earlier than the one before it"
+        parse = parsers.get(cid)
+        if parse is not None:
+            try:
+                parse(bytes(record.data))
+            except Exception:  # noqa: BLE001 - protobuf's DecodeError, or its C parser's
+                return f"a message on {topics.get(cid, cid)} that does not decode"
+        return None
 
     def copy(record: object) -> None:
         nonlocal library
@@ -311,6 +338,7 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                     return
                 ch = channels[record.channel_id]
             ch.log(record.data, record.log_time)
+            last_time_ns[record.channel_id] = record.log_time
             report.messages += 1
             topic = topics[record.channel_id]
             report.messages_per_topic[topic] = report.messages_per_topic.get(topic, 0) + 1
@@ -354,6 +382,16 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
                     skip(item)
                     continue
                 record, salvaged = item
+                if salvaged:
+                    if salvage_refused:
+                        continue
+                    why = implausible(record)
+                    if why is not None:
+                        # what follows in the chunk comes out of the same damaged stream
+                        salvage_refused = True
+                        report.stop_reason += (f"; unfinished chunk damaged ({why}): the rest "
+                                               "of it dropped")
+                        continue
                 before = report.messages
                 try:
                     copy(record)
@@ -686,6 +724,21 @@ def _walk(data, report: RepairReport, summary: _Summary):
         else:
             indexed = None  # summary-type or private records in the data section: not data
         offset = end
+
+
+def _protobuf_parser(schema) -> Any:
+    """``FromString`` of a protobuf schema's message class, or a parser that accepts
+    anything when the schema is not a protobuf FileDescriptorSet naming its type."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    try:
+        files = descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data))
+        pool = descriptor_pool.DescriptorPool()
+        for file in files.file:
+            pool.Add(file)
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString
+    except Exception:  # noqa: BLE001 - a schema this check cannot use: no check
+        return lambda data: None
 
 
 def _salvage(chunk_body, report: RepairReport):

@@ -332,3 +332,55 @@ def test_an_undamaged_log_reports_no_damage(real_log, tmp_path, capsys):
     assert py.messages == full.messages
     assert py.metadata["repair"]["damaged_stretches_skipped"] == "0"
     assert py.metadata["repair"]["messages_lost"] == "0"
+
+
+def test_flipped_bits_in_an_unfinished_last_chunk_never_reach_the_repaired_log(real_log,
+                                                                               tmp_path):
+    """The file cut inside its fourth chunk (its CRC not there to check), with one bit flipped
+    in the chunk's compressed records: zstd decompressed the garbage without an error, and
+    repair kept it, messages that did not decode and log times running backwards (14 of 40
+    such flips). Now the salvage stops at the first message that is on no channel, earlier
+    than its channel's last, or does not decode against its schema, and says so; every
+    repaired file decodes in full with log times in order on each channel."""
+    import random
+
+    path, chunks, full = real_log
+    data = path.read_bytes()
+    chunk = chunks[3]
+    cut = chunk.chunk_start_offset + int(chunk.chunk_length * 0.97)  # past its first zstd block
+    rng = random.Random(4)
+    stopped = 0
+    for flip in range(24):
+        bad = bytearray(data[:cut])
+        at = rng.randrange(chunk.chunk_start_offset + 80, cut)
+        bad[at] ^= 1 << rng.randrange(8)
+        src, out = tmp_path / f"bad{flip}.mcap", tmp_path / f"fixed{flip}.mcap"
+        src.write_bytes(bytes(bad))
+        report = repair_cmd.repair(src, out)
+        stopped += "unfinished chunk damaged" in report.stop_reason
+        assert _decodes_in_order(out) == report.messages, flip
+    assert stopped >= 4, stopped
+
+
+def _decodes_in_order(path: Path) -> int:
+    """How many messages ``path`` holds, each parsed against its schema by google.protobuf,
+    with log times never going backwards on a channel (AssertionError otherwise). Values are
+    not compared: a flipped bit inside a number still decodes, and without a CRC no reader
+    can tell (mcap_check's readers would report the timestamp field that no longer equals
+    the log time)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    parsers, last, count = {}, {}, 0
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if schema.id not in parsers:
+                pool = descriptor_pool.DescriptorPool()
+                for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                    pool.Add(file)
+                parsers[schema.id] = message_factory.GetMessageClass(
+                    pool.FindMessageTypeByName(schema.name)).FromString
+            parsers[schema.id](message.data)
+            assert message.log_time >= last.get(channel.id, -1), channel.topic
+            last[channel.id] = message.log_time
+            count += 1
+    return count
