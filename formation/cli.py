@@ -15,7 +15,7 @@ import threading
 import traceback
 
 from formation import __version__
-from formation.errors import EXIT_BAD_INPUT, FormationError
+from formation.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, FormationError
 
 # subcommand -> (module, one-line help). Order is the order shown in --help.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -57,11 +57,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from formation.signals import sigterm_as_ctrl_c
     from formation.streams import guard_standard_streams
 
     # a reader that leaves (`| head`) must not end the work half done (formation.streams)
     guard_standard_streams()
-    args = build_parser().parse_args(argv)
+    with sigterm_as_ctrl_c():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
+    try:
+        # the subcommands' modules are imported here: a Ctrl-C then was a traceback
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("formation: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     before = threading.enumerate()
     try:
         code = _execute(args)

@@ -112,3 +112,23 @@ def signals_interrupt() -> Iterator[None]:
     installed."""
     with _installed(_interrupt):
         yield
+
+
+@contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt over the block, as SIGINT does by default: the command
+    line's setting, so that a SIGTERM before a run's handlers are installed (loading,
+    trimming) or after they are gone ends the command as ``interrupted``, exit 130, as one
+    during the run does, not silently with 143. A SIGTERM the parent had this process ignore
+    stays ignored; outside the main thread nothing is installed."""
+    previous = None
+    try:
+        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            previous = signal.signal(signal.SIGTERM, _interrupt)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

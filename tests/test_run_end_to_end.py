@@ -160,6 +160,34 @@ os.replace = replace
 """
 
 
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_the_run_is_built_ends_it_as_interrupted(signum, tmp_path: Path) -> None:
+    """A SIGTERM while the aircraft were loaded and trimmed (~0.3-1.2 s of a start), before
+    the run's own handlers, killed `formation run` silently with 143. Now it ends as a
+    Ctrl-C there does: one line, exit 130, nothing written."""
+    out = tmp_path / "early.mcap"
+    code = f"""
+import os, signal
+import formation.commands.run as run
+real_build = run.build_simulation
+
+def build(*args, **kwargs):
+    os.kill(os.getpid(), {int(signum)})
+    return real_build(*args, **kwargs)
+
+run.build_simulation = build
+from formation.cli import main
+raise SystemExit(main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out", {str(out)!r},
+                       "--no-progress"]))
+"""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env=env)
+    assert proc.returncode == 130, (proc.returncode, proc.stdout, proc.stderr)
+    assert proc.stderr == "formation run: interrupted\n", proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("where", ["formation run", "a sweep's run"])
 def test_a_signal_between_the_run_and_the_rename_of_its_log_waits_for_it(
         where, tmp_path: Path) -> None:
@@ -170,8 +198,8 @@ def test_a_signal_between_the_run_and_the_rename_of_its_log_waits_for_it(
     if where == "formation run":
         code = _LATE_SIGNAL + f"""
 from formation.cli import main
-main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out", {str(out)!r}, "--no-progress"])
-print("not reached: the signal ends the process once its outputs are in place")
+code = main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out", {str(out)!r}, "--no-progress"])
+print(f"main returned {{code}}")
 """
     else:
         code = _LATE_SIGNAL + f"""
@@ -188,8 +216,15 @@ print("not reached")
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, env=env)
-    assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
-    assert "not reached" not in proc.stdout
+    if where == "formation run":
+        # the command line's SIGTERM is a Ctrl-C: the command ends as interrupted, once its
+        # outputs are in place (the flight itself completed)
+        assert proc.returncode == 0 and "main returned 130" in proc.stdout, \
+            (proc.returncode, proc.stdout, proc.stderr)
+        assert proc.stderr.strip().splitlines()[-1] == "formation run: interrupted"
+    else:
+        assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
+        assert "not reached" not in proc.stdout
     assert not out.with_name(out.name + ".partial").exists()
     with open(out, "rb") as f:
         s = make_reader(f).get_summary()
