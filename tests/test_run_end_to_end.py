@@ -188,6 +188,42 @@ raise SystemExit(main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out", {st
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_log_folder_removed_during_the_flight_is_one_line(tmp_path: Path) -> None:
+    """The log's folder removed while the aircraft flew (a cleanup script, say): the rename of
+    the finished .partial ended in a FileNotFoundError traceback, and the summary, kept
+    elsewhere, was never written. Now one line says the log could not be put in place, exit
+    1, and the summary keeps the figures with its log_error."""
+    folder, summary = tmp_path / "logs", tmp_path / "s.json"
+    code = f"""
+import shutil
+import formation.orchestrator as orchestrator
+real_run = orchestrator.Simulation.run
+
+def run(self):
+    result = real_run(self)
+    shutil.rmtree({str(folder)!r})
+    return result
+
+orchestrator.Simulation.run = run
+from formation.cli import main
+raise SystemExit(main(["run", {str(SCENARIO)!r}, "--duration", "2", "--out",
+                       {str(folder / "x.mcap")!r}, "--summary", {str(summary)!r},
+                       "--no-progress"]))
+"""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env=env)
+    assert proc.returncode == 1, (proc.returncode, proc.stdout, proc.stderr)
+    line = (f"formation run: {folder / 'x.mcap'}: cannot put the log in place: No such file "
+            f"or directory ({folder / 'x.mcap.partial'}); the flight's figures are in the "
+            f"summary {summary}")
+    assert proc.stderr.splitlines() == [line], proc.stderr
+    assert proc.stdout.startswith("sine_pid: completed after 2.0 s")
+    s = json.loads(summary.read_text())
+    assert s["status"] == "completed" and s["log"] is None
+    assert s["log_error"] == line.removeprefix("formation run: ").split("; the flight")[0]
+
+
 @pytest.mark.parametrize("where", ["formation run", "a sweep's run"])
 def test_a_signal_between_the_run_and_the_rename_of_its_log_waits_for_it(
         where, tmp_path: Path) -> None:

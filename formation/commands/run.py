@@ -268,16 +268,29 @@ def execute(args: argparse.Namespace) -> int:
                 f"up to the failure is {partial} (formation repair {partial}){where}") from None
         if progress is not None:
             progress.close()
+        placed = None
         if partial is not None:
-            os.replace(partial, log_path)
+            try:
+                os.replace(partial, log_path)
+            except OSError as exc:  # its folder removed or renamed during the flight, say
+                placed = f"{log_path}: cannot put the log in place: {exc.strerror} ({partial})"
         summary = _with_pacing(dict(result.summary), pacer)
-        summary["log"] = str(log_path) if log_path else None
+        summary["log"] = str(log_path) if log_path and placed is None else None
+        if placed is not None:
+            summary["log_error"] = placed
         try:
             _write_summary(summary_path, summary)
         except OSError as exc:
             # the flight's figures are printed before the error, or they were lost with it
             _say(_result_line(sc.name, summary), sys.stdout)
+            if placed is not None:
+                raise LogWriterError(f"{placed}; nor the summary ({exc.filename}: "
+                                     f"{exc.strerror})") from None
             raise exc from None
+        if placed is not None:
+            _say(_result_line(sc.name, summary), sys.stdout)
+            raise LogWriterError(f"{placed}; the flight's figures are in the summary "
+                                 f"{summary_path}" if summary_path else placed)
     s = summary
     _say(_result_line(sc.name, s), sys.stdout)
     lost = lost_aircraft_line(s)
