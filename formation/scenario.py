@@ -511,6 +511,26 @@ def idle_radio_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     return idle
 
 
+def faults_after_removal(sc: Scenario) -> list[tuple[tuple, str]]:
+    """The faults that start on an agent an ``agent_removed`` fault has already taken out of
+    the flight: ``(field path, what)`` each. The run logs them as "already lost: no effect",
+    and a sweep's table listed them with figures as if they had been flown. Taken in the order
+    the run applies fault events (:meth:`Scenario.fault_timeline`)."""
+    removed: dict[int, tuple[int, float]] = {}   # agent -> (removing fault's index, time)
+    found = []
+    for time_s, phase, i, f in sc.fault_timeline():
+        if phase != "start":
+            continue
+        if f.agent in removed:
+            j, at_s = removed[f.agent]
+            found.append((("faults", i, "start_s"),
+                          f"{f.type} for agent {f.agent} at {time_s:g} s comes after the "
+                          f"agent_removed of faults[{j}] took it out at {at_s:g} s"))
+        elif f.type == "agent_removed":
+            removed[f.agent] = (i, time_s)
+    return found
+
+
 def ineffective_faults(sc: Scenario) -> list[tuple[tuple, str]]:
     """The GPS and lossy-radio faults that change nothing however they are flown: ``(field
     path, what)`` each. A fault's value is the one in force, never better than the scenario's
@@ -550,8 +570,9 @@ def ineffective_faults(sc: Scenario) -> list[tuple[tuple, str]]:
 def late_event_warnings(loaded) -> list[str]:
     """One line per scheduled event that never acts, naming file, line and field: the late
     ones (see :func:`late_events`), the radio faults between broadcasts
-    (:func:`idle_radio_faults`) and the faults no worse than what is in force anyway
-    (:func:`ineffective_faults`); and one per fault the run never sees end
+    (:func:`idle_radio_faults`), the faults no worse than what is in force anyway
+    (:func:`ineffective_faults`) and those on an agent already removed
+    (:func:`faults_after_removal`); and one per fault the run never sees end
     (:func:`unended_faults`)."""
     sc = loaded.scenario
     # the last tick, not the duration: "at 9.995 s comes after the run's end (10 s)" read as
@@ -562,7 +583,8 @@ def late_event_warnings(loaded) -> list[str]:
                                   path))
              for path, what in late_events(sc)]
     lines += [str(loaded.doc.error(f"warning: {what}: it changes nothing", path))
-              for path, what in idle_radio_faults(sc) + ineffective_faults(sc)]
+              for path, what in (idle_radio_faults(sc) + ineffective_faults(sc)
+                                 + faults_after_removal(sc))]
     lines += [str(loaded.doc.error(f"warning: {what}, after the run's last tick "
                                   f"({last_tick_s:g} s of {sc.duration_s:g} s): it lasts to "
                                   f"the end, and no recovery from it is measured", path))

@@ -102,3 +102,37 @@ def test_rates_that_decimate_unevenly_are_named_with_the_gaps_the_log_has(tmp_pa
     # shipped rates: no warning
     assert main(["validate", scenario]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_faults_on_an_agent_already_removed_are_named_and_fly_as_named(tmp_path, capsys):
+    """agent_removed takes agent 2 out at 1 s; a radio_silent, a gps_degraded and an
+    engine_failure on it later were logged as "already lost: no effect" by the run, and
+    validate said ok. Each is now named, and an earlier one (and another agent's) is not; the
+    summary says they had no effect."""
+    text = (REPO / "scenarios" / "sine_pid.yaml").read_text().replace("duration_s: 100",
+                                                                     "duration_s: 3")
+    text += ("faults:\n"
+             "  - {type: gps_degraded, agent: 2, start_s: 0.5, end_s: 2.5, sigma_m: 5.0}\n"
+             "  - {type: agent_removed, agent: 2, start_s: 1.0}\n"
+             "  - {type: radio_silent, agent: 2, start_s: 1.5, end_s: 2.0}\n"
+             "  - {type: engine_failure, agent: 2, start_s: 2.0}\n"
+             "  - {type: radio_silent, agent: 3, start_s: 1.5, end_s: 2.0}\n"
+             "termination: {continue_on_aircraft_loss: true}\n")
+    path = tmp_path / "removed.yaml"
+    path.write_text(text)
+    lines = text.splitlines()
+    capsys.readouterr()
+    assert main(["validate", str(path)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    expected = [f"{path}:{lines.index(lines[-4 + k]) + 1}: faults[{k + 2}].start_s: warning: "
+                f"{kind} for agent 2 at {at} s comes after the agent_removed of faults[1] took "
+                f"it out at 1 s: it changes nothing"
+                for k, (kind, at) in enumerate((("radio_silent", "1.5"),
+                                                ("engine_failure", "2")))]
+    assert err == expected, err
+    out = tmp_path / "removed.json"
+    assert main(["run", str(path), "--no-log", "--no-progress", "--summary", str(out)]) == 0
+    assert capsys.readouterr().err.splitlines() == expected
+    events = json.loads(out.read_text())["events"]
+    void = [e for e in events if e["message"].endswith("already lost: no effect")]
+    assert sorted({e["fault"] for e in void}) == [0, 2, 3]   # fault 0's end, 2 and 3 whole
