@@ -282,9 +282,11 @@ class Runner:
         # signals the command and then its whole process group, and that second SIGINT,
         # microseconds later, landed in the cleanup as a "press again": the workers were
         # killed with their logs unclosed and the table of the finished runs was lost.
+        from formation.signals import sigterm_unclaimed
+
         interrupts = _Interrupts()
         try:
-            if before == signal.SIG_DFL:
+            if sigterm_unclaimed(before):
                 signal.signal(signal.SIGTERM, interrupts)
                 self._previous[signal.SIGTERM] = before
             if signal.getsignal(signal.SIGINT) is signal.default_int_handler:

@@ -114,6 +114,13 @@ def signals_interrupt() -> Iterator[None]:
         yield
 
 
+def sigterm_unclaimed(handler: object) -> bool:
+    """Whether a SIGTERM ``handler`` is no caller's own: the default (the process ends on the
+    spot) or :func:`sigterm_as_ctrl_c`'s, which the command line sets for every command. A
+    block that handles SIGTERM itself (a sweep's worker pool) may then take it over."""
+    return handler is signal.SIG_DFL or handler is _interrupt
+
+
 @contextmanager
 def sigterm_as_ctrl_c() -> Iterator[None]:
     """SIGTERM raises KeyboardInterrupt over the block, as SIGINT does by default: the command

@@ -336,10 +336,15 @@ def _wait_for_the_second_run_in_flight(proc: subprocess.Popen, logs: Path) -> No
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)],
-                         ids=["SIGTERM to the sweep", "Ctrl-C to its group"])
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True),
+                                           (signal.SIGTERM, "then")],
+                         ids=["SIGTERM to the sweep", "Ctrl-C to its group",
+                              "SIGTERM to the sweep, then its group, as timeout(1) does"])
 def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig,
                                                                    to_group) -> None:
+    # timeout(1)'s pair: the command line's SIGTERM-as-Ctrl-C handler left the worker pool's
+    # burst-coalescing one out, so the group's SIGTERM was a second press and the runs' logs
+    # were left .partial
     out = tmp_path / "out"
     logs = out / "logs"
     # 4 runs of 3000 s on 2 workers: runs 0 and 1 fly for a minute or more; 2 and 3 wait
@@ -359,7 +364,10 @@ def test_interrupt_ends_sweep_with_130_no_new_runs_no_workers_left(tmp_path, sig
             if len(sizes) == 2 and all(sizes[n] > first[n] for n in sizes):
                 break
             time.sleep(0.05)
-        (os.killpg if to_group else os.kill)(proc.pid, sig)
+        (os.killpg if to_group is True else os.kill)(proc.pid, sig)
+        if to_group == "then":
+            time.sleep(0.005)   # both at once are one signal to Python: apart, as timeout's are
+            os.killpg(proc.pid, sig)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 130, err
