@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 import mcap_check
-from conftest import SCENARIOS, run_cli
+from conftest import REPO, SCENARIOS, run_cli
 from mavlink_support import LOOPBACK, fly_popen, formation_popen, free_udp_port
 from test_log_metadata import assert_same_run_metadata
 from test_mavlink_split import _stepped_enough, _wait
@@ -294,3 +294,40 @@ def _rows_are_the_simulators(flight, simulated, steps: int) -> None:
                                 ("heading_rad", 1e-6), ("heading_deg", 1e-4),
                                 ("turn_rate_rps", 1e-6), ("airspeed_mps", 1e-4)):
                 assert abs(a.get(column)[i] - b.get(column)[j]) < tol, (aid, t, column)
+
+
+def test_a_flight_log_the_file_system_refuses_is_one_line_and_no_log_name(tmp_path: Path) -> None:
+    """fly --log under a file size limit (as a full disk refuses writes): the log's close
+    returned on the failed write's "closed", the .partial stayed, and fly printed
+    "log: fly.mcap", a file that did not exist, exit 0. Now exit 1, one line naming the
+    cause and the .partial to repair, and no log name."""
+    import resource
+    import subprocess
+
+    from mavlink_support import cli_env, fly_argv
+
+    def limited() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (40_000, 40_000))
+
+    port = free_udp_port()
+    fly_log = tmp_path / "fly.mcap"
+    sim = formation_popen(["run", str(SCENARIO), "--duration", "8", "--vehicles",
+                           f"udpin:{LOOPBACK}:{port}", "--realtime", "4", "--no-progress",
+                           "--no-log"])
+    time.sleep(0.5)
+    fly = subprocess.Popen(fly_argv() + [str(SCENARIO), "--mavlink", f"udpout:{LOOPBACK}:{port}",
+                                         "--duration", "8", "--log", str(fly_log)],
+                           cwd=REPO, env=cli_env(), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, preexec_fn=limited)
+    (rc_fly, out_fly, err_fly), (rc_sim, _, err_sim) = _wait(fly, 90), _wait(sim, 90)
+    assert rc_sim == 0, err_sim
+    assert rc_fly == 1, (out_fly, err_fly)
+    assert "Traceback" not in err_fly and "log: " not in out_fly, (out_fly, err_fly)
+    partial = fly_log.with_name("fly.mcap.partial")
+    ours = [ln for ln in err_fly.splitlines() if ln.startswith("formation fly: ")]
+    assert len(ours) == 1 and ours[0].startswith(f"formation fly: {partial}: log writer failed: "), \
+        err_fly
+    assert ": File too large (in " in ours[0]
+    assert ours[0].endswith(f"the log up to the failure is {partial} (formation repair {partial})")
+    assert partial.exists() and not fly_log.exists()

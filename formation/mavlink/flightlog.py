@@ -53,6 +53,7 @@ class CompanionLog:
 
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
+        self._closed = False
         inputs, attachments = run_provenance(loaded, dict(airframes), dict(policies))
         sc = loaded.scenario
         metadata = {**run_metadata(sc, agent_ids, outer_loop_hz=rate_hz),
@@ -81,8 +82,12 @@ class CompanionLog:
         self.log.log_event(time_s, level, name, message)
 
     def close(self, status: str, summary: Mapping[str, Any]) -> None:
-        """Ends the log and gives it its name. Idempotent."""
-        if self.log.closed:
+        """Ends the log and gives it its name. Idempotent. Raises LogWriterError if the file
+        stopped taking chunks (a full disk): the log up to then stays ``.partial``."""
+        if self._closed:
             return
+        self._closed = True
+        # (the log's own closed was set by a failed write as well: returning on it left the
+        # flight's log .partial and fly printing a name no file had)
         self.log.close(status=status, summary=summary)
         os.replace(self.partial, self.path)

@@ -53,7 +53,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from formation.errors import (EXIT_FLIGHT_FAILED, EXIT_INTERRUPTED, EXIT_OK, ConfigError,
-                              ControllerFailure)
+                              ControllerFailure, LogWriterError)
 from formation.frames import geodetic_to_ned, heading_rate_from_body_rates, wrap_2pi, wrap_pi
 from formation.interfaces import (AgentState, ControllerInput, Estimate, FormationTargets,
                                   RadioMessage)
@@ -1021,18 +1021,26 @@ class _Flight:
                 self.args.summary.write_text(json.dumps(summary, indent=2) + "\n")
             except OSError as exc:
                 unwritable = exc
+        log_failed = None
         if self.log is not None:
             if code != EXIT_OK:
                 self.log.event(self._last_time_s, "error", "fly_ended", reason)
-            self.log.close(status=reason, summary=summary)
+            try:
+                self.log.close(status=reason, summary=summary)
+            except LogWriterError as exc:   # the file stopped taking chunks: a full disk
+                log_failed = exc
         resent = f" (and {self.targets_resent} resent)" if self.targets_resent else ""
         print(f"{self.sc.name}: fly {reason}; {self.steps} control steps, "
               f"{self.commands_sent} guided commands{resent}, {accepted} accepted, "
               f"{rejected} rejected")
-        if self.log is not None:
+        if self.log is not None and log_failed is None:
             print(f"log: {self.log.path}")
         for t in self.transports:
             t.close()
+        if log_failed is not None:
+            partial = self.log.partial
+            raise LogWriterError(f"{log_failed}; the flight went on unlogged: the log up to "
+                                 f"the failure is {partial} (formation repair {partial})")
         if unwritable is not None:
             raise ConfigError(f"cannot write the summary: {unwritable.strerror or unwritable}",
                               source=str(self.args.summary), field="--summary")
