@@ -197,8 +197,8 @@ class RadioLink:
         # Loss draws: one uniform per in-range link from the receiver's own generator
         self._loss_draws = {aid: BlockDraws(agent_rng(seed, aid, NOISE_STREAM_RADIO).random,
                                             _UNIFORMS_PER_BLOCK) for aid in radios}
-        # (deliver_s, seq, receiver, data): plain tuples compare in C; seq is unique, so the
-        # order is by delivery time, then by sending order
+        # (deliver_s, seq, receiver, data, p_loss): plain tuples compare in C; seq is unique,
+        # so the order is by delivery time, then by sending order
         self._queue: list[tuple[float, int, int, Any]] = []
         self._seq = 0
         self.silent: set[int] = set()   # neither sends nor receives (faulted or gone)
@@ -245,19 +245,23 @@ class RadioLink:
                 continue
             p_loss = max(self.loss_probability, self.extra_loss.get(sender, 0.0),
                          self.extra_loss.get(receiver, 0.0))
-            # Draw for every in-range link whatever p_loss is, so changing the loss
-            # probability never shifts the random stream of later packets.
-            if self._loss_draws[receiver].one() < p_loss:
-                self.dropped += 1
-                continue
             self._seq += 1
-            heapq.heappush(self._queue, (time_s + self.latency_s, self._seq, receiver, data))
+            heapq.heappush(self._queue, (time_s + self.latency_s, self._seq, receiver, data,
+                                         p_loss))
 
     def deliver(self, time_s: float) -> None:
-        """Hand every packet due by ``time_s`` to its receiver's decoder."""
+        """Hand every packet due by ``time_s`` to its receiver's decoder, unless the receiver
+        is silent then or the packet is lost on the way (the loss of its link when sent)."""
         q = self._queue
         due = time_s + 1e-9
         while q and q[0][0] <= due:
-            _, _, receiver, data = heapq.heappop(q)
-            if receiver not in self.silent:
-                self.radios[receiver].receive(time_s, data)
+            _, _, receiver, data, p_loss = heapq.heappop(q)
+            if receiver in self.silent:
+                continue   # not listening: no reception, so none lost either
+            # Draw for every reception whatever p_loss is, so changing the loss probability
+            # never shifts the random stream of later packets; in the order packets land, which
+            # for one latency is the order they were sent.
+            if self._loss_draws[receiver].one() < p_loss:
+                self.dropped += 1
+                continue
+            self.radios[receiver].receive(time_s, data)

@@ -8,6 +8,7 @@ import json
 import re
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from conftest import SCENARIOS, run_cli
@@ -344,3 +345,25 @@ def test_a_silent_receiver_hears_again_when_its_window_ends_whatever_the_latency
     # the others hear agent 2 except what it did not send in the window: 125 - 50 each
     assert s["per_agent"]["1"]["radio_packets_received"] == 125 + 75
     assert s["per_agent"]["3"]["radio_packets_received"] == 125 + 75
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.5])
+def test_a_silent_receiver_neither_hears_nor_loses_packets(tmp_path: Path, latency_s) -> None:
+    """radio_silent on agent 2 over 5-10 s on a link losing 30 %: every reception listened
+    for is either heard or counted dropped, and a silent receiver listens for none. The
+    receiver-silent test moved to delivery had silent receivers draw and count losses
+    (dropped + received above the receptions listened for), which also changed the flights
+    of latency-0 scenarios."""
+    path = _variant(tmp_path, "sine_pid", f"lossy{latency_s}", replace=(
+        ("duration_s: 100", "duration_s: 13"),
+        ("radio: {loss_probability: 0.0, latency_s: 0.0}",
+         f"radio: {{loss_probability: 0.3, latency_s: {latency_s}}}")),
+        append="faults:\n  - {type: radio_silent, agent: 2, start_s: 5.0, end_s: 10.0}\n")
+    s = _fly(path)
+    # landing within the 13 s run: 130 broadcasts a peer at latency 0, 125 at 0.5 s; 50 of
+    # each peer's land in agent 2's window, and agent 2 sends 50 fewer
+    landed = 130 if latency_s == 0.0 else 125
+    listened = 2 * (landed - 50) + 2 * (landed + landed - 50)
+    heard = sum(s["per_agent"][a]["radio_packets_received"] for a in ("1", "2", "3"))
+    assert heard + s["radio"]["dropped"] == listened
+    assert 0.6 * listened < heard < 0.8 * listened
