@@ -343,8 +343,9 @@ def _check_inertia(airframe: str, mass_balance: ET.Element, model_file: pathlib.
                             field="mass_balance")
 
 
-# the units JSBSim converts an <emptywt> from; another one it reports on stdout and ignores
-_WEIGHT_UNITS = ("LBS", "KG")
+# the units JSBSim converts an <emptywt> from (to LBS); it refuses any other, in words of its
+# own on stdout
+_WEIGHT_UNITS = ("LBS", "KG", "SLUG", "N")
 
 
 def _check_empty_weight(airframe: str, mass_balance: ET.Element, model_file: pathlib.Path) -> None:
@@ -363,11 +364,24 @@ def _check_empty_weight(airframe: str, mass_balance: ET.Element, model_file: pat
         value = float(text)
     except ValueError:
         value = math.nan
-    if unit not in _WEIGHT_UNITS or not math.isfinite(value) or value <= 0.0:
+    # the mass may sit in point masses instead (a valid JSBSim model): then 0 is fine
+    carried = any(_positive((p.findtext("weight") or "").strip())
+                  for p in mass_balance.iter("pointmass"))
+    if (unit not in _WEIGHT_UNITS or not math.isfinite(value) or value < 0.0
+            or (value == 0.0 and not carried)):
         why = (f"unit {unit!r} is not one of {', '.join(_WEIGHT_UNITS)}"
-               if unit not in _WEIGHT_UNITS else f"{text!r} is not a positive number")
+               if unit not in _WEIGHT_UNITS else
+               f"{text!r} is not a positive number" + ("" if carried else
+                                                       " (and no <pointmass> has weight)"))
         raise AirframeError(f"airframe {airframe!r}: <emptywt> {why}", source=str(model_file),
                             line=line, field="mass_balance.emptywt")
+
+
+def _positive(text: str) -> bool:
+    try:
+        return float(text) > 0.0
+    except ValueError:
+        return False
 
 
 def _system_path(systems_dir: pathlib.Path, stem: str) -> pathlib.Path | None:

@@ -123,7 +123,8 @@ def _execute(args: argparse.Namespace) -> int:
             print(f"formation {args.command}: {exc.filename}: {exc.strerror}",
                   file=sys.stderr)
             return EXIT_BAD_INPUT
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):   # a full disk, or stdout on one
+        # a full disk (or stdout on one), a file size limit, a failing device
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO):
             where = f" {exc.filename}" if exc.filename else ""
             print(f"formation {args.command}: cannot write{where}: {exc.strerror}",
                   file=sys.stderr)

@@ -262,9 +262,8 @@ class Simulation:
                 # wall second.
                 from formation.provenance import policy_paths, run_provenance
 
-                inputs, attachments = run_provenance(
-                    self.loaded, {a.aircraft.airframe.name: a.aircraft.airframe
-                                  for a in self.agents.values()}, policy_paths(sc))
+                inputs, attachments = run_provenance(self.loaded, self.airframes(),
+                                                     policy_paths(sc))
                 common = dict(start_time_ns=sc.start_time_ns, agent_ids=list(self.agents),
                               origin=self.origin, metadata={**self._log_metadata(), **inputs},
                               overwrite=True, flush_interval_sim_s=LOG_FLUSH_SIM_S,
@@ -324,7 +323,12 @@ class Simulation:
                 for obs in self.observers:
                     obs.close()
                 if self.log is not None:
-                    self.log.close(status="crashed", summary={"status": "crashed"})
+                    from formation.errors import LogWriterError
+
+                    try:
+                        self.log.close(status="crashed", summary={"status": "crashed"})
+                    except LogWriterError:
+                        pass   # the bug is the error to report, not the log it cut short
                 raise
             sim_time_s = tick * self.outer_dt_s
             # Whatever the ending, before the log closes, so a close() that raised is in it.
@@ -351,6 +355,10 @@ class Simulation:
                     exc.result = result  # only the record failed: the caller keeps the figures
                     raise
         return result
+
+    def airframes(self) -> dict[str, Any]:
+        """The airframes the aircraft were built with, by name."""
+        return {a.aircraft.airframe.name: a.aircraft.airframe for a in self.agents.values()}
 
     def close_controllers(self, time_s: float = 0.0) -> list[str]:
         """Each user controller's ``close()``, once (a later call does nothing): the flight has
@@ -754,8 +762,10 @@ def slow_flight_warnings(loaded: LoadedScenario, airframes: dict[str, Any] | Non
         index = next(i for i, spec in enumerate(sc.agents) if spec.airframe == name)
         airframe = (airframes or {}).get(name) or load_airframe(name)
         slowest_mps = airframe.gains.limits.airspeed_min_mps
-        altitude_m = max([reference_top_m] + [spec.initial.altitude_m for spec in sc.agents
-                                              if spec.airframe == name])
+        altitude_m = max([reference_top_m + _highest_offset_up_m(sc, spec.id)
+                          for spec in sc.agents if spec.airframe == name]
+                         + [spec.initial.altitude_m for spec in sc.agents
+                            if spec.airframe == name])
         key = (airframe.model_file, slowest_mps, altitude_m, origin, sc.rates.integration_hz)
         if key not in tried:
             aircraft = Aircraft(airframe, agent_id=sc.agents[index].id, origin=origin,
@@ -775,6 +785,15 @@ def slow_flight_warnings(loaded: LoadedScenario, airframes: dict[str, Any] | Non
                 f"`formation envelope {name}` gives its stall speed", ("agents", index,
                                                                        "airframe"))))
     return lines
+
+
+def _highest_offset_up_m(sc: Scenario, agent_id: int) -> float:
+    """How far above the reference agent ``agent_id``'s main or alternative point goes, over
+    its offsets and timed changes (0 if never above): the third component is down in either
+    formation frame."""
+    offsets = [o for o in sc.formation.offsets if o.agent == agent_id]
+    offsets += [c for c in sc.formation.changes if c.agent == agent_id]
+    return max([0.0] + [-v[2] for o in offsets for v in (o.main_m, o.alt_m) if v is not None])
 
 
 def _steepest_turn(sc: Scenario, agent_id: int

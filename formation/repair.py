@@ -217,8 +217,9 @@ def repair(path_in: Path | str, path_out: Path | str, *, in_place: bool = False
     Complete chunks are kept only if their CRC checks; damaged ones are skipped (see the
     module docstring). The chunk the writer was filling when it died (foxglove-sdk streams it
     to disk with placeholder lengths) is then salvaged too: its compressed prefix is
-    decompressed as far as it goes and every whole record in it is kept (no CRC exists for it
-    yet; zstd/lz4 framing still rejects garbage).
+    decompressed as far as it goes and every whole record in it is kept, up to the first
+    message that cannot be what was written (no CRC exists for it yet, and flipped bits
+    decompress to garbage without an error: see ``implausible`` in :func:`_copy`).
 
     The file is built next to ``path_out`` and renamed onto it when complete, so a failure
     leaves neither a half-written file nor a damaged previous one at ``path_out``. A
@@ -730,15 +731,17 @@ def _protobuf_parser(schema) -> Any:
     """``FromString`` of a protobuf schema's message class, or a parser that accepts
     anything when the schema is not a protobuf FileDescriptorSet naming its type."""
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from google.protobuf.message import DecodeError
 
     try:
         files = descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data))
         pool = descriptor_pool.DescriptorPool()
         for file in files.file:
             pool.Add(file)
-        return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString
-    except Exception:  # noqa: BLE001 - a schema this check cannot use: no check
+        message_type = pool.FindMessageTypeByName(schema.name)
+    except (DecodeError, KeyError, TypeError, ValueError):  # a schema this check cannot use
         return lambda data: None
+    return message_factory.GetMessageClass(message_type).FromString
 
 
 def _salvage(chunk_body, report: RepairReport):

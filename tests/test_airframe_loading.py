@@ -125,7 +125,8 @@ def test_an_inertia_no_body_has_is_refused(tree):
     ('<emptywt unit="KG"> 0 </emptywt>', "'0' is not a positive number"),
     ('<emptywt unit="KG"> -2.8 </emptywt>', "'-2.8' is not a positive number"),
     ('<emptywt unit="KG"> 2,8 </emptywt>', "'2,8' is not a positive number"),
-    ('<emptywt unit="KGS"> 2.8 </emptywt>', "unit 'KGS' is not one of LBS, KG"),
+    ('<emptywt unit="KGS"> 2.8 </emptywt>', "unit 'KGS' is not one of LBS, KG, SLUG, N"),
+    ('<emptywt unit="KG"> 0 </emptywt>', "(and no <pointmass> has weight)"),
     ("", "has no <emptywt>"),
 ])
 def test_an_empty_weight_jsbsim_cannot_fly_is_refused(tree, tmp_path, element, says):
@@ -148,6 +149,29 @@ def test_an_empty_weight_jsbsim_cannot_fly_is_refused(tree, tmp_path, element, s
     assert len(lines) == 1 and f"{model.resolve()}:{line}: mass_balance.emptywt: " in lines[0], \
         proc.stderr
     assert says in lines[0]
+
+
+@pytest.mark.parametrize("element", [
+    '<emptywt unit="SLUG"> 0.19186 </emptywt>',
+    '<emptywt unit="N"> 27.459 </emptywt>',
+    '<emptywt unit="KG"> 0 </emptywt><pointmass name="all"><weight unit="KG"> 2.8 </weight>'
+    '<location unit="M"> <x> 0.0748485 </x> <y> 0 </y> <z> 0 </z> </location></pointmass>',
+])
+def test_an_empty_weight_jsbsim_flies_is_accepted(tree, element):
+    """The empty-weight check refused units JSBSim converts (SLUG, N) and a model whose mass
+    sits in a point mass, both valid JSBSim models: each is the 2.8 kg Ranger EX again, and
+    trims as it does."""
+    from formation.interfaces import InitialState
+
+    model = tree / "ranger_ex" / "ranger_ex.xml"
+    model.write_text(model.read_text().replace('<emptywt unit="KG"> 2.8 </emptywt>', element))
+    origin = GeodeticOrigin(-15.7639, -47.8706, 1100.0)
+    trims = []
+    for root in (tree, None):
+        ac = Aircraft(load_airframe("ranger_ex", root=root), agent_id=1, origin=origin,
+                      integration_rate_hz=500, seed=1)
+        trims.append(ac.trim_steady(InitialState(0.0, 0.0, 100.0, 0.0, 17.0)))
+    assert trims[0].alpha_rad == pytest.approx(trims[1].alpha_rad, abs=1e-3)
 
 
 def test_an_engine_file_that_is_missing_is_named_with_its_line(tree):

@@ -134,3 +134,45 @@ def test_a_full_disk_is_named_as_such(full_disk: Path) -> None:
                                        "No space left on device"]
     assert elsewhere.stdout.startswith("sine_pid: completed after 2.0 s")
     assert sorted(p.name for p in full_disk.iterdir()) == ["x.mcap.partial"]
+
+
+def test_a_summary_the_file_system_refuses_is_one_line(tmp_path: Path) -> None:
+    """A file size limit (EFBIG) on the summary: a traceback after the result line, where a
+    full disk (ENOSPC) was one line. Now the same line, naming the file."""
+    summary = tmp_path / "s.json"
+    proc = _cli(["run", str(SCENARIOS / "sine_pid.yaml"), "--duration", "2", "--no-progress",
+                 "--no-log", "--summary", str(summary)], limit_bytes=100)
+    assert proc.returncode == 1, proc.stderr
+    assert _ours(proc.stderr) == [f"formation run: cannot write {summary}: File too large"]
+    assert proc.stdout.startswith("sine_pid: completed after 2.0 s")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bug_after_the_log_failed_is_the_error_reported(tmp_path: Path) -> None:
+    """The inline log stopped taking chunks, then a bug of the simulator's: the crash path's
+    close of the log raised the log's error in its place, and the bug's traceback was the
+    second of two. Now the bug is the traceback, and the log's failure is not raised over it."""
+    out = tmp_path / "x.mcap"
+    code = f"""
+import resource, signal
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, ({LIMIT_BYTES}, {LIMIT_BYTES}))
+import formation.metrics as metrics
+real_update = metrics.RunMetrics.update
+
+def update(self, t, *args):
+    if t > 15.0:
+        raise ZeroDivisionError("a bug of the simulator's")
+    return real_update(self, t, *args)
+
+metrics.RunMetrics.update = update
+from formation.cli import main
+main(["run", {str(SCENARIOS / "sine_pid.yaml")!r}, "--duration", "20", "--no-progress",
+      "--out", {str(out)!r}, "--log-writer", "inline"])
+"""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert proc.returncode == 1
+    assert proc.stderr.rstrip().splitlines()[-1] == "ZeroDivisionError: a bug of the simulator's"
+    assert "LogWriterError" not in proc.stderr and "During handling" not in proc.stderr

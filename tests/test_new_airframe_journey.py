@@ -311,6 +311,13 @@ def test_a_speed_floor_below_the_new_stall_is_a_warning_of_validate_run_and_swee
     assert main(["sweep", str(scenario), "--seeds", "1", "--set", "duration_s=1",
                  "--out", str(tmp_path / "sweep"), "--workers", "1", "--no-progress"]) == 0
     assert f"formation sweep: {expected}" in capsys.readouterr().err.splitlines()
+    # a point 30 m above the reference is flown 30 m higher, in thinner air: checked there
+    stacked = tmp_path / "stacked.yaml"
+    stacked.write_text(scenario.read_text().replace("main_m: [15.0, 0.0, 0.0]",
+                                                    "main_m: [15.0, 0.0, -30.0]"))
+    assert main(["validate", str(stacked)]) == 0
+    assert "13.5 m/s (" in (err := capsys.readouterr().err) and \
+        "), 130 m above the origin (" in err, err
     monkeypatch.delenv("FORMATION_AIRCRAFT_PATH")
     assert main(["validate", str(REPO / "scenarios" / "sine_pid.yaml")]) == 0
     assert capsys.readouterr().err == ""

@@ -218,7 +218,7 @@ def execute(args: argparse.Namespace) -> int:
         from formation.orchestrator import slow_flight_warnings
         from formation.scenario import late_event_warnings
 
-        for line in late_event_warnings(loaded) + slow_flight_warnings(loaded):
+        for line in late_event_warnings(loaded) + slow_flight_warnings(loaded, sim.airframes()):
             _say(line, sys.stderr)
         if live is not None:
             _say(f"formation run: live on {live_url(live)} (in Foxglove: Open "

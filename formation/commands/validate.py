@@ -34,7 +34,7 @@ def execute(args: argparse.Namespace) -> int:
     from formation.orchestrator import slow_flight_warnings
     from formation.scenario import late_event_warnings
 
-    for line in late_event_warnings(loaded) + slow_flight_warnings(loaded):
+    for line in late_event_warnings(loaded) + slow_flight_warnings(loaded, sim.airframes()):
         print(line, file=sys.stderr)
     print(f"{args.scenario}: ok ({sc.name}: {len(sc.agents)} agents, {sc.duration_s:g} s)")
     return 0
