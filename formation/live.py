@@ -33,6 +33,20 @@ def live_url(address: tuple[str, int]) -> str:
     return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
 
 
+def layout_hint(agent_ids) -> str:
+    """Where the Foxglove layout for a log of ``agent_ids`` is: the repository's
+    ``foxglove/layout.json`` (for agents 1-3) when the package runs from a checkout, else the
+    command that writes one (an installed package has no foxglove/ folder: the path named
+    nothing outside the repository)."""
+    from pathlib import Path
+
+    ids = [int(a) for a in agent_ids]
+    shipped = Path(__file__).resolve().parents[1] / "foxglove" / "layout.json"
+    if ids == [1, 2, 3] and shipped.is_file():
+        return f"layout {shipped}"
+    return f"layout: python -m formation.layout {' '.join(map(str, ids))} > layout.json"
+
+
 def check_listen(address: tuple[str, int]) -> tuple[str, int]:
     """``address`` with port 0 made a free port, or bad input, before anything is built or
     written, if it cannot be listened on (a port in use, a host not of this machine).

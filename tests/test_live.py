@@ -103,6 +103,8 @@ def test_a_foxglove_client_sees_the_flight_as_it_is_logged(tmp_path: Path) -> No
         stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
     assert f"live on ws://127.0.0.1:{port}" in stderr
+    # the layout by a path that exists (it said "foxglove/layout.json", relative to nothing)
+    assert f"layout {REPO / 'foxglove' / 'layout.json'})" in stderr, stderr
     logged = _logged(out)
     for topic in ("/uav1/state", "/uav2/tf", "/scene"):
         items = received[topic]
@@ -163,3 +165,14 @@ def test_bad_live_input_is_one_line_exit_2_nothing_written(tmp_path, live, extra
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0] and "Traceback" not in proc.stderr, lines
     assert not (tmp_path / "logs").exists()
+
+
+def test_the_layout_hint_of_another_fleet_is_the_command_that_writes_its_layout() -> None:
+    """The shipped layout is for agents 1-3; for another fleet (or an installed package, which
+    has no foxglove/ folder) the hint is the command that writes one."""
+    from formation.live import layout_hint
+
+    assert layout_hint([1, 2, 3, 4, 5]) == \
+        "layout: python -m formation.layout 1 2 3 4 5 > layout.json"
+    assert layout_hint([1, 2, 3]) == f"layout {REPO / 'foxglove' / 'layout.json'}"
+

@@ -164,7 +164,7 @@ def execute(args: argparse.Namespace) -> int:
     from formation.signals import held_signals
     from formation.scenario import load_scenario
 
-    from formation.live import check_listen, live_address, live_url
+    from formation.live import check_listen, layout_hint, live_address, live_url
 
     live = live_address(args.live) if args.live is not None else None
     if live is not None:
@@ -222,7 +222,8 @@ def execute(args: argparse.Namespace) -> int:
             _say(line, sys.stderr)
         if live is not None:
             _say(f"formation run: live on {live_url(live)} (in Foxglove: Open "
-                 f"connection, Foxglove WebSocket; layout foxglove/layout.json)", sys.stderr)
+                 f"connection, Foxglove WebSocket; "
+                 f"{layout_hint(a.id for a in loaded.scenario.agents)})", sys.stderr)
     except BaseException:
         # never flown (bad input after the build, a Ctrl-C): the controllers release what
         # they hold, as run() would have had them do

@@ -807,10 +807,11 @@ class _Flight:
                                 mavlink=self.args.mavlink,
                                 source_system=self.args.source_system)
         if self.live is not None:
-            from formation.live import live_url
+            from formation.live import layout_hint, live_url
 
             print(f"formation fly: live on {live_url(self.live)} (in Foxglove: Open "
-                  f"connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+                  f"connection, Foxglove WebSocket; {layout_hint(a.id for a in self.sc.agents)})",
+                  file=sys.stderr, flush=True)
 
     def _send_targets(self, v: _Vehicle) -> None:
         speed, heading_deg, accel_mps2, altitude = v.targets
