@@ -398,6 +398,10 @@ class FlightLog:
                 return
             self.flush_count += 1
 
+    def _failure_error(self) -> LogWriterError:
+        self._failure_told = True   # raised by one close(); a later one does nothing
+        return LogWriterError(f"{self.path}: log writer failed: {self.failure}")
+
     def _fail(self, exc: BaseException) -> None:
         """The file took no more: stop logging (every later call a no-op, as after close)
         and keep why; close() raises it. The chunks written so far are on disk."""
@@ -640,8 +644,7 @@ class FlightLog:
         """
         if self._closed:
             if self.failure is not None and not self._failure_told:
-                self._failure_told = True
-                raise LogWriterError(f"{self.path}: log writer failed: {self.failure}")
+                raise self._failure_error()
             return
         level = "info" if status in ("ok", "completed", "success") else "warning"
         self.log_event(self._last_time_s, level, "log.close", f"status={status}")
@@ -655,8 +658,7 @@ class FlightLog:
             self._writer.close()
         except RuntimeError as exc:  # the last chunk or the summary section refused
             self._fail(exc)
-            self._failure_told = True
-            raise LogWriterError(f"{self.path}: log writer failed: {self.failure}") from None
+            raise self._failure_error() from None
         if self._server is not None:   # the apps keep what they were shown
             self._server.stop()
             self._server = None

@@ -777,13 +777,13 @@ def slow_flight_warnings(loaded: LoadedScenario, airframes: dict[str, Any] | Non
                 why = re.search(r"MSL\): (.*?) \(after", str(exc))
                 tried[key] = why.group(1) if why else str(exc)
         if tried[key] is not None:
+            gains_file = airframe.directory / "gains.yaml"
             lines.append(str(loaded.doc.error(
                 f"warning: {name} cannot fly level at its limits.airspeed_min_mps, "
-                f"{slowest_mps:g} m/s ({airframe.directory / 'gains.yaml'}), {altitude_m:g} m above "
-                f"the origin "
+                f"{slowest_mps:g} m/s ({gains_file}), {altitude_m:g} m above the origin "
                 f"({tried[key]}): its controllers may command a speed at which it sinks; "
-                f"`formation envelope {name}` gives its stall speed", ("agents", index,
-                                                                       "airframe"))))
+                f"`formation envelope {name}` gives its stall speed",
+                ("agents", index, "airframe"))))
     return lines
 
 

@@ -194,12 +194,13 @@ class RadioLink:
         self.range_m = range_m
         self.loss_probability = loss_probability
         self.latency_s = latency_s
-        # Loss draws: one uniform per in-range link from the receiver's own generator
+        # Loss draws: one uniform per reception (a packet landing at a receiver listening
+        # then) from the receiver's own generator
         self._loss_draws = {aid: BlockDraws(agent_rng(seed, aid, NOISE_STREAM_RADIO).random,
                                             _UNIFORMS_PER_BLOCK) for aid in radios}
         # (deliver_s, seq, receiver, data, p_loss): plain tuples compare in C; seq is unique,
         # so the order is by delivery time, then by sending order
-        self._queue: list[tuple[float, int, int, Any]] = []
+        self._queue: list[tuple[float, int, int, Any, float]] = []
         self._seq = 0
         self.silent: set[int] = set()   # neither sends nor receives (faulted or gone)
         self.extra_loss: dict[int, float] = {}

@@ -279,19 +279,21 @@ def execute(args: argparse.Namespace) -> int:
         summary["log"] = str(log_path) if log_path and placed is None else None
         if placed is not None:
             summary["log_error"] = placed
+        unwritten = None
         try:
             _write_summary(summary_path, summary)
         except OSError as exc:
+            unwritten = exc
+        if placed is not None or unwritten is not None:
             # the flight's figures are printed before the error, or they were lost with it
             _say(_result_line(sc.name, summary), sys.stdout)
-            if placed is not None:
-                raise LogWriterError(f"{placed}; nor the summary ({exc.filename}: "
-                                     f"{exc.strerror})") from None
-            raise exc from None
-        if placed is not None:
-            _say(_result_line(sc.name, summary), sys.stdout)
-            raise LogWriterError(f"{placed}; the flight's figures are in the summary "
-                                 f"{summary_path}" if summary_path else placed)
+            if placed is None:
+                raise unwritten
+            raise LogWriterError(
+                placed + (f"; nor the summary ({unwritten.filename}: {unwritten.strerror})"
+                          if unwritten is not None else
+                          f"; the flight's figures are in the summary {summary_path}"
+                          if summary_path else ""))
     s = summary
     _say(_result_line(sc.name, s), sys.stdout)
     lost = lost_aircraft_line(s)
