@@ -135,7 +135,7 @@ def _sustains_turn(airframe: Airframe, rate_hz: float, airspeed_mps: float, alti
 
 
 def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
-                     integration_rate_hz: float = 200.0) -> Envelope:
+                     integration_rate_hz: float = 200.0, trimmed=None) -> Envelope:
     """``altitude_m`` above the origin; by default the height ``formation steps`` and ``tune``
     fly (:func:`formation.stepresponse.manoeuvre_altitude_m`: 100 m, or 20 m above the
     airframe's floor when that is higher than 80 m), so the envelope is the one at which the
@@ -144,8 +144,9 @@ def compute_envelope(airframe: Airframe, *, altitude_m: float | None = None,
 
     if altitude_m is None:
         altitude_m = manoeuvre_altitude_m(airframe.gains.limits)
-    ac = check_cruise_trim(airframe, altitude_m=altitude_m,
-                           integration_rate_hz=integration_rate_hz)
+    # ``trimmed``: check_cruise_trim's aircraft for these arguments, when the caller has it
+    ac = trimmed if trimmed is not None else check_cruise_trim(
+        airframe, altitude_m=altitude_m, integration_rate_hz=integration_rate_hz)
     cruise_guess = airframe.gains.limits.cruise_airspeed_mps
     # bracket the low and high ends by halving/doubling from cruise
     low_bad = cruise_guess
@@ -348,11 +349,11 @@ def execute(args: argparse.Namespace) -> int:
     airframes = [load_airframe(name) for name in names]
     # ... and trimmed at its cruise, where the search starts: one that did not printed the
     # envelopes before it, then exit 2
-    for airframe in airframes:
-        check_cruise_trim(airframe, altitude_m=args.altitude, integration_rate_hz=args.rate)
-    for i, airframe in enumerate(airframes):
+    trimmed = [check_cruise_trim(airframe, altitude_m=args.altitude,
+                                 integration_rate_hz=args.rate) for airframe in airframes]
+    for i, (airframe, ac) in enumerate(zip(airframes, trimmed)):
         env = compute_envelope(airframe, altitude_m=args.altitude,
-                               integration_rate_hz=args.rate)
+                               integration_rate_hz=args.rate, trimmed=ac)
         if i:
             print()
         print(format_envelope(env, integration_rate_hz=args.rate))

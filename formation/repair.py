@@ -275,8 +275,8 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
     schemas: dict[int, Schema] = {}
     channels: dict[int, object] = {}  # input channel id -> SDK channel
     topics: dict[int, str] = {}
-    encodings: dict[int, str] = {}  # input channel id -> its message encoding
-    parsers: dict[int, Any] = {}    # input channel id -> its schema's protobuf parser
+    protobuf_schemas: dict[int, Schema] = {}  # input channel id -> its protobuf schema
+    parsers: dict[int, Any] = {}    # input channel id -> that schema's parser, once needed
     last_time_ns: dict[int, int] = {}  # input channel id -> its last copied message's log time
     salvage_refused = False
     library = ""
@@ -302,9 +302,8 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
             record.topic, message_encoding=record.message_encoding, schema=schema,
             metadata=dict(record.metadata) or None)
         topics[record.id] = record.topic
-        encodings[record.id] = record.message_encoding
         if record.message_encoding == "protobuf" and schema is not None:
-            parsers[record.id] = _protobuf_parser(schema_of[record.schema_id])
+            protobuf_schemas[record.id] = schema_of[record.schema_id]
         return True
 
     def implausible(record: object) -> str | None:
@@ -318,6 +317,8 @@ def _copy(path_in: Path, path_out: Path) -> RepairReport:
             return f"a message on channel {cid}, which no record defines"
         if record.log_time < last_time_ns.get(cid, -1):
             return f"a message on {topics.get(cid, cid)} earlier than the one before it"
+        if cid not in parsers and cid in protobuf_schemas:   # only a salvage needs one
+            parsers[cid] = _protobuf_parser(protobuf_schemas[cid])
         parse = parsers.get(cid)
         if parse is not None:
             try:
